@@ -1,0 +1,34 @@
+"""The shared MCMC core: targets, kernels, integrators, adaptation, diagnostics.
+
+Every other package samples through here (SGLD, the EBM's negatives, score
+models, the renderer's MCMC integrators). Kernels are batched over chains:
+``x: (chains, dim)``.
+"""
+
+from . import integrators, rules, targets
+from .adaptation import DualAveraging, MassMatrixEstimator, find_reasonable_step_size, stan_windows
+from .base import Info, State
+from .hmc import HMC, Metric, hmc_proposal
+from .integrators import brownian_motion, euler_maruyama, leapfrog
+from .langevin import (
+                       MALA,
+                       ULA,
+                       AnnealedLangevin,
+                       AnnealingSchedule,
+                       geometric_temperatures,
+                       noise_levels,
+)
+from .mh import RandomWalkMH
+from .rules import langevin_update, metropolis_accept, metropolis_log_ratio, select
+from .sampling import Adaptation, SampleResult, sample
+
+__all__ = [
+    "sample", "SampleResult", "Adaptation",
+    "RandomWalkMH", "ULA", "MALA", "AnnealedLangevin", "HMC",
+    "AnnealingSchedule", "geometric_temperatures", "noise_levels",
+    "State", "Info", "Metric", "hmc_proposal",
+    "DualAveraging", "MassMatrixEstimator", "find_reasonable_step_size", "stan_windows",
+    "brownian_motion", "euler_maruyama", "leapfrog",
+    "langevin_update", "metropolis_accept", "metropolis_log_ratio", "select",
+    "integrators", "rules", "targets",
+]

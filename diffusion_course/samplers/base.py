@@ -1,0 +1,88 @@
+"""The records every kernel passes around: ``State`` and ``Info``.
+
+A kernel is two functions (``init``, ``step``) and these two records. The
+``State`` holds only what the next step needs; ``Info`` only diagnostics, per
+chain, and is never carried from step to step.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+
+@dataclass(frozen=True)
+class State:
+    """A batch of chains.
+
+    x: ``(chains, dim)``; log_prob: ``(chains,)`` or ``None`` for kernels that
+    need none; score: ``(chains, dim)`` or ``None`` for gradient-free kernels;
+    step: iterations taken since ``init`` (annealed kernels read it).
+    """
+
+    x: torch.Tensor
+    log_prob: torch.Tensor | None = None
+    score: torch.Tensor | None = None
+    step: int = 0
+
+
+@dataclass(frozen=True)
+class Info:
+    """Per-chain diagnostics of one step, all ``(chains,)``.
+
+    accept_prob: min(1, MH ratio) (1 for unadjusted kernels); accepted: bool;
+    divergent: bool, a non-finite or exploding proposal (rejected, counted);
+    energy_error: the change in the Hamiltonian (HMC) or ``-log`` MH ratio
+    (others; 0 for unadjusted kernels); grad_evals: gradient evaluations per
+    chain spent by this step (an int).
+    """
+
+    accept_prob: torch.Tensor
+    accepted: torch.Tensor
+    divergent: torch.Tensor
+    energy_error: torch.Tensor
+    grad_evals: int
+
+
+def check_positions(x: torch.Tensor, name: str = "x") -> None:
+    """Raise ``ValueError`` naming ``name`` unless ``x`` is a finite float ``(chains, dim)`` tensor."""
+    if not isinstance(x, torch.Tensor):
+        raise ValueError(f"{name} must be a torch.Tensor of shape (chains, dim); got {type(x).__name__}")
+    if x.dim() != 2 or x.shape[0] < 1 or x.shape[1] < 1:
+        raise ValueError(f"{name} must have shape (chains, dim); got {tuple(x.shape)}")
+    if not x.is_floating_point():
+        raise ValueError(f"{name} must be a floating-point tensor; got {x.dtype}")
+    if not torch.isfinite(x).all():
+        bad = (~torch.isfinite(x)).any(-1).nonzero().flatten()[:5].tolist()
+        raise ValueError(f"{name} must be finite; non-finite values in chains {bad}")
+
+
+def check_initial_log_prob(log_prob: torch.Tensor | None, name: str = "x0") -> None:
+    """Chains must start where the target has finite log-density."""
+    if log_prob is not None and not torch.isfinite(log_prob).all():
+        bad = (~torch.isfinite(log_prob)).nonzero().flatten()[:5].tolist()
+        raise ValueError(f"target.log_prob({name}) is not finite for chains {bad}: start the "
+                         "chains inside the target's support")
+
+
+def check_step_size(value, name: str = "step_size") -> None:
+    """Step sizes are positive and finite (a float or a tensor of them)."""
+    t = torch.as_tensor(value, dtype=torch.float64)
+    if not (torch.isfinite(t).all() and (t > 0).all()):
+        raise ValueError(f"{name} must be positive and finite; got {value}")
+
+
+def divergence_mask(energy_error: torch.Tensor, threshold: float = 1000.0) -> torch.Tensor:
+    """A step diverges when its energy error is non-finite or above ``threshold`` (Stan's 1000)."""
+    return ~torch.isfinite(energy_error) | (energy_error > threshold)
+
+
+def nan_to_inf(t: torch.Tensor) -> torch.Tensor:
+    """Map NaN to +inf so that comparisons reject rather than propagate."""
+    return torch.where(torch.isnan(t), torch.full_like(t, math.inf), t)
+
+
+__all__ = ["State", "Info", "check_positions", "check_initial_log_prob", "check_step_size",
+           "divergence_mask", "nan_to_inf"]

@@ -1,0 +1,178 @@
+"""Hamiltonian Monte Carlo with a (diagonal or dense) Euclidean metric.
+
+The parts are separate and testable: the metric (momentum draws, kinetic
+energy, velocity), the integrator (``integrators.leapfrog``) and the
+Metropolis test on the total energy (``rules``). The proposal map
+(x, p) -> leapfrog -> (x', -p') is an involution, which is what makes the
+accept/reject exact.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+import torch
+
+from .base import (
+    Info,
+    State,
+    check_initial_log_prob,
+    check_positions,
+    check_step_size,
+    divergence_mask,
+    nan_to_inf,
+)
+from .integrators import leapfrog
+from .rules import metropolis_accept, metropolis_log_ratio, select
+from .targets import log_prob_and_score, require_log_prob
+
+# ---------------------------------------------------------------------------
+# The metric
+
+
+class Metric:
+    """Kinetic energy K(p) = p^T M^{-1} p / 2 for an inverse mass matrix M^{-1}.
+
+    inverse_mass: ``None`` (identity), ``(dim,)`` (diagonal) or ``(dim, dim)`` (dense).
+    """
+
+    def __init__(self, inverse_mass=None):
+        self.inverse_mass = inverse_mass
+        if inverse_mass is None:
+            self.kind = "identity"
+            return
+        m = torch.as_tensor(inverse_mass)
+        if not torch.isfinite(m).all():
+            raise ValueError("inverse_mass must be finite")
+        if m.dim() == 1:
+            if not (m > 0).all():
+                raise ValueError("a diagonal inverse_mass must be positive")
+            self.kind, self._inv, self._sqrt_mass = "diag", m, m.rsqrt()
+        elif m.dim() == 2 and m.shape[0] == m.shape[1]:
+            self.kind, self._inv = "dense", 0.5 * (m + m.T)
+            try:
+                # p ~ N(0, M) with M = (M^{-1})^{-1}: p = L^{-T} z where M^{-1} = L L^T.
+                self._chol = torch.linalg.cholesky(self._inv)
+            except RuntimeError as err:
+                raise ValueError("a dense inverse_mass must be symmetric positive definite") from err
+        else:
+            raise ValueError(f"inverse_mass must be (dim,) or (dim, dim); got {tuple(m.shape)}")
+
+    def check_dim(self, dim: int) -> None:
+        if self.kind != "identity" and self._inv.shape[0] != dim:
+            raise ValueError(f"inverse_mass is for dim {self._inv.shape[0]}, but x has dim {dim}")
+
+    def sample_momentum(self, x: torch.Tensor, generator) -> torch.Tensor:
+        """p ~ N(0, M), ``(chains, dim)``."""
+        z = torch.randn(x.shape, generator=generator, dtype=x.dtype, device=x.device)
+        if self.kind == "identity":
+            return z
+        if self.kind == "diag":
+            return z * self._sqrt_mass.to(x)
+        # Rows: p = z L^{-1}, i.e. solve p L = z.
+        return torch.linalg.solve_triangular(self._chol.to(x), z, upper=False, left=False)
+
+    def velocity(self, p: torch.Tensor) -> torch.Tensor:
+        """dK/dp = M^{-1} p, ``(chains, dim)``."""
+        if self.kind == "identity":
+            return p
+        if self.kind == "diag":
+            return p * self._inv.to(p)
+        return p @ self._inv.to(p)
+
+    def kinetic(self, p: torch.Tensor) -> torch.Tensor:
+        """K(p), ``(chains,)``."""
+        return 0.5 * (p * self.velocity(p)).sum(-1)
+
+
+# ---------------------------------------------------------------------------
+# The kernel
+
+
+@dataclass(frozen=True)
+class HMC:
+    """Hamiltonian Monte Carlo with a fixed number of leapfrog steps.
+
+    Args:
+        step_size: leapfrog step h (float).
+        num_leapfrog: leapfrog steps per proposal, >= 1.
+        inverse_mass: ``None``, ``(dim,)`` or ``(dim, dim)``; set by adaptation.
+        jitter: each chain's step is ``h * (1 + jitter * (2u - 1))``, u ~ U(0, 1)
+            drawn every iteration, so trajectory lengths vary and no chain locks
+            into a periodic orbit (Neal 2011, Sec. 5.4.2); 0 turns it off.
+        divergence_threshold: an energy error above this (or non-finite) is a
+            divergence (Stan's 1000).
+    """
+
+    step_size: Any = 0.1
+    num_leapfrog: int = 10
+    inverse_mass: Any = None
+    jitter: float = 0.0
+    divergence_threshold: float = 1000.0
+    metric: Metric = field(init=False, repr=False, compare=False)
+    target_accept = 0.8  # Stan's and NumPyro's default
+    adaptable = True
+
+    def __post_init__(self):
+        check_step_size(self.step_size)
+        if not (isinstance(self.num_leapfrog, int) and self.num_leapfrog >= 1):
+            raise ValueError(f"num_leapfrog must be an int >= 1; got {self.num_leapfrog!r}")
+        if not 0.0 <= self.jitter < 1.0:
+            raise ValueError(f"jitter must be in [0, 1); got {self.jitter}")
+        object.__setattr__(self, "metric", Metric(self.inverse_mass))
+
+    def with_step_size(self, step_size) -> "HMC":
+        return dataclasses.replace(self, step_size=step_size)
+
+    def with_inverse_mass(self, inverse_mass) -> "HMC":
+        return dataclasses.replace(self, inverse_mass=inverse_mass)
+
+    def init(self, x: torch.Tensor, target) -> State:
+        """Cache log p and its score at ``x: (chains, dim)``."""
+        require_log_prob(target, "HMC")
+        check_positions(x, "x")
+        self.metric.check_dim(x.shape[1])
+        lp, s = log_prob_and_score(target, x)
+        check_initial_log_prob(lp, "x")
+        return State(x=x, log_prob=lp, score=s)
+
+    def _step_sizes(self, x, generator):
+        if self.jitter == 0.0:
+            return self.step_size
+        u = torch.rand(x.shape[0], 1, generator=generator, dtype=x.dtype, device=x.device)
+        return self.step_size * (1.0 + self.jitter * (2.0 * u - 1.0))
+
+    def step(self, state: State, target, generator=None):
+        """One HMC transition for all chains; ``num_leapfrog`` gradients per chain."""
+        x = state.x
+        p0 = self.metric.sample_momentum(x, generator)
+        grad_fn = lambda z: log_prob_and_score(target, z)
+        y, p1, lp_y, s_y = leapfrog(x, p0, grad_fn, self._step_sizes(x, generator),
+                                    self.num_leapfrog, self.metric.velocity,
+                                    grad=(state.log_prob, state.score))
+        # H = -log p + K; the flip p -> -p leaves K unchanged, so it is implicit.
+        h0 = -state.log_prob + self.metric.kinetic(p0)
+        h1 = -lp_y + self.metric.kinetic(p1)
+        energy_error = nan_to_inf(h1 - h0)
+        log_ratio = metropolis_log_ratio(-h1, -h0)
+        log_u = torch.log(torch.rand(x.shape[0], generator=generator, dtype=x.dtype, device=x.device))
+        accepted, accept_prob = metropolis_accept(log_ratio, log_u)
+        new = State(x=select(accepted, y, x), log_prob=torch.where(accepted, lp_y, state.log_prob),
+                    score=select(accepted, s_y, state.score), step=state.step + 1)
+        divergent = divergence_mask(energy_error, self.divergence_threshold)
+        return new, Info(accept_prob, accepted, divergent, energy_error, grad_evals=self.num_leapfrog)
+
+
+def hmc_proposal(x, p, grad_fn, step_size, num_steps, velocity=lambda p: p):
+    """The deterministic HMC proposal map (x, p) -> (x', -p'), an involution.
+
+    ``x, p: (chains, dim)``; ``grad_fn: x -> (log_prob, score)``. Exposed for
+    tests and exercises; ``HMC.step`` uses the same leapfrog.
+    """
+    y, q, _, _ = leapfrog(x, p, grad_fn, step_size, num_steps, velocity)
+    return y, -q
+
+
+__all__ = ["HMC", "Metric", "hmc_proposal"]

@@ -1,0 +1,235 @@
+"""Langevin kernels: ULA, MALA and annealed Langevin.
+
+All three move with the one rule ``rules.langevin_update``
+(``x' = x + h * score + sqrt(2h) * noise``), the Euler–Maruyama step of the
+Langevin diffusion dx = grad log p dt + sqrt(2) dW, whose stationary law is p.
+
+- ``ULA`` takes the step as is: cheap, score-only targets allowed, but biased
+  (on N(0, 1) its stationary variance is 1 / (1 - h/2)).
+- ``MALA`` adds the Metropolis–Hastings test, which removes the bias.
+- ``AnnealedLangevin`` walks a schedule: temperatures T_k decreasing to 1
+  (the course's tempered update ``x + (tau^2 / 2T) score + tau xi``, with
+  ``h = tau^2 / 2``), or noise levels sigma_k of a score model
+  (Song & Ermon 2019, step ``h * sigma_k^2 / sigma_min^2``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+
+from .base import (
+    Info,
+    State,
+    check_initial_log_prob,
+    check_positions,
+    check_step_size,
+    divergence_mask,
+    nan_to_inf,
+)
+from .rules import (
+    langevin_log_density,
+    langevin_update,
+    metropolis_accept,
+    metropolis_log_ratio,
+    select,
+)
+from .targets import log_prob_and_score, require_log_prob, score
+
+# ---------------------------------------------------------------------------
+# Helpers
+
+
+def _noise(x, generator):
+    return torch.randn(x.shape, generator=generator, dtype=x.dtype, device=x.device)
+
+
+def _finite_rows(x):
+    return torch.isfinite(x).all(-1)
+
+
+class _StepSized:
+    """Mixin: kernels tuned through one ``step_size`` field."""
+
+    adaptable = True
+
+    def with_step_size(self, step_size):
+        return dataclasses.replace(self, step_size=step_size)
+
+
+# ---------------------------------------------------------------------------
+# ULA
+
+
+@dataclass(frozen=True)
+class ULA(_StepSized):
+    """Unadjusted Langevin algorithm: ``x' = langevin_update(x, score(x), h, xi)``.
+
+    Needs only the score, so score networks qualify. A step that leaves the
+    finite numbers (h far too large) is not taken: the chain stays at its last
+    finite point and the step is counted as a divergence.
+    """
+
+    step_size: Any = 0.1
+    target_accept = None  # no acceptance to tune against
+
+    def __post_init__(self):
+        check_step_size(self.step_size)
+
+    def init(self, x: torch.Tensor, target) -> State:
+        """Cache the score at ``x: (chains, dim)``."""
+        check_positions(x, "x")
+        return State(x=x, score=score(target, x))
+
+    def step(self, state: State, target, generator=None):
+        """One ULA step for all chains; one gradient per chain."""
+        y = langevin_update(state.x, state.score, self.step_size, _noise(state.x, generator))
+        s_y = score(target, y)
+        ok = _finite_rows(y) & _finite_rows(s_y)
+        new = State(x=select(ok, y, state.x), score=select(ok, s_y, state.score), step=state.step + 1)
+        ones = torch.ones_like(y[:, 0])
+        return new, Info(ones, ok, ~ok, torch.zeros_like(ones), grad_evals=1)
+
+
+# ---------------------------------------------------------------------------
+# MALA
+
+
+@dataclass(frozen=True)
+class MALA(_StepSized):
+    """Metropolis-adjusted Langevin: a Langevin proposal plus the MH test.
+
+    The proposal density is not symmetric, so the ratio carries the Hastings
+    term q(x | y) / q(y | x) (``rules.langevin_log_density``). The score at
+    the accepted point is cached and reused: one gradient per step.
+    """
+
+    step_size: Any = 0.1
+    target_accept = 0.574  # Roberts & Rosenthal (1998)
+
+    def __post_init__(self):
+        check_step_size(self.step_size)
+
+    def init(self, x: torch.Tensor, target) -> State:
+        """Cache log p and its score at ``x: (chains, dim)``."""
+        require_log_prob(target, "MALA")
+        check_positions(x, "x")
+        lp, s = log_prob_and_score(target, x)
+        check_initial_log_prob(lp, "x")
+        return State(x=x, log_prob=lp, score=s)
+
+    def step(self, state: State, target, generator=None):
+        """One MALA step for all chains."""
+        x, h = state.x, self.step_size
+        y = langevin_update(x, state.score, h, _noise(x, generator))
+        lp_y, s_y = log_prob_and_score(target, y)
+        log_ratio = metropolis_log_ratio(lp_y, state.log_prob, langevin_log_density(x, y, s_y, h),
+                                         langevin_log_density(y, x, state.score, h))
+        log_u = torch.log(torch.rand(x.shape[0], generator=generator, dtype=x.dtype, device=x.device))
+        accepted, accept_prob = metropolis_accept(log_ratio, log_u)
+        new = State(x=select(accepted, y, x), log_prob=torch.where(accepted, lp_y, state.log_prob),
+                    score=select(accepted, s_y, state.score), step=state.step + 1)
+        energy_error = nan_to_inf(-log_ratio)
+        return new, Info(accept_prob, accepted, divergence_mask(energy_error), energy_error, grad_evals=1)
+
+
+# ---------------------------------------------------------------------------
+# Annealed Langevin
+
+
+@dataclass(frozen=True)
+class AnnealingSchedule:
+    """Per-iteration levels of an annealed Langevin run, as data.
+
+    levels: ``(num_steps,)`` temperatures (``kind="temperature"``) or noise
+    levels sigma (``kind="noise"``); step_scales: ``(num_steps,)`` factors on
+    the kernel's step size. After the last entry the final level is kept.
+    """
+
+    levels: torch.Tensor
+    step_scales: torch.Tensor
+    kind: str = "temperature"
+
+    def __post_init__(self):
+        if self.kind not in ("temperature", "noise"):
+            raise ValueError(f"kind must be 'temperature' or 'noise'; got {self.kind!r}")
+        if self.levels.dim() != 1 or self.levels.shape != self.step_scales.shape or self.levels.numel() == 0:
+            raise ValueError("levels and step_scales must be equal-length, non-empty 1-D tensors")
+        if not (self.levels > 0).all():
+            raise ValueError("schedule levels must be positive")
+
+    def __len__(self):
+        return self.levels.numel()
+
+    def at(self, k: int):
+        """``(level, step_scale)`` of iteration ``k`` (clamped at the end)."""
+        k = min(k, len(self) - 1)
+        return self.levels[k].item(), self.step_scales[k].item()
+
+
+def geometric_temperatures(initial: float, num_steps: int, final: float = 1.0) -> AnnealingSchedule:
+    """Temperatures decreasing geometrically from ``initial`` to ``final`` (1: the target)."""
+    if initial < final or final <= 0 or num_steps < 1:
+        raise ValueError("need initial >= final > 0 and num_steps >= 1")
+    levels = torch.logspace(torch.log10(torch.tensor(initial)), torch.log10(torch.tensor(final)),
+                            num_steps, dtype=torch.float64)
+    return AnnealingSchedule(levels, torch.ones_like(levels), "temperature")
+
+
+def noise_levels(sigmas, steps_per_level: int) -> AnnealingSchedule:
+    """Song & Ermon's schedule: ``steps_per_level`` steps at each sigma, step ~ sigma^2 / sigma_min^2."""
+    s = torch.as_tensor(sigmas, dtype=torch.float64).reshape(-1)
+    if steps_per_level < 1 or s.numel() == 0 or not (s > 0).all():
+        raise ValueError("need positive sigmas and steps_per_level >= 1")
+    levels = s.repeat_interleave(steps_per_level)
+    return AnnealingSchedule(levels, (levels / s.min()) ** 2, "noise")
+
+
+@dataclass(frozen=True)
+class AnnealedLangevin(_StepSized):
+    """Langevin steps along an annealing schedule; no Metropolis test.
+
+    ``kind="temperature"``: the target is p^(1/T_k), stepped by
+    ``langevin_update`` on the score / T_k — the course's tempered update with
+    tau = sqrt(2h) (``rules.tempered_langevin_update``); at T = 1 this is ULA. ``kind="noise"``:
+    the target's score is noise-conditional, ``target.grad_log_prob(x, sigma)``
+    (a score network or an analytic smoothed score), and the step is
+    ``h * sigma_k^2 / sigma_min^2``. The level changes every step, so the score
+    is evaluated fresh at each step (one gradient, as for ULA).
+    """
+
+    step_size: Any = 0.1
+    schedule: AnnealingSchedule = None
+    target_accept = None
+
+    def __post_init__(self):
+        check_step_size(self.step_size)
+        if not isinstance(self.schedule, AnnealingSchedule):
+            raise ValueError("schedule must be an AnnealingSchedule (see geometric_temperatures, "
+                             "noise_levels)")
+
+    def _score(self, target, x, level):
+        if self.schedule.kind == "noise":
+            return target.grad_log_prob(x, level)
+        return score(target, x) / level
+
+    def init(self, x: torch.Tensor, target) -> State:
+        check_positions(x, "x")
+        return State(x=x)
+
+    def step(self, state: State, target, generator=None):
+        """One annealed step at the schedule's level ``state.step``."""
+        level, scale = self.schedule.at(state.step)
+        s = self._score(target, state.x, level)
+        y = langevin_update(state.x, s, self.step_size * scale, _noise(state.x, generator))
+        ok = _finite_rows(y)
+        ones = torch.ones_like(y[:, 0])
+        new = State(x=select(ok, y, state.x), step=state.step + 1)
+        return new, Info(ones, ok, ~ok, torch.zeros_like(ones), grad_evals=1)
+
+
+__all__ = ["ULA", "MALA", "AnnealedLangevin", "AnnealingSchedule", "geometric_temperatures",
+           "noise_levels"]

@@ -1,0 +1,245 @@
+"""The sampling loop: warm-up with adaptation, then draws with timestamps.
+
+``sample(kernel, target, x0, num_samples, warmup, adapt, seed, progress)``
+drives any kernel of this package, records per-step diagnostics, the
+cumulative gradient count and wall-clock timestamps, so that every run can
+report error against run time.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from .adaptation import DualAveraging, MassMatrixEstimator, find_reasonable_step_size, stan_windows
+from .base import State, check_positions
+
+# ---------------------------------------------------------------------------
+# Configuration and result records
+
+
+@dataclass(frozen=True)
+class Adaptation:
+    """What warm-up adapts.
+
+    step_size: dual averaging toward ``target_accept`` (the kernel's default
+    when ``None``); mass: ``None``, ``"diag"`` or ``"dense"`` (kernels with an
+    inverse mass matrix only, i.e. HMC).
+    """
+
+    step_size: bool = True
+    mass: str | None = "diag"
+    target_accept: float | None = None
+
+    def __post_init__(self):
+        if self.mass not in (None, "diag", "dense"):
+            raise ValueError(f"adapt.mass must be None, 'diag' or 'dense'; got {self.mass!r}")
+        if self.target_accept is not None and not 0 < self.target_accept < 1:
+            raise ValueError(f"adapt.target_accept must be in (0, 1); got {self.target_accept}")
+
+
+@dataclass
+class SampleResult:
+    """The output of ``sample``.
+
+    samples: ``(num_samples, chains, dim)`` (``None`` with ``store=False``);
+    accept_prob, energy_error: ``(num_samples, chains)``; divergent: bool
+    ``(num_samples, chains)``; timestamps: ``(num_samples,)`` seconds since the
+    sampling phase began (warm-up excluded; ``warmup_time`` has it);
+    grad_evals_at: ``(num_samples,)`` cumulative gradient evaluations, summed
+    over chains; grad_evals: their total (sampling phase); warmup_grad_evals;
+    accept_rate: mean acceptance probability; divergences: count over all steps
+    and chains; kernel: the kernel used for sampling, with ``step_size`` and
+    ``inverse_mass`` as adapted; mean, var: running ``(chains, dim)`` moments
+    of the draws (always kept, so huge runs can skip ``samples``).
+    """
+
+    samples: torch.Tensor | None
+    accept_prob: torch.Tensor
+    divergent: torch.Tensor
+    energy_error: torch.Tensor
+    timestamps: np.ndarray
+    grad_evals_at: np.ndarray
+    grad_evals: int
+    warmup_grad_evals: int
+    warmup_time: float
+    warmup_divergences: int
+    kernel: Any
+    final_state: State
+    mean: torch.Tensor
+    var: torch.Tensor
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def accept_rate(self) -> float:
+        return torch.nan_to_num(self.accept_prob, nan=0.0).mean().item()
+
+    @property
+    def divergences(self) -> int:
+        return int(self.divergent.sum().item())
+
+    @property
+    def step_size(self):
+        return getattr(self.kernel, "step_size", None)
+
+    @property
+    def inverse_mass(self):
+        return getattr(self.kernel, "inverse_mass", None)
+
+
+# ---------------------------------------------------------------------------
+# Helpers
+
+
+def _resolve_adapt(adapt, kernel) -> Adaptation | None:
+    if adapt in (None, False) or not getattr(kernel, "adaptable", False):
+        return None
+    if adapt in ("auto", True):
+        adapt = Adaptation(mass="diag" if hasattr(kernel, "with_inverse_mass") else None)
+    elif isinstance(adapt, dict):
+        unknown = set(adapt) - {f.name for f in dataclasses.fields(Adaptation)}
+        if unknown:
+            raise ValueError(f"unknown adapt keys {sorted(unknown)}; expected step_size, mass, "
+                             "target_accept")
+        adapt = Adaptation(**adapt)
+    elif not isinstance(adapt, Adaptation):
+        raise ValueError(f"adapt must be 'auto', None, a dict or an Adaptation; got {adapt!r}")
+    if adapt.mass is not None and not hasattr(kernel, "with_inverse_mass"):
+        raise ValueError(f"adapt.mass={adapt.mass!r} needs a kernel with a mass matrix (HMC); "
+                         f"{type(kernel).__name__} has none")
+    target_accept = adapt.target_accept or getattr(kernel, "target_accept", None)
+    if adapt.step_size and target_accept is None:
+        adapt = dataclasses.replace(adapt, step_size=False)  # unadjusted kernels: nothing to aim at
+    return dataclasses.replace(adapt, target_accept=target_accept)
+
+
+def _sync(x: torch.Tensor) -> None:
+    if x.is_cuda:  # timestamps must measure finished work, not queued kernels
+        torch.cuda.synchronize(x.device)
+
+
+def _warmup(kernel, target, state, num_warmup, adapt, generator, bar, callback):
+    """Run ``num_warmup`` adaptive steps; return the tuned kernel, state and counts."""
+    grads, divergences = 0, 0
+    da = None
+    if adapt is not None and adapt.step_size:
+        h = find_reasonable_step_size(kernel, state, target, generator, adapt.target_accept)
+        kernel = kernel.with_step_size(h)
+        da = DualAveraging(adapt.target_accept, h)
+    windows = stan_windows(num_warmup) if adapt is not None and adapt.mass else []
+    estimator = MassMatrixEstimator(adapt.mass) if windows else None
+    window_ends = {end for _, end in windows}
+    in_window = lambda i: any(a <= i < b for a, b in windows)
+    for i in range(num_warmup):
+        state, info = kernel.step(state, target, generator)
+        grads += info.grad_evals * state.x.shape[0]
+        divergences += int(info.divergent.sum().item())
+        if da is not None:
+            kernel = kernel.with_step_size(da.update(torch.nan_to_num(info.accept_prob, nan=0.0)
+                                                     .mean().item()))
+        if estimator is not None and in_window(i):
+            estimator.add(state.x)
+        if estimator is not None and (i + 1) in window_ends:
+            kernel = kernel.with_inverse_mass(estimator.inverse_mass().to(state.x.dtype))
+            state = kernel.init(state.x, target)  # re-validate against the new metric
+            estimator.reset()
+            if da is not None:
+                h = find_reasonable_step_size(kernel, state, target, generator, adapt.target_accept)
+                kernel = kernel.with_step_size(h)
+                da.restart(h)
+        if callback is not None:
+            callback({"phase": "warmup", "iteration": i, "state": state, "info": info})
+        bar.update(1)
+    if da is not None:
+        kernel = kernel.with_step_size(da.final)
+    return kernel, state, grads, divergences
+
+
+# ---------------------------------------------------------------------------
+# The loop
+
+
+def sample(kernel, target, x0: torch.Tensor, num_samples: int, warmup: int = 0, adapt="auto",
+           seed: int | None = 0, generator: torch.Generator | None = None, progress: bool = False,
+           store: bool = True, thin: int = 1, callback: Callable | None = None) -> SampleResult:
+    """Run ``kernel`` on ``target`` from ``x0: (chains, dim)``.
+
+    Args:
+        kernel: any kernel of this package (``init``/``step``).
+        target: an object with ``log_prob`` and/or ``grad_log_prob``.
+        x0: ``(chains, dim)`` finite starting points.
+        num_samples: draws kept per chain after warm-up (after thinning).
+        warmup: adaptive iterations before sampling (discarded).
+        adapt: ``"auto"`` (step size, plus a diagonal mass matrix for HMC),
+            ``None`` (none), a dict or an ``Adaptation``.
+        seed / generator: the only source of randomness (a generator wins).
+        progress: show a tqdm bar.
+        store: keep all draws; ``False`` keeps only running moments.
+        thin: keep every ``thin``-th iteration.
+        callback: optional ``callback(dict)`` after every iteration.
+    Returns:
+        A ``SampleResult``; ``result.kernel`` carries the adapted parameters.
+    """
+    check_positions(x0, "x0")
+    if not (isinstance(num_samples, int) and num_samples >= 1):
+        raise ValueError(f"num_samples must be an int >= 1; got {num_samples!r}")
+    if not (isinstance(warmup, int) and warmup >= 0):
+        raise ValueError(f"warmup must be an int >= 0; got {warmup!r}")
+    if not (isinstance(thin, int) and thin >= 1):
+        raise ValueError(f"thin must be an int >= 1; got {thin!r}")
+    if generator is None:
+        generator = torch.Generator(device=x0.device)
+        generator.manual_seed(0 if seed is None else seed)
+    adapt = _resolve_adapt(adapt, kernel)
+    chains, dim = x0.shape
+    bar = tqdm(total=warmup + num_samples * thin, disable=not progress, desc=type(kernel).__name__)
+
+    start = time.perf_counter()
+    state = kernel.init(x0, target)
+    kernel, state, warm_grads, warm_div = _warmup(kernel, target, state, warmup, adapt, generator,
+                                                  bar, callback)
+    _sync(x0)
+    warmup_time = time.perf_counter() - start
+
+    opts = dict(dtype=x0.dtype, device=x0.device)
+    draws = torch.empty(num_samples, chains, dim, **opts) if store else None
+    accept = torch.empty(num_samples, chains, **opts)
+    energy = torch.empty(num_samples, chains, **opts)
+    divergent = torch.zeros(num_samples, chains, dtype=torch.bool, device=x0.device)
+    stamps, grads_at = np.empty(num_samples), np.empty(num_samples, dtype=np.int64)
+    mean = torch.zeros(chains, dim, **opts)
+    m2 = torch.zeros(chains, dim, **opts)
+    grads = 0
+    start = time.perf_counter()
+    for i in range(num_samples):
+        for _ in range(thin):
+            state, info = kernel.step(state, target, generator)
+            grads += info.grad_evals * chains
+            divergent[i] |= info.divergent
+            if callback is not None:
+                callback({"phase": "sampling", "iteration": i, "state": state, "info": info})
+            bar.update(1)
+        if store:
+            draws[i] = state.x
+        accept[i], energy[i] = info.accept_prob, info.energy_error
+        delta = state.x - mean  # Welford, per chain
+        mean += delta / (i + 1)
+        m2 += delta * (state.x - mean)
+        _sync(x0)
+        stamps[i], grads_at[i] = time.perf_counter() - start, grads
+    bar.close()
+    var = m2 / max(num_samples - 1, 1)
+    return SampleResult(samples=draws, accept_prob=accept, divergent=divergent, energy_error=energy,
+                        timestamps=stamps, grad_evals_at=grads_at, grad_evals=grads,
+                        warmup_grad_evals=warm_grads, warmup_time=warmup_time,
+                        warmup_divergences=warm_div, kernel=kernel, final_state=state,
+                        mean=mean, var=var)
+
+
+__all__ = ["sample", "SampleResult", "Adaptation"]
