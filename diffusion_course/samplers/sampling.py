@@ -30,16 +30,17 @@ class Adaptation:
 
     step_size: dual averaging toward ``target_accept`` (the kernel's default
     when ``None``); mass: ``None``, ``"diag"`` or ``"dense"`` (kernels with an
-    inverse mass matrix only, i.e. HMC).
+    inverse mass matrix only, i.e. HMC), or ``"auto"``: diagonal for HMC,
+    none otherwise.
     """
 
     step_size: bool = True
-    mass: str | None = "diag"
+    mass: str | None = "auto"
     target_accept: float | None = None
 
     def __post_init__(self):
-        if self.mass not in (None, "diag", "dense"):
-            raise ValueError(f"adapt.mass must be None, 'diag' or 'dense'; got {self.mass!r}")
+        if self.mass not in (None, "auto", "diag", "dense"):
+            raise ValueError(f"adapt.mass must be None, 'auto', 'diag' or 'dense'; got {self.mass!r}")
         if self.target_accept is not None and not 0 < self.target_accept < 1:
             raise ValueError(f"adapt.target_accept must be in (0, 1); got {self.target_accept}")
 
@@ -101,7 +102,7 @@ def _resolve_adapt(adapt, kernel) -> Adaptation | None:
     if adapt in (None, False) or not getattr(kernel, "adaptable", False):
         return None
     if adapt in ("auto", True):
-        adapt = Adaptation(mass="diag" if hasattr(kernel, "with_inverse_mass") else None)
+        adapt = Adaptation()
     elif isinstance(adapt, dict):
         unknown = set(adapt) - {f.name for f in dataclasses.fields(Adaptation)}
         if unknown:
@@ -110,6 +111,8 @@ def _resolve_adapt(adapt, kernel) -> Adaptation | None:
         adapt = Adaptation(**adapt)
     elif not isinstance(adapt, Adaptation):
         raise ValueError(f"adapt must be 'auto', None, a dict or an Adaptation; got {adapt!r}")
+    if adapt.mass == "auto":
+        adapt = dataclasses.replace(adapt, mass="diag" if hasattr(kernel, "with_inverse_mass") else None)
     if adapt.mass is not None and not hasattr(kernel, "with_inverse_mass"):
         raise ValueError(f"adapt.mass={adapt.mass!r} needs a kernel with a mass matrix (HMC); "
                          f"{type(kernel).__name__} has none")

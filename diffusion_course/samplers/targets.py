@@ -73,6 +73,8 @@ def _like(t: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
 
 
 def _as64(v) -> torch.Tensor:
+    if isinstance(v, (list, tuple)) and v and isinstance(v[0], torch.Tensor):
+        v = torch.stack([torch.as_tensor(t) for t in v])
     return torch.as_tensor(v, dtype=torch.float64)
 
 
