@@ -1,0 +1,27 @@
+"""The one training loop, its configs, checkpoints and command-line entry points.
+
+    from diffusion_course.train import load_config, train
+    result = train(load_config("configs/vae_digits.yaml", ["train.steps=100"]))
+
+A model plugs in by offering ``Class.Config``, ``Class.from_config(cfg,
+data_shape)``, ``loss(batch)``, ``evaluate(batch) -> dict[str, float]`` and
+``sample(n, generator=None)``; see ``diffusion_course.models.registry``.
+"""
+
+from diffusion_course.train.checkpoint import load_checkpoint, save_checkpoint
+from diffusion_course.train.config import RunConfig, TrainConfig, build_config, load_config, to_dict
+from diffusion_course.train.loop import NonFiniteLossError, TrainResult, evaluate_model, train
+
+__all__ = [
+    "RunConfig",
+    "TrainConfig",
+    "build_config",
+    "load_config",
+    "to_dict",
+    "train",
+    "TrainResult",
+    "NonFiniteLossError",
+    "evaluate_model",
+    "load_checkpoint",
+    "save_checkpoint",
+]

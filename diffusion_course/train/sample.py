@@ -1,0 +1,118 @@
+"""``dcourse sample`` / ``scripts/sample.py``: draw samples from a trained checkpoint.
+
+    python scripts/sample.py --checkpoint runs/vae_digits/checkpoint.pt --num 64 --out s.png
+
+``--out`` ending in ``.png`` writes an image grid (image data) or a scatter plot
+(2-D data); ending in ``.pt`` writes the raw tensor ``(num, *data_shape)``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import math
+import sys
+from pathlib import Path
+
+import torch
+
+from diffusion_course.train.checkpoint import atomic_write_bytes, load_checkpoint
+
+__all__ = ["main", "load_trained", "image_grid", "save_png"]
+
+
+def load_trained(path: str | Path, device: str | torch.device = "cpu", use_ema: bool = True):
+    """Rebuild the model of a checkpoint. Returns ``(model, resolved_config_dict)``.
+
+    The EMA weights are loaded when the run kept them and ``use_ema`` is true.
+    """
+    from diffusion_course.models.registry import build_model
+    from diffusion_course.train.config import build_config
+
+    ckpt = load_checkpoint(path, map_location=device)
+    cfg = build_config(ckpt["config"])
+    model = build_model(cfg.model_name, cfg.model, tuple(ckpt["data_shape"]))
+    weights = ckpt["ema"] if use_ema and ckpt.get("ema") is not None else ckpt["model"]
+    model.load_state_dict(weights)
+    return model.to(device).eval(), ckpt["config"]
+
+
+def image_grid(images: torch.Tensor, nrow: int | None = None, pad: int = 1) -> torch.Tensor:
+    """Tile ``(n, C, H, W)`` images in [0, 1] into one ``(C, H', W')`` grid."""
+    if images.dim() != 4:
+        raise ValueError(f"images must have shape (n, C, H, W), got {tuple(images.shape)}")
+    n, c, h, w = images.shape
+    nrow = nrow or math.ceil(math.sqrt(n))
+    rows = math.ceil(n / nrow)
+    grid = torch.ones(c, rows * (h + pad) + pad, nrow * (w + pad) + pad)
+    for i in range(n):  # a handful of tiles for a figure, not a hot loop
+        r, q = divmod(i, nrow)
+        grid[:, pad + r * (h + pad): pad + r * (h + pad) + h,
+             pad + q * (w + pad): pad + q * (w + pad) + w] = images[i].clamp(0, 1)
+    return grid
+
+
+def save_png(samples: torch.Tensor, path: str | Path, title: str = "") -> None:
+    """Write image samples ``(n, C, H, W)`` in [0, 1] as a grid, or 2-D points
+    ``(n, 2)`` as a scatter plot, to ``path`` (atomically)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    samples = samples.detach().float().cpu()
+    if samples.dim() == 4:
+        grid = image_grid(samples)
+        fig, ax = plt.subplots(figsize=(min(8, 0.35 * grid.shape[2] / 9 + 2),) * 2)
+        img = grid[0] if grid.shape[0] == 1 else grid.permute(1, 2, 0)
+        ax.imshow(img.numpy(), cmap="gray", vmin=0, vmax=1, interpolation="nearest")
+        ax.axis("off")
+    elif samples.dim() == 2 and samples.shape[1] == 2:
+        fig, ax = plt.subplots(figsize=(4, 4))
+        ax.scatter(samples[:, 0], samples[:, 1], s=2, alpha=0.5)
+        ax.set_aspect("equal")
+    else:
+        raise ValueError(f"samples must be images (n, C, H, W) or points (n, 2), "
+                         f"got {tuple(samples.shape)}")
+    if title:
+        ax.set_title(title)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=100)
+    plt.close(fig)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Load ``--checkpoint``, draw ``--num`` samples with ``--seed``, write ``--out``."""
+    parser = argparse.ArgumentParser(prog="dcourse sample", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--checkpoint", required=True)
+    parser.add_argument("--num", type=int, default=64)
+    parser.add_argument("--out", required=True, help="FILE.png (grid/scatter) or FILE.pt")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--device", default="cpu")
+    args = parser.parse_args(argv)
+    try:
+        if args.num < 1:
+            raise ValueError(f"--num must be >= 1, got {args.num}")
+        out = Path(args.out)
+        if out.suffix not in (".png", ".pt"):
+            raise ValueError(f"--out must end in .png or .pt, got {args.out!r}")
+        model, cfg = load_trained(args.checkpoint, args.device)
+        gen = torch.Generator(device=args.device).manual_seed(args.seed)
+        with torch.no_grad():
+            samples = model.sample(args.num, generator=gen)
+        if out.suffix == ".pt":
+            buf = io.BytesIO()
+            torch.save(samples.cpu(), buf)
+            atomic_write_bytes(out, buf.getvalue())
+        else:
+            if cfg["data"].get("pixel_range") == "signed":
+                samples = (samples + 1.0) / 2.0
+            save_png(samples, out, title=f"{cfg['model']['name']} samples")
+    except ValueError as err:
+        print(f"dcourse sample: error: {err}", file=sys.stderr)
+        return 2
+    print(f"wrote {args.num} samples to {out}")
+    return 0

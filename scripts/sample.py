@@ -1,0 +1,11 @@
+"""Sample from a trained checkpoint (see ``diffusion_course.train.sample``)."""
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from diffusion_course.train.sample import main  # noqa: E402
+
+if __name__ == "__main__":
+    sys.exit(main())

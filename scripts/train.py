@@ -1,0 +1,11 @@
+"""Train a model from a YAML config (see ``diffusion_course.train.cli``)."""
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from diffusion_course.train.cli import main  # noqa: E402
+
+if __name__ == "__main__":
+    sys.exit(main())
