@@ -204,7 +204,10 @@ def sample(kernel, target, x0: torch.Tensor, num_samples: int, warmup: int = 0, 
     bar = tqdm(total=warmup + num_samples * thin, disable=not progress, desc=type(kernel).__name__)
 
     start = time.perf_counter()
-    state = kernel.init(x0, target)
+    try:
+        state = kernel.init(x0, target)
+    except ValueError as err:
+        raise ValueError(f"x0: {err}") from err
     kernel, state, warm_grads, warm_div = _warmup(kernel, target, state, warmup, adapt, generator,
                                                   bar, callback)
     _sync(x0)
