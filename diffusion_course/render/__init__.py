@@ -1,0 +1,1 @@
+"""A small physically based renderer: light paths as functions of primary samples."""

@@ -1,0 +1,200 @@
+"""Ray-primitive intersection for all rays against all primitives at once.
+
+Two primitive kinds cover every shape the scene files offer:
+
+* **planar** primitives: parallelograms ``q + a e1 + b e2`` with ``a, b in
+  [0, 1]`` (rectangles, the faces of boxes) and triangles (``a, b >= 0,
+  a + b <= 1``), stored together with a per-primitive triangle flag;
+* **spheres** ``|x - c| = r``.
+
+Primitive ids are global: planar primitives first, then spheres. A flipped
+primitive has its normal reversed (so a closed sphere can face inwards).
+Intersection is a dense ``(rays, primitives)`` computation: the scenes of the
+course hold tens of primitives, where brute force in a few tensor operations
+beats any acceleration structure written in Python.
+
+Ray origins are offset off the surface by the caller (:func:`offset_origin`),
+so intersection keeps only ``t > 0``. Not about materials or lights.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from .sampling import dot, square_to_triangle, square_to_uniform_sphere
+
+__all__ = ["Geometry", "offset_origin", "shadow_ray", "RAY_EPSILON"]
+
+# Relative offset of spawned ray origins along the geometric normal: large
+# enough to leave the float32 rounding shell of the surface (about 1e-7 * |p|),
+# small enough to stay invisible (no light leaks at the creases of the boxes).
+RAY_EPSILON = 1e-4
+
+
+def offset_origin(p: torch.Tensor, ng: torch.Tensor, d: torch.Tensor) -> torch.Tensor:
+    """Move ``p`` (on a surface with normal ``ng``) off the surface, to ``d``'s side.
+
+    ``p, ng, d``: ``(N, 3)``. The offset scales with ``|p|`` so it beats float32
+    rounding anywhere in the scene (avoids self-intersection "acne").
+    """
+    side = torch.where(dot(d, ng) >= 0, 1.0, -1.0).to(p.dtype)
+    scale = RAY_EPSILON * (1.0 + p.abs().amax(-1))
+    return p + (side * scale)[:, None] * ng
+
+
+def shadow_ray(p, ng, y, ny, wi, dist):
+    """A visibility ray from ``p`` (normal ``ng``) to ``y`` (normal ``ny``, zero for points).
+
+    Both ends are offset off their surfaces, and the distance is measured
+    between the offset ends, so the target surface itself never counts as an
+    occluder. Rows with ``dist = inf`` (the sun) shoot along ``wi`` without
+    limit. All ``(N, 3)`` / ``(N,)``; returns origin, unit direction, ``t_max``.
+    """
+    o = offset_origin(p, ng, wi)
+    finite = torch.isfinite(dist)
+    target = offset_origin(torch.where(finite[:, None], y, p), ny, -wi)
+    v = target - o
+    length = v.norm(dim=-1)
+    d = torch.where(finite[:, None], v / length.clamp_min(1e-30)[:, None], wi)
+    # 1e-5 relative: a float32 hit on the target's plane may land slightly short.
+    return o, d, torch.where(finite, length * (1.0 - 1e-5), torch.inf)
+
+
+@dataclass
+class Geometry:
+    """Packed primitives. Shapes: ``P`` planar, ``S`` spheres.
+
+    Attributes:
+        origin, e1, e2: ``(P, 3)`` parallelogram / triangle corner and edges.
+        is_triangle: ``(P,)`` bool.
+        planar_normal: ``(P, 3)`` unit normal ``e1 x e2 / |e1 x e2|``, negated if flipped.
+        center: ``(S, 3)``, radius: ``(S,)``, sphere_flip: ``(S,)`` bool.
+    """
+
+    origin: torch.Tensor
+    e1: torch.Tensor
+    e2: torch.Tensor
+    is_triangle: torch.Tensor
+    planar_normal: torch.Tensor
+    center: torch.Tensor
+    radius: torch.Tensor
+    sphere_flip: torch.Tensor
+
+    def __post_init__(self):
+        n = torch.linalg.cross(self.e1, self.e2)
+        self._unit_n = n / n.norm(dim=-1, keepdim=True).clamp_min(1e-30)
+        # Dual vectors g1, g2: for p in the plane, p - q = a e1 + b e2 with
+        # a = (p - q).g1 and b = (p - q).g2; g1 = (e2 x n) / (e1 . (e2 x n)).
+        c1 = torch.linalg.cross(self.e2, self._unit_n)
+        c2 = torch.linalg.cross(self._unit_n, self.e1)
+        g1 = c1 / dot(self.e1, c1)[:, None]
+        g2 = c2 / dot(self.e2, c2)[:, None]
+        # One (3, 3P) matrix so that a single matmul projects every ray on
+        # every plane: columns [n | g1 | g2].
+        self._proj = torch.cat([self._unit_n, g1, g2], 0).T.contiguous()
+        self._proj_offset = torch.cat([dot(self.origin, self._unit_n), dot(self.origin, g1),
+                                       dot(self.origin, g2)], 0)
+        self._tri = self.is_triangle.to(self.origin.dtype)
+        self.areas = torch.cat([
+            torch.linalg.cross(self.e1, self.e2).norm(dim=-1) * torch.where(
+                self.is_triangle, 0.5, 1.0).to(self.origin.dtype),
+            4.0 * torch.pi * self.radius ** 2])
+
+    @property
+    def num_planar(self) -> int:
+        return self.origin.shape[0]
+
+    @property
+    def num_spheres(self) -> int:
+        return self.center.shape[0]
+
+    @property
+    def num_primitives(self) -> int:
+        return self.num_planar + self.num_spheres
+
+    # -- intersection ------------------------------------------------------
+    def _planar_t(self, o, d):
+        """Hit distances ``(N, P)`` (``inf`` for a miss) against the planar primitives."""
+        num = self.num_planar
+        po = o @ self._proj - self._proj_offset          # (N, 3P): n.(o-q), g1.(o-q), g2.(o-q)
+        pd = d @ self._proj                               # (N, 3P)
+        t = -po[:, :num] / pd[:, :num]
+        a = torch.addcmul(po[:, num:2 * num], t, pd[:, num:2 * num])
+        b = torch.addcmul(po[:, 2 * num:], t, pd[:, 2 * num:])
+        # Inside test: a, b >= 0 and (a + b <= 1 for triangles, a <= 1 and b <= 1
+        # for parallelograms); NaN from rays parallel to a plane fails every test.
+        inside = (a >= 0) & (b >= 0) & (b <= 1) & (torch.addcmul(a, b, self._tri) <= 1) & (t > 0)
+        return torch.where(inside, t, torch.inf)
+
+    def _sphere_t(self, o, d):
+        """Hit distances ``(N, S)`` against the spheres (nearest positive root)."""
+        oc = o[:, None, :] - self.center[None]            # (N, S, 3)
+        b = (oc * d[:, None, :]).sum(-1)
+        c = (oc * oc).sum(-1) - self.radius ** 2
+        disc = b * b - c
+        root = torch.sqrt(torch.clamp(disc, min=0.0))
+        t0, t1 = -b - root, -b + root
+        t = torch.where(t0 > 0, t0, t1)
+        return torch.where((disc >= 0) & (t > 0), t, torch.inf)
+
+    def intersect(self, o: torch.Tensor, d: torch.Tensor, spheres: bool = True):
+        """Nearest hit of rays ``o + t d`` (``d`` unit). ``o, d``: ``(N, 3)``.
+
+        Returns ``t`` ``(N,)`` (``inf`` on a miss) and ``prim`` ``(N,)`` long
+        (``-1`` on a miss). ``spheres=False`` skips the sphere test (scenes without spheres).
+        """
+        parts = []
+        if self.num_planar:
+            parts.append(self._planar_t(o, d))
+        if spheres and self.num_spheres:
+            parts.append(self._sphere_t(o, d))
+        if not parts:
+            t = torch.full(o.shape[:1], torch.inf, dtype=o.dtype, device=o.device)
+            return t, torch.full_like(t, -1, dtype=torch.long)
+        t_all = parts[0] if len(parts) == 1 else torch.cat(parts, 1)
+        t, prim = t_all.min(1)
+        prim = torch.where(torch.isfinite(t), prim, -1)
+        return t, prim
+
+    def occluded(self, o: torch.Tensor, d: torch.Tensor, dist: torch.Tensor,
+                 spheres: bool = True) -> torch.Tensor:
+        """Whether anything lies on the segment ``o + t d``, ``0 < t < dist``: ``(N,)`` bool."""
+        t, _ = self.intersect(o, d, spheres)
+        return t < dist
+
+    # -- surface records ---------------------------------------------------
+    def normal(self, p: torch.Tensor, prim: torch.Tensor, spheres: bool = True) -> torch.Tensor:
+        """Geometric unit normal ``(N, 3)`` at points ``p`` ``(N, 3)`` on primitives ``prim`` ``(N,)``."""
+        pl = prim.clamp(max=max(self.num_planar - 1, 0))
+        n = self.planar_normal[pl] if self.num_planar else torch.zeros_like(p)
+        if spheres and self.num_spheres:
+            si = (prim - self.num_planar).clamp(0, self.num_spheres - 1)
+            ns = (p - self.center[si]) / self.radius[si][:, None]
+            ns = torch.where(self.sphere_flip[si][:, None], -ns, ns)
+            n = torch.where((prim >= self.num_planar)[:, None], ns, n)
+        return n
+
+    def sample_point(self, prim: torch.Tensor, u: torch.Tensor, spheres: bool = True):
+        """Uniform-by-area point on each primitive. ``prim (N,)``, ``u (N, 2)``.
+
+        Returns the point ``(N, 3)`` and its normal ``(N, 3)``; the density is
+        ``1 / self.areas[prim]``.
+        """
+        pl = prim.clamp(max=max(self.num_planar - 1, 0))
+        p = torch.zeros(u.shape[0], 3, dtype=u.dtype, device=u.device)
+        n = torch.zeros_like(p)
+        if self.num_planar:
+            tri = self.is_triangle[pl][:, None]
+            ab = torch.where(tri, square_to_triangle(u), u)
+            p = self.origin[pl] + ab[:, :1] * self.e1[pl] + ab[:, 1:] * self.e2[pl]
+            n = self.planar_normal[pl]
+        if spheres and self.num_spheres:
+            si = (prim - self.num_planar).clamp(0, self.num_spheres - 1)
+            w = square_to_uniform_sphere(u)
+            ps = self.center[si] + self.radius[si][:, None] * w
+            ns = torch.where(self.sphere_flip[si][:, None], -w, w)
+            is_s = (prim >= self.num_planar)[:, None]
+            p, n = torch.where(is_s, ps, p), torch.where(is_s, ns, n)
+        return p, n

@@ -1,0 +1,245 @@
+"""Emitters: diffuse area lights on any shape, point lights and a distant sun.
+
+One emitter is chosen uniformly among all of them (as Mitsuba does), then
+sampled on its own terms:
+
+* an **area light** emits radiance ``L`` from the front side of its
+  primitives; a point is drawn uniformly by area over the emitter (primitive
+  chosen by area), so its area density is ``1 / (n_emitters * area)``;
+* a **point light** of intensity ``I`` (W/sr) is a delta in position;
+* the **sun** has radiance ``L = E / (pi sin^2 alpha)`` inside a cone of
+  half-angle ``alpha`` around its direction, which makes its irradiance on a
+  plane facing it ``E``; a direction is drawn uniformly in the cone.
+
+``sample_li`` serves next-event estimation (densities in solid angle at the
+receiving point); ``pdf_li`` gives the same density for a direction found by
+BSDF sampling, for multiple importance sampling. ``sample_emission`` starts
+light-tracing paths. Shapes: points ``(N, 3)``, ``u`` ``(N, k)``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+from .sampling import (
+    coordinate_frame,
+    dot,
+    square_to_cosine_hemisphere,
+    square_to_uniform_sphere,
+    to_world,
+)
+
+__all__ = ["Lights", "LightSample"]
+
+AREA, POINT, SUN = 0, 1, 2
+
+
+@dataclass
+class LightSample:
+    """``wi (N, 3)`` unit direction towards the light, ``dist (N,)`` (``inf`` for the sun),
+    ``point, normal (N, 3)`` the light point and its normal (zero normal off area lights),
+    ``weight (N, 3)`` = incident radiance / pdf (0 if the light faces away), ``pdf (N,)``
+    solid-angle density (0 for a point light), ``delta (N,)`` bool."""
+
+    wi: torch.Tensor
+    dist: torch.Tensor
+    point: torch.Tensor
+    normal: torch.Tensor
+    weight: torch.Tensor
+    pdf: torch.Tensor
+    delta: torch.Tensor
+
+
+class Lights:
+    """All emitters of a scene.
+
+    Args:
+        geometry: the scene's :class:`~.geometry.Geometry`.
+        area_prims: list (one entry per area light) of primitive-id tensors.
+        area_radiance: ``(n_area, 3)``.
+        point_position, point_intensity: ``(n_point, 3)``.
+        sun_direction (direction light travels, unit), sun_radiance: ``(n_sun, 3)``;
+        sun_cos_max: ``(n_sun,)``; bounds: (center (3,), radius) of the scene.
+    """
+
+    def __init__(self, geometry, area_prims, area_radiance, point_position, point_intensity,
+                 sun_direction, sun_radiance, sun_cos_max, bounds):
+        self.geometry = geometry
+        dev, dt = geometry.origin.device, geometry.origin.dtype
+        self.n_area, self.n_point, self.n_sun = len(area_prims), len(point_position), len(sun_direction)
+        self.count = self.n_area + self.n_point + self.n_sun
+        self.kind = torch.tensor([AREA] * self.n_area + [POINT] * self.n_point + [SUN] * self.n_sun,
+                                 dtype=torch.long, device=dev)
+        self.local = torch.cat([torch.arange(n, device=dev) for n in
+                                (self.n_area, self.n_point, self.n_sun)]).long()
+        ptot = geometry.num_primitives
+        self.prim_radiance = torch.zeros(ptot, 3, dtype=dt, device=dev)
+        self.prim_pdf_area = torch.zeros(ptot, dtype=dt, device=dev)
+        self.area_radiance = area_radiance
+        cdf, prims = [], []
+        self.emitter_area = torch.zeros(self.n_area, dtype=dt, device=dev)
+        for e, ids in enumerate(area_prims):
+            areas = geometry.areas[ids]
+            total = areas.sum()
+            self.emitter_area[e] = total
+            self.prim_radiance[ids] = area_radiance[e]
+            self.prim_pdf_area[ids] = 1.0 / (self.count * total)
+            # Global CDF: emitter e's primitives cover (e, e + 1], so one
+            # searchsorted on e + u finds the primitive of the chosen emitter.
+            cdf.append(e + torch.cumsum(areas, 0) / total)
+            prims.append(ids)
+        self.area_cdf = torch.cat(cdf) if cdf else torch.zeros(0, dtype=dt, device=dev)
+        self.area_prims = torch.cat(prims) if prims else torch.zeros(0, dtype=torch.long, device=dev)
+        if self.n_area:
+            self.area_cdf[torch.cumsum(torch.tensor([len(i) for i in area_prims]), 0) - 1] = \
+                torch.arange(1, self.n_area + 1, dtype=dt, device=dev)   # exact ends
+        self.point_position, self.point_intensity = point_position, point_intensity
+        self.sun_direction, self.sun_radiance, self.sun_cos_max = sun_direction, sun_radiance, sun_cos_max
+        self.bounds = bounds
+
+    # -- choosing an emitter -------------------------------------------------
+    def _choose(self, u0):
+        """Emitter index ``(N,)`` from ``u0`` uniform, and ``u0`` re-used for the rest."""
+        x = u0 * self.count
+        e = x.long().clamp(max=self.count - 1)
+        return e, (x - e).clamp(0.0, 1.0 - 1e-7)
+
+    def _area_point(self, e_local, u_prim, u_pos, spheres):
+        prim = self.area_prims[torch.searchsorted(self.area_cdf, e_local + u_prim).clamp(
+            max=len(self.area_prims) - 1)]
+        y, ny = self.geometry.sample_point(prim, u_pos, spheres)
+        return prim, y, ny
+
+    # -- next-event estimation --------------------------------------------------
+    def sample_li(self, p: torch.Tensor, u: torch.Tensor, kinds, spheres=True) -> LightSample:
+        """A direction from ``p (N, 3)`` to a light with ``u (N, 3)``; ``kinds``: emitter kinds
+        present (``"area"``, ``"point"``, ``"sun"``)."""
+        n = p.shape[0]
+        e, u0 = self._choose(u[:, 0])
+        kind, loc = self.kind[e], self.local[e]
+        wi = torch.zeros_like(p)
+        dist = torch.full_like(p[:, 0], torch.inf)
+        weight = torch.zeros_like(p)
+        pdf = torch.zeros_like(dist)
+        delta = torch.zeros(n, dtype=torch.bool, device=p.device)
+        point, normal = p, torch.zeros_like(p)
+        if "area" in kinds:
+            _, y, ny = self._area_point(loc.to(p.dtype), u0, u[:, 1:], spheres)
+            v = y - p
+            d2 = dot(v, v)
+            d = torch.sqrt(d2)
+            w = v / d.clamp_min(1e-30)[:, None]
+            cos_l = -dot(ny, w)
+            pdf_a = 1.0 / (self.count * self.emitter_area[loc.clamp(max=max(self.n_area - 1, 0))])
+            pdf_w = pdf_a * d2 / cos_l.clamp_min(1e-30)
+            le = self.area_radiance[loc.clamp(max=max(self.n_area - 1, 0))]
+            wt = torch.where((cos_l > 0)[:, None], le / pdf_w[:, None], torch.zeros_like(le))
+            m = kind == AREA
+            wi, dist = torch.where(m[:, None], w, wi), torch.where(m, d, dist)
+            point, normal = torch.where(m[:, None], y, point), torch.where(m[:, None], ny, normal)
+            weight = torch.where(m[:, None], wt, weight)
+            pdf = torch.where(m, torch.where(cos_l > 0, pdf_w, torch.zeros_like(pdf_w)), pdf)
+        if "point" in kinds:
+            li = loc.clamp(max=max(self.n_point - 1, 0))
+            v = self.point_position[li] - p
+            d2 = dot(v, v)
+            d = torch.sqrt(d2)
+            m = kind == POINT
+            wi = torch.where(m[:, None], v / d[:, None], wi)
+            dist = torch.where(m, d, dist)
+            point = torch.where(m[:, None], self.point_position[li], point)
+            weight = torch.where(m[:, None], self.point_intensity[li] * (self.count / d2)[:, None],
+                                 weight)
+            delta = delta | m
+        if "sun" in kinds:
+            si = loc.clamp(max=max(self.n_sun - 1, 0))
+            w, pdf_w = self._sun_direction(si, u[:, 1:])
+            m = kind == SUN
+            wi = torch.where(m[:, None], w, wi)
+            weight = torch.where(m[:, None], self.sun_radiance[si] / pdf_w[:, None], weight)
+            pdf = torch.where(m, pdf_w, pdf)
+        return LightSample(wi, dist, point, normal, weight, pdf, delta)
+
+    def _sun_direction(self, si, u):
+        """Direction towards the sun, uniform in its cone, and its density (with selection)."""
+        to_sun = -self.sun_direction[si]
+        s, t = coordinate_frame(to_sun)
+        cos_max = self.sun_cos_max[si]
+        z = 1.0 - u[:, 0] * (1.0 - cos_max)
+        r = torch.sqrt(torch.clamp(1.0 - z * z, min=0.0))
+        phi = 2.0 * math.pi * u[:, 1]
+        local = torch.stack([r * torch.cos(phi), r * torch.sin(phi), z], -1)
+        pdf = 1.0 / (self.count * 2.0 * math.pi * (1.0 - cos_max))
+        return to_world(local, s, t, to_sun), pdf
+
+    # -- densities and emission for directions found by BSDF sampling -----------
+    def pdf_li_area(self, p_prev, y, ny, prim) -> torch.Tensor:
+        """Solid-angle density with which :meth:`sample_li` from ``p_prev`` picks ``y`` on ``prim``."""
+        v = y - p_prev
+        d2 = dot(v, v)
+        cos_l = (-dot(ny, v) / torch.sqrt(d2).clamp_min(1e-30)).abs()
+        return self.prim_pdf_area[prim] * d2 / cos_l.clamp_min(1e-30)
+
+    def emitted(self, prim, ny, wo) -> torch.Tensor:
+        """Radiance ``(N, 3)`` leaving ``prim`` towards ``wo`` (front side only)."""
+        le = self.prim_radiance[prim]
+        return torch.where((dot(ny, wo) > 0)[:, None], le, torch.zeros_like(le))
+
+    def sun_escaped(self, d: torch.Tensor):
+        """Sun radiance ``(N, 3)`` seen along escaping directions ``d``, and the NEE density ``(N,)``."""
+        le = torch.zeros_like(d)
+        pdf = torch.zeros_like(d[:, 0])
+        for i in range(self.n_sun):   # a scene has one or two suns: a loop over lights, not rays
+            cos_max = float(self.sun_cos_max[i])
+            inside = dot(d, -self.sun_direction[i]) >= cos_max
+            le = le + torch.where(inside[:, None], self.sun_radiance[i], torch.zeros_like(le))
+            pdf = pdf + inside.to(d.dtype) / (self.count * 2.0 * math.pi * (1.0 - cos_max))
+        return le, pdf
+
+    # -- light tracing -------------------------------------------------------
+    def sample_emission(self, u: torch.Tensor, kinds, spheres=True):
+        """Start of light paths from ``u (N, 5)``.
+
+        Returns ``y (N, 3)``, ``ny (N, 3)`` (zero for points and the sun), ``w (N, 3)``
+        the direction, ``beta0 (N, 3)`` the weight of the vertex on the light
+        (``L / p_A`` for area lights: radiance over position density), ``beta1 (N, 3)``
+        the weight after choosing the direction (flux per sample), and ``is_area (N,)``.
+        """
+        n = u.shape[0]
+        e, u0 = self._choose(u[:, 0])
+        kind, loc = self.kind[e], self.local[e]
+        y = torch.zeros(n, 3, dtype=u.dtype, device=u.device)
+        ny, w, beta0, beta1 = torch.zeros_like(y), torch.zeros_like(y), torch.zeros_like(y), torch.zeros_like(y)
+        if "area" in kinds:
+            li = loc.clamp(max=max(self.n_area - 1, 0))
+            _, ya, na = self._area_point(li.to(u.dtype), u0, u[:, 1:3], spheres)
+            s, t = coordinate_frame(na)
+            wa = to_world(square_to_cosine_hemisphere(u[:, 3:5]), s, t, na)
+            b0 = self.area_radiance[li] * (self.count * self.emitter_area[li])[:, None]
+            m = (kind == AREA)[:, None]
+            y, ny, w = torch.where(m, ya, y), torch.where(m, na, ny), torch.where(m, wa, w)
+            beta0 = torch.where(m, b0, beta0)
+            beta1 = torch.where(m, b0 * math.pi, beta1)     # L cos / (p_A cos/pi)
+        if "point" in kinds:
+            li = loc.clamp(max=max(self.n_point - 1, 0))
+            m = (kind == POINT)[:, None]
+            y = torch.where(m, self.point_position[li], y)
+            w = torch.where(m, square_to_uniform_sphere(u[:, 3:5]), w)
+            beta1 = torch.where(m, self.point_intensity[li] * (4.0 * math.pi * self.count), beta1)
+        if "sun" in kinds:
+            si = loc.clamp(max=max(self.n_sun - 1, 0))
+            to_sun, pdf_w = self._sun_direction(si, u[:, 3:5])
+            center, radius = self.bounds
+            s, t = coordinate_frame(to_sun)
+            # A disk of the scene's bounding radius, facing the sun, outside the scene.
+            r = radius * torch.sqrt(u[:, 1])
+            phi = 2.0 * math.pi * u[:, 2]
+            disk = torch.stack([r * torch.cos(phi), r * torch.sin(phi), torch.full_like(r, radius)], -1)
+            m = (kind == SUN)[:, None]
+            y = torch.where(m, to_world(disk, s, t, to_sun) + center, y)
+            w = torch.where(m, -to_sun, w)
+            beta1 = torch.where(m, self.sun_radiance[si] * (math.pi * radius ** 2 / pdf_w), beta1)
+        return y, ny, w, beta0, beta1, kind == AREA

@@ -1,0 +1,360 @@
+"""Scene files (YAML or JSON) to :class:`~.scene.Scene`, validated on load.
+
+The only place where names map to constructors. A scene file has the keys
+
+``camera``: ``position, target, up, fov`` (degrees, horizontal), ``resolution: [w, h]``;
+``materials``: name -> ``{type: diffuse|mirror|dielectric|roughconductor, ...}``
+    (``reflectance``; ``ior``; ``alpha, eta, k``; optional ``normal_waves``:
+    list of ``{amplitude, wavelength, direction: [x, y, z], phase}``);
+``shapes``: list of ``{type: rectangle|cube|sphere|mesh, material, emission?, flip?, ...}``
+    (rectangle: ``to_world`` applied to Mitsuba's ``[-1, 1]^2`` square with normal
+    ``+z``, or ``origin, edge1, edge2``; cube: ``to_world`` of ``[-1, 1]^3``;
+    sphere: ``center, radius``; mesh: ``vertices, faces`` (+ ``to_world``));
+``lights`` (optional): ``{type: point, position, intensity}`` or
+    ``{type: sun, direction (of travel), irradiance, angular_diameter (degrees)}``;
+``render`` (optional): ``max_depth`` (path segments), ``rr_depth``.
+
+``to_world`` is a list of ``{translate: [x, y, z]}``, ``{rotate: {axis, angle}}``,
+``{scale: s or [sx, sy, sz]}`` composed left to right as matrices (so the last
+one acts first on points, like Mitsuba's ``T.translate(..).rotate(..).scale(..)``).
+Every error is a ``ValueError`` naming the entry and key.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import torch
+
+from .camera import PinholeCamera
+from .geometry import Geometry
+from .lights import Lights
+from .materials import KINDS, MaterialTable
+from .scene import NormalWaves, Scene
+
+__all__ = ["load_scene", "scene_from_dict"]
+
+_MATERIAL_KEYS = {
+    "diffuse": {"reflectance"},
+    "mirror": {"reflectance"},
+    "dielectric": {"ior"},
+    "roughconductor": {"alpha", "eta", "k", "reflectance"},
+}
+
+
+def _keys(where, d, allowed, required=()):
+    if not isinstance(d, dict):
+        raise ValueError(f"{where}: expected a mapping, got {type(d).__name__}")
+    unknown = set(d) - set(allowed) - set(required)
+    if unknown:
+        raise ValueError(f"{where}: unknown key(s) {sorted(unknown)}")
+    missing = [k for k in required if k not in d]
+    if missing:
+        raise ValueError(f"{where}: missing key(s) {missing}")
+
+
+def _num(where, v, lo=-math.inf, hi=math.inf, lo_open=False):
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise ValueError(f"{where}: expected a finite number, got {v!r}")
+    if v < lo or v > hi or (lo_open and v == lo):
+        raise ValueError(f"{where}: {v} is out of range ({lo}{', exclusive' if lo_open else ''}, {hi})")
+    return float(v)
+
+
+def _vec3(where, v, lo=-math.inf, hi=math.inf):
+    if isinstance(v, (int, float)) and not isinstance(v, bool):
+        v = [v, v, v]
+    if not isinstance(v, (list, tuple)) or len(v) != 3:
+        raise ValueError(f"{where}: expected 3 numbers, got {v!r}")
+    return [_num(f"{where}[{i}]", x, lo, hi) for i, x in enumerate(v)]
+
+
+def _transform(where, ops):
+    """4x4 matrix (float64) from a ``to_world`` list."""
+    m = torch.eye(4, dtype=torch.float64)
+    if not isinstance(ops, list):
+        raise ValueError(f"{where}: expected a list of transforms")
+    for i, op in enumerate(ops):
+        w = f"{where}[{i}]"
+        if not isinstance(op, dict) or len(op) != 1:
+            raise ValueError(f"{w}: expected one of translate/rotate/scale")
+        (kind, val), = op.items()
+        t = torch.eye(4, dtype=torch.float64)
+        if kind == "translate":
+            t[:3, 3] = torch.tensor(_vec3(f"{w}.translate", val), dtype=torch.float64)
+        elif kind == "scale":
+            s = _vec3(f"{w}.scale", val)
+            if min(abs(x) for x in s) < 1e-12:
+                raise ValueError(f"{w}.scale: zero scale makes the shape degenerate")
+            t[:3, :3] = torch.diag(torch.tensor(s, dtype=torch.float64))
+        elif kind == "rotate":
+            _keys(f"{w}.rotate", val, (), ("axis", "angle"))
+            axis = torch.tensor(_vec3(f"{w}.rotate.axis", val["axis"]), dtype=torch.float64)
+            if axis.norm() < 1e-12:
+                raise ValueError(f"{w}.rotate.axis: zero axis")
+            x, y, z = (axis / axis.norm()).tolist()
+            a = math.radians(_num(f"{w}.rotate.angle", val["angle"]))
+            c, s = math.cos(a), math.sin(a)
+            # Rodrigues' rotation matrix about the unit axis (x, y, z).
+            t[:3, :3] = torch.tensor([
+                [c + x * x * (1 - c), x * y * (1 - c) - z * s, x * z * (1 - c) + y * s],
+                [y * x * (1 - c) + z * s, c + y * y * (1 - c), y * z * (1 - c) - x * s],
+                [z * x * (1 - c) - y * s, z * y * (1 - c) + x * s, c + z * z * (1 - c)]],
+                dtype=torch.float64)
+        else:
+            raise ValueError(f"{w}: unknown transform {kind!r}")
+        m = m @ t
+    return m
+
+
+def _apply(m, p, vector=False):
+    p = torch.as_tensor(p, dtype=torch.float64)
+    return p @ m[:3, :3].T + (0 if vector else m[:3, 3])
+
+
+# Faces of [-1, 1]^3 as (corner, edge1, edge2), edge1 x edge2 pointing outwards.
+_CUBE = [((-1, -1, 1), (2, 0, 0), (0, 2, 0)), ((-1, -1, -1), (0, 2, 0), (2, 0, 0)),
+         ((1, -1, -1), (0, 2, 0), (0, 0, 2)), ((-1, -1, -1), (0, 0, 2), (0, 2, 0)),
+         ((-1, 1, -1), (0, 0, 2), (2, 0, 0)), ((-1, -1, -1), (2, 0, 0), (0, 0, 2))]
+
+
+def _planar_faces(where, shape):
+    """List of (origin, e1, e2, is_triangle) in float64 for a planar shape entry."""
+    kind = shape["type"]
+    m = _transform(f"{where}.to_world", shape.get("to_world", []))
+    flipped_by_m = bool(torch.det(m[:3, :3]) < 0)
+    faces = []
+    if kind == "rectangle":
+        if "origin" in shape:
+            q, e1, e2 = (torch.tensor(_vec3(f"{where}.{k}", shape[k]), dtype=torch.float64)
+                         for k in ("origin", "edge1", "edge2"))
+            faces.append((_apply(m, q), _apply(m, e1, True), _apply(m, e2, True), False))
+        else:
+            faces.append((_apply(m, (-1, -1, 0)), _apply(m, (2, 0, 0), True),
+                          _apply(m, (0, 2, 0), True), False))
+    elif kind == "cube":
+        for q, e1, e2 in _CUBE:
+            faces.append((_apply(m, q), _apply(m, e1, True), _apply(m, e2, True), False))
+    elif kind == "mesh":
+        verts, tris = shape["vertices"], shape["faces"]
+        if not isinstance(verts, list) or not isinstance(tris, list) or not tris:
+            raise ValueError(f"{where}: vertices and faces must be non-empty lists")
+        v = [_apply(m, _vec3(f"{where}.vertices[{i}]", x)) for i, x in enumerate(verts)]
+        for j, f in enumerate(tris):
+            if (not isinstance(f, list) or len(f) != 3
+                    or not all(isinstance(i, int) and 0 <= i < len(v) for i in f)):
+                raise ValueError(f"{where}.faces[{j}]: expected 3 vertex indices in [0, {len(v)})")
+            faces.append((v[f[0]], v[f[1]] - v[f[0]], v[f[2]] - v[f[0]], True))
+    out = []
+    for j, (q, e1, e2, tri) in enumerate(faces):
+        if torch.linalg.cross(e1, e2).norm() < 1e-10 * max(1.0, float(e1.norm() * e2.norm())):
+            raise ValueError(f"{where}" + (f".faces[{j}]" if kind == "mesh" else "")
+                             + ": zero-area (degenerate) shape")
+        if flipped_by_m and kind != "mesh":
+            e1, e2 = e2, e1          # a mirroring transform must not turn the normal inside out
+        out.append((q, e1, e2, tri))
+    return out
+
+
+def _material(where, d):
+    kind = d.get("type") if isinstance(d, dict) else None
+    if kind not in _MATERIAL_KEYS:
+        raise ValueError(f"{where}.type: expected one of {sorted(_MATERIAL_KEYS)}, got {kind!r}")
+    _keys(where, d, _MATERIAL_KEYS[kind] | {"normal_waves"}, ("type",))
+    p = {}
+    if kind in ("diffuse", "mirror", "roughconductor"):
+        p["reflectance"] = _vec3(f"{where}.reflectance", d.get("reflectance", 1.0 if kind != "diffuse"
+                                                                else 0.5), 0.0, 1.0)
+    if kind == "dielectric":
+        p["ior"] = _num(f"{where}.ior", d.get("ior", 1.5), 0.0, 10.0, lo_open=True)
+    if kind == "roughconductor":
+        p["alpha"] = _num(f"{where}.alpha", d.get("alpha", 0.1), 1e-3, 1.0)
+        p["eta"] = _vec3(f"{where}.eta", d.get("eta", 0.0), 0.0, 100.0)
+        p["k"] = _vec3(f"{where}.k", d.get("k", 1.0), 0.0, 100.0)
+    waves = []
+    for j, w in enumerate(d.get("normal_waves", []) or []):
+        ww = f"{where}.normal_waves[{j}]"
+        _keys(ww, w, ("phase",), ("amplitude", "wavelength", "direction"))
+        direction = torch.tensor(_vec3(f"{ww}.direction", w["direction"]), dtype=torch.float64)
+        if direction.norm() < 1e-12:
+            raise ValueError(f"{ww}.direction: zero vector")
+        lam = _num(f"{ww}.wavelength", w["wavelength"], 0.0, math.inf, lo_open=True)
+        waves.append((_num(f"{ww}.amplitude", w["amplitude"]),
+                      (direction / direction.norm() * (2 * math.pi / lam)).tolist(),
+                      _num(f"{ww}.phase", w.get("phase", 0.0))))
+    return kind, p, waves
+
+
+def scene_from_dict(d: dict, device=None, dtype=torch.float32, name: str = "scene") -> Scene:
+    """Validate a scene description (the parsed file) and build the :class:`Scene`."""
+    _keys("scene", d, ("lights", "render", "materials"), ("camera", "shapes"))
+    kw = dict(device=device, dtype=dtype)
+    # -- materials ---------------------------------------------------------
+    mats = d.get("materials", {}) or {}
+    if not isinstance(mats, dict):
+        raise ValueError("materials: expected a mapping name -> material")
+    names = list(mats)
+    parsed = [_material(f"materials.{n}", mats[n]) for n in names]
+    order = [c.kind for c in KINDS]
+    params = {k: [] for k in order}
+    kind_of, index_of = [], []
+    for kind, p, _ in parsed:
+        kind_of.append(order.index(kind))
+        index_of.append(len(params[kind]))
+        params[kind].append(p)
+
+    def col(kind, key, shape):
+        rows = [p[key] for p in params[kind]]
+        return torch.tensor(rows, **kw).reshape((len(rows),) + shape)
+
+    kinds = {
+        "diffuse": KINDS[0](col("diffuse", "reflectance", (3,))),
+        "mirror": KINDS[1](col("mirror", "reflectance", (3,))),
+        "dielectric": KINDS[2](col("dielectric", "ior", ())),
+        "roughconductor": KINDS[3](col("roughconductor", "alpha", ()), col("roughconductor", "eta", (3,)),
+                                   col("roughconductor", "k", (3,)),
+                                   col("roughconductor", "reflectance", (3,))),
+    }
+    table = MaterialTable(kinds, torch.tensor(kind_of, dtype=torch.long, device=device),
+                          torch.tensor(index_of, dtype=torch.long, device=device), names)
+    nw = max([len(w) for _, _, w in parsed] + [1])
+    amp = torch.zeros(len(names), nw, **kw)
+    kvec = torch.zeros(len(names), nw, 3, **kw)
+    phase = torch.zeros(len(names), nw, **kw)
+    for i, (_, _, waves) in enumerate(parsed):
+        for j, (a, k, ph) in enumerate(waves):
+            amp[i, j], kvec[i, j], phase[i, j] = a, torch.tensor(k, **kw), ph
+    waves = NormalWaves(amp, kvec, phase) if any(w for _, _, w in parsed) else None
+    # -- shapes ------------------------------------------------------------
+    shapes = d["shapes"]
+    if not isinstance(shapes, list) or not shapes:
+        raise ValueError("shapes: expected a non-empty list")
+    planar, spheres = [], []            # (entry data, material id, shape index)
+    for i, s in enumerate(shapes):
+        where = f"shapes[{i}]"
+        kind = s.get("type") if isinstance(s, dict) else None
+        extra = {"rectangle": ("to_world", "origin", "edge1", "edge2"), "cube": ("to_world",),
+                 "sphere": ("center", "radius"), "mesh": ("vertices", "faces", "to_world")}
+        if kind not in extra:
+            raise ValueError(f"{where}.type: expected one of {sorted(extra)}, got {kind!r}")
+        _keys(where, s, extra[kind] + ("emission", "flip", "name"), ("type", "material"))
+        if s["material"] not in names:
+            raise ValueError(f"{where}.material: unknown material {s['material']!r}")
+        mat = names.index(s["material"])
+        emission = _vec3(f"{where}.emission", s["emission"], 0.0) if "emission" in s else None
+        flip = s.get("flip", False)
+        if not isinstance(flip, bool):
+            raise ValueError(f"{where}.flip: expected true or false")
+        if kind == "sphere":
+            c = _vec3(f"{where}.center", s.get("center", [0, 0, 0]))
+            r = _num(f"{where}.radius", s.get("radius", 1.0), 0.0, math.inf)
+            if r < 1e-9:
+                raise ValueError(f"{where}.radius: zero-area (degenerate) sphere")
+            spheres.append((c, r, flip, mat, emission, i))
+        else:
+            if kind == "rectangle" and "origin" in s and not {"edge1", "edge2"} <= set(s):
+                raise ValueError(f"{where}: origin needs edge1 and edge2")
+            for q, e1, e2, tri in _planar_faces(where, s):
+                if flip:
+                    e1, e2 = e2, e1
+                planar.append((q, e1, e2, tri, mat, emission, i))
+    t = lambda rows, shape: torch.tensor(rows, **kw).reshape((len(rows),) + shape)  # noqa: E731
+    e1 = t([p[1].tolist() for p in planar], (3,))
+    e2 = t([p[2].tolist() for p in planar], (3,))
+    n = torch.linalg.cross(e1, e2)
+    geom = Geometry(t([p[0].tolist() for p in planar], (3,)), e1, e2,
+                    torch.tensor([p[3] for p in planar], dtype=torch.bool, device=device).reshape(-1),
+                    n / n.norm(dim=-1, keepdim=True).clamp_min(1e-30),
+                    t([s[0] for s in spheres], (3,)), t([s[1] for s in spheres], ()),
+                    torch.tensor([s[2] for s in spheres], dtype=torch.bool, device=device).reshape(-1))
+    prim_material = torch.tensor([p[4] for p in planar] + [s[3] for s in spheres],
+                                 dtype=torch.long, device=device)
+    # Area lights: one per emitting shape entry, over all of its primitives.
+    emit = {}
+    for pid, entry in enumerate(planar + spheres):
+        if entry[-2] is not None:
+            emit.setdefault(entry[-1], (entry[-2], []))[1].append(pid)
+    area_prims = [torch.tensor(ids, dtype=torch.long, device=device) for _, ids in emit.values()]
+    area_rad = t([le for le, _ in emit.values()], (3,))
+    # -- bounds (for the sun's light-tracing disk) -----------------------------
+    pts = [p[0] for p in planar] + [p[0] + p[1] + p[2] for p in planar]
+    pts = torch.stack(pts) if pts else torch.zeros(0, 3, dtype=torch.float64)
+    lo = [pts.min(0).values] if len(pts) else []
+    hi = [pts.max(0).values] if len(pts) else []
+    for c, r, *_ in spheres:
+        lo.append(torch.tensor(c, dtype=torch.float64) - r)
+        hi.append(torch.tensor(c, dtype=torch.float64) + r)
+    lo, hi = torch.stack(lo).min(0).values, torch.stack(hi).max(0).values
+    center = (lo + hi) / 2
+    bounds = (center.to(**kw), float((hi - lo).norm() / 2) * 1.01 + 1e-6)
+    # -- lights ----------------------------------------------------------------
+    pts_pos, pts_int, sun_dir, sun_rad, sun_cos = [], [], [], [], []
+    for i, light in enumerate(d.get("lights", []) or []):
+        where = f"lights[{i}]"
+        kind = light.get("type") if isinstance(light, dict) else None
+        if kind == "point":
+            _keys(where, light, (), ("type", "position", "intensity"))
+            pts_pos.append(_vec3(f"{where}.position", light["position"]))
+            pts_int.append(_vec3(f"{where}.intensity", light["intensity"], 0.0))
+        elif kind == "sun":
+            _keys(where, light, (), ("type", "direction", "irradiance", "angular_diameter"))
+            dvec = torch.tensor(_vec3(f"{where}.direction", light["direction"]), dtype=torch.float64)
+            if dvec.norm() < 1e-12:
+                raise ValueError(f"{where}.direction: zero vector")
+            ang = _num(f"{where}.angular_diameter", light["angular_diameter"], 0.0, 90.0, lo_open=True)
+            alpha = math.radians(ang) / 2
+            irr = _vec3(f"{where}.irradiance", light["irradiance"], 0.0)
+            sun_dir.append((dvec / dvec.norm()).tolist())
+            # Uniform radiance L in a cone of half-angle alpha gives the
+            # irradiance E = pi L sin^2(alpha) on a plane facing the cone.
+            sun_rad.append([e / (math.pi * math.sin(alpha) ** 2) for e in irr])
+            sun_cos.append(math.cos(alpha))
+        else:
+            raise ValueError(f"{where}.type: expected 'point' or 'sun', got {kind!r}")
+    lights = Lights(geom, area_prims, area_rad, t(pts_pos, (3,)), t(pts_int, (3,)),
+                    t(sun_dir, (3,)), t(sun_rad, (3,)), t(sun_cos, ()), bounds)
+    if lights.count == 0:
+        raise ValueError("scene: no emitter (give a shape an 'emission' or add 'lights')")
+    # -- camera and render settings ----------------------------------------------
+    cam = d["camera"]
+    _keys("camera", cam, ("up",), ("position", "target", "fov", "resolution"))
+    pos = _vec3("camera.position", cam["position"])
+    tgt = _vec3("camera.target", cam["target"])
+    up = _vec3("camera.up", cam.get("up", [0, 1, 0]))
+    fwd = torch.tensor(tgt, dtype=torch.float64) - torch.tensor(pos, dtype=torch.float64)
+    if fwd.norm() < 1e-12:
+        raise ValueError("camera.target: equals camera.position")
+    if torch.linalg.cross(fwd / fwd.norm(), torch.tensor(up, dtype=torch.float64)).norm() < 1e-6:
+        raise ValueError("camera.up: parallel to the viewing direction (or zero)")
+    fov = _num("camera.fov", cam["fov"], 0.0, 179.0, lo_open=True)
+    res = cam["resolution"]
+    if (not isinstance(res, list) or len(res) != 2
+            or not all(isinstance(r, int) and not isinstance(r, bool) and 0 < r <= 16384 for r in res)):
+        raise ValueError(f"camera.resolution: expected [width, height] positive integers, got {res!r}")
+    camera = PinholeCamera(pos, tgt, up, fov, res, **kw)
+    rend = d.get("render", {}) or {}
+    _keys("render", rend, ("max_depth", "rr_depth"))
+    max_depth = rend.get("max_depth", 8)
+    rr_depth = rend.get("rr_depth", 5)
+    for key, v in (("max_depth", max_depth), ("rr_depth", rr_depth)):
+        if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+            raise ValueError(f"render.{key}: expected a positive integer, got {v!r}")
+    return Scene(geom, table, prim_material, lights, camera, waves, max_depth, rr_depth, name)
+
+
+def load_scene(path, device=None, dtype=torch.float32) -> Scene:
+    """Read a ``.yaml``/``.yml``/``.json`` scene file and build the :class:`Scene`."""
+    path = Path(path)
+    text = path.read_text()
+    if path.suffix.lower() == ".json":
+        d = json.loads(text)
+    elif path.suffix.lower() in (".yaml", ".yml"):
+        import yaml
+        d = yaml.safe_load(text)
+    else:
+        raise ValueError(f"scene file {path}: expected .yaml, .yml or .json")
+    if not isinstance(d, dict):
+        raise ValueError(f"scene file {path}: expected a mapping at the top level")
+    return scene_from_dict(d, device=device, dtype=dtype, name=path.stem)

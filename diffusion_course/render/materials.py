@@ -1,0 +1,252 @@
+"""Materials (BSDFs): each offers ``sample``, ``eval`` and ``pdf`` in the local frame.
+
+Conventions (Mitsuba 3's, so scenes can be compared with it):
+
+* ``wo`` points away from the surface towards the previous vertex, ``wi`` is the
+  sampled direction (towards the next vertex), both unit, in the local shading
+  frame where ``+z`` is the normal;
+* ``sample(idx, wo, u, mode) -> BSDFSample`` with ``weight = f |cos wi| / pdf``,
+  so that nobody divides by a pdf on the hot path; ``u`` is ``(N, 3)``: one
+  number to choose a lobe, two for the direction;
+* ``eval`` returns ``f |cos wi|`` and ``pdf`` the solid-angle density, both zero
+  for delta lobes (a mirror or a smooth interface is only reached by sampling);
+* diffuse, mirror and rough conductor are one-sided (black from behind); the
+  smooth dielectric is two-sided, with the outside index 1;
+* ``mode`` is ``"radiance"`` for paths from the camera and ``"importance"`` for
+  paths from the lights: refraction scales radiance by ``eta_ti^2`` but not
+  importance (Veach 1997, Sec. 5.2: the non-symmetric BSDF of refraction).
+
+A material class holds the parameters of every material of its kind as
+tensors, indexed by ``idx`` ``(N,)``. :class:`MaterialTable` maps a scene's
+material ids to (kind, index) and runs only the kinds it is asked for.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+from .microfacet import (
+    fresnel_conductor,
+    fresnel_dielectric,
+    ggx_d,
+    ggx_g1,
+    ggx_pdf_visible,
+    ggx_sample_visible,
+    reflect,
+    refract,
+)
+from .sampling import cosine_hemisphere_pdf, square_to_cosine_hemisphere
+
+__all__ = ["BSDFSample", "Diffuse", "Mirror", "Dielectric", "RoughConductor",
+           "MaterialTable", "KINDS"]
+
+
+@dataclass
+class BSDFSample:
+    """A sampled direction. ``wi (N, 3)``, ``weight (N, 3)`` = f cos / pdf (0 if invalid),
+    ``pdf (N,)`` (for delta lobes the lobe probability), ``delta (N,)`` bool,
+    ``eta (N,)`` relative index crossed (1 for a reflection)."""
+
+    wi: torch.Tensor
+    weight: torch.Tensor
+    pdf: torch.Tensor
+    delta: torch.Tensor
+    eta: torch.Tensor
+
+    def fields(self):
+        return (self.wi, self.weight, self.pdf, self.delta, self.eta)
+
+
+def _valid(x: torch.Tensor, ok: torch.Tensor) -> torch.Tensor:
+    return torch.where(ok[:, None] if x.dim() == 2 else ok, x, torch.zeros_like(x))
+
+
+class Diffuse:
+    """Lambertian reflector, ``f = R / pi``, cosine-weighted sampling (weight = R)."""
+
+    kind = "diffuse"
+    is_delta = False
+
+    def __init__(self, reflectance: torch.Tensor):
+        self.reflectance = reflectance                  # (K, 3)
+
+    def sample(self, idx, wo, u, mode="radiance"):
+        wi = square_to_cosine_hemisphere(u[:, 1:])
+        ok = (wo[:, 2] > 0) & (wi[:, 2] > 0)
+        one = torch.ones_like(wo[:, 0])
+        return BSDFSample(wi, _valid(self.reflectance[idx], ok), _valid(cosine_hemisphere_pdf(wi), ok),
+                          torch.zeros_like(ok), one)
+
+    def eval(self, idx, wo, wi, mode="radiance"):
+        ok = (wo[:, 2] > 0) & (wi[:, 2] > 0)
+        return _valid(self.reflectance[idx] * (wi[:, 2] / math.pi)[:, None], ok)
+
+    def pdf(self, idx, wo, wi):
+        ok = (wo[:, 2] > 0) & (wi[:, 2] > 0)
+        return _valid(cosine_hemisphere_pdf(wi), ok)
+
+
+class Mirror:
+    """Perfect specular reflector with reflectance ``R`` (a delta BSDF)."""
+
+    kind = "mirror"
+    is_delta = True
+
+    def __init__(self, reflectance: torch.Tensor):
+        self.reflectance = reflectance                  # (K, 3)
+
+    def sample(self, idx, wo, u, mode="radiance"):
+        ok = wo[:, 2] > 0
+        one = torch.ones_like(wo[:, 0])
+        return BSDFSample(reflect(wo), _valid(self.reflectance[idx], ok), _valid(one, ok),
+                          torch.ones_like(ok), one)
+
+    def eval(self, idx, wo, wi, mode="radiance"):
+        return torch.zeros_like(wo)
+
+    def pdf(self, idx, wo, wi):
+        return torch.zeros_like(wo[:, 0])
+
+
+class Dielectric:
+    """Smooth interface of interior index ``ior`` (exterior 1): Fresnel-weighted choice
+    between reflection and refraction; total internal reflection where Snell has no root."""
+
+    kind = "dielectric"
+    is_delta = True
+
+    def __init__(self, ior: torch.Tensor):
+        self.ior = ior                                  # (K,)
+
+    def sample(self, idx, wo, u, mode="radiance"):
+        f, cos_t, eta_it, eta_ti = fresnel_dielectric(wo[:, 2], self.ior[idx])
+        choose_r = u[:, 0] < f
+        wi = torch.where(choose_r[:, None], reflect(wo), refract(wo, cos_t, eta_ti))
+        # Choosing each lobe with its Fresnel probability makes the weight 1,
+        # except for the radiance scaling across the interface (eta_ti^2).
+        scale = eta_ti * eta_ti if mode == "radiance" else torch.ones_like(eta_ti)
+        w = torch.where(choose_r, torch.ones_like(f), scale)
+        pdf = torch.where(choose_r, f, 1.0 - f)
+        eta = torch.where(choose_r, torch.ones_like(f), eta_it)
+        return BSDFSample(wi, w[:, None].expand(-1, 3).clone(), pdf, torch.ones_like(choose_r), eta)
+
+    def eval(self, idx, wo, wi, mode="radiance"):
+        return torch.zeros_like(wo)
+
+    def pdf(self, idx, wo, wi):
+        return torch.zeros_like(wo[:, 0])
+
+
+class RoughConductor:
+    """GGX microfacet conductor (Mitsuba's ``roughconductor``, visible-normal sampling).
+
+    ``f = R F(wi.m) D(m) G1(wi) G1(wo) / (4 cos_o cos_i)``, ``m = (wi + wo)/|.|``.
+    Parameters: ``alpha (K,)``, ``eta, k (K, 3)`` complex index, ``reflectance (K, 3)``.
+    """
+
+    kind = "roughconductor"
+    is_delta = False
+
+    def __init__(self, alpha, eta, k, reflectance):
+        self.alpha, self.eta, self.k, self.reflectance = alpha, eta, k, reflectance
+
+    def _f_cos(self, idx, wo, wi, m):
+        a = self.alpha[idx]
+        fr = fresnel_conductor((wi * m).sum(-1), self.eta[idx], self.k[idx]) * self.reflectance[idx]
+        val = ggx_d(m, a) * ggx_g1(wi, m, a) * ggx_g1(wo, m, a) / (4.0 * wo[:, 2].clamp_min(1e-30))
+        return fr * val[:, None]
+
+    def sample(self, idx, wo, u, mode="radiance"):
+        a = self.alpha[idx]
+        wo_up = torch.where((wo[:, 2] > 0)[:, None], wo,
+                            torch.tensor([0.0, 0.0, 1.0], dtype=wo.dtype, device=wo.device))
+        m = ggx_sample_visible(wo_up, a, u[:, 1:])
+        wi = reflect(wo, m)
+        ok = (wo[:, 2] > 0) & (wi[:, 2] > 0)
+        # weight = f cos / pdf = F R G1(wi): D and G1(wo) cancel (Heitz 2018, Eq. 19).
+        fr = fresnel_conductor((wi * m).sum(-1), self.eta[idx], self.k[idx]) * self.reflectance[idx]
+        weight = fr * ggx_g1(wi, m, a)[:, None]
+        pdf = ggx_pdf_visible(wo_up, m, a) / (4.0 * (wo * m).sum(-1).abs().clamp_min(1e-30))
+        one = torch.ones_like(a)
+        return BSDFSample(wi, _valid(weight, ok), _valid(pdf, ok), torch.zeros_like(ok), one)
+
+    def eval(self, idx, wo, wi, mode="radiance"):
+        ok = (wo[:, 2] > 0) & (wi[:, 2] > 0)
+        m = wo + wi
+        m = m / m.norm(dim=-1, keepdim=True).clamp_min(1e-30)
+        return _valid(self._f_cos(idx, wo, wi, m), ok)
+
+    def pdf(self, idx, wo, wi):
+        ok = (wo[:, 2] > 0) & (wi[:, 2] > 0)
+        m = wo + wi
+        m = m / m.norm(dim=-1, keepdim=True).clamp_min(1e-30)
+        # Jacobian of the reflection map: dw_m / dw_i = 1 / (4 |wo.m|).
+        val = ggx_pdf_visible(wo, m, self.alpha[idx]) / (4.0 * (wo * m).sum(-1).abs().clamp_min(1e-30))
+        return _valid(val, ok)
+
+
+# Kinds in a fixed order; the scene loader maps the names of scene files to these.
+KINDS = (Diffuse, Mirror, Dielectric, RoughConductor)
+
+
+def _scatter(n, parts, like):
+    """Assemble per-kind results ``[(rows, tuple_of_tensors)]`` into ``n`` rows."""
+    outs = None
+    for rows, vals in parts:
+        if outs is None:
+            outs = [torch.zeros((n,) + v.shape[1:], dtype=v.dtype, device=v.device) for v in vals]
+        for o, v in zip(outs, vals):
+            o[rows] = v
+    return outs
+
+
+class MaterialTable:
+    """A scene's materials: ``kind_of (M,)`` and ``index_of (M,)`` map a material id to
+    one of ``kinds`` (instances of the classes in :data:`KINDS`) and its row there.
+
+    ``active`` lists the kinds to run (by default those the scene uses); when
+    it holds one kind, calls go straight to it with no masking.
+    """
+
+    def __init__(self, kinds: dict[str, object], kind_of: torch.Tensor, index_of: torch.Tensor,
+                 names: list[str]):
+        self.kinds, self.kind_of, self.index_of, self.names = kinds, kind_of, index_of, names
+        self.order = [c.kind for c in KINDS]
+        used = set(kind_of.tolist())
+        self.used = [k for i, k in enumerate(self.order) if i in used]
+        self.delta = torch.tensor([KINDS[int(k)].is_delta for k in kind_of.tolist()],
+                                  dtype=torch.bool, device=kind_of.device)
+
+    def _run(self, method, mat, args, active, n_rows):
+        active = self.used if active is None else active
+        if len(active) == 1 and active == self.used:
+            fn = getattr(self.kinds[active[0]], method)
+            return fn(self.index_of[mat], *args)
+        parts = []
+        for name in active:
+            rows = (self.kind_of[mat] == self.order.index(name)).nonzero().squeeze(1)
+            fn = getattr(self.kinds[name], method)
+            sub = [a[rows] if isinstance(a, torch.Tensor) else a for a in args]
+            res = fn(self.index_of[mat[rows]], *sub)
+            parts.append((rows, res.fields() if isinstance(res, BSDFSample) else (res,)))
+        return parts
+
+    def sample(self, mat, wo, u, mode="radiance", active=None) -> BSDFSample:
+        """Sample every row's material. ``mat (N,)`` ids, ``wo (N, 3)``, ``u (N, 3)``."""
+        res = self._run("sample", mat, (wo, u, mode), active, wo.shape[0])
+        if isinstance(res, BSDFSample):
+            return res
+        return BSDFSample(*_scatter(wo.shape[0], res, wo))
+
+    def eval(self, mat, wo, wi, mode="radiance", active=None) -> torch.Tensor:
+        """``f |cos wi|`` per row, ``(N, 3)``."""
+        res = self._run("eval", mat, (wo, wi, mode), active, wo.shape[0])
+        return res if isinstance(res, torch.Tensor) else _scatter(wo.shape[0], res, wo)[0]
+
+    def pdf(self, mat, wo, wi, active=None) -> torch.Tensor:
+        """Solid-angle density of sampling ``wi`` given ``wo``, ``(N,)``."""
+        res = self._run("pdf", mat, (wo, wi), active, wo.shape[0])
+        return res if isinstance(res, torch.Tensor) else _scatter(wo.shape[0], res, wo)[0]

@@ -1,0 +1,174 @@
+"""Path tracing from the camera: BSDF sampling only, or with next-event estimation + MIS.
+
+A camera path is a deterministic function of its primary samples
+``u (N, D)`` (:func:`path_dimension` gives ``D``): ``u[:, :2]`` is the film
+point, then every vertex ``k = 1 .. max_depth - 1`` reads a fixed block of
+``u``: three numbers for the BSDF (lobe, direction), one for Russian roulette
+and, with next-event estimation, three for the light (which emitter, where).
+:func:`path_trace` returns the film points and each path's value ``f / p``
+(radiance, Eq. 15 over the density of the camera technique), so the image is
+``num_pixels / N`` times the sum of the values landing in each pixel. Away
+from the discontinuities (edges, Russian roulette, lobe choices) the value is
+differentiable in ``u``, for the primary-sample-space integrators built on top.
+
+Layered like PBRT: ray generation, then per bounce the labelled phases
+*intersect*, *emission*, *next-event estimation*, *BSDF sampling*, *Russian
+roulette*, with all paths of a batch advanced together; finished paths are
+compacted away so later bounces cost only what is still alive. The scene's
+:class:`~.scene.Features` decide which phases exist at all.
+
+Conventions (Mitsuba's ``path`` integrator): ``max_depth`` counts path
+segments (1 = emitters seen directly), Russian roulette starts once
+``rr_depth`` segments are traced, with survival ``min(max(beta) eta^2, 0.95)``;
+emitters are chosen uniformly and weighted with the power heuristic.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from .geometry import offset_origin, shadow_ray
+from .mis import balance_heuristic, power_heuristic
+from .sampling import coordinate_frame, dot, to_local, to_world
+
+__all__ = ["path_trace", "path_dimension"]
+
+
+def _per_vertex(nee: bool) -> int:
+    return 4 + (3 if nee else 0)
+
+
+def path_dimension(max_depth: int, nee: bool) -> int:
+    """Number ``D`` of primary samples one camera path uses."""
+    return 2 + max(max_depth - 1, 0) * _per_vertex(nee)
+
+
+def path_trace(scene, u: torch.Tensor, nee: bool = True, max_depth: int | None = None,
+               rr_depth: int | None = None, heuristic: str = "power", features=None):
+    """Trace one camera path per row of ``u (N, D)``.
+
+    Args:
+        scene: a :class:`~.scene.Scene`.
+        nee: next-event estimation combined with BSDF sampling by MIS
+            (``False``: BSDF sampling only, emitters found by chance).
+        max_depth, rr_depth: default to the scene's settings.
+        heuristic: ``"power"`` or ``"balance"``.
+        features: override the scene's features (``Features.everything()`` runs every code path).
+    Returns:
+        ``film (N, 2)`` in ``[0, 1)^2`` and ``value (N, 3)``.
+    """
+    max_depth = scene.max_depth if max_depth is None else max_depth
+    rr_depth = scene.rr_depth if rr_depth is None else rr_depth
+    feats = scene.features if features is None else features
+    if u.dim() != 2 or u.shape[1] < path_dimension(max_depth, nee):
+        raise ValueError(f"u: expected shape (N, {path_dimension(max_depth, nee)}), got {tuple(u.shape)}")
+    mis = power_heuristic if heuristic == "power" else balance_heuristic
+    geom, lights, mats = scene.geometry, scene.lights, scene.materials
+    spheres = feats.spheres
+    active_kinds = list(feats.materials) if feats.forced else None
+    nee = nee and feats.nee and feats.non_delta
+    area, sun = "area" in feats.emitters, "sun" in feats.emitters
+    block = _per_vertex(nee)
+
+    # -- ray generation ------------------------------------------------------
+    n = u.shape[0]
+    film = u[:, :2]
+    o, d = scene.camera.generate_ray(film)
+    value = torch.zeros(n, 3, dtype=u.dtype, device=u.device)
+    idx = torch.arange(n, device=u.device)
+    beta = torch.ones_like(value)
+    eta = torch.ones_like(value[:, 0])
+    prev_pdf = torch.ones_like(eta)
+    prev_delta = torch.ones(n, dtype=torch.bool, device=u.device)   # the camera ray: no MIS
+
+    for depth in range(1, max_depth + 1):       # tracing segment number `depth`
+        # -- intersect ----------------------------------------------------------
+        t, prim = geom.intersect(o, d, spheres)
+        hit = prim >= 0
+        if sun:
+            miss = ~hit
+            le, pdf_l = lights.sun_escaped(d[miss])
+            w = torch.ones_like(pdf_l)
+            if nee:
+                w = torch.where(prev_delta[miss], w, mis(prev_pdf[miss], pdf_l))
+            value.index_add_(0, idx[miss], beta[miss] * le * w[:, None])
+        keep = hit.nonzero().squeeze(1)
+        idx, o, d, t, prim = idx[keep], o[keep], d[keep], t[keep], prim[keep]
+        beta, eta, prev_pdf, prev_delta = beta[keep], eta[keep], prev_pdf[keep], prev_delta[keep]
+        if idx.numel() == 0:
+            break
+        p = o + t[:, None] * d
+        ng = geom.normal(p, prim, spheres)
+        wo_w = -d
+
+        # -- emission (emitters found by BSDF sampling) ------------------------------
+        if area:
+            le = lights.emitted(prim, ng, wo_w)
+            if nee:
+                pdf_l = lights.pdf_li_area(o, p, ng, prim)
+                w = torch.where(prev_delta, torch.ones_like(pdf_l), mis(prev_pdf, pdf_l))
+                le = le * w[:, None]
+            value.index_add_(0, idx, beta * le)
+        if depth == max_depth:
+            break
+
+        mat = scene.prim_material[prim]
+        ns = scene.waves.shading_normal(mat, p, ng) if feats.normal_waves and scene.waves else ng
+        fs, ft = coordinate_frame(ns)
+        wo = to_local(wo_w, fs, ft, ns)
+        ub = u[idx, 2 + (depth - 1) * block: 2 + depth * block]
+
+        # -- next-event estimation -----------------------------------------------
+        if nee:
+            sel = None
+            if any(mats.kinds[k].is_delta for k in mats.used) or feats.forced:
+                sel = (~mats.delta[mat]).nonzero().squeeze(1)
+            def ii(x, sel=sel):
+                return x if sel is None else x[sel]
+            pp, ngg, mm = ii(p), ii(ng), ii(mat)
+            ls = lights.sample_li(pp, ii(ub[:, 4:7]), feats.emitters, spheres)
+            wi_l = to_local(ls.wi, ii(fs), ii(ft), ii(ns))
+            wo_l = ii(wo)
+            f = mats.eval(mm, wo_l, wi_l, "radiance", active_kinds)
+            w = torch.where(ls.delta, torch.ones_like(ls.pdf),
+                            mis(ls.pdf, mats.pdf(mm, wo_l, wi_l, active_kinds)))
+            contrib = ii(beta) * f * ls.weight * w[:, None]
+            if feats.normal_waves:
+                # A light behind the geometric surface is not reachable by reflection.
+                contrib = torch.where((dot(ls.wi, ngg) * dot(ii(wo_w), ngg) > 0)[:, None],
+                                      contrib, torch.zeros_like(contrib))
+            live = (contrib.amax(-1) > 0).nonzero().squeeze(1)
+            if live.numel():
+                origin, sd, tmax = shadow_ray(pp[live], ngg[live], ls.point[live], ls.normal[live],
+                                              ls.wi[live], ls.dist[live])
+                blocked = geom.occluded(origin, sd, tmax, spheres)
+                value.index_add_(0, ii(idx)[live], contrib[live] * (~blocked)[:, None])
+
+        # -- BSDF sampling ---------------------------------------------------------
+        bs = mats.sample(mat, wo, ub[:, 0:3], "radiance", active_kinds)
+        wi_w = to_world(bs.wi, fs, ft, ns)
+        weight = bs.weight
+        if feats.normal_waves:
+            # Shading normals can send a "reflected" ray through the surface:
+            # keep only directions on the side the BSDF meant (no light leaks).
+            same = (dot(wi_w, ng) * dot(wo_w, ng) > 0) == (bs.wi[:, 2] * wo[:, 2] > 0)
+            weight = torch.where(same[:, None], weight, torch.zeros_like(weight))
+        beta = beta * weight
+        eta = eta * bs.eta
+        prev_pdf, prev_delta = bs.pdf, bs.delta
+
+        # -- Russian roulette ------------------------------------------------------
+        bmax = beta.amax(-1)
+        alive = bmax > 0
+        if depth >= rr_depth:
+            q = torch.clamp(bmax * eta * eta, max=0.95)
+            alive = alive & (ub[:, 3] < q)
+            beta = beta / q.clamp_min(1e-30)[:, None]
+        keep = alive.nonzero().squeeze(1)
+        o = offset_origin(p[keep], ng[keep], wi_w[keep])
+        d = wi_w[keep]
+        idx, beta, eta = idx[keep], beta[keep], eta[keep]
+        prev_pdf, prev_delta = prev_pdf[keep], prev_delta[keep]
+        if idx.numel() == 0:
+            break
+    return film, value
