@@ -1,0 +1,268 @@
+"""Diffusion samplers: short plain functions of a callable ``model(x_t, t)`` and a schedule.
+
+Every sampler here takes the number of model evaluations ``nfe``, a
+``spacing`` for its time grid (``grids.py``), the model's ``prediction``
+(``"eps"``, ``"x0"``, ``"v"`` or ``"score"``), an explicit ``clip_x0=(lo, hi)``
+option (``None``, the default, never clips) and an optional ``callback(dict)``
+called after every step with ``step``, ``t``, ``x``, ``x0`` and ``nfe``.
+
+Each walks a grid ``t_0 > ... > t_{N-1}`` and then the data (``sigma = 0``): its
+last step returns the model's x_0 prediction at ``t_{N-1}`` (Ho et al. 2020
+display ``mu_theta(x_1, 1)`` without noise, the same thing). Step coefficients
+are computed in float64 from ``log alpha_bar`` and cast to ``x``'s dtype.
+
+* ``ddpm_sample``: ancestral sampling of ``p(x_s | x_t) = N(mu, var)``, with
+  ``var`` the posterior variance ``beta~`` or ``beta`` (Ho et al. 2020, Sec. 3.2);
+  fewer steps than ``T`` use the respaced ``beta_{t|s} = 1 - alpha_bar_t/alpha_bar_s``.
+* ``ddim_sample``: Song et al. (2021) Eq. 12; ``eta = 1`` is ``ddpm_sample`` with
+  the posterior variance, ``eta = 0`` the deterministic DDIM.
+* ``heun_sample``: the probability-flow ODE ``dx~/ds = (x~ - D(x~))/s`` in
+  ``x~ = x/alpha``, ``s = sigma/alpha`` with Heun's second-order method
+  (Karras et al. 2022, Alg. 1).
+* ``dpmpp_2m_sample``: DPM-Solver++(2M) (Lu et al. 2022, Alg. 2), an
+  exponential integrator in ``lambda = log(alpha/sigma)`` that reuses the
+  previous x_0 prediction for second order at one evaluation per step.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import torch
+
+from .grids import time_grid
+from .process import posterior_coefficients, to_x0_eps
+
+# ---------------------------------------------------------------------------
+# Helpers
+
+
+class _Grid:
+    """Times ``t_0..t_{N-1}`` plus the data, with float64 coefficient lists of length ``N+1``."""
+
+    def __init__(self, schedule, num: int, spacing: str):
+        self.times = time_grid(schedule, num, spacing)
+        with torch.no_grad():
+            lab = schedule.log_alpha_bar(self.times).double().cpu()
+        lab = torch.cat([lab, torch.zeros(1, dtype=torch.float64)])       # the data: alpha_bar = 1
+        self.log_alpha_bar = lab
+        self.alpha = torch.exp(0.5 * lab).tolist()
+        self.sigma = torch.sqrt(-torch.expm1(lab)).tolist()
+        # DPM-Solver's lambda = log(alpha / sigma), half the log-SNR; +inf at the data.
+        self.lam = (0.5 * (lab - torch.log(-torch.expm1(lab)))).tolist()
+        self.n = len(self.times)
+
+    def t(self, i: int, x: torch.Tensor) -> torch.Tensor:
+        """The ``i``-th time as a ``(batch,)`` tensor on ``x``'s device."""
+        return self.times[i].expand(x.shape[0]).to(x.device)
+
+
+def _check_clip(clip_x0):
+    if clip_x0 is None:
+        return None
+    lo, hi = (float(v) for v in clip_x0)
+    if not lo < hi:
+        raise ValueError(f"clip_x0: need lo < hi, got {clip_x0}")
+    return lo, hi
+
+
+def _denoiser(model, grid: _Grid, prediction: str, clip):
+    """``(x, i) -> (x0_hat, eps_hat)`` at grid point ``i``, clipping x0 only when asked."""
+
+    def denoise(x: torch.Tensor, i: int):
+        alpha, sigma = grid.alpha[i], grid.sigma[i]
+        x0, eps = to_x0_eps(model(x, grid.t(i, x)), x, alpha, sigma, prediction)
+        if clip is not None:
+            x0 = x0.clamp(*clip)
+            eps = (x - alpha * x0) / sigma          # keep (x0, eps) consistent with x
+        return x0, eps
+
+    return denoise
+
+
+def _randn_like(x: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
+    device = generator.device if generator is not None else x.device
+    return torch.randn(x.shape, generator=generator, device=device, dtype=x.dtype).to(x.device)
+
+
+def _nfe(nfe, schedule) -> int:
+    if nfe is None:
+        if not schedule.discrete:
+            raise ValueError("nfe: a continuous schedule needs the number of model evaluations")
+        return schedule.T
+    if int(nfe) != nfe or nfe < 1:
+        raise ValueError(f"nfe: must be a positive integer, got {nfe}")
+    return int(nfe)
+
+
+def _report(callback, step, grid, i, x, x0, nfe):
+    if callback is not None:
+        callback({"step": step, "t": grid.times[i], "x": x, "x0": x0, "nfe": nfe})
+
+
+# ---------------------------------------------------------------------------
+# Ancestral and DDIM
+
+
+@torch.no_grad()
+def ddim_sample(model: Callable, schedule, x_T: torch.Tensor, nfe: int | None = None, *,
+                eta: float = 0.0, spacing: str = "trailing", prediction: str = "eps",
+                clip_x0=None, generator: torch.Generator | None = None,
+                callback: Callable | None = None) -> torch.Tensor:
+    """DDIM (Song et al. 2021, Eq. 12) from ``x_T`` in ``nfe`` model evaluations.
+
+    ``x_s = alpha_s x0 + sqrt(sigma_s^2 - c^2) eps + c z`` with
+    ``c = eta * sqrt(var~)``, ``var~`` the posterior variance of ``q(x_s|x_t,x_0)``.
+
+    Args:
+        x_T: ``(batch, ...)`` noise, usually ``N(0, I)``.
+        eta: in ``[0, 1]``; 0 is deterministic.
+    Returns:
+        ``(batch, ...)`` samples in data space.
+    """
+    if not 0.0 <= eta <= 1.0:
+        raise ValueError(f"eta: must lie in [0, 1], got {eta}")
+    grid = _Grid(schedule, _nfe(nfe, schedule), spacing)
+    denoise = _denoiser(model, grid, prediction, _check_clip(clip_x0))
+    x = x_T
+    for i in range(grid.n):
+        x0, eps = denoise(x, i)
+        _, _, var = posterior_coefficients(grid.log_alpha_bar[i], grid.log_alpha_bar[i + 1])
+        c2 = eta ** 2 * float(var)
+        x = grid.alpha[i + 1] * x0 + math.sqrt(max(grid.sigma[i + 1] ** 2 - c2, 0.0)) * eps
+        if c2 > 0:
+            x = x + math.sqrt(c2) * _randn_like(x, generator)
+        _report(callback, i, grid, i, x, x0, i + 1)
+    return x
+
+
+@torch.no_grad()
+def ddpm_sample(model: Callable, schedule, x_T: torch.Tensor, nfe: int | None = None, *,
+                variance: str = "posterior", spacing: str = "trailing",
+                prediction: str = "eps", clip_x0=None,
+                generator: torch.Generator | None = None,
+                callback: Callable | None = None) -> torch.Tensor:
+    """Ancestral sampling ``x_s ~ N(mu~(x0_hat, x_t), var)`` (Ho et al. 2020, Alg. 2).
+
+    ``nfe`` defaults to every step of a discrete schedule (``T``).
+
+    Args:
+        x_T: ``(batch, ...)`` noise.
+        variance: ``"posterior"`` (``var = beta~_{t|s}``, the lower bound of Ho et
+            al.) or ``"beta"`` (``var = beta_{t|s}``, the upper one). The last step
+            to the data adds no noise with either.
+    Returns:
+        ``(batch, ...)``.
+    """
+    if variance not in ("posterior", "beta"):
+        raise ValueError(f"variance: must be 'posterior' or 'beta', got {variance!r}")
+    grid = _Grid(schedule, _nfe(nfe, schedule), spacing)
+    denoise = _denoiser(model, grid, prediction, _check_clip(clip_x0))
+    x = x_T
+    for i in range(grid.n):
+        x0, _ = denoise(x, i)
+        lab_t, lab_s = grid.log_alpha_bar[i], grid.log_alpha_bar[i + 1]
+        c_x0, c_xt, var = posterior_coefficients(lab_t, lab_s)
+        x = float(c_x0) * x0 + float(c_xt) * x
+        if i + 1 < grid.n:
+            if variance == "beta":
+                var = -torch.expm1(lab_t - lab_s)
+            x = x + math.sqrt(float(var)) * _randn_like(x, generator)
+        _report(callback, i, grid, i, x, x0, i + 1)
+    return x
+
+
+# ---------------------------------------------------------------------------
+# Probability-flow ODE: Heun and DPM-Solver++(2M)
+
+
+@torch.no_grad()
+def heun_sample(model: Callable, schedule, x_T: torch.Tensor, nfe: int, *,
+                spacing: str = "karras", prediction: str = "eps", clip_x0=None,
+                callback: Callable | None = None) -> torch.Tensor:
+    """Heun's method on the probability-flow ODE, exactly ``nfe`` evaluations.
+
+    In ``x~ = x / alpha`` and ``s = sigma / alpha`` the ODE is ``dx~/ds = (x~ - D)/s``
+    with ``D`` the x_0 prediction (Karras et al. 2022, Eq. 4 with ``s(t) = alpha``).
+    Each interval costs two evaluations (Euler, then the trapezoidal
+    correction) except the last, to the data, which is the x_0 prediction; an
+    odd ``nfe = 2N - 1`` uses ``N`` grid points, an even ``nfe`` uses
+    ``N = nfe/2 + 1`` and takes the first (noisiest, nearly linear) interval with
+    Euler alone.
+
+    Args:
+        x_T: ``(batch, ...)``.
+    Returns:
+        ``(batch, ...)``.
+    """
+    nfe = _nfe(nfe, schedule)
+    num = (nfe + 1) // 2 if nfe % 2 else nfe // 2 + 1
+    grid = _Grid(schedule, num, spacing)
+    denoise = _denoiser(model, grid, prediction, _check_clip(clip_x0))
+    s = [sig / a for sig, a in zip(grid.sigma, grid.alpha)]
+    xt = x_T / grid.alpha[0]                                      # x~ at point 0
+    used = 0
+    for i in range(grid.n):
+        x0, _ = denoise(grid.alpha[i] * xt, i)
+        used += 1
+        if i + 1 == grid.n:                                       # to the data: x~ = D
+            xt = x0
+        else:
+            d = (xt - x0) / s[i]
+            x_next = xt + (s[i + 1] - s[i]) * d
+            if not (nfe % 2 == 0 and i == 0):                      # trapezoidal correction
+                x0_next, _ = denoise(grid.alpha[i + 1] * x_next, i + 1)
+                used += 1
+                d_next = (x_next - x0_next) / s[i + 1]
+                x_next = xt + (s[i + 1] - s[i]) * 0.5 * (d + d_next)
+            xt = x_next
+        _report(callback, i, grid, i, xt * grid.alpha[i + 1], x0, used)
+    return xt
+
+
+@torch.no_grad()
+def dpmpp_2m_sample(model: Callable, schedule, x_T: torch.Tensor, nfe: int, *,
+                    spacing: str = "log_snr", prediction: str = "eps", clip_x0=None,
+                    callback: Callable | None = None) -> torch.Tensor:
+    """DPM-Solver++(2M): multistep exponential integrator in log-SNR, ``nfe`` evaluations.
+
+    With ``h = lambda_s - lambda_t`` (Lu et al. 2022, Alg. 2):
+    ``x_s = (sigma_s/sigma_t) x_t - alpha_s expm1(-h) D``, where ``D`` is the x_0
+    prediction on the first step and ``(1 + 1/2r) x0_t - (1/2r) x0_prev`` with
+    ``r = h_prev / h`` afterwards. The last step, to the data (``h = inf``), is
+    first order: it returns the last x_0 prediction, the limit of the formula.
+
+    Args:
+        x_T: ``(batch, ...)``.
+    Returns:
+        ``(batch, ...)``.
+    """
+    grid = _Grid(schedule, _nfe(nfe, schedule), spacing)
+    denoise = _denoiser(model, grid, prediction, _check_clip(clip_x0))
+    x, x0_prev, h_prev = x_T, None, None
+    for i in range(grid.n):
+        x0, _ = denoise(x, i)
+        if i + 1 == grid.n:
+            x = x0
+        else:
+            h = grid.lam[i + 1] - grid.lam[i]
+            if x0_prev is None:
+                d = x0
+            else:
+                half_inv_r = 0.5 * h / h_prev
+                d = (1 + half_inv_r) * x0 - half_inv_r * x0_prev
+            x = (grid.sigma[i + 1] / grid.sigma[i]) * x - grid.alpha[i + 1] * math.expm1(-h) * d
+            x0_prev, h_prev = x0, h
+        _report(callback, i, grid, i, x, x0, i + 1)
+    return x
+
+
+SAMPLERS = {
+    "ddpm": ddpm_sample,
+    "ddim": ddim_sample,
+    "heun": heun_sample,
+    "dpmpp_2m": dpmpp_2m_sample,
+}
+
+__all__ = ["ddpm_sample", "ddim_sample", "heun_sample", "dpmpp_2m_sample", "SAMPLERS"]
