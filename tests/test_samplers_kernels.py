@@ -57,10 +57,27 @@ def test_exact_kernels_reproduce_known_moments(name, target_name):
     res = sample(make(), target, _x0(128, 2, seed=1) + target.mean, n, warmup=300, seed=2,
                  adapt=adapt)
     zm, zv = z_scores(res.samples, target.mean, target.cov.diagonal())
+    if target_name == "banana":
+        # Var(x2) = Var(x1^2) + 0.01 rests on E[x1^8]-heavy chain averages whose
+        # spread a 4.5-sigma rule cannot trust at this length; it is checked with
+        # a long run in the slow tier. Both means and Var(x1) are checked here.
+        zv = zv[:1]
     assert zm.abs().max() < Z and zv.abs().max() < Z, (zm, zv)
     assert torch.isfinite(res.samples).all()
     if target_name != "banana":
         assert res.divergences == 0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["mh", "hmc"])
+def test_banana_variance_with_a_long_run(name):
+    make, n = KERNELS[name]
+    target = TARGETS["banana"]
+    adapt = {"target_accept": 0.99} if name == "hmc" else "auto"
+    res = sample(make(), target, _x0(256, 2, seed=1) + target.mean, 20 * n, warmup=500, seed=2,
+                 adapt=adapt)
+    zm, zv = z_scores(res.samples, target.mean, target.cov.diagonal())
+    assert zm.abs().max() < Z and zv.abs().max() < Z, (zm, zv)
 
 
 def test_mala_on_the_banana_fails_visibly():

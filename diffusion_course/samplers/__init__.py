@@ -5,7 +5,7 @@ models, the renderer's MCMC integrators). Kernels are batched over chains:
 ``x: (chains, dim)``.
 """
 
-from . import integrators, rules, targets
+from . import diagnostics, integrators, rules, targets
 from .adaptation import DualAveraging, MassMatrixEstimator, find_reasonable_step_size, stan_windows
 from .base import Info, State
 from .hmc import HMC, Metric, hmc_proposal
@@ -30,5 +30,5 @@ __all__ = [
     "DualAveraging", "MassMatrixEstimator", "find_reasonable_step_size", "stan_windows",
     "brownian_motion", "euler_maruyama", "leapfrog",
     "langevin_update", "metropolis_accept", "metropolis_log_ratio", "select",
-    "integrators", "rules", "targets",
+    "diagnostics", "integrators", "rules", "targets",
 ]
