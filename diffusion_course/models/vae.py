@@ -55,10 +55,12 @@ _LOG_2PI = math.log(2 * math.pi)
 # Gaussian helpers
 # ----------------------------------------------------------------------------
 def soft_clamp(x: torch.Tensor, lo: float, hi: float) -> torch.Tensor:
-    """Smooth clamp into (lo, hi): ``hi - softplus(hi - (lo + softplus(x - lo)))``.
+    """Smooth clamp: ``hi - softplus(hi - (lo + softplus(x - lo)))``.
 
-    Equal to ``x`` (to ~1e-2) when ``lo + 5 < x < hi - 5``; finite with a
-    finite gradient for any finite input (softplus is linear for large input).
+    The result lies in (lo - eps, hi), eps = log(1 + exp(lo - hi)) (3e-7 for
+    the default range of 14). Equal to ``x`` (to ~7e-3) when
+    ``lo + 5 < x < hi - 5``; finite, with a finite gradient, for any finite
+    input (softplus is linear for large input).
     """
     return hi - F.softplus(hi - (lo + F.softplus(x - lo)))
 
@@ -182,7 +184,10 @@ class VAEConfig:
     """VAE settings. ``hidden=[]`` makes encoder and decoder affine (linear VAE).
 
     ``decoder_var`` (Gaussian likelihood): one learned variance per pixel or
-    one shared. ``logvar_min/max``: soft-clamp range of the encoder's
+    one shared. ``variance``: the encoder's log-variance comes from the net
+    (``network``) or is one learned value per latent dimension, the same for
+    every x (``parameter``: the exact posterior family of a linear-Gaussian
+    model, whose posterior covariance does not depend on x). ``logvar_min/max``: soft-clamp range of the encoder's
     log-variance; ``decoder_logvar_min``: lower end for the Gaussian decoder
     (bounds the density on constant pixels). ``iwae_k``: draws for the
     evaluation bound. ``beta`` weights the KL in the training loss only.
@@ -193,6 +198,7 @@ class VAEConfig:
     activation: Literal["relu", "silu", "tanh", "gelu"] = "silu"
     likelihood: Literal["bernoulli", "gaussian"] = "bernoulli"
     decoder_var: Literal["per_pixel", "shared"] = "per_pixel"
+    variance: Literal["network", "parameter"] = "network"
     logvar_min: float = -10.0
     logvar_max: float = 4.0
     decoder_logvar_min: float = -6.0
@@ -231,7 +237,7 @@ class VAE(nn.Module):
         self.data_dim = math.prod(self.data_shape)
         lat = (cfg.logvar_min, cfg.logvar_max)
         self.encoder = GaussianLayer(self.data_dim, cfg.latent_dim, cfg.hidden, cfg.activation,
-                                     "network", lat)
+                                     cfg.variance, lat)
         self.decoder = Decoder(cfg.latent_dim, self.data_dim, tuple(reversed(cfg.hidden)),
                                cfg.activation, cfg.likelihood, cfg.decoder_var,
                                (cfg.decoder_logvar_min, cfg.logvar_max))

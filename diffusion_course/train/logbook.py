@@ -64,7 +64,7 @@ def plot_curves(run_dir: str | Path, records: list[dict], title: str = "") -> No
         ax.grid(alpha=0.3)
     if title:
         fig.suptitle(title)
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.08, right=0.98, bottom=0.18, top=0.8, wspace=0.35)
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=90)
     plt.close(fig)

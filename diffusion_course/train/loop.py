@@ -4,7 +4,8 @@
 fixed train split, minimizes ``model.loss(batch)``, evaluates
 ``model.evaluate(test_batch)`` (and optionally the Fréchet digits distance of
 its samples) every ``eval_every`` steps against training wall time, and writes
-an atomic checkpoint every ``checkpoint_every`` steps.
+an atomic checkpoint (with ``metrics.csv``/``metrics.json``) every
+``checkpoint_every`` steps; ``curve.png`` is drawn when the run ends or stops.
 
 Determinism and exact resume come from making every random choice a function
 of ``(seed, step)`` rather than of a running stream:
@@ -265,12 +266,15 @@ def _train(cfg: RunConfig, resume: bool, callback, info: DistInfo) -> TrainResul
                 "records": records, "loss_acc": loss_acc,
             })
             write_metrics(run_dir, records)
-            plot_curves(run_dir, records, title=f"{cfg.model_name} on {cfg.data.name}")
         last_good = step
+
+    def plot() -> None:  # once per session: a figure costs more than many steps
+        if info.is_main:
+            plot_curves(run_dir, records, title=f"{cfg.model_name} on {cfg.data.name}")
 
     def log_eval() -> dict:
         rec = {"step": step, "wall_time": round(wall, 4),
-               "train_loss": loss_acc[0] / loss_acc[1] if loss_acc[1] else float("nan")}
+               "train_loss": loss_acc[0] / loss_acc[1] if loss_acc[1] else None}
         if info.is_main:
             rec.update(_evaluate(cfg, ema if ema is not None else model, test_x, device, step))
         loss_acc[:] = [0.0, 0]
@@ -305,15 +309,18 @@ def _train(cfg: RunConfig, resume: bool, callback, info: DistInfo) -> TrainResul
         else:
             grad_norm = torch.nn.utils.get_total_norm([p.grad for p in params if p.grad is not None])
         mean_loss = all_mean(loss.detach(), info).item()
-        bad = not (math.isfinite(mean_loss) and bool(torch.isfinite(grad_norm)))
+        bad_loss = not math.isfinite(mean_loss)
+        bad = bad_loss or not bool(torch.isfinite(grad_norm))
         if broadcast_flag(bad, info, device):
             bar.close()
             if info.is_main and records:
                 write_metrics(run_dir, records)
+                plot()
             where = (f"the last good checkpoint {ckpt_path} (step {last_good}) is kept"
                      if last_good is not None else "no checkpoint had been written yet")
             raise NonFiniteLossError(
-                f"non-finite loss or gradient at step {step} (loss {mean_loss}); training "
+                f"non-finite {'loss' if bad_loss else 'gradient'} at step {step} (loss "
+                f"{mean_loss:.4g}, gradient norm {float(grad_norm):.4g}); training "
                 f"stopped and {where}. Lower train.lr, or set train.grad_clip.")
         optimizer.step()
         if ema is not None:
@@ -342,5 +349,6 @@ def _train(cfg: RunConfig, resume: bool, callback, info: DistInfo) -> TrainResul
         if callback is not None:
             callback(step, event)
     bar.close()
+    plot()
     return TrainResult(model=ema if ema is not None else model, records=records,
                        run_dir=run_dir, step=step)
