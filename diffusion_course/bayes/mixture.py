@@ -38,8 +38,9 @@ TRUE_THETA = (0.0, 1.0)
 def make_data(num_data: int = 100, seed: int = 4, dtype=torch.float64) -> torch.Tensor:
     """``(num_data,)`` draws from the mixture at ``theta = (0, 1)``.
 
-    Seed 4 gives a posterior with its two modes near the paper's (0, 1) and
-    (1, -1), of masses close to one half each.
+    Seed 4 gives a posterior with its two modes near (-0.3, 1.3) and
+    (1.0, -1.3) (the paper's data had them near (0, 1) and (1, -1)), of masses
+    0.51 and 0.49.
     """
     g = torch.Generator().manual_seed(seed)
     second = torch.rand(num_data, generator=g) < 0.5
@@ -132,6 +133,7 @@ class MixtureConfig:
     box: tuple[float, float, float, float] = (-1.5, 2.5, -3.0, 3.0)
     resolution: int = 40
     tv_target: float = 0.2
+    temperature: float = 1.0  # 0: the same minibatch run without noise, i.e. SGD
     device: str = "cpu"
 
     def __post_init__(self):
@@ -142,6 +144,7 @@ class MixtureConfig:
         check_positive_int("burn_in", self.burn_in, minimum=0)
         for name in ("lr_start", "lr_end", "tv_target"):
             check_positive(name, getattr(self, name))
+        check_positive("temperature", self.temperature, allow_zero=True)
         if self.lr_end > self.lr_start:
             raise ValueError(f"lr_end ({self.lr_end}) must be <= lr_start ({self.lr_start})")
         if self.box[0] >= self.box[1] or self.box[2] >= self.box[3]:
@@ -160,7 +163,7 @@ def run_chains(cfg: MixtureConfig, x: torch.Tensor, init: torch.Tensor | None = 
         scale = torch.tensor(PRIOR_VAR, dtype=x.dtype).sqrt()
         init = torch.randn(cfg.chains, 2, generator=g, dtype=x.dtype) * scale
     theta = torch.nn.Parameter(init.clone().to(device))
-    opt = SGLD([theta], lr=cfg.lr_start, generator=g)
+    opt = SGLD([theta], lr=cfg.lr_start, temperature=cfg.temperature, generator=g)
     schedule = (ConstantStep(cfg.lr_start) if cfg.lr_end == cfg.lr_start else
                 PolynomialDecay.from_range(cfg.lr_start, cfg.lr_end, cfg.num_steps, cfg.gamma))
     trace = collect(opt, sgld_loss_fn(theta, x.to(device), cfg.batch_size, g), cfg.num_steps,
