@@ -1,0 +1,88 @@
+"""Two-process data-parallel training (torchrun, gloo) equals one process on the same
+global batch.
+
+The model here has a deterministic loss (a linear autoencoder's squared error, on two moons),
+so the only difference between the runs is the order of floating-point sums:
+the mean over 32 rows in one process versus the average of two means over 16
+rows after DDP's all-reduce. Weights must then agree to float32 round-off.
+"""
+
+import os
+import shutil
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+import torch
+import yaml
+from torch import nn
+
+from diffusion_course.train import build_config, load_checkpoint, train
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@dataclass
+class LinearAutoencoderConfig:
+    code: int = 4
+
+
+class LinearAutoencoder(nn.Module):
+    """x -> W2 W1 x with squared error: a model whose loss draws no random numbers."""
+
+    Config = LinearAutoencoderConfig
+
+    def __init__(self, cfg, data_shape):
+        super().__init__()
+        self.shape = tuple(data_shape)
+        d = int(torch.tensor(self.shape).prod())
+        self.enc, self.dec = nn.Linear(d, cfg.code), nn.Linear(cfg.code, d)
+
+    @classmethod
+    def from_config(cls, cfg, data_shape):
+        return cls(cfg, data_shape)
+
+    def loss(self, batch):
+        x = batch.flatten(1)
+        return ((self.dec(self.enc(x)) - x) ** 2).sum(1).mean()
+
+    def evaluate(self, batch):
+        return {"mse": float(self.loss(batch))}
+
+    def sample(self, n, generator=None):
+        z = torch.randn(n, self.enc.out_features, generator=generator)
+        return self.dec(z).reshape(n, *self.shape)
+
+
+def _config(out_dir):
+    return {"model": {"name": "test_train_ddp:LinearAutoencoder", "code": 1},
+            "data": {"name": "two_moons", "num_train": 512, "num_test": 64},
+            "train": {"steps": 12, "batch_size": 32, "lr": 1e-2, "eval_every": 6,
+                      "checkpoint_every": 12, "eval_size": 64, "progress": False},
+            "out_dir": str(out_dir)}
+
+
+@pytest.mark.skipif(shutil.which("torchrun", path=str(Path(sys.executable).parent)) is None
+                    and shutil.which("torchrun") is None, reason="torchrun not installed")
+def test_two_processes_match_one(tmp_path):
+    single = train(build_config(_config(tmp_path / "single")))
+    cfg_path = tmp_path / "ddp.yaml"
+    cfg_path.write_text(yaml.safe_dump(_config(tmp_path / "ddp")))
+    torchrun = shutil.which("torchrun", path=str(Path(sys.executable).parent)) or "torchrun"
+    env = {**os.environ, "OMP_NUM_THREADS": "1",
+           "PYTHONPATH": os.pathsep.join([str(ROOT / "tests"), str(ROOT)])}
+    proc = subprocess.run(
+        [torchrun, "--standalone", "--nnodes=1", "--nproc_per_node=2",
+         str(ROOT / "scripts" / "train.py"), "--config", str(cfg_path)],
+        env=env, capture_output=True, text=True, timeout=240)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    ddp = load_checkpoint(tmp_path / "ddp" / "checkpoint.pt")
+    assert ddp["step"] == 12
+    for key, value in single.model.state_dict().items():
+        # float32 round-off of differently ordered sums, amplified over 12 Adam steps
+        torch.testing.assert_close(ddp["model"][key], value, rtol=1e-4, atol=1e-5)
+    # and it trained: the held-out error fell
+    recs = ddp["records"]
+    assert recs[-1]["mse"] < 0.95 * recs[0]["mse"]  # a deterministic metric: no noise
