@@ -7,7 +7,7 @@ import pytest
 import torch
 from torch import nn
 
-from diffusion_course.models.ebm import EnergyConfig, EnergyDivergenceError, EnergyModel
+from diffusion_course.models.ebm import EnergyConfig, EnergyModel
 from diffusion_course.models.ebm_sampling import ClippedScore, EnergyTarget, build_kernel
 from diffusion_course.samplers import HMC, ULA, AnnealedLangevin
 
@@ -32,17 +32,21 @@ class Linear(nn.Module):
         return x @ self.w
 
 
-def test_exploding_energy_stops_training_with_a_clear_error():
+def test_exploding_energy_is_detected_with_a_clear_message():
     cfg = EnergyConfig(sampler="ula", step_size=0.5, mcmc_steps=10, init="buffer", buffer_size=64,
                        reinit_prob=0.0, max_energy=1e3)
     model = EnergyModel(cfg, (2,), energy=Linear())
     opt = torch.optim.SGD(model.parameters(), lr=10.0)
     data = torch.zeros(64, 2)
-    with pytest.raises(EnergyDivergenceError, match=r"model\.max_energy"):
+    with pytest.warns(RuntimeWarning, match=r"exploded.*model\.max_energy"):
         for _ in range(500):
+            loss = model.loss(data)
+            if not torch.isfinite(loss):  # what the training loop checks before stepping
+                break
             opt.zero_grad()
-            model.loss(data).backward()
+            loss.backward()
             opt.step()
+    assert loss.item() == math.inf and model.last_terms["exploded"] == 1.0
     assert torch.isfinite(model.energy.w).all()  # the step that exploded was never applied
 
 
@@ -51,9 +55,9 @@ def test_ula_with_a_step_far_too_large_reports_divergence():
     # 25 steps, the core rejects the non-finite step and counts a divergence for every chain.
     model = _gaussian_model(sampler="ula", step_size=50.0, mcmc_steps=40, init="noise")
     with pytest.warns(RuntimeWarning, match="diverged"):
-        with pytest.raises(EnergyDivergenceError):
-            model.loss(torch.zeros(32, 2))
+        loss = model.loss(torch.zeros(32, 2))
     assert model.last_terms["divergent_frac"] == 1.0
+    assert not torch.isfinite(loss)  # chains parked at ~1e37: their energies overflow
 
 
 def test_mh_with_very_low_acceptance_is_reported():
@@ -178,7 +182,7 @@ def test_sample_with_hmc_draws_from_the_trained_energy():
     assert result.divergences == 0
 
 
-def test_buffer_and_generator_resume_exactly():
+def test_buffer_travels_in_the_state_dict_for_exact_resume():
     cfg = EnergyConfig(sampler="mala", mcmc_steps=3, hidden=(8,), buffer_size=32)
     a = EnergyModel(cfg, (2,))
     a.loss(torch.randn(8, 2))
@@ -186,7 +190,8 @@ def test_buffer_and_generator_resume_exactly():
     b.load_state_dict(a.state_dict())
     torch.testing.assert_close(b.replay, a.replay)
     batch = torch.randn(8, 2)
-    torch.testing.assert_close(a.negatives(batch), b.negatives(batch))
+    na = a.negatives(batch, torch.Generator().manual_seed(5))
+    torch.testing.assert_close(na, b.negatives(batch, torch.Generator().manual_seed(5)))
 
 
 def test_persistent_chains_write_back_and_reinit_restarts_from_noise():

@@ -22,7 +22,10 @@ Stabilizers, each optional: the L2 energy regularizer (``energy_reg``), clipping
 of the sampler's score (``score_clip``; clipping the parameter gradient is the
 training loop's ``train.grad_clip``), spectral normalization
 (``spectral_norm``). Energies that leave ``[-max_energy, max_energy]`` or turn
-non-finite stop training with ``EnergyDivergenceError``.
+non-finite make the loss +inf, with a ``RuntimeWarning`` that says why: the
+training loop then stops (``NonFiniteLossError``) before the step is applied
+and keeps the last good checkpoint; every process of a distributed run sees
+the same non-finite loss, so all stop together.
 
 The model follows the training contract (``diffusion_course.train``):
 ``loss(batch)``, ``evaluate(batch)``, ``sample(n, generator)``. Relative
@@ -49,7 +52,7 @@ from diffusion_course.models.ebm_sampling import (
     run_chains,
 )
 
-__all__ = ["EnergyModel", "EnergyConfig", "EnergyDivergenceError", "cd_loss"]
+__all__ = ["EnergyModel", "EnergyConfig", "cd_loss", "energies_exploded"]
 
 _GRID_REFERENCES = ("", "eight_gaussians", "two_moons", "swiss_roll", "checkerboard")
 
@@ -77,8 +80,11 @@ class EnergyConfig:
     Diagnostics: ``min_accept`` (warn below this MH/MALA acceptance).
     Sampling: ``sample_steps``, ``sample_from`` (``noise`` or ``buffer``).
     Evaluation: ``grid_resolution`` and ``grid_reference`` (a toy density's
-    name for the exact grid KL; 2-D data only). ``seed`` seeds the model's
-    own generator (its state is saved with the model).
+    name for the exact grid KL; 2-D data only).
+
+    Randomness: every method takes an optional ``generator``; without one the
+    global torch generator is used, which the training loop seeds from
+    ``(train.seed, step)`` for exact resume.
     """
 
     net: Literal["mlp", "quadratic"] = "mlp"
@@ -103,7 +109,6 @@ class EnergyConfig:
     sample_from: Literal["noise", "buffer"] = "noise"
     grid_resolution: int = 180
     grid_reference: str = ""
-    seed: int = 0
 
     def __post_init__(self) -> None:
         for name in ("mcmc_steps", "buffer_size", "sample_steps"):
@@ -135,8 +140,15 @@ class EnergyConfig:
                              f"got {self.grid_reference!r}")
 
 
-class EnergyDivergenceError(FloatingPointError):
-    """Training diverged: energies left ``[-max_energy, max_energy]`` or became non-finite."""
+def energies_exploded(f: torch.Tensor, max_energy: float) -> str | None:
+    """``None`` if all energies ``f`` are finite and ``|f| <= max_energy``, else the reason."""
+    bad = ~torch.isfinite(f)
+    worst = math.inf if bad.any() else f.abs().max().item()
+    if worst <= max_energy:
+        return None
+    return (f"EBM energies exploded: max |f| = {worst:.3g} exceeds model.max_energy = "
+            f"{max_energy:g}; the loss is set to +inf so training stops. Lower train.lr or "
+            "model.step_size, raise model.energy_reg, or set model.spectral_norm: true")
 
 
 def cd_loss(f_data: torch.Tensor, f_neg: torch.Tensor, energy_reg: float = 0.0) -> torch.Tensor:
@@ -180,12 +192,10 @@ class EnergyModel(nn.Module):
                       MLPEnergy(self.dim, cfg.hidden, cfg.activation, cfg.spectral_norm))
         self.energy = energy
         self.kernel = build_kernel(cfg.sampler, cfg.step_size, cfg.noise_scale)
-        self._generator: torch.Generator | None = None
         self.last_terms: dict[str, float] = {}
         # The replay buffer lives in the state dict, so a resumed run continues its chains.
-        g = torch.Generator().manual_seed(cfg.seed)
         self.register_buffer("replay", self._uniform(cfg.buffer_size if cfg.init == "buffer" else 0,
-                                                     torch.device("cpu"), torch.float32, g))
+                                                     torch.device("cpu"), torch.float32, None))
 
     @classmethod
     def from_config(cls, cfg: EnergyConfig, data_shape: tuple[int, ...]) -> "EnergyModel":
@@ -198,26 +208,6 @@ class EnergyModel(nn.Module):
         lo, hi = self.cfg.init_range
         u = torch.rand(n, self.dim, generator=generator, device=device, dtype=dtype)
         return lo + (hi - lo) * u
-
-    def _gen(self, device: torch.device) -> torch.Generator:
-        """The model's own generator on ``device`` (re-seeded from the old one when moving)."""
-        if self._generator is None or self._generator.device != device:
-            seed = (self.cfg.seed if self._generator is None
-                    else int(torch.randint(2**62, (1,), generator=self._generator,
-                                           device=self._generator.device)))
-            self._generator = torch.Generator(device=device).manual_seed(seed)
-        return self._generator
-
-    def get_extra_state(self):
-        """The generator's state travels in ``state_dict`` (exact resume of the chains)."""
-        if self._generator is None:
-            return {}
-        return {"generator": self._generator.get_state(), "device": str(self._generator.device)}
-
-    def set_extra_state(self, state) -> None:
-        if state:
-            self._generator = torch.Generator(device=state["device"])
-            self._generator.set_state(state["generator"])
 
     def flatten(self, batch: torch.Tensor, name: str = "batch") -> torch.Tensor:
         """``(batch, *data_shape) -> (batch, dim)``; ``ValueError`` naming ``name`` on a bad shape."""
@@ -281,7 +271,7 @@ class EnergyModel(nn.Module):
         runs ``mcmc_steps`` of the kernel, writes the chains back to the buffer.
         """
         cfg, dev, dtype = self.cfg, x_data.device, x_data.dtype
-        g = generator if generator is not None else self._gen(dev)
+        g = generator
         m = cfg.num_negatives or x_data.shape[0]
         idx = None
         if cfg.init == "noise":
@@ -299,22 +289,13 @@ class EnergyModel(nn.Module):
             self.replay[idx] = x.to(self.replay.dtype)
         return x
 
-    def _check_energies(self, f: torch.Tensor, where: str) -> None:
-        bad = ~torch.isfinite(f)
-        worst = math.inf if bad.any() else f.abs().max().item()
-        if worst > self.cfg.max_energy:
-            raise EnergyDivergenceError(
-                f"EBM energies exploded on {where}: max |f| = {worst:.3g} exceeds "
-                f"model.max_energy = {self.cfg.max_energy:g}. Training stopped; lower train.lr or "
-                "model.step_size, raise model.energy_reg, or set model.spectral_norm: true")
-
     def loss(self, batch: torch.Tensor, negatives: torch.Tensor | None = None,
              generator: torch.Generator | None = None) -> torch.Tensor:
         """The CD loss (``cd_loss``) of a data batch ``(batch, *data_shape)``, a scalar.
 
         ``negatives``: optional fixed negatives ``(m, *data_shape)`` (detached);
         otherwise drawn by ``negatives``. Per-term floats go to ``last_terms``.
-        Raises ``EnergyDivergenceError`` if energies explode.
+        Exploding energies (``energies_exploded``) give +inf and a ``RuntimeWarning``.
         """
         x = self.flatten(batch)
         self.last_terms = {}
@@ -324,9 +305,14 @@ class EnergyModel(nn.Module):
             neg = self.flatten(negatives, "negatives").detach()
         # One forward pass over both sets: one spectral-norm power iteration, the same weights for both.
         f = self.log_prob_unnormalized(torch.cat([x, neg.to(x.dtype)]))
-        self._check_energies(f.detach(), "data and negatives")
         f_data, f_neg = f[: x.shape[0]], f[x.shape[0]:]
         loss = cd_loss(f_data, f_neg, self.cfg.energy_reg)
+        reason = energies_exploded(f.detach(), self.cfg.max_energy)
+        if reason is not None:
+            warnings.warn(reason, RuntimeWarning, stacklevel=2)
+            self.last_terms["exploded"] = 1.0
+            # +inf keeps the graph (backward still runs) and trips the loop's non-finite check.
+            loss = loss + math.inf
         self.last_terms.update(cd=(f_neg.mean() - f_data.mean()).item(),
                                f_data=f_data.mean().item(), f_neg=f_neg.mean().item())
         return loss
@@ -395,7 +381,7 @@ class EnergyModel(nn.Module):
         if not (isinstance(n, int) and n >= 1):
             raise ValueError(f"n must be an int >= 1, got {n!r}")
         p = next(self.parameters())
-        g = generator if generator is not None else self._gen(p.device)
+        g = generator
         x0 = self._initial(n, p.device, p.dtype, g)
         x, report = self._chains(x0, num_steps or self.cfg.sample_steps, g, kernel)
         self._report(report, "sampling")
@@ -413,7 +399,7 @@ class EnergyModel(nn.Module):
         from diffusion_course.samplers import sample as core_sample
 
         p = next(self.parameters())
-        g = generator if generator is not None else self._gen(p.device)
+        g = generator
         start = self._initial(n, p.device, p.dtype, g) if x0 is None else self.flatten(x0, "x0")
         was_training = self.training
         self.eval()
