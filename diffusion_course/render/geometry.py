@@ -171,7 +171,10 @@ class Geometry:
         n = self.planar_normal[pl] if self.num_planar else torch.zeros_like(p)
         if spheres and self.num_spheres:
             si = (prim - self.num_planar).clamp(0, self.num_spheres - 1)
-            ns = (p - self.center[si]) / self.radius[si][:, None]
+            ns = p - self.center[si]
+            # Normalize by the actual length, not the radius: p carries rounding
+            # error, and a non-unit normal would skew every frame built on it.
+            ns = ns / ns.norm(dim=-1, keepdim=True)
             ns = torch.where(self.sphere_flip[si][:, None], -ns, ns)
             n = torch.where((prim >= self.num_planar)[:, None], ns, n)
         return n

@@ -126,7 +126,7 @@ class Lights:
         pdf = torch.zeros_like(dist)
         delta = torch.zeros(n, dtype=torch.bool, device=p.device)
         point, normal = p, torch.zeros_like(p)
-        if "area" in kinds:
+        if "area" in kinds and self.n_area:
             _, y, ny = self._area_point(loc.to(p.dtype), u0, u[:, 1:], spheres)
             v = y - p
             d2 = dot(v, v)
@@ -142,7 +142,7 @@ class Lights:
             point, normal = torch.where(m[:, None], y, point), torch.where(m[:, None], ny, normal)
             weight = torch.where(m[:, None], wt, weight)
             pdf = torch.where(m, torch.where(cos_l > 0, pdf_w, torch.zeros_like(pdf_w)), pdf)
-        if "point" in kinds:
+        if "point" in kinds and self.n_point:
             li = loc.clamp(max=max(self.n_point - 1, 0))
             v = self.point_position[li] - p
             d2 = dot(v, v)
@@ -154,7 +154,7 @@ class Lights:
             weight = torch.where(m[:, None], self.point_intensity[li] * (self.count / d2)[:, None],
                                  weight)
             delta = delta | m
-        if "sun" in kinds:
+        if "sun" in kinds and self.n_sun:
             si = loc.clamp(max=max(self.n_sun - 1, 0))
             w, pdf_w = self._sun_direction(si, u[:, 1:])
             m = kind == SUN
@@ -213,7 +213,7 @@ class Lights:
         kind, loc = self.kind[e], self.local[e]
         y = torch.zeros(n, 3, dtype=u.dtype, device=u.device)
         ny, w, beta0, beta1 = torch.zeros_like(y), torch.zeros_like(y), torch.zeros_like(y), torch.zeros_like(y)
-        if "area" in kinds:
+        if "area" in kinds and self.n_area:
             li = loc.clamp(max=max(self.n_area - 1, 0))
             _, ya, na = self._area_point(li.to(u.dtype), u0, u[:, 1:3], spheres)
             s, t = coordinate_frame(na)
@@ -223,13 +223,13 @@ class Lights:
             y, ny, w = torch.where(m, ya, y), torch.where(m, na, ny), torch.where(m, wa, w)
             beta0 = torch.where(m, b0, beta0)
             beta1 = torch.where(m, b0 * math.pi, beta1)     # L cos / (p_A cos/pi)
-        if "point" in kinds:
+        if "point" in kinds and self.n_point:
             li = loc.clamp(max=max(self.n_point - 1, 0))
             m = (kind == POINT)[:, None]
             y = torch.where(m, self.point_position[li], y)
             w = torch.where(m, square_to_uniform_sphere(u[:, 3:5]), w)
             beta1 = torch.where(m, self.point_intensity[li] * (4.0 * math.pi * self.count), beta1)
-        if "sun" in kinds:
+        if "sun" in kinds and self.n_sun:
             si = loc.clamp(max=max(self.n_sun - 1, 0))
             to_sun, pdf_w = self._sun_direction(si, u[:, 3:5])
             center, radius = self.bounds

@@ -105,6 +105,9 @@ def path_trace(scene, u: torch.Tensor, nee: bool = True, max_depth: int | None =
         if area:
             le = lights.emitted(prim, ng, wo_w)
             if nee:
+                # Measured from the ray's (offset) origin, the point this segment
+                # actually left from; NEE measures from the vertex itself. The two
+                # differ only for grazing rays on curved surfaces (offset / chord).
                 pdf_l = lights.pdf_li_area(o, p, ng, prim)
                 w = torch.where(prev_delta, torch.ones_like(pdf_l), mis(prev_pdf, pdf_l))
                 le = le * w[:, None]
@@ -113,7 +116,7 @@ def path_trace(scene, u: torch.Tensor, nee: bool = True, max_depth: int | None =
             break
 
         mat = scene.prim_material[prim]
-        ns = scene.waves.shading_normal(mat, p, ng) if feats.normal_waves and scene.waves else ng
+        ns = scene.waves.shading_normal(mat, p, ng) if feats.normal_waves else ng
         fs, ft = coordinate_frame(ns)
         wo = to_local(wo_w, fs, ft, ns)
         ub = u[idx, 2 + (depth - 1) * block: 2 + depth * block]
@@ -147,6 +150,7 @@ def path_trace(scene, u: torch.Tensor, nee: bool = True, max_depth: int | None =
         # -- BSDF sampling ---------------------------------------------------------
         bs = mats.sample(mat, wo, ub[:, 0:3], "radiance", active_kinds)
         wi_w = to_world(bs.wi, fs, ft, ns)
+        wi_w = wi_w / wi_w.norm(dim=-1, keepdim=True).clamp_min(1e-30)   # keep |d| = 1 exactly
         weight = bs.weight
         if feats.normal_waves:
             # Shading normals can send a "reflected" ray through the surface:

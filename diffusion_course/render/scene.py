@@ -87,9 +87,14 @@ class Scene:
         self.geometry, self.materials, self.prim_material = geometry, materials, prim_material
         self.lights, self.camera, self.waves = lights, camera, waves
         self.max_depth, self.rr_depth, self.name = max_depth, rr_depth, name
+        if waves is None:     # flat everywhere: only a forced run ever evaluates it
+            m = prim_material.max().item() + 1 if prim_material.numel() else 1
+            z = torch.zeros(m, 1, dtype=geometry.origin.dtype, device=geometry.origin.device)
+            waves = NormalWaves(z, torch.zeros(m, 1, 3, dtype=z.dtype, device=z.device), z)
+        self.waves = waves
         emitters = tuple(k for k, n in (("area", lights.n_area), ("point", lights.n_point),
                                         ("sun", lights.n_sun)) if n)
-        has_waves = waves is not None and bool((waves.amplitude[prim_material.unique()] != 0).any())
+        has_waves = bool((waves.amplitude[prim_material.unique()] != 0).any())
         self.features = Features(tuple(materials.used), emitters, geometry.num_spheres > 0, has_waves)
 
     @property

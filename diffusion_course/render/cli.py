@@ -1,0 +1,109 @@
+"""``dcourse render`` / ``scripts/render.py``: render a scene file to HDR + PNG (+ error curve).
+
+    dcourse render --scene configs/scenes/cornell_box.yaml --integrator path_mis --spp 64
+    dcourse render --scene ... --time 30 --reference benchmarks/render_ref_cornell_box.pfm
+
+Writes ``<out>/<scene>_<integrator>.pfm`` (float32 HDR), ``.png`` (tonemapped)
+and, with ``--reference``, ``_error.json`` and ``_error.png`` (relative MSE
+against wall-clock time, log-log).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import torch
+
+from .film import INTEGRATORS
+from .imageio import atomic_write_bytes, read_pfm, write_pfm, write_png
+from .loader import load_scene
+from .render import render
+
+__all__ = ["main", "plot_error_curves"]
+
+
+def plot_error_curves(path, curves: dict, title: str = "") -> None:
+    """Log-log relative MSE against seconds for ``{label: curve}``, with a slope -1 guide.
+
+    Monte Carlo error falls as 1/N, so relMSE against time is a line of slope -1.
+    """
+    import io
+
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(5, 4))
+    for label, curve in curves.items():
+        pts = [(c["seconds"], c["rel_mse"]) for c in curve if c["rel_mse"] > 0]
+        if not pts:
+            continue
+        t, e = zip(*pts)
+        line, = ax.loglog(t, e, "o-", ms=3, label=label)
+        ax.loglog([t[0], t[-1]], [e[0], e[0] * t[0] / t[-1]], "--", color=line.get_color(),
+                  alpha=0.5, lw=1)
+    ax.set_xlabel("wall-clock time (s)")
+    ax.set_ylabel("relative MSE")
+    ax.set_title(title + "  (dashed: slope -1)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    buf = io.BytesIO()
+    fig.tight_layout()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Parse arguments, render, write the files; returns the exit status."""
+    ap = argparse.ArgumentParser(prog="dcourse render", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--scene", required=True, type=Path)
+    ap.add_argument("--integrator", default="path_mis", choices=sorted(INTEGRATORS))
+    budget = ap.add_mutually_exclusive_group(required=True)
+    budget.add_argument("--spp", type=int, help="samples (paths) per pixel")
+    budget.add_argument("--time", type=float, help="wall-clock budget in seconds")
+    ap.add_argument("--reference", type=Path, help="PFM reference for the relative MSE")
+    ap.add_argument("--interval", type=float, default=1.0, help="seconds between error samples")
+    ap.add_argument("--out", type=Path, default=Path("runs/render"))
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--max-depth", type=int, help="path segments (default: the scene's)")
+    ap.add_argument("--resolution", type=int, nargs=2, metavar=("W", "H"))
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--threads", type=int, help="torch CPU threads")
+    args = ap.parse_args(argv)
+    if args.spp is not None and args.spp < 1:
+        ap.error("--spp: expected a positive integer")
+    if args.time is not None and not args.time > 0:
+        ap.error("--time: expected a positive number of seconds")
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    scene = load_scene(args.scene, device=torch.device(args.device))
+    if args.max_depth is not None:
+        if args.max_depth < 1:
+            ap.error("--max-depth: expected a positive integer")
+        scene.max_depth = args.max_depth
+    if args.resolution:
+        cam = scene.camera
+        from .camera import PinholeCamera
+        scene.camera = PinholeCamera(cam.position.tolist(), (cam.position + cam.forward).tolist(),
+                                     cam.up.tolist(), 2 * torch.rad2deg(torch.atan(
+                                         torch.tensor(cam.tan_x))).item(), args.resolution,
+                                     device=scene.device)
+    ref = read_pfm(args.reference) if args.reference else None
+    res = render(scene, args.integrator, spp=args.spp, seconds=args.time, seed=args.seed,
+                 reference=ref, interval=args.interval, progress=True)
+    stem = args.out / f"{scene.name}_{args.integrator}"
+    write_pfm(stem.with_suffix(".pfm"), res.image)
+    write_png(stem.with_suffix(".png"), res.image)
+    print(f"{scene.name}/{args.integrator}: {res.spp} spp, {res.paths} paths in {res.seconds:.2f} s "
+          f"({res.paths_per_second:.3g} paths/s)")
+    print(f"wrote {stem.with_suffix('.pfm')}, {stem.with_suffix('.png')}")
+    if ref is not None:
+        data = {"scene": scene.name, "integrator": args.integrator, "spp": res.spp,
+                "paths": res.paths, "seconds": res.seconds, "curve": res.curve}
+        atomic_write_bytes(f"{stem}_error.json", json.dumps(data, indent=1).encode())
+        plot_error_curves(f"{stem}_error.png", {args.integrator: res.curve}, scene.name)
+        print(f"relative MSE {res.curve[-1]['rel_mse']:.4g}; wrote {stem}_error.json, {stem}_error.png")
+    return 0

@@ -1,0 +1,79 @@
+"""Integrators as uniform functions of primary samples, the film, and the relative MSE.
+
+Every integrator here is ``fn(scene, u) -> (film (S, 2), value (S, 3), path (S,))``
+with ``u (N, D)`` uniform in ``[0, 1)^D`` and ``D = dimension(scene)``: the
+image is ``num_pixels / N`` times the sum of the values splatted into each
+pixel (box filter). Camera integrators make one splat per path; light tracing
+makes up to ``max_depth`` per path. This is the contract the Markov-chain
+integrators build on: they choose ``u`` differently and keep the rest.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import torch
+
+from .lighttracer import light_dimension, light_trace
+from .pathtracer import path_dimension, path_trace
+
+__all__ = ["Integrator", "INTEGRATORS", "get_integrator", "splat", "relative_mse",
+           "stratified_film"]
+
+
+@dataclass(frozen=True)
+class Integrator:
+    """A named estimator: ``trace(scene, u, features)`` and ``dimension(scene)``; ``camera``
+    says whether its paths start at the camera (one splat each, film from ``u[:, :2]``)."""
+
+    name: str
+    trace: Callable
+    dimension: Callable
+    camera: bool
+
+
+def _pt(nee):
+    def trace(scene, u, features=None):
+        film, value = path_trace(scene, u, nee=nee, features=features)
+        return film, value, torch.arange(u.shape[0], device=u.device)
+    return trace
+
+
+INTEGRATORS = {
+    "path": Integrator("path", _pt(False), lambda s: path_dimension(s.max_depth, False), True),
+    "path_mis": Integrator("path_mis", _pt(True), lambda s: path_dimension(s.max_depth, True), True),
+    "light": Integrator("light", lambda s, u, features=None: light_trace(s, u, features=features),
+                        lambda s: light_dimension(s.max_depth), False),
+}
+
+
+def get_integrator(name: str) -> Integrator:
+    """The integrator called ``name`` (``path``, ``path_mis`` or ``light``)."""
+    if name not in INTEGRATORS:
+        raise ValueError(f"integrator: expected one of {sorted(INTEGRATORS)}, got {name!r}")
+    return INTEGRATORS[name]
+
+
+def stratified_film(camera, spp: int, generator: torch.Generator, device=None, dtype=torch.float32):
+    """Film points ``(spp * num_pixels, 2)``: ``spp`` jittered samples in every pixel."""
+    w, h = camera.width, camera.height
+    pix = torch.arange(w * h, device=device).repeat(spp)
+    jitter = torch.rand(pix.shape[0], 2, generator=generator, device=device, dtype=dtype)
+    s = ((pix % w).to(dtype) + jitter[:, 0]) / w
+    t = ((pix // w).to(dtype) + jitter[:, 1]) / h
+    return torch.stack([s, t.clamp(max=1.0 - 1e-7)], -1).clamp(max=1.0 - 1e-7)
+
+
+def splat(accum: torch.Tensor, camera, film: torch.Tensor, value: torch.Tensor) -> torch.Tensor:
+    """Add ``value (S, 3)`` into ``accum (H * W, 3)`` at the pixels of ``film (S, 2)``."""
+    return accum.index_add_(0, camera.pixel_index(film), value)
+
+
+def relative_mse(image: torch.Tensor, reference: torch.Tensor) -> float:
+    """``mean((img - ref)^2 / (ref^2 + 1e-2))`` over pixels and channels (DESIGN.md)."""
+    if image.shape != reference.shape:
+        raise ValueError(f"reference: shape {tuple(reference.shape)} differs from the image's "
+                         f"{tuple(image.shape)}")
+    ref = reference.to(image)
+    return float(((image - ref) ** 2 / (ref ** 2 + 1e-2)).mean())

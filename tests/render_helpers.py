@@ -1,0 +1,82 @@
+"""Small scenes with closed-form answers and Monte Carlo statistics for the renderer tests."""
+
+import math
+
+import torch
+
+from diffusion_course.render.film import get_integrator
+from diffusion_course.render.loader import scene_from_dict
+
+
+def furnace_scene(albedo=0.5, radiance=1.0, max_depth=40, rr_depth=3, material=None, res=8):
+    """A closed, inward-facing emitting sphere of albedo ``albedo`` around the camera."""
+    mat = material or {"type": "diffuse", "reflectance": albedo}
+    return scene_from_dict({
+        "camera": {"position": [0.1, -0.2, 0.05], "target": [1, 0.3, 0.2], "fov": 70, "resolution": [res, res]},
+        "materials": {"m": mat},
+        "shapes": [{"type": "sphere", "center": [0, 0, 0], "radius": 1.0, "material": "m",
+                    "flip": True, "emission": radiance}],
+        "render": {"max_depth": max_depth, "rr_depth": rr_depth}})
+
+
+# The form-factor scene: a white floor y = 0 under a downward rectangle light
+# x in [-0.1, 0.5], z in [-0.1, 0.3] at height 1 (the light's back faces the camera's side).
+LIGHT_BOX = (-0.1, 0.5, -0.1, 0.3, 1.0)
+
+
+def form_factor_scene(albedo=0.5, radiance=2.0, res=8, fov=20.0):
+    x0, x1, z0, z1, h = LIGHT_BOX
+    return scene_from_dict({
+        "camera": {"position": [0.0, 2.5, 3.0], "target": [0.2, 0.0, 0.1], "fov": fov,
+                   "resolution": [res, res]},
+        "materials": {"white": {"type": "diffuse", "reflectance": albedo},
+                      "black": {"type": "diffuse", "reflectance": 0.0}},
+        "shapes": [
+            {"type": "rectangle", "material": "white",
+             "to_world": [{"rotate": {"axis": [1, 0, 0], "angle": -90}}, {"scale": 4}]},
+            {"type": "rectangle", "material": "black", "emission": radiance,
+             "origin": [x0, h, z0], "edge1": [x1 - x0, 0, 0], "edge2": [0, 0, z1 - z0]}],
+        "render": {"max_depth": 2}})
+
+
+def _corner(a, b, h):
+    """Form factor from a point to an axis-aligned parallel rectangle [0, a] x [0, b] at
+    height h, with the point under the corner (signed a, b: the standard closed form)."""
+    A, B = a / h, b / h
+    sa, sb = torch.sqrt(1 + A * A), torch.sqrt(1 + B * B)
+    return (A / sa * torch.atan(B / sa) + B / sb * torch.atan(A / sb)) / (2 * math.pi)
+
+
+def form_factor_irradiance(x, z, radiance=2.0):
+    """Irradiance ``E = pi L F`` at floor points ``(x, z)`` (tensors), by superposition of corners."""
+    x0, x1, z0, z1, h = LIGHT_BOX
+    f = (_corner(x1 - x, z1 - z, h) - _corner(x0 - x, z1 - z, h)
+         - _corner(x1 - x, z0 - z, h) + _corner(x0 - x, z0 - z, h))
+    return math.pi * radiance * f
+
+
+def path_totals(scene, name, n, seed, features=None):
+    """Per-path totals ``(n, 3)`` (the sum of a path's splats) and its splats, for ``n`` uniform ``u``."""
+    integ = get_integrator(name)
+    g = torch.Generator().manual_seed(seed)
+    u = torch.rand(n, integ.dimension(scene), generator=g)
+    film, value, path = integ.trace(scene, u, features=features)
+    totals = torch.zeros(n, 3, dtype=torch.float64).index_add_(0, path, value.double())
+    return totals, film, value, path
+
+
+def pixel_stats(scene, name, n, seed):
+    """Image estimate ``(P, 3)`` and the variance of each pixel's estimate ``(P, 3)`` from ``n`` paths."""
+    cam = scene.camera
+    npix = cam.num_pixels
+    _, film, value, path = path_totals(scene, name, n, seed)
+    pix = cam.pixel_index(film)
+    # Sum the splats of one path in one pixel first: those are the i.i.d. terms.
+    key, inv = torch.unique(path * npix + pix, return_inverse=True)
+    per = torch.zeros(len(key), 3, dtype=torch.float64).index_add_(0, inv, value.double())
+    kp = key % npix
+    s1 = torch.zeros(npix, 3, dtype=torch.float64).index_add_(0, kp, per)
+    s2 = torch.zeros(npix, 3, dtype=torch.float64).index_add_(0, kp, per * per)
+    mean = s1 * npix / n
+    var = (s2 * npix * npix / n - mean * mean) / n
+    return mean, var.clamp_min(0)
