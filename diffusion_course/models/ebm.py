@@ -43,7 +43,7 @@ from typing import Literal
 import torch
 from torch import nn
 
-from diffusion_course.models.ebm_grid import grid_kl, grid_log_mass, grid_log_normalizer
+from diffusion_course.metrics import density_grid, grid_kl
 from diffusion_course.models.ebm_nets import MLPEnergy, QuadraticEnergy
 from diffusion_course.models.ebm_sampling import (
     ClippedScore,
@@ -54,7 +54,7 @@ from diffusion_course.models.ebm_sampling import (
 
 __all__ = ["EnergyModel", "EnergyConfig", "cd_loss", "energies_exploded"]
 
-_GRID_REFERENCES = ("", "eight_gaussians", "two_moons", "swiss_roll", "checkerboard")
+_GRID_REFERENCES = (None, "", "eight_gaussians", "two_moons", "swiss_roll", "checkerboard")
 
 
 # ---------------------------------------------------------------------------
@@ -80,7 +80,7 @@ class EnergyConfig:
     Diagnostics: ``min_accept`` (warn below this MH/MALA acceptance).
     Sampling: ``sample_steps``, ``sample_from`` (``noise`` or ``buffer``).
     Evaluation: ``grid_resolution`` and ``grid_reference`` (a toy density's
-    name for the exact grid KL; 2-D data only).
+    name for the exact grid KL, or null; 2-D data only).
 
     Randomness: every method takes an optional ``generator``; without one the
     global torch generator is used, which the training loop seeds from
@@ -108,7 +108,7 @@ class EnergyConfig:
     sample_steps: int = 200
     sample_from: Literal["noise", "buffer"] = "noise"
     grid_resolution: int = 180
-    grid_reference: str = ""
+    grid_reference: str | None = None
 
     def __post_init__(self) -> None:
         for name in ("mcmc_steps", "buffer_size", "sample_steps"):
@@ -136,8 +136,23 @@ class EnergyConfig:
         if self.grid_resolution < 2:
             raise ValueError(f"grid_resolution must be >= 2, got {self.grid_resolution}")
         if self.grid_reference not in _GRID_REFERENCES:
-            raise ValueError(f"grid_reference must be one of {list(_GRID_REFERENCES)}, "
+            raise ValueError(f"grid_reference must be null or one of {list(_GRID_REFERENCES[2:])}, "
                              f"got {self.grid_reference!r}")
+
+
+def grid_log_normalizer(log_fn, box=(-4.0, 4.0), resolution: int = 180, device=None) -> float:
+    """log Z = log(sum_cells exp(f(c)) * cell area) of exp(f) on the square ``box^2`` (midpoint rule).
+
+    ``log_fn`` maps ``(n, 2) -> (n,)``; ``f(x) - log Z`` is then a log-density
+    per unit area over the box. The cells are those of ``metrics.density_grid``.
+    """
+    lo, hi = (float(v) for v in box)
+    width = (hi - lo) / resolution
+    c = lo + width * (torch.arange(resolution, device=device, dtype=torch.float32) + 0.5)
+    centres = torch.stack(torch.meshgrid(c, c, indexing="ij"), -1).reshape(-1, 2)
+    with torch.no_grad():
+        values = torch.cat([log_fn(chunk) for chunk in centres.split(16384)])
+    return (torch.logsumexp(values.double(), 0) + 2.0 * math.log(width)).item()
 
 
 def energies_exploded(f: torch.Tensor, max_energy: float) -> str | None:
@@ -329,13 +344,26 @@ class EnergyModel(nn.Module):
         """exp(f(x) - f(x')) = p(x) / p(x'), ``(batch,)``."""
         return torch.exp(self.log_relative_importance(x, x_prime))
 
-    def grid_log_mass(self, resolution: int | None = None) -> torch.Tensor:
-        """The model's normalized log cell masses on ``init_range^2`` (2-D data only), ``(R, R)``."""
+    @property
+    def grid_box(self) -> tuple[float, float, float, float]:
+        """``(xmin, xmax, ymin, ymax)``: the square ``init_range^2`` of the 2-D grid metrics."""
+        lo, hi = self.cfg.init_range
+        return (lo, hi, lo, hi)
+
+    def density_grid(self, resolution: int | None = None) -> torch.Tensor:
+        """exp(f) normalized on the grid cells (``metrics.density_grid``), ``(R, R)`` in
+        ``[ix, iy]`` order; 2-D data only."""
         if self.dim != 2:
             raise ValueError(f"grid evaluation needs 2-D data; data_shape is {self.data_shape}")
         dev = next(self.parameters()).device
-        return grid_log_mass(self.log_prob_unnormalized, self.cfg.init_range,
-                             resolution or self.cfg.grid_resolution, device=dev)
+        was_training = self.training
+        self.eval()
+        try:
+            # float64 softmax: cells far below the modes keep a tiny, non-zero mass
+            return density_grid(lambda x: self.log_prob_unnormalized(x).double(), self.grid_box,
+                                resolution or self.cfg.grid_resolution, device=dev)
+        finally:
+            self.train(was_training)
 
     @torch.no_grad()
     def evaluate(self, batch: torch.Tensor) -> dict[str, float]:
@@ -361,9 +389,10 @@ class EnergyModel(nn.Module):
                     from diffusion_course.data import toy_density
 
                     ref = toy_density(self.cfg.grid_reference)
-                    p = grid_log_mass(ref.log_prob, self.cfg.init_range, self.cfg.grid_resolution,
-                                      device=dev)
-                    out["grid_kl"] = grid_kl(p, self.grid_log_mass())
+                    res = self.cfg.grid_resolution
+                    p = density_grid(lambda x: ref.log_prob(x).double(), self.grid_box, res,
+                                     device=dev)
+                    out["grid_kl"] = grid_kl(p, self.density_grid(res), self.grid_box, res)
         finally:
             self.train(was_training)
         return out

@@ -1,0 +1,35 @@
+# Energy-based model on scikit-learn's 8x8 digits (gray levels in [0, 1]), trained by
+# contrastive divergence with persistent ULA chains in a replay buffer. Negatives and
+# samples are clamped to [0, 1] after their chains (a projection, not part of the MCMC).
+# Samples continue the persistent chains (model.sample_from: buffer) for sample_steps more
+# ULA steps; the Fréchet digits distance of 500 of them is logged at every evaluation.
+#   python scripts/train.py --config configs/ebm_digits.yaml
+#   python scripts/sample.py --checkpoint runs/ebm_digits/checkpoint.pt --num 64 --out ebm_digits.png
+model:
+  name: ebm
+  net: mlp
+  hidden: [256, 256]
+  activation: gelu
+  sampler: ula
+  step_size: 0.002
+  mcmc_steps: 20
+  init: buffer
+  buffer_size: 2000
+  reinit_prob: 0.05
+  init_range: [0.0, 1.0]
+  clamp: true
+  energy_reg: 0.1
+  sample_steps: 100
+  sample_from: buffer
+data:
+  name: digits
+train:
+  steps: 2000
+  batch_size: 128
+  lr: 1.0e-3
+  seed: 0
+  ema_decay: 0.99
+  eval_every: 250
+  checkpoint_every: 500
+  fid_samples: 500
+out_dir: runs/ebm_digits

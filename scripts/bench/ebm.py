@@ -1,0 +1,189 @@
+"""Benchmark section ``ebm``: contrastive divergence with ULA, MALA and MH negatives.
+
+Part 1, 8 Gaussians: the committed ``configs/ebm_toy2d.yaml`` run through the
+shared training loop three times, changing only the negative sampler (ULA,
+MALA, random-walk MH, each at its config step size). Every evaluation logs
+KL(true || model) on the 180 x 180 grid over [-4, 4]^2 against training wall
+time. Figures: the curves; the true density beside the three learned ones;
+samples of each model.
+
+Part 2, digits: ``configs/ebm_digits.yaml`` through the same loop; the Fréchet
+digits distance (``diffusion_course.fid``) of its samples against the test
+split, beside the metric's floor (test vs train split); a sample grid.
+
+Writes ``ebm_toy2d.json``, ``ebm_digits.json``, ``ebm_kl_vs_time.png``,
+``ebm_density.png``, ``ebm_samples_toy2d.png``, ``ebm_samples_digits.png``.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import os
+import tempfile
+import time
+import warnings
+from pathlib import Path
+
+import torch
+
+from diffusion_course.data import toy_density
+from diffusion_course.metrics import density_grid
+from diffusion_course.train import load_config, train
+from diffusion_course.train.checkpoint import atomic_write_bytes, atomic_write_text
+from diffusion_course.train.sample import image_grid
+
+ROOT = Path(__file__).resolve().parents[2]
+SAMPLERS = {  # name -> overrides; step sizes are each kernel's own scale (see the config)
+    "ULA": ["model.sampler=ula", "model.step_size=0.02"],
+    "MALA": ["model.sampler=mala", "model.step_size=0.05"],
+    "MH": ["model.sampler=mh", "model.step_size=0.3"],
+}
+
+
+def _save_fig(fig, path: Path) -> None:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=100)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def _run(config: str, overrides: list[str], tmp: str):
+    cfg = load_config(ROOT / "configs" / config, [f"out_dir={tmp}", "train.progress=false", *overrides])
+    start = time.perf_counter()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", RuntimeWarning)
+        result = train(cfg)
+    return result, time.perf_counter() - start, sorted({str(w.message)[:120] for w in caught})
+
+
+def _toy(out_dir: Path, quick: bool) -> tuple[str, dict]:
+    steps = 150 if quick else 1500
+    runs, models = {}, {}
+    for name, overrides in SAMPLERS.items():
+        with tempfile.TemporaryDirectory() as tmp:
+            result, seconds, notes = _run("ebm_toy2d.yaml", [f"train.steps={steps}", *overrides], tmp)
+        records = result.records
+        runs[name] = {"overrides": overrides, "total_seconds": seconds, "warnings": notes,
+                      "wall_time": [r["wall_time"] for r in records],
+                      "step": [r["step"] for r in records],
+                      "grid_kl": [r["grid_kl"] for r in records],
+                      "grid_nll": [r["grid_nll"] for r in records],
+                      "final_grid_kl": records[-1]["grid_kl"],
+                      "seconds_per_step": records[-1]["wall_time"] / max(records[-1]["step"], 1)}
+        models[name] = result.model
+    atomic_write_text(out_dir / "ebm_toy2d.json", json.dumps({"steps": steps, "runs": runs}, indent=1))
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5.5, 3.8))
+    for name, run in runs.items():
+        ax.plot(run["wall_time"], run["grid_kl"], marker="o", ms=3, label=name)
+    ax.set_yscale("log")
+    ax.set_xlabel("training wall time (s)")
+    ax.set_ylabel("KL(true || model), 180x180 grid")
+    ax.set_title("EBM on 8 Gaussians: negatives by sampler")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend()
+    fig.tight_layout()
+    _save_fig(fig, out_dir / "ebm_kl_vs_time.png")
+    plt.close(fig)
+
+    box = (-4.0, 4.0, -4.0, 4.0)
+    true = density_grid(lambda x: toy_density("eight_gaussians").log_prob(x).double(), box, 180)
+    panels = [("true", true)] + [(n, m.density_grid(180)) for n, m in models.items()]
+    fig, axes = plt.subplots(1, len(panels), figsize=(3.0 * len(panels), 3.2))
+    for ax, (name, grid) in zip(axes, panels):
+        ax.imshow(grid.T.numpy(), origin="lower", extent=box, cmap="viridis")  # [ix, iy] -> rows y
+        kl = "" if name == "true" else f"\nKL {runs[name]['final_grid_kl']:.3f}"
+        ax.set_title(f"{name}{kl}", fontsize=9)
+        ax.set_xticks([])
+        ax.set_yticks([])
+    fig.tight_layout()
+    _save_fig(fig, out_dir / "ebm_density.png")
+    plt.close(fig)
+
+    fig, axes = plt.subplots(1, len(models), figsize=(3.0 * len(models), 3.2))
+    for ax, (name, model) in zip(axes, models.items()):
+        x = model.sample(1000, generator=torch.Generator().manual_seed(0)).numpy()
+        ax.scatter(x[:, 0], x[:, 1], s=1, alpha=0.5)
+        ax.set_xlim(-4, 4)
+        ax.set_ylim(-4, 4)
+        ax.set_aspect("equal")
+        ax.set_title(f"{name}: {model.cfg.sample_steps} steps from noise", fontsize=9)
+    fig.tight_layout()
+    _save_fig(fig, out_dir / "ebm_samples_toy2d.png")
+    plt.close(fig)
+
+    rows = "\n".join(
+        f"| {n} | {' '.join(r['overrides'])} | {r['final_grid_kl']:.3f} | "
+        f"{min(r['grid_kl']):.3f} | {1e3 * r['seconds_per_step']:.1f} | {r['wall_time'][-1]:.0f} |"
+        for n, r in runs.items())
+    text = (f"### 8 Gaussians, {steps} CD steps per sampler\n\n"
+            "| negatives | overrides of configs/ebm_toy2d.yaml | final KL | best KL | ms / step | "
+            "train s |\n|---|---|---|---|---|---|\n" + rows + "\n\n"
+            "![KL against wall time](ebm_kl_vs_time.png)\n\n"
+            "`ebm_kl_vs_time.png`: KL(true || model) on the grid (log scale) against training "
+            "wall time, one curve per negative sampler. `ebm_density.png`: the true density, "
+            "then each learned exp(f) normalized on the same cells. `ebm_samples_toy2d.png`: "
+            "1000 samples of each model, chains from uniform noise.\n")
+    return text, runs
+
+
+def _digits(out_dir: Path, quick: bool) -> str:
+    from diffusion_course.fid import frechet_digits_distance, frechet_floor
+
+    steps = 100 if quick else 2000
+    with tempfile.TemporaryDirectory() as tmp:
+        result, seconds, notes = _run("ebm_digits.yaml", [f"train.steps={steps}"], tmp)
+    model = result.model
+    from diffusion_course.data import DataConfig, load_dataset
+
+    _, test = load_dataset(DataConfig(name="digits"))
+    samples = model.sample(500, generator=torch.Generator().manual_seed(1))
+    fd = frechet_digits_distance(samples, test)
+    floor = frechet_floor()
+    curve = [(r["wall_time"], r.get("fd")) for r in result.records]
+    atomic_write_text(out_dir / "ebm_digits.json", json.dumps(
+        {"steps": steps, "fd": fd, "fd_floor": floor, "total_seconds": seconds,
+         "fd_vs_wall_time": curve, "warnings": notes}, indent=1))
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    grid = image_grid(samples[:64])
+    fig, ax = plt.subplots(figsize=(4, 4))
+    ax.imshow(grid[0].numpy(), cmap="gray", vmin=0, vmax=1, interpolation="nearest")
+    ax.axis("off")
+    ax.set_title(f"EBM digits, FD {fd:.2f} (floor {floor:.2f})", fontsize=9)
+    fig.tight_layout()
+    _save_fig(fig, out_dir / "ebm_samples_digits.png")
+    plt.close(fig)
+    return (f"### Digits, {steps} CD steps (configs/ebm_digits.yaml)\n\n"
+            f"Fréchet digits distance of 500 samples to the test split: **{fd:.3f}** "
+            f"(the metric's floor, test vs train split: {floor:.3f}); training took "
+            f"{result.records[-1]['wall_time']:.0f} s. `ebm_samples_digits.png`: 64 of the "
+            "samples (persistent chains continued for sample_steps ULA steps, clamped to [0, 1]).\n")
+
+
+def run(out_dir: Path, quick: bool = False) -> str:
+    """Run both parts, write JSON and PNG files into ``out_dir``, return the Markdown section."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "1")))
+    toy_text, runs = _toy(out_dir, quick)
+    digits_text = _digits(out_dir, quick)
+    best = min(runs, key=lambda n: runs[n]["final_grid_kl"])
+    finite = all(math.isfinite(r["final_grid_kl"]) for r in runs.values())
+    summary = (f"Lowest final KL: {best} ({runs[best]['final_grid_kl']:.3f}). " if finite else "")
+    return ("## Energy-based models (contrastive divergence)\n\n"
+            "The EBM p(x) = exp(f(x))/Z is trained by contrastive divergence; the negatives are "
+            "drawn by the sampler core's kernels with the EBM as target, from a replay buffer "
+            f"of persistent chains. {summary}Timings are on this machine's shared CPU.\n\n"
+            + toy_text + "\n![densities](ebm_density.png)\n\n" + digits_text
+            + "\n![digit samples](ebm_samples_digits.png)\n")
