@@ -1,0 +1,286 @@
+"""Helpers of the samplers benchmark: timers, the HMC trajectory rule, error curves.
+
+Kept apart from ``samplers.py`` (which only lays out the study and writes its
+report) so that each helper with logic can be tested on its own
+(``tests/test_bench_samplers.py``). Nothing here samples by itself except
+``run_kernel``, which is a thin wrapper over ``diffusion_course.samplers.sample``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from diffusion_course.metrics import cov_error, error_curve, mean_error
+from diffusion_course.samplers import HMC, Adaptation, sample
+from diffusion_course.samplers.targets import log_prob_and_score
+
+# ---------------------------------------------------------------------------
+# Output
+
+
+def _plain(value):
+    """JSON-safe copy: tensors and arrays to lists, non-finite floats to strings."""
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, (torch.Tensor, np.ndarray)):
+        return _plain(value.tolist())
+    if isinstance(value, (np.floating, np.integer, np.bool_)):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return str(value)
+    return value
+
+
+def write_json(path: Path, payload) -> None:
+    """Write ``payload`` as JSON atomically (temporary file, then ``os.replace``)."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(_plain(payload), indent=1))
+    os.replace(tmp, path)
+
+
+# ---------------------------------------------------------------------------
+# Timing
+
+
+def time_per_call(fn, repeats: int = 50, blocks: int = 5, warmup: int = 3) -> float:
+    """Median over ``blocks`` of the mean wall time of ``repeats`` calls of ``fn()``, in seconds.
+
+    The median of block means resists the bursts of a shared machine better
+    than one long mean, without favouring the lucky minimum.
+    """
+    if repeats < 1 or blocks < 1:
+        raise ValueError(f"repeats and blocks must be >= 1; got {repeats}, {blocks}")
+    for _ in range(warmup):
+        fn()
+    means = []
+    for _ in range(blocks):
+        start = time.perf_counter()
+        for _ in range(repeats):
+            fn()
+        means.append((time.perf_counter() - start) / repeats)
+    return float(np.median(means))
+
+
+def bare_times(target, x: torch.Tensor, repeats: int = 50, blocks: int = 5) -> dict:
+    """Bare batched costs on ``x: (chains, dim)``: ``log_prob`` and ``log_prob`` + gradient.
+
+    The gradient is timed through ``targets.log_prob_and_score``, the very call
+    the kernels make, so the ratio to the sampler's time per evaluation is the
+    sampler's own bookkeeping. Returns seconds per call.
+    """
+    with torch.no_grad():
+        lp = time_per_call(lambda: target.log_prob(x), repeats, blocks)
+    grad = time_per_call(lambda: log_prob_and_score(target, x), repeats, blocks)
+    return {"log_prob": lp, "log_prob_and_grad": grad}
+
+
+def overhead_ratio(wall_time: float, batched_evals: int, bare_time: float) -> float:
+    """``(wall_time / batched_evals) / bare_time``: 1 means no cost beyond the target."""
+    if batched_evals <= 0 or bare_time <= 0:
+        return math.nan
+    return wall_time / batched_evals / bare_time
+
+
+def _block(fn, min_seconds: float) -> tuple[int, float]:
+    """Call ``fn`` until ``min_seconds`` have passed; return ``(calls, seconds)``."""
+    calls, start = 0, time.perf_counter()
+    while True:
+        fn()
+        calls += 1
+        elapsed = time.perf_counter() - start
+        if elapsed >= min_seconds:
+            return calls, elapsed
+
+
+def paired_overhead(kernel, state, target, blocks: int = 5, min_seconds: float = 0.03) -> dict:
+    """Sampler time per target evaluation over the bare evaluation, timed in alternating blocks.
+
+    Each block times ``kernel.step`` (continuing the chains from ``state``)
+    and then the bare batched call the kernel makes per evaluation
+    (``log_prob_and_score``, or ``log_prob`` for a gradient-free kernel) on
+    the same positions; the ratio of the two per-evaluation times is taken
+    per block and the median reported. Pairing neighbouring blocks cancels
+    most of the slow drifts in load of a shared machine.
+
+    Returns ``{"ratio", "step_time_per_eval_s", "bare_time_s"}``.
+    """
+    box = {"state": state}
+    evals = []
+    generator = torch.Generator(device=state.x.device).manual_seed(0)
+
+    def step():
+        box["state"], info = kernel.step(box["state"], target, generator)
+        evals.append(max(info.grad_evals, 1))
+
+    x = state.x
+    uses_grad = state.score is not None
+    bare = (lambda: log_prob_and_score(target, x)) if uses_grad else (lambda: target.log_prob(x))
+    step()
+    bare()
+    ratios, per_step, per_bare = [], [], []
+    with torch.no_grad():
+        for _ in range(blocks):
+            evals.clear()
+            _, t = _block(step, min_seconds)
+            ts = t / sum(evals)
+            nb, tb = _block(bare, min_seconds)
+            ratios.append(ts / (tb / nb))
+            per_step.append(ts)
+            per_bare.append(tb / nb)
+    return {"ratio": float(np.median(ratios)), "step_time_per_eval_s": float(np.median(per_step)),
+            "bare_time_s": float(np.median(per_bare))}
+
+
+# ---------------------------------------------------------------------------
+# HMC trajectory length, chosen from warm-up information only
+
+
+def scalar_step(step_size) -> float:
+    """One number for a step size that may be a float or a tensor (per chain or per dim): its median."""
+    return float(torch.as_tensor(step_size, dtype=torch.float64).median())
+
+
+def metric_scale(draws: torch.Tensor, inverse_mass) -> float:
+    """Largest variance of the target in the units of the metric.
+
+    ``draws: (n, dim)``; ``inverse_mass``: ``None``, ``(dim,)`` or ``(dim, dim)``.
+    Returns the largest eigenvalue of ``M Sigma`` (``M = inverse_mass^{-1}``,
+    ``Sigma`` the draws' covariance), i.e. of the covariance after the whitening
+    the metric performs: 1 when the metric matches a Gaussian target exactly.
+    """
+    x = draws.detach().to(torch.float64)
+    if x.dim() != 2 or x.shape[0] < 2:
+        raise ValueError(f"draws must be (n >= 2, dim); got {tuple(x.shape)}")
+    cov = torch.atleast_2d(torch.cov(x.T))
+    if inverse_mass is None:
+        white = cov
+    else:
+        m = torch.as_tensor(inverse_mass, dtype=torch.float64, device=x.device)
+        if m.dim() == 1:
+            r = m.rsqrt()
+            white = r[:, None] * cov * r[None, :]
+        else:
+            chol = torch.linalg.cholesky(0.5 * (m + m.T))
+            half = torch.linalg.solve_triangular(chol, cov, upper=False)
+            white = torch.linalg.solve_triangular(chol, half.T, upper=False)
+    return float(torch.linalg.eigvalsh(0.5 * (white + white.T)).max())
+
+
+def choose_num_leapfrog(step_size: float, scale: float, max_steps: int = 100) -> int:
+    """Leapfrog steps for a trajectory of a quarter period of the widest direction.
+
+    On a Gaussian whose widest whitened variance is ``scale``, the exact
+    Hamiltonian flow rotates that direction through a quarter turn in time
+    T = (pi / 2) sqrt(scale), where the new position is uncorrelated with the
+    old (Neal 2011, Sec. 5.4.2). Steps = ceil(T / h), clipped to
+    ``[1, max_steps]``; the cap stands in for NUTS's maximum tree depth.
+    """
+    if step_size <= 0 or not math.isfinite(step_size):
+        raise ValueError(f"step_size must be positive and finite; got {step_size}")
+    if not scale > 0:
+        raise ValueError(f"scale must be positive; got {scale}")
+    steps = math.ceil(0.5 * math.pi * math.sqrt(scale) / step_size)
+    return int(min(max(steps, 1), max_steps))
+
+
+# ---------------------------------------------------------------------------
+# Error against time
+
+
+def moment_errors(draws, mean, cov) -> tuple[float, float]:
+    """``(metrics.mean_error, metrics.cov_error)`` of pooled ``draws: (..., dim)``; inf if non-finite.
+
+    mean error: max over dims of |xbar_d - mu_d| / sigma_d; cov error:
+    ||S - Sigma||_F / ||Sigma||_F. A chain that left the finite numbers has
+    failed, which ``inf`` says without raising.
+    """
+    x = torch.as_tensor(draws).detach().to(torch.float64)
+    if not torch.isfinite(x).all():
+        return math.inf, math.inf
+    mean, cov = torch.as_tensor(mean, dtype=torch.float64), torch.as_tensor(cov, dtype=torch.float64)
+    return mean_error(x, mean, cov), cov_error(x, cov)
+
+
+def curves(draws, timestamps, mean, cov, num_points: int = 16) -> dict:
+    """Mean and covariance error of growing prefixes against wall time (``metrics.error_curve``).
+
+    ``draws: (num_samples, chains, dim)``; returns lists ``draws``, ``time``,
+    ``mean_error``, ``cov_error`` (prefix length per chain, seconds).
+    """
+    m = error_curve(draws, timestamps, lambda d: moment_errors(d, mean, cov)[0], num_points)
+    c = error_curve(draws, timestamps, lambda d: moment_errors(d, mean, cov)[1], num_points)
+    return {"draws": m.num_samples.tolist(), "time": m.time.tolist(),
+            "mean_error": m.error.tolist(), "cov_error": c.error.tolist()}
+
+
+# ---------------------------------------------------------------------------
+# Running a kernel
+
+
+@dataclass
+class Run:
+    """One kernel on one target: the sampling result plus what was chosen for it."""
+
+    result: object
+    kernel: object
+    warmup_time: float
+    warmup_grad_evals: int
+    warmup_divergences: int
+    note: str = ""
+
+
+def run_kernel(kernel, target, x0, num_samples: int, warmup: int, adapt, seed: int) -> Run:
+    """``sample`` with warm-up, returning a ``Run``."""
+    res = sample(kernel, target, x0, num_samples, warmup=warmup, adapt=adapt, seed=seed)
+    return Run(res, res.kernel, res.warmup_time, res.warmup_grad_evals, res.warmup_divergences)
+
+
+def run_hmc(target, x0, num_samples: int, warmup: int, mass: str, seed: int,
+            warmup_leapfrog: int = 10, jitter: float = 0.5, max_steps: int = 100) -> Run:
+    """HMC in two stages: adapt with ``warmup_leapfrog`` steps, then fix the trajectory.
+
+    Stage 1 is the ordinary warm-up (dual averaging, windowed ``mass``
+    adaptation). The draws of its last 10% (after the final metric update,
+    all chains) give the widest whitened variance, and ``choose_num_leapfrog``
+    turns it into the sampling phase's number of steps. Stage 2 samples with
+    the adapted step size, metric and that number of steps, without further
+    adaptation. Only warm-up draws are used, so the sampling phase is not
+    tuned on itself. The ``warmup_*`` fields sum both stages' costs.
+    """
+    tail: list[torch.Tensor] = []
+    start_tail = warmup - max(warmup // 10, 2)
+
+    def keep(event):
+        if event["phase"] == "warmup" and event["iteration"] >= start_tail:
+            tail.append(event["state"].x.detach().clone())
+
+    kernel = HMC(step_size=0.1, num_leapfrog=warmup_leapfrog, jitter=jitter)
+    stage1 = sample(kernel, target, x0, 1, warmup=warmup, adapt=Adaptation(mass=mass), seed=seed,
+                    callback=keep)
+    tuned = stage1.kernel
+    h = scalar_step(tuned.step_size)
+    scale = metric_scale(torch.cat(tail), tuned.inverse_mass)
+    steps = choose_num_leapfrog(h, scale, max_steps)
+    kernel = dataclasses.replace(tuned, num_leapfrog=steps)  # same step(s), metric and jitter
+    res = sample(kernel, target, stage1.final_state.x, num_samples, warmup=0, adapt=None,
+                 seed=seed + 1)
+    note = f"L={steps} (whitened scale {scale:.3g}, h={h:.3g})"
+    return Run(res, kernel, stage1.warmup_time + stage1.timestamps[-1],
+               stage1.warmup_grad_evals + stage1.grad_evals, stage1.warmup_divergences
+               + stage1.divergences, note)
+
+
+__all__ = ["write_json", "time_per_call", "bare_times", "overhead_ratio", "paired_overhead", "scalar_step", "metric_scale", "choose_num_leapfrog",
+           "moment_errors", "curves", "Run", "run_kernel", "run_hmc"]

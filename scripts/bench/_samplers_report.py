@@ -1,0 +1,213 @@
+"""Report of the samplers benchmark: goals checked, figures drawn, Markdown written.
+
+Reads only the JSON-ready payload that ``samplers.py`` assembles, so the report
+can be regenerated from ``benchmarks/samplers.json`` without sampling again.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+
+STIFF = "stiff Gaussian (100-d, cond 1e6)"
+LOGREG = "logistic regression (1000 x 25)"
+OVERHEAD_GOAL = 1.3
+ESS_GOALS = {LOGREG: 80.0, STIFF: 50.0}
+
+# ---------------------------------------------------------------------------
+# Goals of the issue
+
+
+def _ratio(ours: dict, theirs: dict, key: str) -> float:
+    return ours[key] / theirs[key] if theirs.get(key) else math.nan
+
+
+def goals(payload: dict) -> list[dict]:
+    """Each goal with its measured value and whether it is met: ``[{goal, measured, met}]``."""
+    out = []
+    targets = payload["targets"]
+    for name, row in targets.items():
+        k = row["kernels"]["HMC dense"]
+        out.append({"goal": f"HMC overhead <= {OVERHEAD_GOAL}x bare gradient: {name}",
+                    "measured": k["overhead"], "met": bool(k["overhead"] <= OVERHEAD_GOAL)})
+    for name, need in ESS_GOALS.items():
+        if name not in targets:
+            continue
+        k = targets[name]["kernels"]["HMC dense"]
+        met = k["ess_per_1000_grads"] >= need and k["moments_correct"] and k["rhat_max"] < 1.01
+        out.append({"goal": f">= {need:.0f} min-ESS/1000 grads, correct moments, R-hat < 1.01 "
+                            f"(HMC dense): {name}",
+                    "measured": f"{k['ess_per_1000_grads']:.1f} ESS/1000 grads, mean error "
+                                f"{k['mean_error']:.3g} (tol {k['mean_error_tolerance']:.3g}), "
+                                f"R-hat {k['rhat_max']:.4f}", "met": bool(met)})
+    for name, row in payload["compare"].get("runs", {}).items():
+        ours = targets[name]["kernels"]["HMC dense"]
+        if "numpyro" in row:
+            r = _ratio(ours, row["numpyro"], "ess_per_s")
+            out.append({"goal": f"min-ESS/s >= NumPyro NUTS (64 vectorized chains): {name}",
+                        "measured": f"ours / NumPyro = {r:.2f}", "met": bool(r >= 1.0)})
+        if "pyro" in row:
+            r = _ratio(ours, row["pyro"], "ess_per_s")
+            out.append({"goal": f"min-ESS/s >= 10x Pyro NUTS: {name}",
+                        "measured": f"ours / Pyro = {r:.1f}", "met": bool(r >= 10.0)})
+    return out
+
+
+# ---------------------------------------------------------------------------
+# Figures
+
+
+def _save(fig, path: Path) -> None:
+    tmp = path.with_name(path.stem + ".tmp.png")
+    fig.savefig(tmp, dpi=110, bbox_inches="tight")
+    os.replace(tmp, path)
+
+
+def plot_errors(results: dict, out_dir: Path) -> list[str]:
+    """One log-log panel per target of error against wall time, every kernel; returns file names."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = []
+    for key, label in (("mean_error", "max standardized mean error"),
+                       ("cov_error", "relative covariance error")):
+        cols = 4
+        rows = math.ceil(len(results) / cols)
+        fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.4 * rows), squeeze=False)
+        for ax, (tname, row) in zip(axes.flat, results.items()):
+            for kname, k in row["kernels"].items():
+                t, e = np.asarray(k["curve"]["time"], float), np.asarray(k["curve"][key], float)
+                ok = np.isfinite(e) & (e > 0)
+                if ok.any():
+                    ax.loglog(t[ok], e[ok], marker=".", label=kname)
+            ax.set_title(tname, fontsize=9)
+            ax.set_xlabel("wall time incl. warm-up [s]")
+            ax.set_ylabel(label, fontsize=8)
+            ax.grid(True, which="both", alpha=0.3)
+        for ax in list(axes.flat)[len(results):]:
+            ax.axis("off")
+        axes.flat[0].legend(fontsize=7)
+        fig.suptitle(f"{label} against wall time, 64 chains", fontsize=11)
+        name = f"samplers_{key}_vs_time.png"
+        _save(fig, out_dir / name)
+        plt.close(fig)
+        names.append(name)
+    return names
+
+
+# ---------------------------------------------------------------------------
+# Markdown
+
+
+def _f(value, fmt: str = ".3g") -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, str):
+        return value
+    if not math.isfinite(value):
+        return str(value)
+    return format(value, fmt)
+
+
+def _table(results: dict) -> list[str]:
+    lines = ["| target | kernel | min bulk ESS/s | min ESS/1000 grads | grads (sampling / warm-up) "
+             "| mean err (tol) | cov err | max R-hat | divergences (sampling / warm-up) "
+             "| overhead paired (run) |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for tname, row in results.items():
+        for kname, k in row["kernels"].items():
+            mark = "" if k["moments_correct"] else " ✗"
+            lines.append(
+                f"| {tname} | {kname} | {_f(k['ess_per_s'])} | {_f(k['ess_per_1000_grads'])} | "
+                f"{k['grad_evals']:.3g} / {k['warmup_grad_evals']:.3g} | "
+                f"{_f(k['mean_error'])} ({_f(k['mean_error_tolerance'], '.2g')}){mark} | "
+                f"{_f(k['cov_error'])} | {_f(k['rhat_max'], '.4f')} | "
+                f"{k['divergences']} / {k['warmup_divergences']} | {_f(k['overhead'], '.2f')} "
+                f"({_f(k['overhead_run'], '.2f')}) |")
+    return lines
+
+
+def _compare_table(payload: dict) -> list[str]:
+    comp = payload["compare"]
+    if comp.get("skipped"):
+        return [f"Comparison with NumPyro / Pyro skipped ({comp['skipped']})."]
+    if not comp.get("runs") or not any(comp["installed"].values()):
+        return ["NumPyro and Pyro are not installed (`pip install -e '.[compare]'`): comparison skipped."]
+    lines = ["| target | sampler | chains | min bulk ESS/s | min ESS/1000 grads | max R-hat | "
+             "sampling s | warm-up s | compile s | ours (HMC dense) / theirs, ESS/s | "
+             "ours / theirs, ESS/1000 grads |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for tname, row in comp["runs"].items():
+        ours = payload["targets"][tname]["kernels"]["HMC dense"]
+        for lib_name, r in row.items():
+            lines.append(
+                f"| {tname} | {lib_name} {r['version']} NUTS ({r['mass']}) | {r['chains']} | "
+                f"{_f(r['ess_per_s'])} | {_f(r['ess_per_1000_grads'])} | {_f(r['rhat_max'], '.4f')} | "
+                f"{_f(r['sampling_time_s'])} | {_f(r['warmup_time_s'])} | "
+                f"{_f(r.get('compile_time_s'))} | {_f(ours['ess_per_s'] / r['ess_per_s'])} | "
+                f"{_f(ours['ess_per_1000_grads'] / r['ess_per_1000_grads'])} |")
+    pyro = [r for row in comp["runs"].values() for k, r in row.items() if k == "pyro"]
+    if pyro:
+        per = ", ".join(f"{1e3 * r['time_per_grad_s']:.2f} ms" for r in pyro)
+        lines.append(f"\nPyro's wall time per leapfrog step (one chain, our torch potential): {per}.")
+    return lines
+
+
+def markdown(payload: dict, figures: list[str]) -> str:
+    """The section for BENCHMARKS.md."""
+    cfg, results = payload["config"], payload["targets"]
+    lines = [
+        "## Samplers", "",
+        f"`python scripts/benchmark.py samplers{' --quick' if cfg['quick'] else ''}` "
+        f"(torch {cfg['torch']}, {cfg['threads']} thread(s), {cfg['chains']} chains, "
+        f"{cfg['warmup']} warm-up iterations, {cfg['samples']} draws per chain; "
+        f"total {payload['total_time_s']:.0f} s).", "",
+        "Every kernel warms up for the same number of iterations (dual-averaging step size for MH "
+        "at 0.234 and MALA at 0.574 acceptance; HMC at 0.8 with Stan's windowed diagonal or "
+        "dense metric). ULA has no acceptance rate to aim at and uses MALA's adapted step. "
+        "HMC's trajectory is fixed from warm-up information only: after warm-up with 10 "
+        "leapfrog steps, L = ceil((pi/2) sqrt(lambda_max) / h), where lambda_max is the "
+        "largest variance of the last 10% of warm-up draws in the metric's whitened "
+        f"coordinates (a quarter period of the widest direction), capped at {cfg['max_leapfrog']}; "
+        "step sizes "
+        "are jittered by ±50%. ESS (rank-normalized bulk, Vehtari et al. 2021) is the "
+        "minimum over dimensions, per second and per 1000 gradient evaluations of the sampling "
+        "phase (summed over chains; MH uses none). Mean error is the max over dimensions of "
+        "|mean - true mean| / true sd; a ✗ marks a run whose mean error exceeds 5 Monte Carlo "
+        "standard errors (5·sqrt(1/ESS + 1/reference ESS)). Overhead is the sampler's wall time "
+        "per batched gradient (log-density for MH) over the bare batched "
+        "`targets.log_prob_and_score` (`log_prob` for MH) on the same 64 chains. 'paired': "
+        "after each run, 5 alternating blocks time `kernel.step` and the bare call on the chains' "
+        "final positions and the median of the per-block ratios is reported (robust to a shared "
+        "machine's load); '(run)': the sampling phase's own wall time per evaluation over the "
+        "bare time measured once before the runs.", "",
+    ]
+    lines += _table(results)
+    lines += ["", "Ground truth:", ""]
+    lines += [f"- {t}: {row['ground_truth']}" for t, row in results.items()]
+    lines += ["", "HMC trajectories chosen:", ""]
+    lines += [f"- {t}: diag {row['kernels']['HMC diag']['note']}; dense {row['kernels']['HMC dense']['note']}"
+              for t, row in results.items()]
+    lines += ["", "Bare batched cost per call (64 chains), log-density / log-density + gradient:", ""]
+    lines += [f"- {t}: {1e6 * row['bare_time_s']['log_prob']:.0f} µs / "
+              f"{1e6 * row['bare_time_s']['log_prob_and_grad']:.0f} µs" for t, row in results.items()]
+    lines += ["", "### NumPyro and Pyro NUTS", ""] + _compare_table(payload)
+    lines += ["", "### Goals", "", "| goal | measured | met |", "|---|---|---|"]
+    lines += [f"| {g['goal']} | {_f(g['measured'], '.2f')} | {'yes' if g['met'] else '**no**'} |"
+              for g in payload["goals"]]
+    lines += ["", "### Figures", ""]
+    for name in figures:
+        what = "maximum standardized mean error" if "mean" in name else "relative covariance error"
+        lines.append(
+            f"- `{name}`: one log-log panel per target, {what} of all chains' draws so far against "
+            "wall time since the start of warm-up, one line per kernel. Exact kernels that mix "
+            "fall along a line of slope -1/2 (Monte Carlo rate) until they reach the reference's "
+            "own error; a line that stays flat belongs to a kernel that is stuck (MH and ULA on "
+            "the stiff Gaussian) or biased (ULA's floor is its discretization bias).")
+    return "\n".join(lines) + "\n"
+
+
+__all__ = ["goals", "plot_errors", "markdown"]

@@ -1,0 +1,251 @@
+"""Samplers benchmark: every kernel on every target, efficiency beside error.
+
+For each target (the stiff 100-d Gaussian, the logistic regression, Neal's
+funnel, the banana, the 8-mode ring, two posteriordb posteriors) and each
+kernel (random-walk MH, MALA, ULA, HMC with a diagonal and with a dense
+metric), 64 chains warm up and sample; we report min bulk ESS per second and
+per 1000 gradient evaluations (sampling phase; warm-up gradients beside),
+the error of the moments against ground truth, max R-hat, divergences and
+the sampler's overhead over the bare batched gradient. With NumPyro and Pyro
+installed (the ``compare`` extra) their NUTS runs on the logistic regression
+and the stiff Gaussian in the same process. Writes ``samplers.json`` and
+PNGs into ``out_dir`` and returns the Markdown section.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+import torch
+from tqdm.auto import tqdm
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import _samplers_compare as compare  # noqa: E402
+import _samplers_lib as lib  # noqa: E402
+import _samplers_report as report  # noqa: E402
+
+from diffusion_course.samplers import MALA, ULA, RandomWalkMH  # noqa: E402
+from diffusion_course.samplers import targets as T  # noqa: E402
+from diffusion_course.samplers.diagnostics import ess, rhat  # noqa: E402
+from diffusion_course.samplers.posteriordb import load_posterior  # noqa: E402
+
+KERNELS = ["RandomWalkMH", "MALA", "ULA", "HMC diag", "HMC dense"]
+REFERENCE_FILE = "samplers_logreg_reference.json"
+# max_leapfrog caps HMC's trajectory (NUTS's maximum tree depth plays that part there).
+FULL = dict(chains=64, warmup=1000, samples=1000, reference_samples=4000, max_leapfrog=100,
+            bare_repeats=(50, 5), overhead_block_s=0.05,
+            compare_warmup=500, compare_samples=500, pyro_warmup=200, pyro_samples=200)
+QUICK = dict(chains=64, warmup=60, samples=40, reference_samples=100, max_leapfrog=20,
+             bare_repeats=(10, 3), overhead_block_s=0.01,
+             compare_warmup=0, compare_samples=0, pyro_warmup=0, pyro_samples=0)
+
+# ---------------------------------------------------------------------------
+# Targets and their ground truth
+
+
+class _Identity:
+    @staticmethod
+    def constrain(x):
+        return x
+
+
+def _exact(target, how: str = "exact (closed form)"):
+    return {"target": target, "mean": target.mean, "cov": target.cov, "how": how,
+            "ref_draws": math.inf, "space": _Identity}
+
+
+def _posteriordb(name: str):
+    post = load_posterior(name)
+    ref = torch.as_tensor(post.reference_array()).reshape(-1, len(post.param_names))
+    return {"target": post, "mean": ref.mean(0), "cov": torch.cov(ref.T), "space": post,
+            "how": f"posteriordb reference draws ({ref.shape[0]} Stan NUTS draws)",
+            "ref_draws": ref.shape[0]}
+
+
+def _logreg_reference(target, out_dir: Path, cfg: dict, quick: bool) -> dict:
+    """Reference moments of the logistic regression from a long dense-HMC run, cached in out_dir."""
+    for folder in (out_dir, Path(__file__).resolve().parents[2] / "benchmarks"):
+        path = folder / REFERENCE_FILE
+        if path.exists():
+            ref = json.loads(path.read_text())
+            if quick or not ref.get("quick"):
+                return ref
+    g = torch.Generator().manual_seed(12345)
+    x0 = torch.randn(cfg["chains"], target.dim, generator=g, dtype=torch.float64)
+    run = lib.run_hmc(target, x0, cfg["reference_samples"], cfg["warmup"], "dense", seed=12345,
+                      max_steps=cfg["max_leapfrog"])
+    draws = run.result.samples
+    flat = draws.reshape(-1, target.dim)
+    ref = {"mean": flat.mean(0).tolist(), "cov": torch.cov(flat.T).tolist(),
+           "ess_bulk_min": float(ess(draws, "bulk").min()), "rhat_max": float(rhat(draws).max()),
+           "draws": int(flat.shape[0]), "chains": cfg["chains"], "seed": 12345, "quick": quick,
+           "how": f"dense-metric HMC, {cfg['chains']} chains x {cfg['reference_samples']} draws "
+                  f"after {cfg['warmup']} warm-up iterations, {run.note}"}
+    lib.write_json(out_dir / REFERENCE_FILE, ref)
+    return ref
+
+
+def build_targets(out_dir: Path, cfg: dict, quick: bool) -> dict:
+    """Name -> dict(target, mean, cov, how, ref_draws, space) for every benchmark target."""
+    logreg = T.BayesianLogisticRegression.synthetic(1000, 25, seed=0)
+    ref = _logreg_reference(logreg, out_dir, cfg, quick)
+    return {
+        "stiff Gaussian (100-d, cond 1e6)": _exact(T.IllConditionedGaussian(100, 1e6, seed=0)),
+        "logistic regression (1000 x 25)": {
+            "target": logreg, "mean": torch.tensor(ref["mean"], dtype=torch.float64),
+            "cov": torch.tensor(ref["cov"], dtype=torch.float64), "space": _Identity,
+            "how": ref["how"] + f" (min bulk ESS {ref['ess_bulk_min']:.0f}, "
+                                f"max R-hat {ref['rhat_max']:.4f})",
+            "ref_draws": ref["ess_bulk_min"]},
+        "Neal's funnel (10-d)": _exact(T.NealsFunnel(10)),
+        "banana (Rosenbrock)": _exact(T.Rosenbrock()),
+        "8-mode ring": _exact(T.GaussianMixture.ring()),
+        "eight schools (noncentered)": _posteriordb("eight_schools-eight_schools_noncentered"),
+        "kidiq (kidscore ~ mom_iq)": _posteriordb("kidiq-kidscore_momiq"),
+    }
+
+
+# ---------------------------------------------------------------------------
+# One kernel on one target
+
+
+def _run_one(name: str, spec: dict, x0, cfg: dict, seed: int, mala_step: float | None):
+    target = spec["target"]
+    if name == "RandomWalkMH":
+        return lib.run_kernel(RandomWalkMH(0.1), target, x0, cfg["samples"], cfg["warmup"], "auto", seed)
+    if name == "MALA":
+        return lib.run_kernel(MALA(0.01), target, x0, cfg["samples"], cfg["warmup"], "auto", seed)
+    if name == "ULA":
+        # ULA has no acceptance to tune against: it gets MALA's adapted step (stated in the report),
+        # and the same number of warm-up iterations to forget x0.
+        run = lib.run_kernel(ULA(mala_step), target, x0, cfg["samples"], cfg["warmup"], None, seed)
+        run.note = f"h = MALA's adapted {mala_step:.3g}"
+        return run
+    mass = name.split()[1]
+    return lib.run_hmc(target, x0, cfg["samples"], cfg["warmup"], mass, seed,
+                       max_steps=cfg["max_leapfrog"])
+
+
+def _measure(run, spec: dict, chains: int, bare: dict, paired: dict) -> dict:
+    res = run.result
+    draws = res.samples
+    finite = bool(torch.isfinite(draws).all())
+    e_bulk = ess(draws, "bulk") if finite else torch.full((draws.shape[-1],), math.nan)
+    e_min = float(torch.nan_to_num(e_bulk, nan=0.0).min())
+    wall = float(res.timestamps[-1])
+    evals = res.grad_evals // chains
+    uses_grad = evals > 0
+    if not uses_grad:  # MH: one batched log_prob per iteration
+        evals = draws.shape[0]
+    constrained = spec["space"].constrain(draws)
+    mean_err, cov_err = lib.moment_errors(constrained, spec["mean"], spec["cov"])
+    curve = lib.curves(constrained, res.timestamps + run.warmup_time, spec["mean"], spec["cov"])
+    out = {
+        "ess_bulk_min": e_min,
+        "ess_tail_min": float(torch.nan_to_num(ess(draws, "tail"), nan=0.0).min()) if finite else 0.0,
+        "ess_per_s": e_min / wall,
+        "ess_per_1000_grads": 1000.0 * e_min / res.grad_evals if uses_grad else None,
+        "ess_per_1000_evals": 1000.0 * e_min / (evals * chains),
+        "grad_evals": int(res.grad_evals), "warmup_grad_evals": int(run.warmup_grad_evals),
+        "sampling_time_s": wall, "warmup_time_s": float(run.warmup_time),
+        "mean_error": mean_err, "cov_error": cov_err,
+        # k = 5 standard errors: |xbar - mu| / sigma has MC error ~ 1/sqrt(ESS) per dimension
+        # (plus the reference's own), so 5 of them bound the max over dims of a correct run.
+        "mean_error_tolerance": 5.0 * math.sqrt(1.0 / max(e_min, 1.0) + 1.0 / spec["ref_draws"]),
+        "rhat_max": float(rhat(draws).max()) if finite else math.inf,
+        "divergences": int(res.divergences), "warmup_divergences": int(run.warmup_divergences),
+        "accept_rate": float(res.accept_rate), "step_size": lib.scalar_step(res.kernel.step_size),
+        "num_leapfrog": getattr(res.kernel, "num_leapfrog", None), "note": run.note,
+        "overhead_run": lib.overhead_ratio(wall, evals, bare["log_prob_and_grad" if uses_grad
+                                                              else "log_prob"]),
+        "overhead": paired["ratio"], "overhead_detail": paired,
+        "curve": curve,
+    }
+    out["moments_correct"] = bool(mean_err <= out["mean_error_tolerance"])
+    return out
+
+
+# ---------------------------------------------------------------------------
+# Comparisons
+
+
+def _compare(specs: dict, cfg: dict, results: dict) -> dict:
+    have = compare.available()
+    out = {"installed": have, "runs": {}}
+    if cfg["compare_samples"] == 0:
+        out["skipped"] = "quick mode"
+        return out
+    plan = [("logistic regression (1000 x 25)", False), ("stiff Gaussian (100-d, cond 1e6)", True)]
+    for name, dense in plan:
+        spec = specs[name]
+        x0 = _x0(spec["target"].dim, cfg["chains"], 0)
+        row = out["runs"].setdefault(name, {})
+        if have["numpyro"]:
+            print(f"[bench] samplers: NumPyro NUTS on {name}", flush=True)
+            row["numpyro"] = compare.run_numpyro(spec["target"], x0, cfg["compare_samples"],
+                                                 cfg["compare_warmup"], dense)
+        if have["pyro"]:
+            print(f"[bench] samplers: Pyro NUTS on {name}", flush=True)
+            row["pyro"] = compare.run_pyro(spec["target"], x0, cfg["pyro_samples"],
+                                           cfg["pyro_warmup"], dense)
+    return out
+
+
+# ---------------------------------------------------------------------------
+# Entry point
+
+
+def _x0(dim: int, chains: int, seed: int) -> torch.Tensor:
+    g = torch.Generator().manual_seed(1000 + seed)
+    return torch.randn(chains, dim, generator=g, dtype=torch.float64)
+
+
+def run(out_dir: Path, quick: bool = False) -> str:
+    """Run the study, write ``samplers.json`` and PNGs into ``out_dir``; return Markdown."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    cfg = QUICK if quick else FULL
+    threads = torch.get_num_threads()
+    # One thread unless told otherwise: on a shared 2-core machine timings are steadier, and
+    # every library in the comparison gets the same.
+    used = int(os.environ.get("OMP_NUM_THREADS", "1"))
+    torch.set_num_threads(used)
+    start = time.perf_counter()
+    try:
+        specs = build_targets(out_dir, cfg, quick)
+        results: dict = {}
+        bar = tqdm(total=len(specs) * len(KERNELS), desc="samplers bench")
+        for t_index, (tname, spec) in enumerate(specs.items()):
+            target, dim = spec["target"], spec["target"].dim
+            x0 = _x0(dim, cfg["chains"], t_index)
+            bare = lib.bare_times(target, x0, *cfg["bare_repeats"])
+            mala_step, measured = None, {}
+            for kname in KERNELS:
+                bar.set_postfix_str(f"{tname[:18]} / {kname}")
+                run = _run_one(kname, spec, x0, cfg, seed=t_index, mala_step=mala_step)
+                if kname == "MALA":
+                    mala_step = lib.scalar_step(run.result.kernel.step_size)
+                paired = lib.paired_overhead(run.result.kernel, run.result.final_state, target,
+                                             min_seconds=cfg["overhead_block_s"])
+                measured[kname] = _measure(run, spec, cfg["chains"], bare, paired)
+                bar.update(1)
+            results[tname] = {"dim": dim, "ground_truth": spec["how"], "bare_time_s": bare,
+                              "kernels": measured}
+        bar.close()
+        comparison = _compare(specs, cfg, results)
+    finally:
+        torch.set_num_threads(threads)
+    payload = {"config": dict(cfg, quick=quick, torch=torch.__version__, threads=used),
+               "total_time_s": time.perf_counter() - start, "targets": results, "compare": comparison}
+    payload["goals"] = report.goals(payload)
+    lib.write_json(out_dir / "samplers.json", payload)
+    figures = report.plot_errors(results, out_dir)
+    return report.markdown(payload, figures)
+
+
+__all__ = ["run", "build_targets", "KERNELS", "FULL", "QUICK"]
