@@ -106,3 +106,12 @@ def test_config_errors_name_the_dotted_key(tmp_path):
         _cfg(tmp_path, "ebm_toy2d.yaml", "model.reinit_prob=2.0")
     with pytest.raises(ValueError, match=r"model\.buffer_sz"):
         _cfg(tmp_path, "ebm_toy2d.yaml", "model.buffer_sz=3")
+
+
+@pytest.mark.slow
+def test_eight_gaussians_reach_grid_kl_below_0_15(tmp_path):
+    # The committed config as is: 1500 CD steps with persistent ULA negatives, EMA weights
+    # evaluated on the 180 x 180 grid over [-4, 4]^2 (about 2 min on one idle core).
+    result = train(_cfg(tmp_path, "ebm_toy2d.yaml"))
+    kl = [r["grid_kl"] for r in result.records]
+    assert kl[-1] < 0.15, kl

@@ -35,6 +35,7 @@ importance exp(f(x) - f(x')) needs no Z (``relative_importance``), and
 
 from __future__ import annotations
 
+import contextlib
 import math
 import warnings
 from dataclasses import dataclass
@@ -43,7 +44,8 @@ from typing import Literal
 import torch
 from torch import nn
 
-from diffusion_course.metrics import density_grid, grid_kl
+from diffusion_course.metrics import density_grid
+from diffusion_course.models.ebm_eval import grid_metrics
 from diffusion_course.models.ebm_nets import MLPEnergy, QuadraticEnergy
 from diffusion_course.models.ebm_sampling import (
     ClippedScore,
@@ -138,21 +140,6 @@ class EnergyConfig:
         if self.grid_reference not in _GRID_REFERENCES:
             raise ValueError(f"grid_reference must be null or one of {list(_GRID_REFERENCES[2:])}, "
                              f"got {self.grid_reference!r}")
-
-
-def grid_log_normalizer(log_fn, box=(-4.0, 4.0), resolution: int = 180, device=None) -> float:
-    """log Z = log(sum_cells exp(f(c)) * cell area) of exp(f) on the square ``box^2`` (midpoint rule).
-
-    ``log_fn`` maps ``(n, 2) -> (n,)``; ``f(x) - log Z`` is then a log-density
-    per unit area over the box. The cells are those of ``metrics.density_grid``.
-    """
-    lo, hi = (float(v) for v in box)
-    width = (hi - lo) / resolution
-    c = lo + width * (torch.arange(resolution, device=device, dtype=torch.float32) + 0.5)
-    centres = torch.stack(torch.meshgrid(c, c, indexing="ij"), -1).reshape(-1, 2)
-    with torch.no_grad():
-        values = torch.cat([log_fn(chunk) for chunk in centres.split(16384)])
-    return (torch.logsumexp(values.double(), 0) + 2.0 * math.log(width)).item()
 
 
 def energies_exploded(f: torch.Tensor, max_energy: float) -> str | None:
@@ -252,16 +239,26 @@ class EnergyModel(nn.Module):
     def _project(self, x: torch.Tensor) -> torch.Tensor:
         return x.clamp(*self.cfg.init_range) if self.cfg.clamp else x
 
-    def _chains(self, x0: torch.Tensor, num_steps: int, generator, kernel=None):
-        """Run the configured (or given) kernel in eval mode: spectral norm's power
-        iteration is frozen, so the target is one fixed density for the whole chain."""
+    @contextlib.contextmanager
+    def _frozen(self):
+        """Eval mode and no parameter gradients for the block, then the previous mode.
+
+        In eval mode spectral norm's power iteration is frozen, so a sampler sees
+        one fixed density for a whole chain. The core still takes scores with
+        autograd on x (it enables grad locally).
+        """
         was_training = self.training
         self.eval()
         try:
-            with torch.no_grad():  # the core enables grad locally for the score, on x only
-                x, report = run_chains(kernel or self.kernel, self.target(), x0, num_steps, generator)
+            with torch.no_grad():
+                yield
         finally:
             self.train(was_training)
+
+    def _chains(self, x0: torch.Tensor, num_steps: int, generator, kernel=None):
+        """Run the configured (or given) kernel on the frozen EBM."""
+        with self._frozen():
+            x, report = run_chains(kernel or self.kernel, self.target(), x0, num_steps, generator)
         return self._project(x), report
 
     def _report(self, report, where: str) -> None:
@@ -355,15 +352,11 @@ class EnergyModel(nn.Module):
         ``[ix, iy]`` order; 2-D data only."""
         if self.dim != 2:
             raise ValueError(f"grid evaluation needs 2-D data; data_shape is {self.data_shape}")
-        dev = next(self.parameters()).device
-        was_training = self.training
-        self.eval()
-        try:
+        with self._frozen():
             # float64 softmax: cells far below the modes keep a tiny, non-zero mass
             return density_grid(lambda x: self.log_prob_unnormalized(x).double(), self.grid_box,
-                                resolution or self.cfg.grid_resolution, device=dev)
-        finally:
-            self.train(was_training)
+                                resolution or self.cfg.grid_resolution,
+                                device=next(self.parameters()).device)
 
     @torch.no_grad()
     def evaluate(self, batch: torch.Tensor) -> dict[str, float]:
@@ -372,29 +365,16 @@ class EnergyModel(nn.Module):
         Always ``f_data`` (mean f on the batch). For 2-D data, ``grid_nll``:
         -mean log q(x) with q = exp(f) normalized on the grid (a held-out
         negative log-likelihood, nats), and with ``grid_reference`` set,
-        ``grid_kl`` = KL(true || model) on the grid.
+        ``grid_kl`` = KL(true || model) on the grid (``ebm_eval``).
         """
         x = self.flatten(batch)
-        was_training = self.training
-        self.eval()
-        try:
+        with self._frozen():
             f = self.log_prob_unnormalized(x)
             out = {"f_data": f.mean().item()}
             if self.dim == 2:
-                dev = x.device
-                log_z = grid_log_normalizer(self.log_prob_unnormalized, self.cfg.init_range,
-                                            self.cfg.grid_resolution, device=dev)
-                out["grid_nll"] = log_z - f.double().mean().item()
-                if self.cfg.grid_reference:
-                    from diffusion_course.data import toy_density
-
-                    ref = toy_density(self.cfg.grid_reference)
-                    res = self.cfg.grid_resolution
-                    p = density_grid(lambda x: ref.log_prob(x).double(), self.grid_box, res,
-                                     device=dev)
-                    out["grid_kl"] = grid_kl(p, self.density_grid(res), self.grid_box, res)
-        finally:
-            self.train(was_training)
+                out.update(grid_metrics(self.log_prob_unnormalized, f, self.cfg.init_range,
+                                        self.cfg.grid_resolution, self.cfg.grid_reference,
+                                        device=x.device))
         return out
 
     def _initial(self, n: int, device, dtype, g) -> torch.Tensor:
@@ -430,11 +410,6 @@ class EnergyModel(nn.Module):
         p = next(self.parameters())
         g = generator
         start = self._initial(n, p.device, p.dtype, g) if x0 is None else self.flatten(x0, "x0")
-        was_training = self.training
-        self.eval()
-        try:
-            with torch.no_grad():
-                return core_sample(kernel, self.target(), start.detach(), num_samples=num_samples,
-                                   warmup=warmup, adapt=adapt, generator=g, progress=progress)
-        finally:
-            self.train(was_training)
+        with self._frozen():
+            return core_sample(kernel, self.target(), start.detach(), num_samples=num_samples,
+                               warmup=warmup, adapt=adapt, generator=g, progress=progress)
