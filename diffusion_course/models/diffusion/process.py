@@ -30,7 +30,10 @@ PREDICTIONS = ("eps", "x0", "v", "score")
 
 def expand(coef: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
     """Reshape a per-example ``(batch,)`` (or scalar) coefficient to broadcast over ``x``."""
-    coef = torch.as_tensor(coef, device=x.device)
+    if not isinstance(coef, torch.Tensor):
+        # A Python float: build it in x's dtype (as_tensor would round it to float32 first).
+        return torch.tensor(coef, dtype=x.dtype, device=x.device)
+    coef = coef.to(x.device)
     if coef.dim() == 0:
         return coef.to(x.dtype)
     return coef.to(x.dtype).reshape(coef.shape + (1,) * (x.dim() - coef.dim()))
