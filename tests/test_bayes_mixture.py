@@ -55,22 +55,24 @@ def test_exact_grid_is_normalised_and_has_two_modes_of_similar_mass(exact):
 
 
 def test_sgld_keeps_both_modes_with_their_masses_and_shapes(exact):
-    """Started at exact draws, 400 SGLD steps (eta = 0.005, batch 10) keep the posterior:
-    masses and per-mode means within 4 standard errors; per-mode sds within 15% — the
-    constant-step bias (5-10% at this eta) plus 4 standard errors (2.2% each). A missing
-    N/n factor inflates the sds by sqrt(10), a sqrt(2 eta) noise by sqrt(2)."""
+    """Started at exact draws, 400 SGLD steps (eta = 0.002, batch 10) keep the posterior:
+    masses and per-mode means within 4 standard errors; per-mode sds within 4 standard
+    errors (sqrt(1 / (2 C_mode)) each) plus 5% for the constant-step inflation (2-4% at
+    this eta). In those 400 steps a missing N/n factor inflates the sds by ~sqrt(10) and a
+    sqrt(2 eta) noise by ~sqrt(2)."""
     x, mass_a, modes = exact
     C = 1000
     cfg = mixture.MixtureConfig(chains=C, batch_size=10, num_steps=400, burn_in=399,
-                                lr_start=0.005, lr_end=0.005, seed=1)
+                                lr_start=0.002, lr_end=0.002, seed=1)
     init = mixture.sample_exact(x, C, torch.Generator().manual_seed(2), BOX)
     _, theta = mixture.run_chains(cfg, x, init=init)
     in_a = theta[:, 1] > 0
     assert abs(in_a.double().mean() - mass_a) < 4 * math.sqrt(mass_a * (1 - mass_a) / C)
     for name, mask in (("A", in_a), ("B", ~in_a)):
         mean, sd = modes[name]
-        assert ((theta[mask].mean(0) - mean).abs() < 4 * sd / math.sqrt(mask.sum())).all()
-        assert ((theta[mask].std(0) / sd - 1).abs() < 0.15).all()
+        n = int(mask.sum())
+        assert ((theta[mask].mean(0) - mean).abs() < 4 * sd / math.sqrt(n)).all()
+        assert ((theta[mask].std(0) / sd - 1).abs() < 0.05 + 4 / math.sqrt(2 * n)).all()
 
 
 def _from_mode_b(chains, steps, seed, temperature=1.0):

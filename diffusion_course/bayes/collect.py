@@ -49,7 +49,7 @@ class PosteriorTrace:
 
 def collect(optimizer: torch.optim.Optimizer, loss_fn, num_steps: int, burn_in: int = 0,
             thin: int = 1, scheduler=None, progress: bool = False,
-            desc: str = "sampling") -> PosteriorTrace:
+            desc: str = "sampling", time_budget_s: float | None = None) -> PosteriorTrace:
     """Run ``num_steps`` optimizer steps and keep samples after burn-in, every ``thin`` steps.
 
     Args:
@@ -60,8 +60,11 @@ def collect(optimizer: torch.optim.Optimizer, loss_fn, num_steps: int, burn_in: 
         thin: keep every ``thin``-th step after burn-in.
         scheduler: optional LR scheduler, stepped after every update.
         progress: show a tqdm bar.
+        time_budget_s: optional wall-clock budget: stop after the first step that
+            ends past it (for equal-time comparisons); ``num_steps`` stays the cap.
     Returns:
-        a :class:`PosteriorTrace` with ``(num_steps - burn_in) // thin`` samples.
+        a :class:`PosteriorTrace` with ``(num_steps - burn_in) // thin`` samples
+        (fewer if the time budget ran out first).
     """
     check_positive_int("num_steps", num_steps)
     check_positive_int("burn_in", burn_in, minimum=0)
@@ -85,6 +88,11 @@ def collect(optimizer: torch.optim.Optimizer, loss_fn, num_steps: int, burn_in: 
             steps.append(t)
             times.append(time.perf_counter() - start)
             losses.append(loss.detach())
+        if time_budget_s is not None and time.perf_counter() - start >= time_budget_s:
+            break
+    if not steps:
+        raise ValueError(f"no sample kept: the run stopped before burn_in ({burn_in}) + thin "
+                         f"({thin}) steps (time_budget_s={time_budget_s})")
     return PosteriorTrace(samples=[torch.stack(b) for b in kept],
                           steps=torch.tensor(steps), times=torch.tensor(times, dtype=torch.float64),
                           losses=torch.stack(losses).cpu())

@@ -34,7 +34,7 @@ def loss(theta: torch.Tensor, a: float, b: float) -> torch.Tensor:
 
 
 def deep_basin_mass(a: float, b: float, temperature: float = 1.0, box=(-3.0, 3.0),
-                    resolution: int = 20001) -> float:
+                    resolution: int = 20000) -> float:
     """Exact Boltzmann mass of ``theta < theta_barrier`` under ``exp(-U / T)`` (midpoint rule).
 
     The barrier top is the middle root of ``U'(theta) = 4a theta (theta^2 - 1) + b = 0``.
@@ -93,7 +93,7 @@ class WellsConfig:
             raise ValueError(f"b must satisfy |b| < 8a / (3 sqrt 3) for two wells, got {self.b}")
 
 
-def run_chains(cfg: WellsConfig, temperature: float):
+def run_chains(cfg: WellsConfig, temperature: float, progress: bool = False):
     """SGLD (``temperature > 0``) or gradient descent (``0``) chains from ``cfg.start``.
 
     Both see ``grad U + grad_noise * N(0, 1)``, drawn from the same seed.
@@ -111,7 +111,8 @@ def run_chains(cfg: WellsConfig, temperature: float):
         return loss(theta, cfg.a, cfg.b).sum() + cfg.grad_noise * (
             theta * noise).sum()
 
-    return collect(opt, loss_fn, cfg.num_steps, desc="wells")
+    return collect(opt, loss_fn, cfg.num_steps, progress=progress,
+                   desc=f"wells T={temperature:g}")
 
 
 def run(cfg: WellsConfig, out_dir: str | Path | None = None, progress: bool = False) -> dict:
@@ -121,7 +122,7 @@ def run(cfg: WellsConfig, out_dir: str | Path | None = None, progress: bool = Fa
     result = {"config": asdict(cfg), "barrier": top, "exact_deep_mass": exact, "runs": {}}
     traces = {}
     for label, temp in (("SGD", 0.0), (f"SGLD T={cfg.temperature:g}", cfg.temperature)):
-        trace = run_chains(cfg, temp)
+        trace = run_chains(cfg, temp, progress)
         draws = trace.samples[0].cpu()                               # (steps, chains)
         deep = (draws < top).double()
         occupancy = deep.mean(1)                                             # per step
