@@ -12,7 +12,15 @@ from .exact import ExactMixtureModel, GaussianMixture, anisotropic_mixture, ring
 from .grids import SPACINGS, time_grid
 from .losses import bits_per_dim, elbo_terms, simple_loss, vdm_terms
 from .process import convert, from_x0_eps, q_posterior, q_sample, to_x0_eps
-from .sampling import SAMPLERS, ddim_sample, ddpm_sample, dpmpp_2m_sample, heun_sample
+from .sampling import (
+    SAMPLERS,
+    ddim_sample,
+    ddim_step,
+    ddpm_sample,
+    ddpm_step,
+    dpmpp_2m_sample,
+    heun_sample,
+)
 from .schedules import (
     ContinuousSchedule,
     DiscreteSchedule,
@@ -29,6 +37,6 @@ __all__ = [
     "DiscreteSchedule", "linear_schedule", "cosine_schedule", "ContinuousSchedule",
     "LinearGamma", "LearnedGamma", "q_sample", "q_posterior", "to_x0_eps", "from_x0_eps",
     "convert", "SPACINGS", "time_grid", "ddpm_sample", "ddim_sample", "heun_sample",
-    "dpmpp_2m_sample", "SAMPLERS", "GaussianMixture", "ExactMixtureModel", "ring_mixture",
+    "dpmpp_2m_sample", "ddpm_step", "ddim_step", "SAMPLERS", "GaussianMixture", "ExactMixtureModel", "ring_mixture",
     "anisotropic_mixture",
 ]

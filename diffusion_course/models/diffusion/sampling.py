@@ -102,6 +102,53 @@ def _report(callback, step, grid, i, x, x0, nfe):
 
 
 # ---------------------------------------------------------------------------
+# One step, as pure functions of their noise
+
+
+def ddpm_step(x_t: torch.Tensor, x0: torch.Tensor, log_alpha_bar_t, log_alpha_bar_s,
+              noise: torch.Tensor | None = None, variance: str = "posterior") -> torch.Tensor:
+    """``x_s = mu~(x0, x_t) + sqrt(var) noise`` from ``t`` to an earlier ``s`` (Ho et al. Eq. 6-7).
+
+    Args:
+        x_t, x0, noise: ``(batch, ...)``; ``noise=None`` gives the mean.
+        log_alpha_bar_t, log_alpha_bar_s: float64 scalars (``0`` for the data).
+        variance: ``"posterior"`` (``beta~_{t|s}``) or ``"beta"`` (``beta_{t|s}``).
+    """
+    if variance not in ("posterior", "beta"):
+        raise ValueError(f"variance: must be 'posterior' or 'beta', got {variance!r}")
+    lab_t = torch.as_tensor(log_alpha_bar_t, dtype=torch.float64)
+    lab_s = torch.as_tensor(log_alpha_bar_s, dtype=torch.float64)
+    c_x0, c_xt, var = posterior_coefficients(lab_t, lab_s)
+    x = float(c_x0) * x0 + float(c_xt) * x_t
+    if noise is not None:
+        if variance == "beta":
+            var = -torch.expm1(lab_t - lab_s)
+        x = x + math.sqrt(float(var)) * noise
+    return x
+
+
+def ddim_step(x0: torch.Tensor, eps: torch.Tensor, log_alpha_bar_t, log_alpha_bar_s,
+              eta: float = 0.0, noise: torch.Tensor | None = None) -> torch.Tensor:
+    """``x_s = alpha_s x0 + sqrt(sigma_s^2 - c^2) eps + c noise``, ``c = eta sqrt(var~)`` (Song et al. Eq. 12).
+
+    Args:
+        x0, eps, noise: ``(batch, ...)``; ``noise`` is needed when ``eta > 0``.
+        log_alpha_bar_t, log_alpha_bar_s: float64 scalars (``0`` for the data).
+    """
+    lab_t = torch.as_tensor(log_alpha_bar_t, dtype=torch.float64)
+    lab_s = torch.as_tensor(log_alpha_bar_s, dtype=torch.float64)
+    _, _, var = posterior_coefficients(lab_t, lab_s)
+    c2 = eta ** 2 * float(var)
+    alpha_s, sigma2_s = math.exp(0.5 * float(lab_s)), -math.expm1(float(lab_s))
+    x = alpha_s * x0 + math.sqrt(max(sigma2_s - c2, 0.0)) * eps
+    if c2 > 0:
+        if noise is None:
+            raise ValueError("noise: ddim_step with eta > 0 needs noise")
+        x = x + math.sqrt(c2) * noise
+    return x
+
+
+# ---------------------------------------------------------------------------
 # Ancestral and DDIM
 
 
@@ -128,11 +175,8 @@ def ddim_sample(model: Callable, schedule, x_T: torch.Tensor, nfe: int | None = 
     x = x_T
     for i in range(grid.n):
         x0, eps = denoise(x, i)
-        _, _, var = posterior_coefficients(grid.log_alpha_bar[i], grid.log_alpha_bar[i + 1])
-        c2 = eta ** 2 * float(var)
-        x = grid.alpha[i + 1] * x0 + math.sqrt(max(grid.sigma[i + 1] ** 2 - c2, 0.0)) * eps
-        if c2 > 0:
-            x = x + math.sqrt(c2) * _randn_like(x, generator)
+        noise = _randn_like(x, generator) if eta > 0 and i + 1 < grid.n else None
+        x = ddim_step(x0, eps, grid.log_alpha_bar[i], grid.log_alpha_bar[i + 1], eta, noise)
         _report(callback, i, grid, i, x, x0, i + 1)
     return x
 
@@ -162,13 +206,8 @@ def ddpm_sample(model: Callable, schedule, x_T: torch.Tensor, nfe: int | None = 
     x = x_T
     for i in range(grid.n):
         x0, _ = denoise(x, i)
-        lab_t, lab_s = grid.log_alpha_bar[i], grid.log_alpha_bar[i + 1]
-        c_x0, c_xt, var = posterior_coefficients(lab_t, lab_s)
-        x = float(c_x0) * x0 + float(c_xt) * x
-        if i + 1 < grid.n:
-            if variance == "beta":
-                var = -torch.expm1(lab_t - lab_s)
-            x = x + math.sqrt(float(var)) * _randn_like(x, generator)
+        noise = _randn_like(x, generator) if i + 1 < grid.n else None
+        x = ddpm_step(x, x0, grid.log_alpha_bar[i], grid.log_alpha_bar[i + 1], noise, variance)
         _report(callback, i, grid, i, x, x0, i + 1)
     return x
 
@@ -265,4 +304,4 @@ SAMPLERS = {
     "dpmpp_2m": dpmpp_2m_sample,
 }
 
-__all__ = ["ddpm_sample", "ddim_sample", "heun_sample", "dpmpp_2m_sample", "SAMPLERS"]
+__all__ = ["ddpm_step", "ddim_step", "ddpm_sample", "ddim_sample", "heun_sample", "dpmpp_2m_sample", "SAMPLERS"]
