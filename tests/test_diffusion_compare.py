@@ -28,12 +28,12 @@ def test_schedule_tables(ours, theirs):
     torch.testing.assert_close(s.alpha_bar(t).float(), ref.alphas_cumprod.float(), rtol=1e-5, atol=1e-6)
 
 
-@pytest.mark.parametrize("t,tol", [(999, 1e-6), (500, 1e-6), (100, 1e-6), (1, 2e-4)])
+@pytest.mark.parametrize("t,tol", [(999, 1e-6), (500, 1e-6), (100, 1e-5), (1, 2e-4)])
 @pytest.mark.parametrize("variance", ["posterior", "beta"])
 def test_one_ddpm_step(t, tol, variance):
-    # At t = 1 diffusers' float32 table holds 1 - alpha_bar(0) = 1e-4 with a relative
+    # Near t = 0 diffusers' float32 table holds 1 - alpha_bar(0) = 1e-4 with a relative
     # error ~ eps32 / 1e-4 ~ 6e-4, which reaches the posterior variance: measured
-    # 9e-5 there, so that row allows 2e-4 (ours match float64 conditioning to 1e-9
+    # 9e-5 there (1.6e-6 at t = 100, where 1 - alpha_bar ~ 0.01), so those rows allow 2e-4 and 1e-5 (ours match float64 conditioning to 1e-9
     # in test_diffusion_process.py).
     sched = linear_schedule()
     ref = diffusers.DDPMScheduler(num_train_timesteps=1000, beta_schedule="linear",
