@@ -4,10 +4,10 @@ import math
 
 import pytest
 import torch
+from mcse import chain_mean_and_se, z_scores
 
 from diffusion_course.samplers import HMC, MALA, ULA, RandomWalkMH, sample
 from diffusion_course.samplers.targets import Gaussian, IllConditionedGaussian, NealsFunnel
-from mcse import chain_mean_and_se, z_scores
 
 Z = 4.5  # see test_samplers_kernels.py
 

@@ -22,6 +22,7 @@ from diffusion_course.samplers import (
     noise_levels,
     sample,
 )
+from diffusion_course.samplers.diagnostics import rhat
 from diffusion_course.samplers.targets import Gaussian, GaussianMixture, Rosenbrock
 
 Z = 4.5
@@ -81,11 +82,13 @@ def test_banana_variance_with_a_long_run(name):
 
 
 def test_mala_on_the_banana_fails_visibly():
-    """One pooled step size cannot serve the banana's bulk and its tails: MALA's
-    proposals overshoot in the tails. The failure must be counted, not silent."""
+    """One pooled step size cannot serve the banana's bulk and its narrow ridge:
+    tuned to the ridge, MALA's chains crawl and stay where they started. The
+    failure must show in the diagnostics, not pass silently."""
     target = TARGETS["banana"]
     res = sample(MALA(0.1), target, _x0(128, 2, seed=1) + target.mean, 500, warmup=300, seed=2)
-    assert res.divergences > 100 and torch.isfinite(res.samples).all()
+    assert torch.isfinite(res.samples).all()
+    assert res.divergences > 0 or rhat(res.samples).max() > 1.1
 
 
 @pytest.mark.parametrize("h", [0.5, 0.2])

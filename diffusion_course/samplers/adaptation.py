@@ -4,101 +4,126 @@
   (Hoffman & Gelman 2014, Alg. 4), so targets with scales of 1e-6 or 1e6 start
   near the right step instead of spending the warm-up getting there.
 - ``DualAveraging``: Nesterov dual averaging of log h toward a target
-  acceptance rate (Hoffman & Gelman 2014, Alg. 5), pooled over chains: the
-  statistic is the chains' mean acceptance probability.
+  acceptance rate (Hoffman & Gelman 2014, Alg. 5), one per chain during
+  warm-up, pooled into one step size at its end.
 - ``MassMatrixEstimator`` and ``stan_windows``: Stan's warm-up windows
   (fast 75 / doubling slow windows from 25 / fast 50). At the end of each slow
   window the inverse mass matrix (diagonal or dense) is set from the draws of
   all chains in that window, regularized toward a scaled identity.
 
-The returned step size is the dual-averaging *average* ``exp(log h_bar)``,
-and it is the one the sampling phase uses.
+The returned step size is the median over chains of the dual-averaging
+*averages* ``exp(log h_bar)``, and it is the one the sampling phase uses.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-from dataclasses import dataclass
 
 import torch
 
 # ---------------------------------------------------------------------------
 # Step size
+#
+# During warm-up every chain has its own step size (a factor h on the
+# kernel's base step, shape (chains,)), so a chain that starts in a stiff
+# corner can shrink its step and walk out instead of diverging at the bulk's
+# step forever — and cannot drag the others down with it. At the end the
+# factors are pooled into one step size (the median over chains, in log).
 
 
-def _mean_accept(info) -> float:
-    a = torch.nan_to_num(info.accept_prob, nan=0.0)
-    return a.mean().item()
+def _accept(info) -> torch.Tensor:
+    return torch.nan_to_num(info.accept_prob, nan=0.0)
 
 
-def find_reasonable_step_size(kernel, state, target, generator, target_accept: float,
-                              max_iters: int = 100) -> float:
-    """Double or halve ``kernel.step_size`` until the mean acceptance crosses ``target_accept``.
+def compose_step(base, factor):
+    """The kernel step for a base step (float or ``(dim,)``) and a factor.
+
+    factor: a float (one step for all chains) or ``(chains,)`` (one per chain,
+    returned as ``(chains, 1)`` or ``(chains, dim)`` so it broadcasts over x).
+    """
+    if not isinstance(factor, torch.Tensor):
+        return base * factor
+    f = factor[:, None]
+    if isinstance(base, torch.Tensor):
+        return f * base.to(f)
+    return f * base
+
+
+def find_reasonable_step_size(kernel, state, target, generator, target_accept: float, base=None,
+                              initial: torch.Tensor | None = None,
+                              max_iters: int = 60) -> torch.Tensor:
+    """Per chain, double or halve the step until acceptance crosses ``target_accept``.
 
     Trials use a one-leapfrog HMC (cheap, as in Stan); the chains do not move.
-    Returns a float step size (a scalar factor if the step size is a tensor).
+
+    Args:
+        base: the base step (``kernel.step_size`` when ``None``).
+        initial: ``(chains,)`` starting factors (ones when ``None``).
+    Returns:
+        ``(chains,)`` factors on ``base``.
     """
-    trial = kernel
-    if hasattr(trial, "num_leapfrog"):
-        trial = dataclasses.replace(trial, num_leapfrog=1, jitter=0.0)
-    base = torch.as_tensor(kernel.step_size, dtype=torch.float64)
-    h = 1.0
-    direction = 0
+    trial = dataclasses.replace(kernel, num_leapfrog=1, jitter=0.0) \
+        if hasattr(kernel, "num_leapfrog") else kernel
+    base = kernel.step_size if base is None else base
+    x = state.x
+    h = torch.ones(x.shape[0], dtype=x.dtype, device=x.device) if initial is None else initial.clone()
+    active = torch.ones(x.shape[0], dtype=torch.bool, device=x.device)
+    direction = None
     for _ in range(max_iters):
-        _, info = trial.with_step_size(_scaled(base, h)).step(state, target, generator)
-        accept = _mean_accept(info)
-        up = accept > target_accept
-        if direction == 0:
-            direction = 1 if up else -1
-        elif (direction == 1) != up:
+        _, info = trial.with_step_size(compose_step(base, h)).step(state, target, generator)
+        up = _accept(info) > target_accept
+        if direction is None:
+            direction = up
+        active &= direction == up  # a chain is done once its acceptance crosses the target
+        if not active.any():
             break
-        h = h * 2.0 if direction == 1 else h / 2.0
-    return h * (base.item() if base.dim() == 0 else 1.0)
+        h = torch.where(active, torch.where(direction, 2.0 * h, 0.5 * h), h)
+    return h
 
 
-def _scaled(base: torch.Tensor, factor: float):
-    return factor * base.item() if base.dim() == 0 else factor * base
-
-
-@dataclass
 class DualAveraging:
-    """Dual averaging of log h (Hoffman & Gelman 2014, Eq. 6 and Alg. 5).
+    """Dual averaging of log h, per chain (Hoffman & Gelman 2014, Eq. 6 and Alg. 5).
 
     log h_{t+1} = mu - sqrt(t) / gamma * H_bar_t,
     H_bar_t = (1 - 1/(t + t0)) H_bar_{t-1} + (target - a_t) / (t + t0),
-    log h_bar_t = t^{-kappa} log h_t + (1 - t^{-kappa}) log h_bar_{t-1}.
+    log h_bar_t = t^{-kappa} log h_t + (1 - t^{-kappa}) log h_bar_{t-1},
+    with mu = log(10 h_0). All state is ``(chains,)``; ``initial`` may be a float.
     """
 
-    target_accept: float
-    initial: float
-    gamma: float = 0.05
-    t0: float = 10.0
-    kappa: float = 0.75
+    def __init__(self, target_accept: float, initial, gamma: float = 0.05, t0: float = 10.0,
+                 kappa: float = 0.75):
+        if not 0.0 < target_accept < 1.0:
+            raise ValueError(f"target_accept must be in (0, 1); got {target_accept}")
+        self.target_accept, self.gamma, self.t0, self.kappa = target_accept, gamma, t0, kappa
+        self.restart(initial)
 
-    def __post_init__(self):
-        if not 0.0 < self.target_accept < 1.0:
-            raise ValueError(f"target_accept must be in (0, 1); got {self.target_accept}")
-        self.restart(self.initial)
+    def restart(self, initial) -> None:
+        """Start again from step ``initial`` (after the metric changed)."""
+        h = torch.as_tensor(initial, dtype=torch.float64)
+        self.mu = torch.log(10.0 * h)
+        self.log_h, self.log_h_bar = torch.log(h), torch.zeros_like(h)
+        self.h_bar, self.t = torch.zeros_like(h), 0
 
-    def restart(self, initial: float) -> None:
-        self.mu = math.log(10.0 * initial)
-        self.log_h, self.log_h_bar, self.h_bar, self.t = math.log(initial), 0.0, 0.0, 0
-
-    def update(self, accept: float) -> float:
-        """Feed one mean acceptance probability; return the next step size."""
+    def update(self, accept) -> torch.Tensor:
+        """Feed the acceptance probabilities ``(chains,)``; return the next steps."""
+        a = torch.as_tensor(accept).to(self.log_h)
         self.t += 1
         eta = 1.0 / (self.t + self.t0)
-        self.h_bar = (1.0 - eta) * self.h_bar + eta * (self.target_accept - accept)
+        self.h_bar = (1.0 - eta) * self.h_bar + eta * (self.target_accept - a)
         self.log_h = self.mu - math.sqrt(self.t) / self.gamma * self.h_bar
         w = self.t ** (-self.kappa)
         self.log_h_bar = w * self.log_h + (1.0 - w) * self.log_h_bar
-        return math.exp(self.log_h)
+        return torch.exp(self.log_h)
 
     @property
-    def final(self) -> float:
-        """The averaged step size, used after warm-up."""
-        return math.exp(self.log_h_bar) if self.t > 0 else math.exp(self.log_h)
+    def final(self) -> torch.Tensor:
+        """The averaged steps ``(chains,)``."""
+        return torch.exp(self.log_h_bar if self.t > 0 else self.log_h)
+
+    def pooled(self) -> float:
+        """One step for all chains: the median of the averaged steps, in log."""
+        return math.exp(torch.log(self.final).median().item())
 
 
 # ---------------------------------------------------------------------------
@@ -182,4 +207,4 @@ class MassMatrixEstimator:
         return 0.5 * (est + est.T)
 
 
-__all__ = ["DualAveraging", "find_reasonable_step_size", "stan_windows", "MassMatrixEstimator"]
+__all__ = ["DualAveraging", "find_reasonable_step_size", "compose_step", "stan_windows", "MassMatrixEstimator"]

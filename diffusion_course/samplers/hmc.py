@@ -9,6 +9,7 @@ accept/reject exact.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
@@ -124,7 +125,15 @@ class HMC:
         object.__setattr__(self, "metric", Metric(self.inverse_mass))
 
     def with_step_size(self, step_size) -> "HMC":
-        return dataclasses.replace(self, step_size=step_size)
+        """A copy with another step (a float, or ``(chains, 1)`` during warm-up).
+
+        Copies rather than re-constructs, so the metric's factorization is
+        not recomputed at every warm-up iteration.
+        """
+        check_step_size(step_size)
+        new = copy.copy(self)
+        object.__setattr__(new, "step_size", step_size)
+        return new
 
     def with_inverse_mass(self, inverse_mass) -> "HMC":
         return dataclasses.replace(self, inverse_mass=inverse_mass)

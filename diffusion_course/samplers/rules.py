@@ -45,13 +45,14 @@ def langevin_log_density(x_to: torch.Tensor, x_from: torch.Tensor, score_from: t
 
     Args:
         x_to, x_from, score_from: ``(chains, dim)``.
-        step_size: float or tensor broadcastable to ``(chains, 1)``.
+        step_size: float, or a tensor broadcastable to ``x`` (``(chains, 1)``:
+            one step per chain; ``(dim,)``: one per coordinate).
     Returns:
         ``(chains,)``.
     """
     ### BEGIN SOLUTION mala.1
     diff = x_to - x_from - step_size * score_from
-    return -(diff * diff).sum(-1) / (4.0 * step_size)
+    return -(diff * diff / (4.0 * step_size)).sum(-1)
     ### END SOLUTION
     #: # TODO(mala.1): the Gaussian log-density of the Langevin proposal, without its constant.
     #: raise NotImplementedError("mala.1")

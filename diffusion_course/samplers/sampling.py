@@ -17,7 +17,13 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from .adaptation import DualAveraging, MassMatrixEstimator, find_reasonable_step_size, stan_windows
+from .adaptation import (
+    DualAveraging,
+    MassMatrixEstimator,
+    compose_step,
+    find_reasonable_step_size,
+    stan_windows,
+)
 from .base import State, check_positions
 
 # ---------------------------------------------------------------------------
@@ -130,10 +136,10 @@ def _sync(x: torch.Tensor) -> None:
 def _warmup(kernel, target, state, num_warmup, adapt, generator, bar, callback):
     """Run ``num_warmup`` adaptive steps; return the tuned kernel, state and counts."""
     grads, divergences = 0, 0
-    da = None
-    if adapt is not None and adapt.step_size:
+    da, base = None, getattr(kernel, "step_size", None)
+    if adapt is not None and adapt.step_size and num_warmup > 0:
         h = find_reasonable_step_size(kernel, state, target, generator, adapt.target_accept)
-        kernel = kernel.with_step_size(h)
+        kernel = kernel.with_step_size(compose_step(base, h))
         da = DualAveraging(adapt.target_accept, h)
     windows = stan_windows(num_warmup) if adapt is not None and adapt.mass else []
     estimator = MassMatrixEstimator(adapt.mass) if windows else None
@@ -144,8 +150,8 @@ def _warmup(kernel, target, state, num_warmup, adapt, generator, bar, callback):
         grads += info.grad_evals * state.x.shape[0]
         divergences += int(info.divergent.sum().item())
         if da is not None:
-            kernel = kernel.with_step_size(da.update(torch.nan_to_num(info.accept_prob, nan=0.0)
-                                                     .mean().item()))
+            h = da.update(torch.nan_to_num(info.accept_prob, nan=0.0)).to(state.x)
+            kernel = kernel.with_step_size(compose_step(base, h))
         if estimator is not None and in_window(i):
             estimator.add(state.x)
         if estimator is not None and (i + 1) in window_ends:
@@ -153,14 +159,15 @@ def _warmup(kernel, target, state, num_warmup, adapt, generator, bar, callback):
             state = kernel.init(state.x, target)  # re-validate against the new metric
             estimator.reset()
             if da is not None:
-                h = find_reasonable_step_size(kernel, state, target, generator, adapt.target_accept)
-                kernel = kernel.with_step_size(h)
+                h = find_reasonable_step_size(kernel, state, target, generator, adapt.target_accept,
+                                              base=base, initial=h)
+                kernel = kernel.with_step_size(compose_step(base, h))
                 da.restart(h)
         if callback is not None:
             callback({"phase": "warmup", "iteration": i, "state": state, "info": info})
         bar.update(1)
     if da is not None:
-        kernel = kernel.with_step_size(da.final)
+        kernel = kernel.with_step_size(compose_step(base, da.pooled()))
     return kernel, state, grads, divergences
 
 
