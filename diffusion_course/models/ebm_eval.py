@@ -4,7 +4,7 @@ On a square box the midpoint rule gives log Z = log(sum_cells exp(f(c)) * cell
 area), so f(x) - log Z is a normalized log-density: its mean over test points
 is a held-out negative log-likelihood (``grid_nll``), and the cell masses give
 KL(true || model) against a toy density with an exact ``log_prob``
-(``grid_kl``, via ``diffusion_course.metrics``). The cells are those of
+(``grid_kl``). The cells and their masses are those of
 ``metrics.density_grid``. Images have no such grid: the digits run is judged
 by the Fréchet digits distance of its samples instead (``diffusion_course.fid``).
 """
@@ -15,9 +15,21 @@ import math
 
 import torch
 
-from diffusion_course.metrics import density_grid, grid_kl
+from diffusion_course.metrics import density_grid
 
-__all__ = ["grid_log_normalizer", "grid_metrics"]
+__all__ = ["grid_log_normalizer", "grid_metrics", "box_kl"]
+
+
+def box_kl(p: torch.Tensor, q: torch.Tensor) -> float:
+    """KL(p || q) = sum_cells p log(p / q) of two cell-mass grids that each sum to 1 on the box.
+
+    Unlike ``metrics.grid_kl`` no "outside the box" cell is appended: both
+    grids are normalized over the box, and the outside mass 1 - sum(p) is then
+    pure rounding (about 1e-16 for one grid, clamped to 0 for the other), which
+    would make that KL infinite.
+    """
+    charged = p > 0
+    return float((p[charged] * (p[charged].log() - q[charged].log())).sum())
 
 
 def grid_log_normalizer(log_fn, box=(-4.0, 4.0), resolution: int = 180, device=None) -> float:
@@ -53,5 +65,5 @@ def grid_metrics(log_fn, f_test: torch.Tensor, box=(-4.0, 4.0), resolution: int 
         # float64 softmax: cells far below the modes keep a tiny, non-zero mass
         p = density_grid(lambda x: ref.log_prob(x).double(), square, resolution, device=device)
         q = density_grid(lambda x: log_fn(x).double(), square, resolution, device=device)
-        out["grid_kl"] = grid_kl(p, q, square, resolution)
+        out["grid_kl"] = box_kl(p, q)
     return out
