@@ -6,19 +6,16 @@ models, the renderer's MCMC integrators). Kernels are batched over chains:
 """
 
 from . import diagnostics, integrators, rules, targets
-from .adaptation import DualAveraging, MassMatrixEstimator, find_reasonable_step_size, stan_windows
+from .adaptation import (DualAveraging, MassMatrixEstimator, compose_step,
+                         find_reasonable_step_size, stan_windows)
 from .base import Info, State
+from .diagnostics import acceptance_rate, divergence_count, ess, mcse_mean, rhat, summary
 from .hmc import HMC, Metric, hmc_proposal
 from .integrators import brownian_motion, euler_maruyama, leapfrog
-from .langevin import (
-                       MALA,
-                       ULA,
-                       AnnealedLangevin,
-                       AnnealingSchedule,
-                       geometric_temperatures,
-                       noise_levels,
-)
+from .langevin import (MALA, ULA, AnnealedLangevin, AnnealingSchedule, geometric_temperatures,
+                       noise_levels)
 from .mh import RandomWalkMH
+from .posteriordb import load_posterior
 from .rules import langevin_update, metropolis_accept, metropolis_log_ratio, select
 from .sampling import Adaptation, SampleResult, sample
 
@@ -27,8 +24,11 @@ __all__ = [
     "RandomWalkMH", "ULA", "MALA", "AnnealedLangevin", "HMC",
     "AnnealingSchedule", "geometric_temperatures", "noise_levels",
     "State", "Info", "Metric", "hmc_proposal",
-    "DualAveraging", "MassMatrixEstimator", "find_reasonable_step_size", "stan_windows",
+    "DualAveraging", "MassMatrixEstimator", "find_reasonable_step_size", "compose_step",
+    "stan_windows",
     "brownian_motion", "euler_maruyama", "leapfrog",
     "langevin_update", "metropolis_accept", "metropolis_log_ratio", "select",
+    "ess", "rhat", "mcse_mean", "acceptance_rate", "divergence_count", "summary",
+    "load_posterior",
     "diagnostics", "integrators", "rules", "targets",
 ]
