@@ -133,10 +133,12 @@ def _run(cfg, optimizer_cls, kwargs, data, time_budget_s=None, keep_all=False, p
     return trace, per_sample
 
 
-def run(cfg: BNNConfig, out_dir: str | Path | None = None, progress: bool = False) -> dict:
+def run(cfg: BNNConfig, out_dir: str | Path | None = None, progress: bool = False,
+        prefix: str = "") -> dict:
     """SGD/MAP vs SGLD and SGHMC ensembles; SGD gets the samplers' wall time.
 
     Writes ``bnn.json``, ``bnn_reliability.png`` and ``bnn_nll_time.png``.
+    ``prefix`` is prepended to every file name.
     """
     device = torch.device(cfg.device)
     data = load_data(cfg.test_fraction, cfg.seed, device)
@@ -174,9 +176,9 @@ def run(cfg: BNNConfig, out_dir: str | Path | None = None, progress: bool = Fals
     result = {"config": asdict(cfg), "methods": results, "test_nll_curves": curves}
     if out_dir is not None:
         out = Path(out_dir)
-        write_json(out / "bnn.json", result)
-        _plot_reliability(final_log_probs, y_te, cfg.num_bins, out / "bnn_reliability.png")
-        _plot_curves(curves, out / "bnn_nll_time.png")
+        write_json(out / f"{prefix}bnn.json", result)
+        _plot_reliability(final_log_probs, y_te, cfg.num_bins, out / f"{prefix}bnn_reliability.png")
+        _plot_curves(curves, out / f"{prefix}bnn_nll_time.png")
     return result
 
 

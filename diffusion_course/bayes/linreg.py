@@ -194,10 +194,12 @@ class LinRegConfig:
             check_positive("lrs", lr)
 
 
-def run(cfg: LinRegConfig, out_dir: str | Path | None = None, progress: bool = False) -> dict:
+def run(cfg: LinRegConfig, out_dir: str | Path | None = None, progress: bool = False,
+        prefix: str = "") -> dict:
     """Mean and covariance error against steps and time; measured vs predicted inflation.
 
     Writes ``linreg.json`` and ``linreg_cov_error.png`` into ``out_dir`` when given.
+    ``prefix`` is prepended to every file name.
     """
     prob = make_problem(cfg.num_data, cfg.dim, cfg.sigma, cfg.tau, seed=cfg.data_seed)
     mean, cov = exact_posterior(prob)
@@ -232,10 +234,10 @@ def run(cfg: LinRegConfig, out_dir: str | Path | None = None, progress: bool = F
               "runs": runs}
     if out_dir is not None:
         out = Path(out_dir)
-        write_json(out / "linreg.json", result)
+        write_json(out / f"{prefix}linreg.json", result)
         plot_error_curves(curves, "relative covariance error (pooled draws)",
                           "Bayesian linear regression: SGLD vs exact posterior",
-                          out / "linreg_cov_error.png")
+                          out / f"{prefix}linreg_cov_error.png")
     return result
 
 

@@ -172,11 +172,13 @@ def run_chains(cfg: MixtureConfig, x: torch.Tensor, init: torch.Tensor | None = 
     return trace, theta.detach()
 
 
-def run(cfg: MixtureConfig, out_dir: str | Path | None = None, progress: bool = False) -> dict:
+def run(cfg: MixtureConfig, out_dir: str | Path | None = None, progress: bool = False,
+        prefix: str = "") -> dict:
     """The worked problem: TV against wall time, mode masses, figures.
 
     Writes ``mixture.json``, ``mixture_tv.png`` and ``mixture_posterior.png``
     into ``out_dir`` when given. Returns the JSON's content.
+    ``prefix`` is prepended to every file name.
     """
     start = time.perf_counter()
     x = make_data(cfg.num_data, cfg.data_seed)
@@ -203,12 +205,12 @@ def run(cfg: MixtureConfig, out_dir: str | Path | None = None, progress: bool = 
     }
     if out_dir is not None:
         out = Path(out_dir)
-        write_json(out / "mixture.json", result)
+        write_json(out / f"{prefix}mixture.json", result)
         plot_error_curves({f"SGLD, {cfg.chains} chains, batch {cfg.batch_size}": curve},
                           "total variation to the exact posterior",
-                          "Mixture posterior (Welling & Teh 2011)", out / "mixture_tv.png",
+                          "Mixture posterior (Welling & Teh 2011)", out / f"{prefix}mixture_tv.png",
                           hline=cfg.tv_target)
-        _plot_posterior(probs, pooled, cfg, out / "mixture_posterior.png")
+        _plot_posterior(probs, pooled, cfg, out / f"{prefix}mixture_posterior.png")
     return result
 
 

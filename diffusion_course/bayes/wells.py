@@ -115,8 +115,12 @@ def run_chains(cfg: WellsConfig, temperature: float, progress: bool = False):
                    desc=f"wells T={temperature:g}")
 
 
-def run(cfg: WellsConfig, out_dir: str | Path | None = None, progress: bool = False) -> dict:
-    """Deep-basin occupancy against time, SGD vs SGLD; writes ``wells.json``, ``wells.png``."""
+def run(cfg: WellsConfig, out_dir: str | Path | None = None, progress: bool = False,
+        prefix: str = "") -> dict:
+    """Deep-basin occupancy against time, SGD vs SGLD; writes ``wells.json``, ``wells.png``.
+
+    ``prefix`` is prepended to every file name.
+    """
     exact = deep_basin_mass(cfg.a, cfg.b, cfg.temperature)
     top = barrier(cfg.a, cfg.b)
     result = {"config": asdict(cfg), "barrier": top, "exact_deep_mass": exact, "runs": {}}
@@ -138,13 +142,13 @@ def run(cfg: WellsConfig, out_dir: str | Path | None = None, progress: bool = Fa
         traces[label] = (draws, occupancy)
     if out_dir is not None:
         out = Path(out_dir)
-        write_json(out / "wells.json", result)
-        _plot(cfg, traces, exact, top, out / "wells.png")
+        write_json(out / f"{prefix}wells.json", result)
+        _plot(cfg, traces, exact, top, out / f"{prefix}wells.png")
     return result
 
 
 def _plot(cfg, traces, exact, top, path):
-    fig, axes = plt.subplots(1, 2, figsize=(9, 3.6))
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), gridspec_kw={"wspace": 0.45})
     t = torch.linspace(-2.0, 2.0, 400, dtype=torch.float64)
     u = loss(t, cfg.a, cfg.b)
     ax = axes[0]
@@ -154,7 +158,12 @@ def _plot(cfg, traces, exact, top, path):
         half = draws[draws.shape[0] // 2:].reshape(-1)
         ax2.hist(half.clamp(-2, 2).numpy(), bins=80, density=True, alpha=0.5, label=label)
     boltz = torch.exp(-u / cfg.temperature)
-    ax2.plot(t, boltz / (boltz.sum() * (t[1] - t[0])), "r--", lw=1, label="exp(-U/T)")
+    density = boltz / (boltz.sum() * (t[1] - t[0]))
+    ax2.plot(t, density, "r--", lw=1, label="exp(-U/T), normalised")
+    # SGD's histogram is a spike at the shallow minimum: cut it to keep SGLD's readable.
+    ax2.set_ylim(0, 1.6 * float(density.max()))
+    ax2.set_ylabel("density of positions")
+    ax.set_ylabel("loss U")
     ax.set_xlabel("theta")
     ax.set_title("where the chains are (second half)")
     ax2.legend(fontsize=7)
