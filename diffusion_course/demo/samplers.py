@@ -59,6 +59,12 @@ def _plt():
     return plt
 
 
+def matplotlib_ticker():
+    import matplotlib.ticker
+
+    return matplotlib.ticker
+
+
 def _save_fig(fig, path: Path) -> None:
     """Write a figure atomically (temporary file, then rename)."""
     tmp = path.with_name(path.stem + ".tmp" + path.suffix)
@@ -198,19 +204,21 @@ def paths(out_dir: Path) -> str:
 
 
 def error_table(out_dir: Path) -> list[str]:
-    """Every kernel on the banana, 128 chains: error against wall time (PNG, CSV, Markdown)."""
+    """Every kernel on the banana, 64 chains: error against wall time (PNG, CSV, Markdown)."""
     plt = _plt()
     target = Rosenbrock(scale=BANANA_SCALE)
     x0 = torch.tensor([1.0, 2.0], dtype=torch.float64) + torch.randn(
-        128, 2, generator=_generator(6), dtype=torch.float64)
+        64, 2, generator=_generator(6), dtype=torch.float64)
     runs = {}
     for name, kernel, adapt in (("RandomWalkMH", RandomWalkMH(0.5), "auto"),
                                 ("MALA", MALA(0.01), "auto"),
                                 ("HMC", HMC(0.05, 10, jitter=0.5), "auto")):
-        runs[name] = sample(kernel, target, x0, 600, warmup=300, adapt=adapt, seed=7)
-    # ULA has no acceptance to tune against: it takes MALA's adapted step, and shows its bias.
-    h = float(runs["MALA"].kernel.step_size)
-    runs["ULA"] = sample(ULA(h), target, x0, 600, warmup=300, adapt=None, seed=7)
+        runs[name] = sample(kernel, target, x0, 2000, warmup=300, adapt=adapt, seed=7)
+    # ULA has no acceptance to tune against. An explicit Langevin step is stable only where
+    # h * curvature < 2, and the banana's curvature 4 x1^2 / s^2 grows in its tails: a tenth of
+    # MALA's adapted step keeps |x1| < 4 (3 sd) stable; what is left is ULA's O(h) bias.
+    h = 0.1 * float(torch.as_tensor(runs["MALA"].kernel.step_size, dtype=torch.float64).median())
+    runs["ULA"] = sample(ULA(h), target, x0, 2000, warmup=300, adapt=None, seed=7)
     rows, table = [], ["| kernel | wall s (warm-up + sampling) | grads / chain | mean error | "
                        "cov error | min bulk ESS | max R-hat |", "|---|---|---|---|---|---|---|"]
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
@@ -227,11 +235,13 @@ def error_table(out_dir: Path) -> list[str]:
                      f"{c.error[-1]:.3g} | {float(ess(res.samples).min()):.0f} | "
                      f"{float(rhat(res.samples).max()):.3f} |")
     for ax, label in zip(axes, ("max standardized mean error", "relative covariance error")):
+        ax.set_ylim(top=min(ax.get_ylim()[1], 1e2))  # a blown-up chain must not flatten the rest
+        ax.xaxis.set_minor_formatter(matplotlib_ticker().NullFormatter())
         ax.set_xlabel("wall time incl. warm-up [s]")
         ax.set_ylabel(label)
         ax.grid(True, which="both", alpha=0.3)
     axes[0].legend(fontsize=8)
-    fig.suptitle("Banana, 128 chains: error of the draws so far against wall time", fontsize=10)
+    fig.suptitle("Banana, 64 chains: error of the draws so far against wall time", fontsize=10)
     _save_fig(fig, out_dir / "error_vs_time.png")
     buf = io.StringIO()
     writer = csv.writer(buf)
@@ -239,16 +249,15 @@ def error_table(out_dir: Path) -> list[str]:
                      "cov_error"])
     writer.writerows(rows)
     _save_text(buf.getvalue(), out_dir / "error_vs_time.csv")
-    note = (f"\nBanana x1 ~ N(1, 1), x2 | x1 ~ N(x1^2, s^2), s = {BANANA_SCALE} (exact moments), 128 chains, "
-            f"300 warm-up iterations, 600 draws; HMC takes 10 jittered leapfrog steps; ULA uses MALA's "
-            f"adapted step h = {h:.3g}. Mean error: max over coordinates of |mean - true| / true sd; "
+    note = (f"\nBanana x1 ~ N(1, 1), x2 | x1 ~ N(x1^2, s^2), s = {BANANA_SCALE} (exact moments), 64 chains, "
+            f"300 warm-up iterations, 2000 draws; HMC takes 10 jittered leapfrog steps; ULA uses a "
+            f"tenth of MALA's adapted step, h = {h:.3g}. Mean error: max over coordinates of |mean - true| / true sd; "
             "cov error: relative Frobenius.\n")
     if not math.isfinite(cov_error(runs["ULA"].samples, target.cov)) or \
             mean_error(runs["ULA"].samples, target.mean, target.cov) > 10:
-        note += ("\nULA has no accept/reject step: in the banana's tails the curvature 4 x1^2 / s^2 "
-                 "exceeds 2 / h, where an explicit Langevin step is unstable, and some chains run off "
-                 "to huge values (the kernel keeps them finite and counts a divergence only when a "
-                 "value overflows). MALA's Metropolis test rejects exactly those steps.\n")
+        note += ("\nULA has no accept/reject step: where the curvature 4 x1^2 / s^2 exceeds 2 / h "
+                 "an explicit Langevin step is unstable, and chains that reach it run off to huge "
+                 "values. MALA's Metropolis test rejects exactly those steps.\n")
     _save_text("\n".join(table) + "\n" + note, out_dir / "error_vs_time.md")
     best = min(runs, key=lambda n: float(mean_error(runs[n].samples, target.mean, target.cov)))
     return ["error_vs_time.png: log-log error of the moments against wall time, every kernel on the banana",

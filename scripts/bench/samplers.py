@@ -39,10 +39,13 @@ REFERENCE_FILE = "samplers_logreg_reference.json"
 # max_leapfrog caps HMC's trajectory (NUTS's maximum tree depth plays that part there).
 FULL = dict(chains=64, warmup=1000, samples=1000, reference_samples=4000, max_leapfrog=100,
             bare_repeats=(50, 5), overhead_block_s=0.05,
-            compare_warmup=500, compare_samples=500, pyro_warmup=200, pyro_samples=200)
+            # (NumPyro warm-up, draws, Pyro warm-up, draws) per compared target. NumPyro's
+            # vectorized chains adapt a 100x100 dense metric each from its own draws, so the stiff
+            # Gaussian gets Stan's default 1000 warm-up iterations; Pyro runs one slow chain.
+            compare={"logistic regression (1000 x 25)": (500, 500, 200, 200),
+                     "stiff Gaussian (100-d, cond 1e6)": (1000, 300, 100, 100)})
 QUICK = dict(chains=64, warmup=60, samples=40, reference_samples=100, max_leapfrog=20,
-             bare_repeats=(10, 3), overhead_block_s=0.01,
-             compare_warmup=0, compare_samples=0, pyro_warmup=0, pyro_samples=0)
+             bare_repeats=(10, 3), overhead_block_s=0.01, compare={})
 
 # ---------------------------------------------------------------------------
 # Targets and their ground truth
@@ -177,22 +180,20 @@ def _measure(run, spec: dict, chains: int, bare: dict, paired: dict) -> dict:
 def _compare(specs: dict, cfg: dict, results: dict) -> dict:
     have = compare.available()
     out = {"installed": have, "runs": {}}
-    if cfg["compare_samples"] == 0:
+    if not cfg["compare"]:
         out["skipped"] = "quick mode"
         return out
-    plan = [("logistic regression (1000 x 25)", False), ("stiff Gaussian (100-d, cond 1e6)", True)]
-    for name, dense in plan:
+    for name, (warm, draws, pyro_warm, pyro_draws) in cfg["compare"].items():
         spec = specs[name]
-        x0 = _x0(spec["target"].dim, cfg["chains"], 0)
+        dense = name.startswith("stiff")  # NumPyro's reference point there needs a dense metric
+        x0 = _x0(spec["target"].dim, cfg["chains"], list(specs).index(name))
         row = out["runs"].setdefault(name, {})
         if have["numpyro"]:
             print(f"[bench] samplers: NumPyro NUTS on {name}", flush=True)
-            row["numpyro"] = compare.run_numpyro(spec["target"], x0, cfg["compare_samples"],
-                                                 cfg["compare_warmup"], dense)
+            row["numpyro"] = compare.run_numpyro(spec["target"], x0, draws, warm, dense)
         if have["pyro"]:
             print(f"[bench] samplers: Pyro NUTS on {name}", flush=True)
-            row["pyro"] = compare.run_pyro(spec["target"], x0, cfg["pyro_samples"],
-                                           cfg["pyro_warmup"], dense)
+            row["pyro"] = compare.run_pyro(spec["target"], x0, pyro_draws, pyro_warm, dense)
     return out
 
 

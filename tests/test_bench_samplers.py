@@ -1,0 +1,202 @@
+"""The samplers benchmark's helpers (fast) and a smoke run of the section and the demo (slow).
+
+The helpers are checked against exact answers: the trajectory rule against its
+formula, the whitened scale on draws built to have an exact covariance, the
+paired overhead timer on a target whose cost is a known sleep.
+"""
+
+import importlib.util
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+from diffusion_course.samplers.base import Info, State
+
+BENCH = Path(__file__).resolve().parent.parent / "scripts" / "bench"
+
+
+def _load(name: str):
+    sys.path.insert(0, str(BENCH))
+    spec = importlib.util.spec_from_file_location(name, BENCH / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules.setdefault(name, module)  # dataclasses look their module up there
+    spec.loader.exec_module(module)
+    return module
+
+
+lib = _load("_samplers_lib")
+
+
+# ---------------------------------------------------------------------------
+# HMC trajectory rule
+
+
+def test_choose_num_leapfrog_is_a_quarter_period_in_steps():
+    # T = (pi/2) sqrt(scale); steps = ceil(T / h), clipped to [1, max_steps].
+    assert lib.choose_num_leapfrog(0.1, 1.0) == math.ceil(5 * math.pi)  # 15.7 -> 16
+    assert lib.choose_num_leapfrog(0.1, 4.0) == math.ceil(10 * math.pi)  # 31.4 -> 32
+    assert lib.choose_num_leapfrog(10.0, 1.0) == 1
+    assert lib.choose_num_leapfrog(1e-4, 1.0, max_steps=100) == 100
+    for bad in (0.0, -1.0, math.inf, math.nan):
+        with pytest.raises(ValueError, match="step_size"):
+            lib.choose_num_leapfrog(bad, 1.0)
+    with pytest.raises(ValueError, match="scale"):
+        lib.choose_num_leapfrog(0.1, 0.0)
+
+
+def _exact_cov_draws(cov: torch.Tensor, n: int = 500) -> torch.Tensor:
+    """Draws whose sample covariance is exactly ``cov`` (whitened, then coloured)."""
+    z = torch.randn(n, cov.shape[0], generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    z = z - z.mean(0)
+    z = z @ torch.linalg.inv(torch.linalg.cholesky(torch.cov(z.T))).T
+    return z @ torch.linalg.cholesky(cov).T + 3.0  # a shift must not matter
+
+
+def test_metric_scale_is_the_largest_whitened_variance():
+    a = torch.randn(4, 4, generator=torch.Generator().manual_seed(1), dtype=torch.float64)
+    cov = a @ a.T + 0.5 * torch.eye(4, dtype=torch.float64)
+    x = _exact_cov_draws(cov)
+    # A metric equal to the covariance whitens it exactly: largest variance 1.
+    assert lib.metric_scale(x, cov) == pytest.approx(1.0, rel=1e-9)
+    # No metric: the covariance's own largest eigenvalue.
+    assert lib.metric_scale(x, None) == pytest.approx(torch.linalg.eigvalsh(cov).max().item(), rel=1e-9)
+    # Half the covariance as inverse mass: every whitened variance doubles.
+    assert lib.metric_scale(x, 0.5 * cov) == pytest.approx(2.0, rel=1e-9)
+    diag = torch.tensor([4.0, 1.0, 0.25], dtype=torch.float64)
+    xd = _exact_cov_draws(torch.diag(diag))
+    assert lib.metric_scale(xd, diag) == pytest.approx(1.0, rel=1e-9)
+    assert lib.metric_scale(xd, torch.ones(3, dtype=torch.float64)) == pytest.approx(4.0, rel=1e-9)
+    with pytest.raises(ValueError, match="draws"):
+        lib.metric_scale(x[:1], cov)
+
+
+def test_scalar_step_takes_the_median():
+    assert lib.scalar_step(0.25) == 0.25
+    assert lib.scalar_step(torch.tensor([0.1, 0.2, 10.0])) == pytest.approx(0.2)
+
+
+# ---------------------------------------------------------------------------
+# Timers
+
+
+class _SleepyTarget:
+    """A target whose batched evaluation costs a known sleep (timing is all that matters)."""
+
+    cost = 0.01
+
+    def log_prob_and_grad(self, x):
+        time.sleep(self.cost)
+        return x.sum(-1), torch.ones_like(x)
+
+    def log_prob(self, x):
+        time.sleep(self.cost)
+        return x.sum(-1)
+
+
+class _TwiceKernel:
+    """Calls the target twice per step and reports ``evals_reported`` gradient evaluations."""
+
+    def __init__(self, evals_reported: int):
+        self.evals_reported = evals_reported
+
+    def step(self, state, target, generator=None):
+        for _ in range(2):
+            lp, s = target.log_prob_and_grad(state.x)
+        z = torch.zeros(state.x.shape[0])
+        return State(x=state.x, log_prob=lp, score=s), Info(z, z > 0, z > 0, z, self.evals_reported)
+
+
+def test_time_per_call_measures_a_known_cost():
+    t = lib.time_per_call(lambda: time.sleep(0.005), repeats=5, blocks=3, warmup=1)
+    # sleep never returns early; its overshoot is scheduler latency, well under 2 ms a call.
+    assert 0.005 <= t < 0.007
+    with pytest.raises(ValueError, match="repeats"):
+        lib.time_per_call(lambda: None, repeats=0)
+
+
+def test_paired_overhead_counts_evaluations():
+    x = torch.zeros(8, 2)
+    target = _SleepyTarget()
+    state = State(x=x, log_prob=x.sum(-1), score=torch.ones_like(x))
+    # Two bare costs per step reported as one evaluation: twice the bare time per evaluation.
+    honest = lib.paired_overhead(_TwiceKernel(2), state, target, blocks=5, min_seconds=0.04)
+    double = lib.paired_overhead(_TwiceKernel(1), state, target, blocks=5, min_seconds=0.04)
+    # Sleep-bound costs: the ratios are 1 and 2 up to the scatter of scheduler latency, which
+    # stays under 1 ms of a 10 ms call (10%) even on a loaded machine; the median of 5 blocks
+    # trims the rare longer stall.
+    assert 0.9 <= honest["ratio"] < 1.15
+    assert 1.8 <= double["ratio"] < 2.3
+    assert honest["bare_time_s"] >= target.cost
+
+
+def test_overhead_ratio_arithmetic():
+    assert lib.overhead_ratio(2.0, 100, 0.01) == pytest.approx(2.0)
+    assert math.isnan(lib.overhead_ratio(1.0, 0, 0.01))
+
+
+# ---------------------------------------------------------------------------
+# Errors and output
+
+
+def test_moment_errors_vanish_on_exact_moments_and_flag_non_finite():
+    cov = torch.tensor([[2.0, 0.3], [0.3, 0.5]], dtype=torch.float64)
+    x = _exact_cov_draws(cov)
+    mean_err, cov_err = lib.moment_errors(x, torch.full((2,), 3.0, dtype=torch.float64), cov)
+    assert mean_err < 1e-12 and cov_err < 1e-12
+    # A mean off by half a standard deviation in one coordinate: max-reduction reads 0.5.
+    shifted = torch.tensor([3.0 + 0.5 * math.sqrt(2.0), 3.0], dtype=torch.float64)
+    assert lib.moment_errors(x, shifted, cov)[0] == pytest.approx(0.5, rel=1e-9)
+    x[3, 1] = math.nan
+    assert lib.moment_errors(x, shifted, cov) == (math.inf, math.inf)
+
+
+def test_write_json_is_atomic_and_json_safe(tmp_path):
+    path = tmp_path / "out.json"
+    lib.write_json(path, {"a": torch.tensor([1.0, 2.0]), "b": math.inf, "c": [math.nan]})
+    assert json.loads(path.read_text()) == {"a": [1.0, 2.0], "b": "inf", "c": ["nan"]}
+    assert not (tmp_path / "out.json.tmp").exists()
+
+
+# ---------------------------------------------------------------------------
+# Smoke runs (slow)
+
+
+@pytest.mark.slow
+def test_samplers_section_quick_run(tmp_path):
+    section = _load("samplers")
+    text = section.run(tmp_path, quick=True)
+    payload = json.loads((tmp_path / "samplers.json").read_text())
+    assert set(payload["targets"]) == set(section.build_targets(tmp_path, section.QUICK, True))
+    n = section.QUICK["samples"] * section.QUICK["chains"]
+    for name, row in payload["targets"].items():
+        kernels = row["kernels"]
+        assert list(kernels) == section.KERNELS
+        # MH never takes a gradient; ULA and MALA take exactly one per chain and step.
+        assert kernels["RandomWalkMH"]["grad_evals"] == 0
+        assert kernels["MALA"]["grad_evals"] == n and kernels["ULA"]["grad_evals"] == n
+        # HMC's sampling phase costs its chosen number of leapfrog steps per draw.
+        for k in ("HMC diag", "HMC dense"):
+            assert kernels[k]["grad_evals"] == n * kernels[k]["num_leapfrog"]
+        assert name in text
+    for figure in ("samplers_mean_error_vs_time.png", "samplers_cov_error_vs_time.png"):
+        assert (tmp_path / figure).stat().st_size > 0 and figure in text
+
+
+@pytest.mark.slow
+def test_demo_segment_writes_what_it_lists(tmp_path):
+    from diffusion_course.demo import samplers as demo
+
+    lines = demo.run(tmp_path)
+    names = ["chain_growth.png", "brownian.png", "paths.png", "error_vs_time.png",
+             "error_vs_time.csv", "error_vs_time.md"]
+    assert [Path(line.split(":", 1)[0]).name for line in lines] == names
+    for name in names:
+        assert (tmp_path / name).stat().st_size > 0
+    rows = (tmp_path / "error_vs_time.csv").read_text().splitlines()
+    assert rows[0].startswith("kernel,draws_per_chain,wall_time_s")
+    assert {r.split(",")[0] for r in rows[1:]} == {"RandomWalkMH", "MALA", "HMC", "ULA"}
