@@ -24,7 +24,7 @@ def furnace_scene(albedo=0.5, radiance=1.0, max_depth=40, rr_depth=3, material=N
 LIGHT_BOX = (-0.1, 0.5, -0.1, 0.3, 1.0)
 
 
-def form_factor_scene(albedo=0.5, radiance=2.0, res=8, fov=20.0):
+def form_factor_scene(albedo=0.5, radiance=2.0, res=8, fov=20.0, dtype=torch.float32):
     x0, x1, z0, z1, h = LIGHT_BOX
     return scene_from_dict({
         "camera": {"position": [0.0, 2.5, 3.0], "target": [0.2, 0.0, 0.1], "fov": fov,
@@ -36,7 +36,7 @@ def form_factor_scene(albedo=0.5, radiance=2.0, res=8, fov=20.0):
              "to_world": [{"rotate": {"axis": [1, 0, 0], "angle": -90}}, {"scale": 4}]},
             {"type": "rectangle", "material": "black", "emission": radiance,
              "origin": [x0, h, z0], "edge1": [x1 - x0, 0, 0], "edge2": [0, 0, z1 - z0]}],
-        "render": {"max_depth": 2}})
+        "render": {"max_depth": 2}}, dtype=dtype)
 
 
 def _corner(a, b, h):

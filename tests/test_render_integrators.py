@@ -183,10 +183,23 @@ def test_paths_are_deterministic_functions_of_u_and_differentiable(cornell_small
     a = path_trace(cornell_small, u)[1]
     b = path_trace(cornell_small, u.clone())[1]
     assert torch.equal(a, b)
-    # The value is differentiable in u where the path is: autograd gives finite gradients,
-    # and they match central differences on a smooth coordinate (the light position).
-    u64 = u.double().requires_grad_(True)
-    scene = cornell_small
-    val = path_trace(scene, u64.float())[1].sum()
-    (g,) = torch.autograd.grad(val, u64)
-    assert torch.isfinite(g).all() and g.abs().sum() > 0
+    # The value is differentiable in u where the path is: autograd through the
+    # direct-lighting path of the form-factor scene (float64) matches central
+    # differences in the two numbers that place the light sample.
+    scene = form_factor_scene(dtype=torch.float64)
+    u = torch.rand(64, path_dimension(2, True), generator=torch.Generator().manual_seed(4),
+                   dtype=torch.float64)
+    u[:, 7:9] = u[:, 7:9] * 0.8 + 0.1                # away from the light's edges
+    u.requires_grad_(True)
+    val = path_trace(scene, u, nee=True, heuristic="balance")[1][:, 0]
+    (g,) = torch.autograd.grad(val.sum(), u)
+    assert torch.isfinite(g).all()
+    h = 1e-6
+    for k in (7, 8):
+        du = torch.zeros_like(u)
+        du[:, k] = h
+        with torch.no_grad():
+            fd = (path_trace(scene, u + du, heuristic="balance")[1][:, 0]
+                  - path_trace(scene, u - du, heuristic="balance")[1][:, 0]) / (2 * h)
+        torch.testing.assert_close(g[:, k], fd, rtol=1e-4, atol=1e-7)
+    assert g[:, 7:9].abs().sum() > 0

@@ -91,11 +91,15 @@ class Geometry:
         c2 = torch.linalg.cross(self._unit_n, self.e1)
         g1 = c1 / dot(self.e1, c1)[:, None]
         g2 = c2 / dot(self.e2, c2)[:, None]
-        # One (3, 3P) matrix so that a single matmul projects every ray on
-        # every plane: columns [n | g1 | g2].
-        self._proj = torch.cat([self._unit_n, g1, g2], 0).T.contiguous()
-        self._proj_offset = torch.cat([dot(self.origin, self._unit_n), dot(self.origin, g1),
-                                       dot(self.origin, g2)], 0)
+        # Six small matrices so that matmuls project every ray on every plane,
+        # each result a contiguous (N, P) block: [n | g1 | g2] . (o - q) with o in
+        # homogeneous coordinates (the offset folded into the product), and
+        # -n . d, g1 . d, g2 . d (measured fastest for K = 3 or 4 on CPU).
+        def homog(vec):
+            return torch.cat([vec.T, -dot(self.origin, vec)[None]], 0).contiguous()   # (4, P)
+        self._o_n, self._o_a, self._o_b = homog(self._unit_n), homog(g1), homog(g2)
+        self._d_n, self._d_a, self._d_b = (-self._unit_n.T).contiguous(), g1.T.contiguous(), g2.T.contiguous()
+        self._has_tri = bool(self.is_triangle.any())
         self._tri = self.is_triangle.to(self.origin.dtype)
         self.areas = torch.cat([
             torch.linalg.cross(self.e1, self.e2).norm(dim=-1) * torch.where(
@@ -117,16 +121,17 @@ class Geometry:
     # -- intersection ------------------------------------------------------
     def _planar_t(self, o, d):
         """Hit distances ``(N, P)`` (``inf`` for a miss) against the planar primitives."""
-        num = self.num_planar
-        po = o @ self._proj - self._proj_offset          # (N, 3P): n.(o-q), g1.(o-q), g2.(o-q)
-        pd = d @ self._proj                               # (N, 3P)
-        t = -po[:, :num] / pd[:, :num]
-        a = torch.addcmul(po[:, num:2 * num], t, pd[:, num:2 * num])
-        b = torch.addcmul(po[:, 2 * num:], t, pd[:, 2 * num:])
+        oh = torch.cat([o, torch.ones_like(o[:, :1])], 1)
+        t = (oh @ self._o_n) / (d @ self._d_n)            # plane: n.(o + t d - q) = 0
+        a = torch.addcmul(oh @ self._o_a, t, d @ self._d_a)
+        b = torch.addcmul(oh @ self._o_b, t, d @ self._d_b)
         # Inside test: a, b >= 0 and (a + b <= 1 for triangles, a <= 1 and b <= 1
         # for parallelograms); NaN from rays parallel to a plane fails every test.
-        inside = (a >= 0) & (b >= 0) & (b <= 1) & (torch.addcmul(a, b, self._tri) <= 1) & (t > 0)
-        return torch.where(inside, t, torch.inf)
+        if self._has_tri:
+            inside = (a >= 0) & (b >= 0) & (b <= 1) & (torch.addcmul(a, b, self._tri) <= 1)
+        else:
+            inside = (a >= 0) & (b >= 0) & (a <= 1) & (b <= 1)
+        return torch.where(inside & (t > 0), t, torch.inf)
 
     def _sphere_t(self, o, d):
         """Hit distances ``(N, S)`` against the spheres (nearest positive root)."""
@@ -144,19 +149,45 @@ class Geometry:
 
         Returns ``t`` ``(N,)`` (``inf`` on a miss) and ``prim`` ``(N,)`` long
         (``-1`` on a miss). ``spheres=False`` skips the sphere test (scenes without spheres).
+        ``t`` is differentiable in ``o`` and ``d`` when they require gradients.
         """
-        parts = []
-        if self.num_planar:
-            parts.append(self._planar_t(o, d))
-        if spheres and self.num_spheres:
-            parts.append(self._sphere_t(o, d))
-        if not parts:
-            t = torch.full(o.shape[:1], torch.inf, dtype=o.dtype, device=o.device)
-            return t, torch.full_like(t, -1, dtype=torch.long)
-        t_all = parts[0] if len(parts) == 1 else torch.cat(parts, 1)
-        t, prim = t_all.min(1)
-        prim = torch.where(torch.isfinite(t), prim, -1)
+        with torch.no_grad():       # the search: which primitive (a discrete choice)
+            parts = []
+            if self.num_planar:
+                parts.append(self._planar_t(o, d))
+            if spheres and self.num_spheres:
+                parts.append(self._sphere_t(o, d))
+            if not parts:
+                t = torch.full(o.shape[:1], torch.inf, dtype=o.dtype, device=o.device)
+                return t, torch.full_like(t, -1, dtype=torch.long)
+            t_all = parts[0] if len(parts) == 1 else torch.cat(parts, 1)
+            t, prim = t_all.min(1)
+            hit = torch.isfinite(t)
+            prim = torch.where(hit, prim, -1)
+        if torch.is_grad_enabled() and (o.requires_grad or d.requires_grad):
+            t = torch.where(hit, self._distance(o, d, prim.clamp(min=0), t, spheres), t)
         return t, prim
+
+    def _distance(self, o, d, prim, t_found, spheres):
+        """The hit distance ``(N,)`` to the chosen primitives, recomputed differentiably
+        (the dense search runs without gradients; masked entries there would give NaN)."""
+        t = t_found
+        if self.num_planar:
+            pl = prim.clamp(max=self.num_planar - 1)
+            n, q = self._unit_n[pl], self.origin[pl]
+            den = dot(d, n)
+            den = torch.where(den != 0, den, torch.ones_like(den))
+            t = torch.where(prim < self.num_planar, dot(q - o, n) / den, t)
+        if spheres and self.num_spheres:
+            si = (prim - self.num_planar).clamp(0, self.num_spheres - 1)
+            oc = o - self.center[si]
+            b = dot(oc, d)
+            disc = (b * b - dot(oc, oc) + self.radius[si] ** 2).clamp_min(1e-30)
+            root = torch.sqrt(disc)
+            t0, t1 = -b - root, -b + root
+            ts = torch.where((t0 - t_found).abs() <= (t1 - t_found).abs(), t0, t1)
+            t = torch.where(prim >= self.num_planar, ts, t)
+        return t
 
     def occluded(self, o: torch.Tensor, d: torch.Tensor, dist: torch.Tensor,
                  spheres: bool = True) -> torch.Tensor:

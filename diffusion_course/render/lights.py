@@ -130,7 +130,7 @@ class Lights:
             _, y, ny = self._area_point(loc.to(p.dtype), u0, u[:, 1:], spheres)
             v = y - p
             d2 = dot(v, v)
-            d = torch.sqrt(d2)
+            d = torch.sqrt(d2.clamp_min(1e-30))
             w = v / d.clamp_min(1e-30)[:, None]
             cos_l = -dot(ny, w)
             pdf_a = 1.0 / (self.count * self.emitter_area[loc.clamp(max=max(self.n_area - 1, 0))])
@@ -146,7 +146,7 @@ class Lights:
             li = loc.clamp(max=max(self.n_point - 1, 0))
             v = self.point_position[li] - p
             d2 = dot(v, v)
-            d = torch.sqrt(d2)
+            d = torch.sqrt(d2.clamp_min(1e-30))
             m = kind == POINT
             wi = torch.where(m[:, None], v / d[:, None], wi)
             dist = torch.where(m, d, dist)
@@ -180,7 +180,7 @@ class Lights:
         """Solid-angle density with which :meth:`sample_li` from ``p_prev`` picks ``y`` on ``prim``."""
         v = y - p_prev
         d2 = dot(v, v)
-        cos_l = (-dot(ny, v) / torch.sqrt(d2).clamp_min(1e-30)).abs()
+        cos_l = (-dot(ny, v) / torch.sqrt(d2.clamp_min(1e-30))).abs()
         return self.prim_pdf_area[prim] * d2 / cos_l.clamp_min(1e-30)
 
     def emitted(self, prim, ny, wo) -> torch.Tensor:

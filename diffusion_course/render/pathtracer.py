@@ -92,11 +92,11 @@ def path_trace(scene, u: torch.Tensor, nee: bool = True, max_depth: int | None =
             if nee:
                 w = torch.where(prev_delta[miss], w, mis(prev_pdf[miss], pdf_l))
             value.index_add_(0, idx[miss], beta[miss] * le * w[:, None])
-        keep = hit.nonzero().squeeze(1)
-        idx, o, d, t, prim = idx[keep], o[keep], d[keep], t[keep], prim[keep]
-        beta, eta, prev_pdf, prev_delta = beta[keep], eta[keep], prev_pdf[keep], prev_delta[keep]
-        if idx.numel() == 0:
-            break
+        # Missed rays are not compacted away here but carried with zero weight
+        # to the single compaction at the end of the bounce (one gather, not two).
+        beta = torch.where(hit[:, None], beta, torch.zeros_like(beta))
+        prim = prim.clamp(min=0)
+        t = torch.where(hit, t, torch.zeros_like(t))
         p = o + t[:, None] * d
         ng = geom.normal(p, prim, spheres)
         wo_w = -d
@@ -119,7 +119,7 @@ def path_trace(scene, u: torch.Tensor, nee: bool = True, max_depth: int | None =
         ns = scene.waves.shading_normal(mat, p, ng) if feats.normal_waves else ng
         fs, ft = coordinate_frame(ns)
         wo = to_local(wo_w, fs, ft, ns)
-        ub = u[idx, 2 + (depth - 1) * block: 2 + depth * block]
+        ub = u.narrow(1, 2 + (depth - 1) * block, block).index_select(0, idx)
 
         # -- next-event estimation -----------------------------------------------
         if nee:
@@ -169,10 +169,9 @@ def path_trace(scene, u: torch.Tensor, nee: bool = True, max_depth: int | None =
             alive = alive & (ub[:, 3] < q)
             beta = beta / q.clamp_min(1e-30)[:, None]
         keep = alive.nonzero().squeeze(1)
-        o = offset_origin(p[keep], ng[keep], wi_w[keep])
-        d = wi_w[keep]
-        idx, beta, eta = idx[keep], beta[keep], eta[keep]
-        prev_pdf, prev_delta = prev_pdf[keep], prev_delta[keep]
-        if idx.numel() == 0:
+        if keep.numel() == 0:
             break
+        p, ng, d, idx, beta, eta, prev_pdf, prev_delta = (
+            x.index_select(0, keep) for x in (p, ng, wi_w, idx, beta, eta, prev_pdf, prev_delta))
+        o = offset_origin(p, ng, d)
     return film, value
