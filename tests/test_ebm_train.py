@@ -21,10 +21,10 @@ def _cfg(tmp_path, name="ebm_toy2d.yaml", *overrides):
 
 def test_few_hundred_cd_steps_reduce_the_grid_kl_markedly(tmp_path):
     # The fast-tier check of the 8-Gaussians run: KL(true || model) on the grid after 300 steps
-    # of the committed config is below half its value at initialization (about 1.3 nats for the
-    # nearly flat initial energy). Checked over 10 train.seed values (all pass; the worst
-    # ratio was noted in the commit), and it fails when the negatives are replaced by noise
-    # that ignores the model (model.init=noise with model.mcmc_steps=1: no contrast).
+    # of the committed config is below half its value at initialization (about 1.33 nats for
+    # the nearly flat initial energy). Over train.seed = 1..10 the ratio was 0.30 to 0.36; with
+    # a planted bug (chains sampling exp(-f) instead of exp(f)) the energies explode and the
+    # run stops with NonFiniteLossError within 50 steps.
     cfg = _cfg(tmp_path, "ebm_toy2d.yaml", "train.steps=300", "train.eval_every=300",
                "train.checkpoint_every=300", "model.grid_resolution=100")
     with warnings.catch_warnings():
@@ -111,7 +111,8 @@ def test_config_errors_name_the_dotted_key(tmp_path):
 @pytest.mark.slow
 def test_eight_gaussians_reach_grid_kl_below_0_15(tmp_path):
     # The committed config as is: 1500 CD steps with persistent ULA negatives, EMA weights
-    # evaluated on the 180 x 180 grid over [-4, 4]^2 (about 2 min on one idle core).
+    # evaluated on the 180 x 180 grid over [-4, 4]^2 (about 2 min on one idle core). Final KL
+    # for train.seed 0, 1, 2: 0.058, 0.076, 0.079.
     result = train(_cfg(tmp_path, "ebm_toy2d.yaml"))
     kl = [r["grid_kl"] for r in result.records]
     assert kl[-1] < 0.15, kl
