@@ -132,14 +132,18 @@ def run(cfg: WellsConfig, out_dir: str | Path | None = None, progress: bool = Fa
         occupancy = deep.mean(1)                                             # per step
         ever = (deep.cummax(0).values).mean(1)                               # visited by then
         half = draws.shape[0] // 2
+        # Error against run time: |occupancy - exact mass| at log-spaced steps.
+        idx = torch.unique(torch.logspace(0, math.log10(len(occupancy)), 30).long()) - 1
         result["runs"][label] = {
+            "error_curve": {"step": (idx + 1).tolist(), "time": trace.times[idx].tolist(),
+                            "error": (occupancy[idx] - exact).abs().tolist()},
             "final_deep_fraction": float(occupancy[-1]),
             "time_average_deep_fraction": float(deep[half:].mean()),
             "fraction_of_chains_that_visited_deep_well": float(ever[-1]),
             "wall_time_s": float(trace.times[-1]),
             "occupancy_every_100_steps": occupancy[99::100].tolist(),
         }
-        traces[label] = (draws, occupancy)
+        traces[label] = (draws, occupancy, result["runs"][label]["error_curve"])
     if out_dir is not None:
         out = Path(out_dir)
         write_json(out / f"{prefix}wells.json", result)
@@ -148,13 +152,13 @@ def run(cfg: WellsConfig, out_dir: str | Path | None = None, progress: bool = Fa
 
 
 def _plot(cfg, traces, exact, top, path):
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), gridspec_kw={"wspace": 0.45})
+    fig, axes = plt.subplots(1, 3, figsize=(14, 3.8), gridspec_kw={"wspace": 0.45})
     t = torch.linspace(-2.0, 2.0, 400, dtype=torch.float64)
     u = loss(t, cfg.a, cfg.b)
     ax = axes[0]
     ax.plot(t, u, color="k", label="loss U")
     ax2 = ax.twinx()
-    for label, (draws, _) in traces.items():
+    for label, (draws, _, _) in traces.items():
         half = draws[draws.shape[0] // 2:].reshape(-1)
         ax2.hist(half.clamp(-2, 2).numpy(), bins=80, density=True, alpha=0.5, label=label)
     boltz = torch.exp(-u / cfg.temperature)
@@ -168,12 +172,21 @@ def _plot(cfg, traces, exact, top, path):
     ax.set_title("where the chains are (second half)")
     ax2.legend(fontsize=7)
     ax = axes[1]
-    for label, (_, occ) in traces.items():
+    for label, (_, occ, _) in traces.items():
         ax.plot(torch.arange(1, len(occ) + 1), occ, label=label)
     ax.axhline(exact, color="r", ls="--", lw=1, label="exact deep-well mass")
     ax.set_xlabel("step")
     ax.set_ylabel(f"fraction of chains left of theta={top:.2f}")
     ax.set_title("deep-well occupancy")
+    ax.legend(fontsize=7)
+    ax = axes[2]
+    for label, (_, _, curve) in traces.items():
+        ax.plot(curve["time"], curve["error"], marker=".", label=label)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("wall-clock time (s)")
+    ax.set_ylabel("|occupancy - exact mass|")
+    ax.set_title("error against time")
     ax.legend(fontsize=7)
     return save_figure(fig, path)
 

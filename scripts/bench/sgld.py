@@ -13,6 +13,7 @@ Writes ``sgld_*.json`` and ``sgld_*.png`` into ``out_dir`` and returns the Markd
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import time
 from pathlib import Path
@@ -143,7 +144,9 @@ exp(−U): {well['exact_deep_mass']:.3f}.
 |---|---|---|---|
 {well_rows}
 
-`sgld_wells.png`: left, the loss with the histograms of both methods' positions and exp(−U);
-right, the fraction of chains in the deep well against the step: SGD's stays at zero,
-SGLD's rises to the Boltzmann mass.
+`sgld_wells.png`: left, the loss with the histograms of both methods' positions (second half
+of the run) and the normalised exp(−U); middle, the fraction of chains in the deep well against
+the step: SGD's stays at zero, SGLD's rises to the Boltzmann mass; right, the error
+|occupancy − exact mass| against wall time (log-log): flat for SGD, falling for SGLD until the
+chains' Monte Carlo noise (about √(m(1 − m)/chains) = {math.sqrt(well['exact_deep_mass'] * (1 - well['exact_deep_mass']) / well['config']['chains']):.3f}).
 """
