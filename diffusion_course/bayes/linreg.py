@@ -22,7 +22,7 @@ from ..metrics import cov_error, error_curve, mean_error
 from ..optim import SGLD, ConstantStep, PolynomialDecay, ScheduleLR, minibatch_loss
 from .collect import collect
 from .config import check_positive, check_positive_int
-from .report import plot_error_curves, write_json
+from .report import plt, save_figure, write_json
 
 # ---------------------------------------------------------------------------
 # The model and its exact posterior
@@ -203,7 +203,7 @@ def run(cfg: LinRegConfig, out_dir: str | Path | None = None, progress: bool = F
     """
     prob = make_problem(cfg.num_data, cfg.dim, cfg.sigma, cfg.tau, seed=cfg.data_seed)
     mean, cov = exact_posterior(prob)
-    runs, curves = {}, {}
+    runs = {}
     settings = [(lr, None) for lr in cfg.lrs] + [(max(cfg.lrs), cfg.decay_end)]
     for lr, lr_end in settings:
         label = f"constant lr={lr:g}" if lr_end is None else f"decay {lr:g} -> {lr_end:g}"
@@ -229,16 +229,33 @@ def run(cfg: LinRegConfig, out_dir: str | Path | None = None, progress: bool = F
                            ("predicted_ratio_with_minibatch", cfg.batch_size)):
                 entry[key] = (predicted_sgld_cov(prob, lr, b).diagonal() / cov.diagonal()).tolist()
         runs[label] = entry
-        curves[label] = {"time": entry["time"], "error": entry["cov_error"]}
     result = {"config": asdict(cfg), "exact_mean": mean.tolist(), "exact_cov": cov.tolist(),
               "runs": runs}
     if out_dir is not None:
         out = Path(out_dir)
         write_json(out / f"{prefix}linreg.json", result)
-        plot_error_curves(curves, "relative covariance error (pooled draws)",
-                          "Bayesian linear regression: SGLD vs exact posterior",
-                          out / f"{prefix}linreg_cov_error.png")
+        _plot(runs, out / f"{prefix}linreg_cov_error.png")
     return result
+
+
+def _plot(runs: dict, path):
+    """Covariance error against steps and against time, mean error against time (log-log)."""
+    fig, axes = plt.subplots(1, 3, figsize=(14, 3.8), gridspec_kw={"wspace": 0.3})
+    panels = (("steps", "cov_error", "step", "relative covariance error"),
+              ("time", "cov_error", "wall-clock time (s)", "relative covariance error"),
+              ("time", "mean_error", "wall-clock time (s)", "mean error (posterior sds)"))
+    for ax, (xkey, ykey, xlabel, ylabel) in zip(axes, panels):
+        for label, r in runs.items():
+            ax.plot(r[xkey], r[ykey], marker=".", label=label)
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel(ylabel)
+        ax.grid(alpha=0.3, which="both")
+    axes[0].legend(fontsize=7)
+    fig.suptitle("Bayesian linear regression: SGLD draws (pooled after burn-in) vs the exact "
+                 "posterior")
+    return save_figure(fig, path)
 
 
 __all__ = ["Regression", "make_problem", "log_likelihood", "log_prior", "exact_posterior",

@@ -111,7 +111,10 @@ closed-form stationary covariance of the constant-step chain with minibatch nois
 
 The inflation grows with η as predicted, and most of it comes from the minibatch gradient
 noise, not from the discretisation; the decaying schedule removes it. `sgld_linreg_cov_error.png`:
-relative covariance error of the pooled draws against wall time, one line per run.
+the relative covariance error of the pooled draws against steps (left) and wall time
+(middle), and the standardized mean error against wall time (right), one line per run; the
+constant-step runs level off at their bias, the mean error keeps falling (the mean is
+unbiased here).
 
 ### Bayesian neural network on digits
 
