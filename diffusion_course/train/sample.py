@@ -52,9 +52,11 @@ def image_grid(images: torch.Tensor, nrow: int | None = None, pad: int = 1) -> t
     return grid
 
 
-def save_png(samples: torch.Tensor, path: str | Path, title: str = "") -> None:
-    """Write image samples ``(n, C, H, W)`` in [0, 1] as a grid, or 2-D points
-    ``(n, 2)`` as a scatter plot, to ``path`` (atomically)."""
+def save_png(samples: torch.Tensor, path: str | Path, title: str = "",
+             nrow: int | None = None) -> None:
+    """Write image samples ``(n, C, H, W)`` in [0, 1] as a grid (``nrow`` per
+    row, default square), or 2-D points ``(n, 2)`` as a scatter plot, to
+    ``path`` (atomically)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -62,8 +64,10 @@ def save_png(samples: torch.Tensor, path: str | Path, title: str = "") -> None:
 
     samples = samples.detach().float().cpu()
     if samples.dim() == 4:
-        grid = image_grid(samples)
-        fig, ax = plt.subplots(figsize=(min(8, 0.35 * grid.shape[2] / 9 + 2),) * 2)
+        grid = image_grid(samples, nrow)
+        h, w = grid.shape[1:]
+        inch = min(0.08, 8.0 / max(h, w))  # inches per pixel: at most 8 inches across
+        fig, ax = plt.subplots(figsize=(w * inch + 0.4, h * inch + 0.6))
         img = grid[0] if grid.shape[0] == 1 else grid.permute(1, 2, 0)
         ax.imshow(img.numpy(), cmap="gray", vmin=0, vmax=1, interpolation="nearest")
         ax.axis("off")

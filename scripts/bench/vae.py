@@ -1,0 +1,158 @@
+"""VAE benchmark: VAE and hierarchical VAE on digits, bounds and sample quality
+against training wall time.
+
+Both models are trained by the shared training loop from their configs
+(``configs/vae_digits.yaml``, ``configs/hvae_digits.yaml``); every evaluation
+records the test ELBO and IWAE-100 (nats per image, Bernoulli likelihood on
+digits binarized at 0.5) and the Fréchet digits distance of 1000 samples
+(decoder means) to the binarized test split. The metric's floor, the distance
+from 1000 train images to the same test split, is reported beside it.
+Writes ``vae.json``, ``vae_curves.png``, ``vae_samples.png`` and
+``vae_recon.png`` into ``out_dir`` and returns the Markdown section.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import torch
+
+from diffusion_course.data import DataConfig, load_dataset
+from diffusion_course.fid import frechet_digits_distance, load_classifier
+from diffusion_course.train import load_config, train
+from diffusion_course.train.checkpoint import atomic_write_text
+from diffusion_course.train.sample import image_grid
+
+ROOT = Path(__file__).resolve().parents[2]
+RUNS = {"VAE": "configs/vae_digits.yaml", "HVAE": "configs/hvae_digits.yaml"}
+
+
+def _train_all(quick: bool) -> dict:
+    out = {}
+    for label, path in RUNS.items():
+        sets = [f"out_dir={ROOT / 'runs' / 'bench_vae' / label.lower()}", "train.progress=true"]
+        if quick:
+            sets += ["train.steps=200", "train.eval_every=100", "train.fid_samples=200"]
+        cfg = load_config(ROOT / path, sets)
+        result = train(cfg)
+        out[label] = {"config": str(path), "records": result.records, "model": result.model,
+                      "cfg": cfg}
+    return out
+
+
+def _floor(n: int) -> float:
+    train_x, test_x = load_dataset(DataConfig(name="digits", binarize=True))
+    return frechet_digits_distance(train_x[:n], test_x)
+
+
+def _figures(runs: dict, floor: float, out_dir: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+    for label, run in runs.items():
+        recs = [r for r in run["records"] if r["step"] > 0]
+        t = [r["wall_time"] for r in recs]
+        axes[0].plot(t, [r["elbo"] for r in recs], marker="o", ms=3, label=f"{label} ELBO")
+        axes[0].plot(t, [r["iwae100"] for r in recs], ls="--", label=f"{label} IWAE-100")
+        axes[1].plot(t, [r["fd"] for r in recs], marker="o", ms=3, label=label)
+    axes[1].axhline(floor, color="k", ls=":", label="floor (train vs test)")
+    axes[0].set_ylabel("test bound (nats / image)")
+    axes[1].set_ylabel("Fréchet digits distance")
+    axes[1].set_yscale("log")
+    for ax in axes:
+        ax.set_xlabel("training wall time (s)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out_dir / "vae_curves.png", dpi=100)
+    plt.close(fig)
+
+    _, test_x = load_dataset(DataConfig(name="digits", binarize=True))
+    gen = torch.Generator().manual_seed(0)
+    fig, axes = plt.subplots(1, len(runs), figsize=(4 * len(runs), 4))
+    for ax, (label, run) in zip(axes, runs.items()):
+        ax.imshow(image_grid(run["model"].sample(64, gen))[0], cmap="gray", vmin=0, vmax=1)
+        ax.set_title(f"{label} samples (decoder means)")
+        ax.axis("off")
+    fig.tight_layout()
+    fig.savefig(out_dir / "vae_samples.png", dpi=100)
+    plt.close(fig)
+
+    x = test_x[:16]
+    fig, axes = plt.subplots(1 + len(runs), 1, figsize=(8, 1.3 * (1 + len(runs))))
+    axes[0].imshow(image_grid(x, nrow=16)[0], cmap="gray", vmin=0, vmax=1)
+    axes[0].set_title("test images", fontsize=9)
+    for ax, (label, run) in zip(axes[1:], runs.items()):
+        ax.imshow(image_grid(run["model"].reconstruct(x), nrow=16)[0], cmap="gray", vmin=0,
+                  vmax=1)
+        ax.set_title(f"{label} reconstructions", fontsize=9)
+    for ax in axes:
+        ax.axis("off")
+    fig.tight_layout()
+    fig.savefig(out_dir / "vae_recon.png", dpi=100)
+    plt.close(fig)
+
+
+def run(out_dir: Path, quick: bool = False) -> str:
+    """Train both models, write JSON and figures into ``out_dir``, return Markdown."""
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    out_dir = Path(out_dir)
+    runs = _train_all(quick)
+    n_fd = runs["VAE"]["cfg"].train.fid_samples
+    floor = _floor(n_fd)
+    _, meta = load_classifier()
+    _figures(runs, floor, out_dir)
+    summary = {"likelihood": "Bernoulli on digits binarized at 0.5, nats per image",
+               "fd_samples": n_fd, "fd_floor": floor,
+               "classifier_test_accuracy": meta["test_accuracy"], "quick": quick,
+               "runs": {k: {"config": v["config"], "records": v["records"]}
+                        for k, v in runs.items()}}
+    atomic_write_text(out_dir / "vae.json", json.dumps(summary, indent=1) + "\n")
+
+    rows = []
+    for label, r in runs.items():
+        last = r["records"][-1]
+        best = min(x["fd"] for x in r["records"][1:])
+        kl = ", ".join(f"{last[k]:.2f}" for k in sorted(last) if k.startswith("kl"))
+        au = ", ".join(str(int(last[k])) for k in sorted(last) if k.startswith("active"))
+        rows.append(f"| {label} | {last['step']} | {last['wall_time']:.1f} | {last['elbo']:.2f} "
+                    f"| {last['iwae100']:.2f} | {kl} | {au} | {last['fd']:.2f} | {best:.2f} |")
+    cfgs = {k: v["cfg"] for k, v in runs.items()}
+    v, h = cfgs["VAE"].model, cfgs["HVAE"].model
+    return "\n".join([
+        "## VAE and hierarchical VAE on digits",
+        "",
+        "Trained by the shared loop (`scripts/train.py --config configs/vae_digits.yaml`, "
+        "`configs/hvae_digits.yaml`) on the 1438-image digits train split; evaluated on the "
+        "359-image test split. Likelihood: **Bernoulli on digits binarized at 0.5**, so bounds "
+        "are nats per 64-pixel image (higher is better). The Fréchet digits distance (FD, lower "
+        f"is better) compares {n_fd} samples (decoder means) with the binarized test split in "
+        "the 32-d features of the committed digits classifier "
+        f"(test accuracy {meta['test_accuracy']:.4f}); its floor, {n_fd} train images against "
+        f"the same test split, is **{floor:.2f}**.",
+        "",
+        f"VAE: latent {v.latent_dim}, MLP {list(v.hidden)}. HVAE: latents {list(h.latent_dims)} "
+        f"(z_1 next to x), MLP {list(h.hidden)} per conditional, KL warm-up over "
+        f"{h.kl_warmup_steps} steps, free bits {h.free_bits} nats per layer. Both: Adam, lr "
+        f"{cfgs['VAE'].train.lr}, batch {cfgs['VAE'].train.batch_size}.",
+        "",
+        "| model | steps | train time (s) | test ELBO | test IWAE-100 | KL per layer | active "
+        "units per layer | FD (final) | FD (best) |",
+        "|---|---|---|---|---|---|---|---|---|",
+        *rows,
+        "",
+        "![bounds and FD against time](vae_curves.png)",
+        "",
+        "`vae_curves.png`: left, test ELBO (solid) and IWAE-100 (dashed) against training "
+        "wall time for both models; the IWAE-100 curve lies above the ELBO by the gap the "
+        "importance weights close. Right, FD against time on a log scale, with the "
+        "train-vs-test floor as a dotted line. `vae_samples.png`: 64 samples (decoder means) "
+        "of each model. `vae_recon.png`: 16 test images and their reconstructions (decoder "
+        "mean at the posterior mean). Wall times exclude evaluation and were measured on a "
+        "shared CPU: compare the two models, not absolute seconds.",
+    ])
