@@ -31,7 +31,7 @@ from .predictive import (
     predictive_log_probs,
     reliability,
 )
-from .report import plt, save_figure, write_json
+from .report import log_axes, plt, save_figure, write_json
 
 
 @dataclass
@@ -210,7 +210,7 @@ def _plot_curves(curves, path):
     fig, ax = plt.subplots(figsize=(5.5, 3.8))
     for label, c in curves.items():
         ax.plot(c["time"], c["error"], marker=".", label=label)
-    ax.set_xscale("log")
+    log_axes(ax)
     ax.set_xlabel("wall-clock time (s)")
     ax.set_ylabel("test negative log-likelihood")
     ax.set_title("Digits BNN: test NLL against time")

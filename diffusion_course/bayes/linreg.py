@@ -22,7 +22,7 @@ from ..metrics import cov_error, error_curve, mean_error
 from ..optim import SGLD, ConstantStep, PolynomialDecay, ScheduleLR, minibatch_loss
 from .collect import collect
 from .config import check_positive, check_positive_int
-from .report import plt, save_figure, write_json
+from .report import log_axes, plt, save_figure, write_json
 
 # ---------------------------------------------------------------------------
 # The model and its exact posterior
@@ -247,8 +247,7 @@ def _plot(runs: dict, path):
     for ax, (xkey, ykey, xlabel, ylabel) in zip(axes, panels):
         for label, r in runs.items():
             ax.plot(r[xkey], r[ykey], marker=".", label=label)
-        ax.set_xscale("log")
-        ax.set_yscale("log")
+        log_axes(ax)
         ax.set_xlabel(xlabel)
         ax.set_ylabel(ylabel)
         ax.grid(alpha=0.3, which="both")

@@ -53,6 +53,16 @@ def save_figure(fig, path: str | Path, dpi: int = 110) -> Path:
     return path
 
 
+def log_axes(ax, logx: bool = True, logy: bool = True) -> None:
+    """Log scales without the crowded minor-tick labels matplotlib puts on short decades."""
+    from matplotlib.ticker import NullFormatter
+
+    for on, axis, set_scale in ((logx, ax.xaxis, ax.set_xscale), (logy, ax.yaxis, ax.set_yscale)):
+        if on:
+            set_scale("log")
+            axis.set_minor_formatter(NullFormatter())
+
+
 def plot_error_curves(curves: dict, ylabel: str, title: str, path: str | Path,
                       logy: bool = True, hline: float | None = None) -> Path:
     """Error against wall-clock time, one line per method, log-log.
@@ -66,9 +76,7 @@ def plot_error_curves(curves: dict, ylabel: str, title: str, path: str | Path,
         ax.plot(c["time"], c["error"], marker=".", label=label)
     if hline is not None:
         ax.axhline(hline, color="gray", ls="--", lw=1)
-    ax.set_xscale("log")
-    if logy:
-        ax.set_yscale("log")
+    log_axes(ax, logy=logy)
     ax.set_xlabel("wall-clock time (s)")
     ax.set_ylabel(ylabel)
     ax.set_title(title)
@@ -77,4 +85,4 @@ def plot_error_curves(curves: dict, ylabel: str, title: str, path: str | Path,
     return save_figure(fig, path)
 
 
-__all__ = ["write_json", "save_figure", "plot_error_curves", "plt"]
+__all__ = ["write_json", "save_figure", "log_axes", "plot_error_curves", "plt"]

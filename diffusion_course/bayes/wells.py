@@ -25,7 +25,7 @@ import torch
 from ..optim import SGLD
 from .collect import collect
 from .config import check_positive, check_positive_int
-from .report import plt, save_figure, write_json
+from .report import log_axes, plt, save_figure, write_json
 
 
 def loss(theta: torch.Tensor, a: float, b: float) -> torch.Tensor:
@@ -182,8 +182,7 @@ def _plot(cfg, traces, exact, top, path):
     ax = axes[2]
     for label, (_, _, curve) in traces.items():
         ax.plot(curve["time"], curve["error"], marker=".", label=label)
-    ax.set_xscale("log")
-    ax.set_yscale("log")
+    log_axes(ax)
     ax.set_xlabel("wall-clock time (s)")
     ax.set_ylabel("|occupancy - exact mass|")
     ax.set_title("error against time")

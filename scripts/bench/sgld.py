@@ -95,7 +95,12 @@ Mode A is θ2 > 0.
 with the 0.2 target dashed. `sgld_mixture_posterior.png`: the exact grid posterior (left)
 beside the SGLD histogram on the same cells (right); both modes appear in both. The final TV
 is bounded below by the histogram's own sampling noise on {paper['config']['resolution']}²
-cells, so it keeps falling with more draws rather than reaching 0.
+cells, so it keeps falling with more draws rather than reaching 0. The pooled mode-A mass is
+off by more than its noise: chains from the prior split between the basins by where they
+start, and mass moves between the modes slowly (about a thousand steps at η = 0.02, far
+longer at the decayed steps), so the split left at burn-in persists; the fast test starts
+from exact draws and checks that SGLD keeps the masses, the slow one that chains started in
+one mode reach them.
 
 ### Bayesian linear regression (conjugate prior)
 
@@ -122,7 +127,7 @@ MLP 64-{bnn_cfg.hidden}-10, prior N(0, {bnn_cfg.prior_std}²), batch {bnn_cfg.ba
 SGLD (η = {bnn_cfg.sgld_lr:g}) and SGHMC (η = {bnn_cfg.sghmc_lr:g}, friction
 {bnn_cfg.sghmc_friction}) keep every {bnn_cfg.thin}th sample after {bnn_cfg.burn_in} steps and
 average probabilities; SGD (lr {bnn_cfg.sgd_lr:g}) trains one network for the samplers' wall
-time. Test set: {int(round(1797 * bnn_cfg.test_fraction))} images; ECE with
+time. Test set: {math.ceil(1797 * bnn_cfg.test_fraction)} of the 1797 images; ECE with
 {bnn_cfg.num_bins} bins.
 
 | method | accuracy | NLL | ECE | networks | steps | wall time (s) |
