@@ -32,9 +32,9 @@ def test_schedule_tables(ours, theirs):
 @pytest.mark.parametrize("variance", ["posterior", "beta"])
 def test_one_ddpm_step(t, tol, variance):
     # Near t = 0 diffusers' float32 table holds 1 - alpha_bar(0) = 1e-4 with a relative
-    # error ~ eps32 / 1e-4 ~ 6e-4, which reaches the posterior variance: measured
-    # 9e-5 there (1.6e-6 at t = 100, where 1 - alpha_bar ~ 0.01), so those rows allow 2e-4 and 1e-5 (ours match float64 conditioning to 1e-9
-    # in test_diffusion_process.py).
+    # error ~ eps32 / 1e-4 ~ 6e-4, which reaches the posterior variance: measured 9e-5
+    # at t = 1 and 1.6e-6 at t = 100 (1 - alpha_bar ~ 0.01), so those rows allow 2e-4
+    # and 1e-5. Ours match float64 conditioning to 1e-9 (test_diffusion_process.py).
     sched = linear_schedule()
     ref = diffusers.DDPMScheduler(num_train_timesteps=1000, beta_schedule="linear",
                                   variance_type="fixed_small" if variance == "posterior" else "fixed_large",

@@ -68,18 +68,18 @@ def discretized_gaussian_log_prob(x: torch.Tensor, mean: torch.Tensor, std, leve
     delta = (hi - lo) / (levels - 1)
     a = (x - delta / 2 - mean) / std
     b = (x + delta / 2 - mean) / std
-    first = x < lo + delta / 2
-    last = x > hi - delta / 2
-    a = torch.where(first, torch.full_like(a, -math.inf), a)
-    b = torch.where(last, torch.full_like(b, math.inf), b)
+    # Outer bins reach to -+inf; a finite stand-in at least 40 standard deviations out
+    # (Phi(-40) ~ 1e-350) keeps every gradient finite (log_ndtr's derivative at -inf is NaN).
+    a = torch.where(x < lo + delta / 2, torch.minimum(b - 1, torch.full_like(b, -40.0)), a)
+    b = torch.where(x > hi - delta / 2, torch.maximum(a + 1, torch.full_like(a, 40.0)), b)
     # Work on the side of zero where the larger CDF is small: flip when a > 0.
     flip = a > 0
     lo_z, hi_z = torch.where(flip, -b, a), torch.where(flip, -a, b)
     log_hi = torch.special.log_ndtr(hi_z)
     log_lo = torch.special.log_ndtr(lo_z)
     log_mass = log_hi + torch.log(-torch.expm1((log_lo - log_hi).clamp(max=0.0)))
-    mid = 0.5 * (a + b)
-    midpoint = (math.log(delta) - torch.log(std) - 0.5 * mid ** 2 - 0.5 * math.log(2 * math.pi))
+    centre = (x - mean) / std
+    midpoint = (math.log(delta) - torch.log(std) - 0.5 * centre ** 2 - 0.5 * math.log(2 * math.pi))
     log_mass = torch.where(torch.isfinite(log_mass), log_mass, midpoint)
     return _sum_dims(log_mass)
 
