@@ -6,6 +6,10 @@
 A model plugs in by offering ``Class.Config``, ``Class.from_config(cfg,
 data_shape)``, ``loss(batch)``, ``evaluate(batch) -> dict[str, float]`` and
 ``sample(n, generator=None)``; see ``diffusion_course.models.registry``.
+``evaluate`` and ``sample`` are called under ``torch.no_grad()`` in eval mode;
+a model whose sampler needs input gradients (an EBM's Langevin chain) takes
+them inside a local ``torch.enable_grad()``, as the samplers do. Randomness
+inside ``loss`` may use the global generator: the loop seeds it per step.
 """
 
 from diffusion_course.train.checkpoint import load_checkpoint, save_checkpoint

@@ -212,8 +212,9 @@ def train(cfg: RunConfig, resume: bool = False,
     loss or gradient stops being finite.
     """
     info = init_distributed(cfg.train.device)
+    cuda = cfg.train.device.startswith("cuda") and torch.cuda.is_available()
     try:
-        with torch.random.fork_rng(devices=[]):
+        with torch.random.fork_rng(devices=[torch.cuda.current_device()] if cuda else []):
             return _train(cfg, resume, callback, info)
     finally:
         shutdown_distributed(info)

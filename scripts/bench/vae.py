@@ -54,12 +54,14 @@ def _figures(runs: dict, floor: float, out_dir: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
-    for label, run in runs.items():
+    for color, (label, run) in zip(("C0", "C3"), runs.items()):
         recs = [r for r in run["records"] if r["step"] > 0]
         t = [r["wall_time"] for r in recs]
-        axes[0].plot(t, [r["elbo"] for r in recs], marker="o", ms=3, label=f"{label} ELBO")
-        axes[0].plot(t, [r["iwae100"] for r in recs], ls="--", label=f"{label} IWAE-100")
-        axes[1].plot(t, [r["fd"] for r in recs], marker="o", ms=3, label=label)
+        axes[0].plot(t, [r["elbo"] for r in recs], marker="o", ms=3, color=color,
+                     label=f"{label} ELBO")
+        axes[0].plot(t, [r["iwae100"] for r in recs], ls="--", color=color,
+                     label=f"{label} IWAE-100")
+        axes[1].plot(t, [r["fd"] for r in recs], marker="o", ms=3, color=color, label=label)
     axes[1].axhline(floor, color="k", ls=":", label="floor (train vs test)")
     axes[0].set_ylabel("test bound (nats / image)")
     axes[1].set_ylabel("Fréchet digits distance")
@@ -114,14 +116,25 @@ def run(out_dir: Path, quick: bool = False) -> str:
                         for k, v in runs.items()}}
     atomic_write_text(out_dir / "vae.json", json.dumps(summary, indent=1) + "\n")
 
-    rows = []
+    rows, notes = [], []
     for label, r in runs.items():
-        last = r["records"][-1]
-        best = min(x["fd"] for x in r["records"][1:])
+        recs = r["records"][1:]
+        last = recs[-1]
+        best = min(x["fd"] for x in recs)
+        peak = max(recs, key=lambda x: x["elbo"])
         kl = ", ".join(f"{last[k]:.2f}" for k in sorted(last) if k.startswith("kl"))
         au = ", ".join(str(int(last[k])) for k in sorted(last) if k.startswith("active"))
         rows.append(f"| {label} | {last['step']} | {last['wall_time']:.1f} | {last['elbo']:.2f} "
-                    f"| {last['iwae100']:.2f} | {kl} | {au} | {last['fd']:.2f} | {best:.2f} |")
+                    f"| {peak['elbo']:.2f} (step {peak['step']}) | {last['iwae100']:.2f} "
+                    f"| {last['iwae100'] - last['elbo']:.2f} | {kl} | {au} | {last['fd']:.2f} "
+                    f"| {best:.2f} |")
+        if peak["step"] < last["step"]:
+            notes.append(f"{label}'s test ELBO peaks at step {peak['step']} and then falls by "
+                         f"{peak['elbo'] - last['elbo']:.2f} nats while its IWAE-100 keeps "
+                         f"rising, so the gap between the bounds widens: consistent with an "
+                         f"encoder that generalizes worse than the decoder on the small train "
+                         f"split (the amortization gap, Cremer et al. 2018), which the "
+                         f"importance weights partly correct.")
     cfgs = {k: v["cfg"] for k, v in runs.items()}
     v, h = cfgs["VAE"].model, cfgs["HVAE"].model
     return "\n".join([
@@ -141,11 +154,12 @@ def run(out_dir: Path, quick: bool = False) -> str:
         f"{h.kl_warmup_steps} steps, free bits {h.free_bits} nats per layer. Both: Adam, lr "
         f"{cfgs['VAE'].train.lr}, batch {cfgs['VAE'].train.batch_size}.",
         "",
-        "| model | steps | train time (s) | test ELBO | test IWAE-100 | KL per layer | active "
-        "units per layer | FD (final) | FD (best) |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| model | steps | train time (s) | test ELBO | best test ELBO | test IWAE-100 | "
+        "IWAE-100 - ELBO | KL per layer | active units per layer | FD (final) | FD (best) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
         *rows,
         "",
+        *([" ".join(notes), ""] if notes else []),
         "![bounds and FD against time](vae_curves.png)",
         "",
         "`vae_curves.png`: left, test ELBO (solid) and IWAE-100 (dashed) against training "
