@@ -84,54 +84,75 @@ def test_scalar_step_takes_the_median():
 # Timers
 
 
-class _SleepyTarget:
-    """A target whose batched evaluation costs a known sleep (timing is all that matters)."""
+class _Clock:
+    """A fake clock that only moves when the fake target spends its known cost."""
 
-    cost = 0.01
+    def __init__(self):
+        self.now = 0.0
+
+    def __call__(self):
+        return self.now
+
+
+class _CostlyTarget:
+    """Each batched evaluation advances ``clock`` by exactly ``cost`` seconds."""
+
+    cost = 0.004
+
+    def __init__(self, clock):
+        self.clock = clock
 
     def log_prob_and_grad(self, x):
-        time.sleep(self.cost)
+        self.clock.now += self.cost
         return x.sum(-1), torch.ones_like(x)
 
     def log_prob(self, x):
-        time.sleep(self.cost)
+        self.clock.now += self.cost
         return x.sum(-1)
 
 
 class _TwiceKernel:
-    """Calls the target twice per step and reports ``evals_reported`` gradient evaluations."""
+    """Calls the target twice per step, plus ``extra`` seconds of its own; reports ``evals`` grads."""
 
-    def __init__(self, evals_reported: int):
-        self.evals_reported = evals_reported
+    def __init__(self, evals: int, clock, extra: float = 0.0):
+        self.evals, self.clock, self.extra = evals, clock, extra
 
     def step(self, state, target, generator=None):
         for _ in range(2):
             lp, s = target.log_prob_and_grad(state.x)
+        self.clock.now += self.extra
         z = torch.zeros(state.x.shape[0])
-        return State(x=state.x, log_prob=lp, score=s), Info(z, z > 0, z > 0, z, self.evals_reported)
+        return State(x=state.x, log_prob=lp, score=s), Info(z, z > 0, z > 0, z, self.evals)
 
 
 def test_time_per_call_measures_a_known_cost():
-    t = lib.time_per_call(lambda: time.sleep(0.005), repeats=5, blocks=3, warmup=1)
-    # sleep never returns early; its overshoot is scheduler latency, well under 2 ms a call.
-    assert 0.005 <= t < 0.007
+    clock = _Clock()
+    target = _CostlyTarget(clock)
+    x = torch.zeros(3, 2)
+    assert lib.time_per_call(lambda: target.log_prob(x), repeats=7, blocks=3, clock=clock) == \
+        pytest.approx(target.cost, rel=1e-12)
+    # On the real clock a sleep never returns early.
+    assert lib.time_per_call(lambda: time.sleep(0.002), repeats=3, blocks=3, warmup=0) >= 0.002
     with pytest.raises(ValueError, match="repeats"):
         lib.time_per_call(lambda: None, repeats=0)
 
 
 def test_paired_overhead_counts_evaluations():
+    clock = _Clock()
+    target = _CostlyTarget(clock)
     x = torch.zeros(8, 2)
-    target = _SleepyTarget()
     state = State(x=x, log_prob=x.sum(-1), score=torch.ones_like(x))
-    # Two bare costs per step reported as one evaluation: twice the bare time per evaluation.
-    honest = lib.paired_overhead(_TwiceKernel(2), state, target, blocks=5, min_seconds=0.04)
-    double = lib.paired_overhead(_TwiceKernel(1), state, target, blocks=5, min_seconds=0.04)
-    # Sleep-bound costs: the ratios are 1 and 2 up to the scatter of scheduler latency, which
-    # stays under 1 ms of a 10 ms call (10%) even on a loaded machine; the median of 5 blocks
-    # trims the rare longer stall.
-    assert 0.9 <= honest["ratio"] < 1.15
-    assert 1.8 <= double["ratio"] < 2.3
-    assert honest["bare_time_s"] >= target.cost
+    # Two target calls per step reported as two evaluations: no overhead.
+    honest = lib.paired_overhead(_TwiceKernel(2, clock), state, target, min_seconds=0.02, clock=clock)
+    assert honest["ratio"] == pytest.approx(1.0, rel=1e-9)
+    assert honest["bare_time_s"] == pytest.approx(target.cost, rel=1e-9)
+    # Reported as one evaluation: each costs twice the bare call.
+    double = lib.paired_overhead(_TwiceKernel(1, clock), state, target, min_seconds=0.02, clock=clock)
+    assert double["ratio"] == pytest.approx(2.0, rel=1e-9)
+    # Bookkeeping of half a call per step, over two evaluations: 1.25.
+    extra = lib.paired_overhead(_TwiceKernel(2, clock, extra=0.5 * target.cost), state, target,
+                                min_seconds=0.02, clock=clock)
+    assert extra["ratio"] == pytest.approx(1.25, rel=1e-9)
 
 
 def test_overhead_ratio_arithmetic():
@@ -200,3 +221,26 @@ def test_demo_segment_writes_what_it_lists(tmp_path):
     rows = (tmp_path / "error_vs_time.csv").read_text().splitlines()
     assert rows[0].startswith("kernel,draws_per_chain,wall_time_s")
     assert {r.split(",")[0] for r in rows[1:]} == {"RandomWalkMH", "MALA", "HMC", "ULA"}
+
+
+def test_goals_read_the_right_numbers():
+    report = _load("_samplers_report")
+
+    def kernel(overhead, ess_per_1000=100.0, correct=True, rhat=1.005, ess_per_s=10.0):
+        return {"overhead": overhead, "ess_per_1000_grads": ess_per_1000, "moments_correct": correct,
+                "rhat_max": rhat, "mean_error": 0.01, "mean_error_tolerance": 0.05,
+                "ess_per_s": ess_per_s}
+
+    payload = {"targets": {
+        report.LOGREG: {"kernels": {"HMC diag": kernel(1.2), "HMC dense": kernel(1.4, 79.0)}},
+        report.STIFF: {"kernels": {"HMC diag": kernel(1.0), "HMC dense": kernel(1.0, 60.0, rhat=1.02)}}},
+        "compare": {"runs": {report.LOGREG: {"numpyro": {"ess_per_s": 5.0}, "pyro": {"ess_per_s": 2.0}}}}}
+    goals = {g["goal"]: g for g in report.goals(payload)}
+    assert goals[f"HMC overhead <= 1.3x bare gradient: {report.LOGREG}"]["met"] == "diag yes / dense no"
+    # 79 < 80 on the logistic regression; R-hat 1.02 fails the stiff Gaussian despite 60 > 50.
+    ess_goals = [g for name, g in goals.items() if "min-ESS/1000" in name]
+    assert [g["met"] for g in ess_goals] == [False, False]
+    numpyro = next(g for name, g in goals.items() if "NumPyro" in name)
+    pyro = next(g for name, g in goals.items() if "Pyro NUTS" in name and "NumPyro" not in name)
+    assert numpyro["met"] and "2.00" in numpyro["measured"]  # 10 / 5
+    assert not pyro["met"]  # 10 / 2 = 5 < 10

@@ -54,11 +54,13 @@ def write_json(path: Path, payload) -> None:
 # Timing
 
 
-def time_per_call(fn, repeats: int = 50, blocks: int = 5, warmup: int = 3) -> float:
+def time_per_call(fn, repeats: int = 50, blocks: int = 5, warmup: int = 3,
+                  clock=time.perf_counter) -> float:
     """Median over ``blocks`` of the mean wall time of ``repeats`` calls of ``fn()``, in seconds.
 
     The median of block means resists the bursts of a shared machine better
-    than one long mean, without favouring the lucky minimum.
+    than one long mean, without favouring the lucky minimum. ``clock`` is
+    injectable so that the arithmetic can be tested exactly.
     """
     if repeats < 1 or blocks < 1:
         raise ValueError(f"repeats and blocks must be >= 1; got {repeats}, {blocks}")
@@ -66,10 +68,10 @@ def time_per_call(fn, repeats: int = 50, blocks: int = 5, warmup: int = 3) -> fl
         fn()
     means = []
     for _ in range(blocks):
-        start = time.perf_counter()
+        start = clock()
         for _ in range(repeats):
             fn()
-        means.append((time.perf_counter() - start) / repeats)
+        means.append((clock() - start) / repeats)
     return float(np.median(means))
 
 
@@ -93,18 +95,19 @@ def overhead_ratio(wall_time: float, batched_evals: int, bare_time: float) -> fl
     return wall_time / batched_evals / bare_time
 
 
-def _block(fn, min_seconds: float) -> tuple[int, float]:
+def _block(fn, min_seconds: float, clock) -> tuple[int, float]:
     """Call ``fn`` until ``min_seconds`` have passed; return ``(calls, seconds)``."""
-    calls, start = 0, time.perf_counter()
+    calls, start = 0, clock()
     while True:
         fn()
         calls += 1
-        elapsed = time.perf_counter() - start
+        elapsed = clock() - start
         if elapsed >= min_seconds:
             return calls, elapsed
 
 
-def paired_overhead(kernel, state, target, blocks: int = 5, min_seconds: float = 0.03) -> dict:
+def paired_overhead(kernel, state, target, blocks: int = 5, min_seconds: float = 0.03,
+                    clock=time.perf_counter) -> dict:
     """Sampler time per target evaluation over the bare evaluation, timed in alternating blocks.
 
     Each block times ``kernel.step`` (continuing the chains from ``state``)
@@ -114,7 +117,8 @@ def paired_overhead(kernel, state, target, blocks: int = 5, min_seconds: float =
     per block and the median reported. Pairing neighbouring blocks cancels
     most of the slow drifts in load of a shared machine.
 
-    Returns ``{"ratio", "step_time_per_eval_s", "bare_time_s"}``.
+    Returns ``{"ratio", "step_time_per_eval_s", "bare_time_s"}``; ``clock`` is
+    injectable for exact tests.
     """
     box = {"state": state}
     evals = []
@@ -133,9 +137,9 @@ def paired_overhead(kernel, state, target, blocks: int = 5, min_seconds: float =
     with torch.no_grad():
         for _ in range(blocks):
             evals.clear()
-            _, t = _block(step, min_seconds)
+            _, t = _block(step, min_seconds, clock)
             ts = t / sum(evals)
-            nb, tb = _block(bare, min_seconds)
+            nb, tb = _block(bare, min_seconds, clock)
             ratios.append(ts / (tb / nb))
             per_step.append(ts)
             per_bare.append(tb / nb)

@@ -30,9 +30,11 @@ def goals(payload: dict) -> list[dict]:
     out = []
     targets = payload["targets"]
     for name, row in targets.items():
-        k = row["kernels"]["HMC dense"]
+        ratios = {m: row["kernels"][f"HMC {m}"]["overhead"] for m in ("diag", "dense")}
         out.append({"goal": f"HMC overhead <= {OVERHEAD_GOAL}x bare gradient: {name}",
-                    "measured": k["overhead"], "met": bool(k["overhead"] <= OVERHEAD_GOAL)})
+                    "measured": f"diag {ratios['diag']:.2f}, dense {ratios['dense']:.2f}",
+                    "met": " / ".join(f"{m} {'yes' if r <= OVERHEAD_GOAL else 'no'}"
+                                      for m, r in ratios.items())})
     for name, need in ESS_GOALS.items():
         if name not in targets:
             continue
@@ -112,6 +114,23 @@ def _f(value, fmt: str = ".3g") -> str:
     if not math.isfinite(value):
         return str(value)
     return format(value, fmt)
+
+
+def _met(met) -> str:
+    if isinstance(met, str):
+        return met.replace("no", "**no**")
+    return "yes" if met else "**no**"
+
+
+def _overhead_table(results: dict) -> list[str]:
+    kernels = list(next(iter(results.values()))["kernels"])
+    lines = ["| target | bare log p + grad, µs | " + " | ".join(kernels) + " |",
+             "|---|---|" + "---|" * len(kernels)]
+    for tname, row in results.items():
+        cells = [_f(row["kernels"][k]["overhead"], ".2f") for k in kernels]
+        lines.append(f"| {tname} | {1e6 * row['bare_time_s']['log_prob_and_grad']:.0f} | "
+                     + " | ".join(cells) + " |")
+    return lines
 
 
 def _table(results: dict) -> list[str]:
@@ -194,9 +213,11 @@ def markdown(payload: dict, figures: list[str]) -> str:
     lines += ["", "Bare batched cost per call (64 chains), log-density / log-density + gradient:", ""]
     lines += [f"- {t}: {1e6 * row['bare_time_s']['log_prob']:.0f} µs / "
               f"{1e6 * row['bare_time_s']['log_prob_and_grad']:.0f} µs" for t, row in results.items()]
+    lines += ["", "### Sampler overhead (paired timing, per target evaluation over the bare call)", ""]
+    lines += _overhead_table(results)
     lines += ["", "### NumPyro and Pyro NUTS", ""] + _compare_table(payload)
     lines += ["", "### Goals", "", "| goal | measured | met |", "|---|---|---|"]
-    lines += [f"| {g['goal']} | {_f(g['measured'], '.2f')} | {'yes' if g['met'] else '**no**'} |"
+    lines += [f"| {g['goal']} | {_f(g['measured'], '.2f')} | {_met(g['met'])} |"
               for g in payload["goals"]]
     lines += ["", "### Figures", ""]
     for name in figures:

@@ -249,4 +249,11 @@ def run(out_dir: Path, quick: bool = False) -> str:
     return report.markdown(payload, figures)
 
 
-__all__ = ["run", "build_targets", "KERNELS", "FULL", "QUICK"]
+def rebuild(out_dir: Path) -> str:
+    """Redraw the figures and the Markdown from ``out_dir/samplers.json`` without sampling."""
+    payload = json.loads((Path(out_dir) / "samplers.json").read_text())
+    payload["goals"] = report.goals(payload)
+    return report.markdown(payload, report.plot_errors(payload["targets"], Path(out_dir)))
+
+
+__all__ = ["run", "rebuild", "build_targets", "KERNELS", "FULL", "QUICK"]
