@@ -1,8 +1,13 @@
 # Energy-based model on scikit-learn's 8x8 digits (gray levels in [0, 1]), trained by
-# contrastive divergence with persistent ULA chains in a replay buffer. Negatives and
-# samples are clamped to [0, 1] after their chains (a projection, not part of the MCMC).
+# contrastive divergence with persistent chains in a replay buffer. Negatives and samples
+# are clamped to [0, 1] after their chains (a projection, not part of the MCMC).
+# The sampler is the decoupled-noise heuristic x' = x + a grad f + sigma xi (a = 1,
+# sigma = 0.01), which is NOT ULA: it is ULA on p^(1/T) with T = sigma^2 / (2a) = 5e-5.
+# Proper ULA (sigma = sqrt(2a)) leaves per-pixel noise that only energies spanning
+# thousands of nats could sharpen; --set model.sampler=ula --set model.noise_scale=0
+# --set model.step_size=0.002 runs it for comparison.
 # Samples continue the persistent chains (model.sample_from: buffer) for sample_steps more
-# ULA steps; the Fréchet digits distance of 500 of them is logged at every evaluation.
+# steps; the Fréchet digits distance of 500 of them is logged at every evaluation.
 #   python scripts/train.py --config configs/ebm_digits.yaml
 #   python scripts/sample.py --checkpoint runs/ebm_digits/checkpoint.pt --num 64 --out ebm_digits.png
 model:
@@ -10,15 +15,16 @@ model:
   net: mlp
   hidden: [256, 256]
   activation: gelu
-  sampler: ula
-  step_size: 0.002
+  sampler: decoupled_noise
+  step_size: 1.0
+  noise_scale: 0.01
   mcmc_steps: 20
   init: buffer
   buffer_size: 2000
   reinit_prob: 0.05
   init_range: [0.0, 1.0]
   clamp: true
-  energy_reg: 0.1
+  energy_reg: 1.0
   sample_steps: 100
   sample_from: buffer
 data:
@@ -26,7 +32,7 @@ data:
 train:
   steps: 2000
   batch_size: 128
-  lr: 1.0e-3
+  lr: 3.0e-4
   seed: 0
   ema_decay: 0.99
   eval_every: 250

@@ -77,12 +77,13 @@ def test_reasonable_settings_raise_no_warning():
     assert model.last_terms["accept_rate"] > 0.3 and model.last_terms["divergent_frac"] == 0.0
 
 
-@pytest.mark.parametrize("sampler", ["ula", "mala", "mh"])
+@pytest.mark.parametrize("sampler", ["ula", "mala", "mh", "decoupled_noise"])
 def test_images_at_the_edges_of_their_range(sampler):
     # Saturated pixels (exactly 0 and 1): loss, gradients, negatives and samples stay finite and
     # inside [0, 1] with clamp on.
     cfg = EnergyConfig(sampler=sampler, step_size=0.01, mcmc_steps=5, hidden=(32,), init_range=(0.0, 1.0),
-                       clamp=True, buffer_size=50)
+                       clamp=True, buffer_size=50,
+                       noise_scale=0.01 if sampler == "decoupled_noise" else 0.0)
     model = EnergyModel(cfg, (1, 8, 8))
     batch = torch.zeros(16, 1, 8, 8)
     batch[:8] = 1.0

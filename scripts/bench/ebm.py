@@ -167,8 +167,10 @@ def _digits(out_dir: Path, quick: bool) -> str:
     return (f"### Digits, {steps} CD steps (configs/ebm_digits.yaml)\n\n"
             f"Fréchet digits distance of 500 samples to the test split: **{fd:.3f}** "
             f"(the metric's floor, test vs train split: {floor:.3f}); training took "
-            f"{result.records[-1]['wall_time']:.0f} s. `ebm_samples_digits.png`: 64 of the "
-            "samples (persistent chains continued for sample_steps ULA steps, clamped to [0, 1]).\n")
+            f"{result.records[-1]['wall_time']:.0f} s; negatives by `{model.cfg.sampler}` "
+            f"(step {model.cfg.step_size:g}, noise {model.cfg.noise_scale:g}). "
+            "`ebm_samples_digits.png`: 64 of the samples (persistent chains continued for "
+            f"{model.cfg.sample_steps} more steps, clamped to [0, 1]).\n")
 
 
 def run(out_dir: Path, quick: bool = False) -> str:
