@@ -16,7 +16,7 @@ from diffusion_course.data import (
 WITH_DENSITY = [n for n, c in TOY_DENSITIES.items() if hasattr(c, "log_prob")]
 
 
-def grid(box=6.0, res=201):
+def grid(box=6.0, res=151):
     g = torch.linspace(-box, box, res, dtype=torch.float64)
     x, y = torch.meshgrid(g, g, indexing="ij")
     return torch.stack([x, y], -1), (g[1] - g[0]).item() ** 2
@@ -26,7 +26,7 @@ def grid(box=6.0, res=201):
 def test_density_integrates_to_one(name):
     pts, cell = grid()
     mass = toy_density(name).log_prob(pts).exp().sum().item() * cell
-    # Riemann sum on a 0.06 grid (0.3 std of the smooth sets' kernels): smooth
+    # Riemann sum on a 0.08 grid (0.4 std of the smooth sets' kernels): smooth
     # densities to ~1e-4 (plus the quadrature's ~1e-3 at curve ends); the
     # checkerboard's edges cut cells, an error of order spacing x edge / area ~ 1e-2.
     tol = 3e-2 if name == "checkerboard" else 2e-3
