@@ -1,0 +1,387 @@
+"""Benchmark section ``diffusion``: sampler error against NFE and wall time, and digits runs.
+
+Part 1 drives every sampler with the *exact* eps-model of two Gaussian
+mixtures (a 2-D ring of 8 modes; 16-D, 5 anisotropic modes with condition
+number 100 and weights 1:2:3:4:5), so the error is the sampler's alone. When
+diffusers is importable, its schedulers run beside ours on the same exact
+model. Part 2 trains DDPM and VDM briefly on digits and reports bits/dim and the
+shared digits Fréchet distance against sampling NFE.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from pathlib import Path
+
+import torch
+
+from diffusion_course.metrics import sliced_wasserstein2
+from diffusion_course.models.diffusion import (
+    ExactMixtureModel,
+    anisotropic_mixture,
+    cosine_schedule,
+    ddim_sample,
+    ddpm_sample,
+    dpmpp_2m_sample,
+    heun_sample,
+    linear_schedule,
+    ring_mixture,
+)
+
+ROOT = Path(__file__).resolve().parents[2]
+NFES = [5, 10, 20, 50, 100, 1000]
+OURS = {
+    "ddpm (posterior var)": lambda m, s, x, n, g: ddpm_sample(m, s, x, n, generator=g),
+    "ddpm (beta var)": lambda m, s, x, n, g: ddpm_sample(m, s, x, n, variance="beta", generator=g),
+    "ddim (eta=0)": lambda m, s, x, n, g: ddim_sample(m, s, x, n),
+    "heun (karras)": lambda m, s, x, n, g: heun_sample(m, s, x, n),
+    "dpm++2m (log-snr)": lambda m, s, x, n, g: dpmpp_2m_sample(m, s, x, n),
+    "dpm++2m (trailing)": lambda m, s, x, n, g: dpmpp_2m_sample(m, s, x, n, spacing="trailing"),
+}
+
+# ---------------------------------------------------------------------------
+# Metrics
+
+
+def _sw2(x, ref):
+    return sliced_wasserstein2(x.double(), ref, 256, torch.Generator().manual_seed(123))
+
+
+def _errors(mix, x, ref):
+    finite = bool(torch.isfinite(x).all())
+    if not finite:
+        return {"sw2": None, "mode_tv": None, "nan": True}
+    return {"sw2": _sw2(x, ref), "mode_tv": mix.mode_weight_error(x), "nan": False}
+
+
+def _floor(mix, ref, n, pairs=5):
+    g = torch.Generator().manual_seed(777)
+    vals = torch.tensor([_sw2(mix.sample(n, g), ref) for _ in range(pairs)])
+    tv = torch.tensor([mix.mode_weight_error(mix.sample(n, g)) for _ in range(pairs)])
+    return {"sw2_mean": float(vals.mean()), "sw2_sd": float(vals.std()),
+            "mode_tv_mean": float(tv.mean())}
+
+
+# ---------------------------------------------------------------------------
+# diffusers, driven by the same exact model
+
+
+def _diffusers_runs():
+    try:
+        import diffusers
+    except ImportError:
+        return None
+    common = {"num_train_timesteps": 1000}
+    return diffusers, {
+        "DDPM": (diffusers.DDPMScheduler, {"clip_sample": False, "variance_type": "fixed_small"}),
+        "DDIM": (diffusers.DDIMScheduler, {"clip_sample": False, "set_alpha_to_one": True,
+                                           "timestep_spacing": "trailing"}),
+        "Euler": (diffusers.EulerDiscreteScheduler, {"timestep_spacing": "trailing"}),
+        "Heun": (diffusers.HeunDiscreteScheduler, {"timestep_spacing": "trailing"}),
+        "DPM-Solver++ 2M": (diffusers.DPMSolverMultistepScheduler,
+                            {"algorithm_type": "dpmsolver++", "solver_order": 2}),
+        "UniPC": (diffusers.UniPCMultistepScheduler, {}),
+    }, common
+
+
+def _run_theirs(cls, kwargs, beta_schedule, mix, ours_sched, x_T, nfe, g):
+    """One diffusers scheduler loop; returns (samples, model calls)."""
+    sched = cls(num_train_timesteps=1000, beta_schedule=beta_schedule, **kwargs)
+    n_set = (nfe + 1) // 2 if "Heun" in cls.__name__ else nfe
+    sched.set_timesteps(n_set)
+    exact = ExactMixtureModel(mix, ours_sched)
+    x = x_T * sched.init_noise_sigma
+    calls = 0
+    sigma_based = cls.__name__ in ("EulerDiscreteScheduler", "HeunDiscreteScheduler")
+    for t in sched.timesteps:
+        inp = sched.scale_model_input(x, t)
+        if sigma_based:
+            # Their model sees x / sqrt(sigma^2 + 1) at VE sigma: alpha = 1/sqrt(1+s^2).
+            s = float(sched.sigmas[sched.step_index])
+            a, sg = 1 / math.sqrt(1 + s * s), s / math.sqrt(1 + s * s)
+            score = mix.noised_score(inp.double(), torch.tensor(a), torch.tensor(sg))
+            eps = (-sg * score).to(x.dtype)
+        else:
+            eps = exact(inp, torch.full((x.shape[0],), int(t)))
+        calls += 1
+        kw = {"generator": g} if "DDPM" in cls.__name__ else {}
+        x = sched.step(eps, t, x, **kw).prev_sample
+    return x, calls
+
+
+# ---------------------------------------------------------------------------
+# Part 1: exact-model study
+
+
+def exact_study(quick: bool) -> dict:
+    sizes = {"ring2d": 500, "aniso16d": 500} if quick else {"ring2d": 2000, "aniso16d": 3000}
+    nfes = [5, 20, 100] if quick else NFES
+    mixtures = {"ring2d": ring_mixture(), "aniso16d": anisotropic_mixture()}
+    schedules = {"linear": (linear_schedule(), "linear"),
+                 "cosine": (cosine_schedule(), "squaredcos_cap_v2")}
+    theirs = _diffusers_runs()
+    out = {"n": sizes, "nfes": nfes, "results": [], "floors": {},
+           "diffusers": None if theirs is None else theirs[0].__version__}
+    for mname, mix in mixtures.items():
+        n = sizes[mname]
+        ref = mix.sample(n, torch.Generator().manual_seed(1))
+        out["floors"][mname] = _floor(mix, ref, n)
+        for sname, (sched, beta_schedule) in schedules.items():
+            x_T = torch.randn(n, mix.dim, generator=torch.Generator().manual_seed(2))
+            for name, fn in OURS.items():
+                for nfe in nfes:
+                    model = ExactMixtureModel(mix, sched)
+                    start = time.perf_counter()
+                    x = fn(model, sched, x_T, nfe, torch.Generator().manual_seed(3))
+                    wall = time.perf_counter() - start
+                    out["results"].append({"mixture": mname, "schedule": sname, "who": "ours",
+                                           "sampler": name, "nfe": model.calls, "wall_s": wall,
+                                           **_errors(mix, x, ref)})
+                    print(f"  {mname} {sname} ours {name} nfe={nfe} {out['results'][-1]['sw2']}",
+                          flush=True)
+            if theirs is None:
+                continue
+            for name, (cls, kwargs) in theirs[1].items():
+                for nfe in nfes:
+                    start = time.perf_counter()
+                    try:
+                        x, calls = _run_theirs(cls, kwargs, beta_schedule, mix, sched, x_T, nfe,
+                                               torch.Generator().manual_seed(3))
+                        res = _errors(mix, x, ref)
+                    except Exception as err:            # a failure of theirs is a result
+                        calls, res = nfe, {"sw2": None, "mode_tv": None, "nan": True,
+                                           "error": f"{type(err).__name__}: {err}"[:200]}
+                    out["results"].append({"mixture": mname, "schedule": sname, "who": "diffusers",
+                                           "sampler": name, "nfe": calls,
+                                           "wall_s": time.perf_counter() - start, **res})
+                    print(f"  {mname} {sname} diffusers {name} nfe={nfe} {res['sw2']}", flush=True)
+    out["stress"] = stress_cases(theirs, sizes["aniso16d"])
+    return out
+
+
+def stress_cases(theirs, n: int) -> list[dict]:
+    """The cases where float32 tables or spacings break samplers: NaN or not, both sides."""
+    mix = anisotropic_mixture()
+    ref = mix.sample(n, torch.Generator().manual_seed(1))
+    x_T = torch.randn(n, mix.dim, generator=torch.Generator().manual_seed(2))
+    rows = []
+    cos = cosine_schedule()
+    cases = [
+        ("cosine + karras spacing, 10 NFE", "squaredcos_cap_v2", cos, 10, True),
+        ("cosine + karras spacing, 50 NFE", "squaredcos_cap_v2", cos, 50, True),
+        ("multistep at 1000 steps, cosine (beta to 0.999)", "squaredcos_cap_v2", cos, 1000, False),
+        ("multistep at 1000 steps, linear", "linear", linear_schedule(), 1000, False),
+    ]
+    for label, beta_schedule, sched, nfe, karras in cases:
+        spacing = "karras" if karras else "log_snr"
+        x = dpmpp_2m_sample(ExactMixtureModel(mix, sched), sched, x_T, nfe, spacing=spacing)
+        rows.append({"case": label, "who": "ours dpm++2m", **_errors(mix, x, ref)})
+        x = heun_sample(ExactMixtureModel(mix, sched), sched, x_T, nfe if nfe % 2 else nfe - 1,
+                        spacing=spacing)
+        rows.append({"case": label, "who": "ours heun", **_errors(mix, x, ref)})
+        if theirs is None:
+            continue
+        d = theirs[0]
+        for name, cls, kw in [("DPM-Solver++ 2M", d.DPMSolverMultistepScheduler,
+                               {"algorithm_type": "dpmsolver++"}),
+                              ("Euler", d.EulerDiscreteScheduler, {}),
+                              ("Heun", d.HeunDiscreteScheduler, {})]:
+            if karras:
+                kw = {**kw, "use_karras_sigmas": True}
+            elif name != "DPM-Solver++ 2M":
+                continue
+            try:
+                x, _ = _run_theirs(cls, kw, beta_schedule, mix, sched, x_T, nfe,
+                                   torch.Generator().manual_seed(3))
+                res = _errors(mix, x, ref)
+            except Exception as err:
+                res = {"sw2": None, "mode_tv": None, "nan": True,
+                       "error": f"{type(err).__name__}: {err}"[:200]}
+            rows.append({"case": label, "who": f"diffusers {name}", **res})
+    return rows
+
+
+# ---------------------------------------------------------------------------
+# Part 2: digits
+
+
+def digits_study(quick: bool) -> dict:
+    from diffusion_course.data import DataConfig, load_dataset
+    from diffusion_course.fid import frechet_digits_distance, frechet_floor
+    from diffusion_course.train.config import load_config
+    from diffusion_course.train.loop import train
+
+    steps = 100 if quick else 1500
+    _, test = load_dataset(DataConfig(name="digits", pixel_range="signed"))
+    unit_test = (test + 1) / 2
+    out = {"steps": steps, "floor_fd": frechet_floor(), "models": {}}
+    for name in ("ddpm_digits", "vdm_digits"):
+        cfg = load_config(ROOT / "configs" / f"{name}.yaml",
+                          [f"train.steps={steps}", "train.eval_every=250", "train.fid_samples=0",
+                           f"out_dir={ROOT / 'runs' / 'bench' / name}", "train.progress=false"])
+        start = time.perf_counter()
+        result = train(cfg, resume=True)
+        model = result.model.eval()
+        rows = []
+        for sampler, nfes in (("dpmpp_2m", [5, 10, 20, 50]), ("ddim", [10, 50, 200]),
+                              ("ddpm", [50, 200] + ([1000] if name.startswith("ddpm") else []))):
+            for nfe in nfes if not quick else nfes[:1]:
+                g = torch.Generator().manual_seed(5)
+                t0 = time.perf_counter()
+                with torch.no_grad():
+                    x = model.sample(500, generator=g, nfe=nfe, sampler=sampler)
+                wall = time.perf_counter() - t0
+                fd = frechet_digits_distance(((x + 1) / 2).clamp(0, 1), unit_test)
+                rows.append({"sampler": sampler, "nfe": nfe, "fd": fd, "wall_s": wall})
+                print(f"  {name} {sampler} nfe={nfe} fd={fd:.2f}", flush=True)
+        out["models"][name] = {"records": result.records, "sampling": rows,
+                               "train_wall_s": time.perf_counter() - start}
+    return out
+
+
+# ---------------------------------------------------------------------------
+# Report
+
+
+def _plot(exact: dict, digits: dict | None, out_dir: Path) -> list[str]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    files = []
+    fig, axes = plt.subplots(2, 2, figsize=(12, 9))
+    for ax, (mname, sname) in zip(axes.flat, [(m, s) for m in ("ring2d", "aniso16d")
+                                              for s in ("linear", "cosine")]):
+        rows = [r for r in exact["results"] if r["mixture"] == mname and r["schedule"] == sname]
+        for who, style in (("ours", "-o"), ("diffusers", "--x")):
+            for name in dict.fromkeys(r["sampler"] for r in rows if r["who"] == who):
+                pts = [(r["nfe"], r["sw2"]) for r in rows
+                       if r["who"] == who and r["sampler"] == name and r["sw2"] is not None]
+                if pts:
+                    ax.loglog(*zip(*pts), style, label=f"{who}: {name}", ms=3)
+        f = exact["floors"][mname]
+        ax.axhspan(f["sw2_mean"] - f["sw2_sd"], f["sw2_mean"] + f["sw2_sd"], color="gray",
+                   alpha=0.3, label="noise floor (exact vs exact)")
+        ax.set_title(f"{mname}, {sname} schedule")
+        ax.set_xlabel("model evaluations (NFE)")
+        ax.set_ylabel("sliced W2 to exact samples")
+    axes[0, 0].legend(fontsize=6)
+    fig.tight_layout()
+    fig.savefig(out_dir / "diffusion_exact_nfe.png", dpi=110)
+    plt.close(fig)
+    files.append("diffusion_exact_nfe.png")
+    if digits:
+        fig, axes = plt.subplots(1, 3, figsize=(15, 4))
+        for name, m in digits["models"].items():
+            recs = [r for r in m["records"] if r.get("bpd") is not None]
+            wall = [r.get("wall_time", r.get("wall", r.get("time", 0.0))) for r in recs]
+            axes[0].plot(wall, [r["bpd"] for r in recs], "-o", label=name)
+            trecs = [r for r in m["records"] if r.get("train_loss") is not None]
+            axes[1].plot([r.get("wall_time", r.get("wall", r.get("time", 0.0))) for r in trecs],
+                         [r["train_loss"] for r in trecs], "-o", label=name)
+            for sampler in ("dpmpp_2m", "ddim", "ddpm"):
+                pts = [(r["nfe"], r["fd"]) for r in m["sampling"] if r["sampler"] == sampler]
+                if pts:
+                    axes[2].loglog(*zip(*pts), "-o", label=f"{name} {sampler}")
+        axes[2].axhline(digits["floor_fd"], color="gray", ls=":", label="floor (test vs train)")
+        axes[0].set(xlabel="wall time (s)", ylabel="test bits/dim", title="held-out bits/dim")
+        axes[1].set(xlabel="wall time (s)", ylabel="training loss", title="training loss")
+        axes[2].set(xlabel="NFE", ylabel="digits Fréchet distance", title="FD vs sampling NFE")
+        for ax in axes:
+            ax.legend(fontsize=7)
+        fig.tight_layout()
+        fig.savefig(out_dir / "diffusion_digits.png", dpi=110)
+        plt.close(fig)
+        files.append("diffusion_digits.png")
+    return files
+
+
+def _fmt(v, nan):
+    return "NaN" if nan else ("—" if v is None else f"{v:.3f}")
+
+
+def _markdown(exact: dict, digits: dict | None, files: list[str]) -> str:
+    lines = ["## Diffusion: sampler error against NFE, and digits", ""]
+    lines += ["Exact eps-model of two Gaussian mixtures (samples per set: " +
+              ", ".join(f"{k} {v}" for k, v in exact["n"].items()) + "; sliced W2 with "
+              "256 fixed projections; mode TV = total variation between assigned and true mode "
+              "weights). diffusers: " + (exact["diffusers"] or "not installed, its rows absent") + ".",
+              "", "Noise floors (two exact sample sets of the same size): " +
+              "; ".join(f"{m}: SW2 {f['sw2_mean']:.3f} ± {f['sw2_sd']:.3f}, mode TV "
+                        f"{f['mode_tv_mean']:.3f}" for m, f in exact["floors"].items()), ""]
+    for mname in ("ring2d", "aniso16d"):
+        for sname in ("linear", "cosine"):
+            rows = [r for r in exact["results"] if r["mixture"] == mname and r["schedule"] == sname]
+            nfes = exact["nfes"]
+            lines += [f"**{mname}, {sname} schedule** — SW2 (mode TV) at each requested NFE; "
+                      "last column: wall time at the largest NFE", "",
+                      "| sampler | " + " | ".join(f"NFE {n}" for n in nfes) + " | time (s) |",
+                      "|---" * (len(nfes) + 2) + "|"]
+            names = list(dict.fromkeys((r["who"], r["sampler"]) for r in rows))
+            for who, name in names:
+                rs = [r for r in rows if r["who"] == who and r["sampler"] == name]
+                cells = [f"{_fmt(r['sw2'], r['nan'])} ({_fmt(r['mode_tv'], r['nan'])})" for r in rs]
+                lines.append(f"| {who}: {name} | " + " | ".join(cells) + f" | {rs[-1]['wall_s']:.2f} |")
+            lines.append("")
+    # Best of ours vs best of theirs on the 16-D mixture.
+    lines += ["**Best sampler per NFE on the 16-D mixture** (lowest SW2 among those run)", "",
+              "| schedule | NFE | best of ours | best of diffusers |", "|---|---|---|---|"]
+    for sname in ("linear", "cosine"):
+        for i, nfe in enumerate(exact["nfes"]):
+            best = {}
+            for who in ("ours", "diffusers"):
+                rs = [r for r in exact["results"] if r["mixture"] == "aniso16d" and
+                      r["schedule"] == sname and r["who"] == who and r["sw2"] is not None]
+                by_name = {}
+                for r in rs:
+                    by_name.setdefault(r["sampler"], []).append(r)
+                cands = [v[i] for v in by_name.values() if len(v) > i]
+                b = min(cands, key=lambda r: r["sw2"]) if cands else None
+                best[who] = f"{b['sampler']} {b['sw2']:.3f}" if b else "—"
+            lines.append(f"| {sname} | {nfe} | {best['ours']} | {best['diffusers']} |")
+    lines += ["", "**Stress cases** (16-D mixture): finite output or not. Ours keep float64 "
+              "log-alpha-bar tables and strictly decreasing integer grids.", "",
+              "| case | sampler | SW2 | NaN or error |", "|---|---|---|---|"]
+    for r in exact["stress"]:
+        note = f" ({r['error']})" if r.get("error") else ""
+        lines.append(f"| {r['case']} | {r['who']} | {_fmt(r['sw2'], r['nan'])} | "
+                     f"{'yes' if r['nan'] else 'no'}{note} |")
+    lines += ["", "`diffusion_exact_nfe.png`: four log-log panels (ring / 16-D × linear / cosine), "
+              "sliced W2 against NFE for every sampler (ours solid, diffusers dashed), with the "
+              "noise-floor band in gray. Where a curve flattens onto the band the sampler is exact "
+              "to the metric's resolution.", ""]
+    if digits:
+        lines += [f"**Digits** ({digits['steps']} training steps each on CPU; the Fréchet floor "
+                  f"test-vs-train is {digits['floor_fd']:.2f}; see the VAE section for the VAE and "
+                  "HVAE rows on the same metric)", "",
+                  "| model | final test bpd | train time (s) | sampler | NFE | FD | sampling time (s) |",
+                  "|---|---|---|---|---|---|---|"]
+        for name, m in digits["models"].items():
+            bpd = [r["bpd"] for r in m["records"] if "bpd" in r]
+            for r in m["sampling"]:
+                lines.append(f"| {name} | {bpd[-1] if bpd else float('nan'):.3f} | "
+                             f"{m['train_wall_s']:.0f} | {r['sampler']} | {r['nfe']} | "
+                             f"{r['fd']:.2f} | {r['wall_s']:.2f} |")
+        lines += ["", "`diffusion_digits.png`: left, held-out bits/dim (discretised decoder over "
+                  "the 17 levels) against wall time; middle, training loss against wall time; "
+                  "right, the digits Fréchet distance against sampling NFE for each sampler, with "
+                  "the test-vs-train floor dotted.", ""]
+    return "\n".join(lines)
+
+
+def run(out_dir: Path, quick: bool = False) -> str:
+    """Run both parts, write ``diffusion.json`` and the PNGs, return the Markdown section."""
+    torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "1")))
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    exact = exact_study(quick)
+    digits = digits_study(quick)
+    files = _plot(exact, digits, out_dir)
+    tmp = out_dir / "diffusion.json.tmp"
+    tmp.write_text(json.dumps({"exact": exact, "digits": digits}, indent=1, default=float))
+    os.replace(tmp, out_dir / "diffusion.json")
+    return _markdown(exact, digits, files)
