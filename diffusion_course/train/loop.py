@@ -57,7 +57,8 @@ __all__ = ["train", "TrainResult", "NonFiniteLossError", "evaluate_model", "batc
 
 # Keys that may change between a run and its resumption without changing the weights.
 _RESUMABLE = {"train.steps", "train.progress", "train.device", "train.eval_every",
-              "train.checkpoint_every", "out_dir"}
+              "train.checkpoint_every", "train.eval_size", "train.eval_batch_size",
+              "train.fid_samples", "out_dir"}
 
 
 class NonFiniteLossError(RuntimeError):
@@ -205,7 +206,8 @@ def train(cfg: RunConfig, resume: bool = False,
     """Train ``cfg.model_name`` on ``cfg.data`` as ``cfg.train`` says; write the run folder.
 
     ``resume=True`` continues from ``out_dir/checkpoint.pt`` when it exists
-    (its config must match, except steps/progress/device/intervals).
+    (its config must match, except steps, progress, device, intervals and
+    evaluation sizes, which do not change the weights).
     ``callback(step, info)`` is called after every step with
     ``{"loss": float}`` and, at evaluation steps, the new record.
     Raises ``NonFiniteLossError`` (keeping the last good checkpoint) when the
