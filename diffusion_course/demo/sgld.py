@@ -24,3 +24,6 @@ def run(out_dir: Path) -> list[str]:
         f"{sgld['final_deep_fraction']:.2f} (exact {well['exact_deep_mass']:.2f})",
         f"{out_dir / 'wells.json'}: the double-well run's numbers",
     ]
+
+
+__all__ = ["run"]
