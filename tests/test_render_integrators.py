@@ -203,3 +203,39 @@ def test_paths_are_deterministic_functions_of_u_and_differentiable(cornell_small
                   - path_trace(scene, u - du, heuristic="balance")[1][:, 0]) / (2 * h)
         torch.testing.assert_close(g[:, k], fd, rtol=1e-4, atol=1e-7)
     assert g[:, 7:9].abs().sum() > 0
+
+
+@pytest.mark.parametrize("light", ["sun", "point"])
+@pytest.mark.parametrize("name", ["path_mis", "light"])
+def test_sun_and_point_light_over_a_plane(light, name):
+    """A diffuse plane under the sun (irradiance E at angle theta) shows rho / pi * E cos(theta);
+    under a point light of intensity I, rho / pi * I cos / d^2. Per pixel, pixel-centre values."""
+    from diffusion_course.render.loader import scene_from_dict
+    lights = ([{"type": "sun", "direction": [0.3, -1.0, 0.2], "irradiance": 2.0, "angular_diameter": 2.0}]
+              if light == "sun" else [{"type": "point", "position": [0.2, 1.0, 0.1], "intensity": 3.0}])
+    scene = scene_from_dict({
+        "camera": {"position": [0, 3, 1], "target": [0, 0, 0], "fov": 30, "resolution": [6, 6]},
+        "materials": {"w": {"type": "diffuse", "reflectance": 0.6}},
+        "shapes": [{"type": "rectangle", "material": "w",
+                    "to_world": [{"rotate": {"axis": [1, 0, 0], "angle": -90}}, {"scale": 5}]}],
+        "lights": lights, "render": {"max_depth": 2}})
+    cam = scene.camera
+    n = 60_000 if name == "light" else 20_000
+    mean, var = pixel_stats(scene, name, n, seed=9)
+    k = (torch.arange(8, dtype=torch.float64) + 0.5) / 8
+    col, row = torch.meshgrid(torch.arange(6), torch.arange(6), indexing="xy")
+    s = ((col.reshape(-1, 1, 1) + k[None, :, None]) / 6).expand(-1, 8, 8).reshape(-1)
+    t = ((row.reshape(-1, 1, 1) + k[None, None, :]) / 6).expand(-1, 8, 8).reshape(-1)
+    o, d = cam.generate_ray(torch.stack([s, t], -1).float())
+    x = (o.double() - d.double() * (o[:, 1:2].double() / d[:, 1:2].double()))
+    if light == "sun":
+        down = torch.nn.functional.normalize(torch.tensor([0.3, -1.0, 0.2], dtype=torch.float64), dim=0)
+        exact = torch.full((len(x),), 0.6 / math.pi * 2.0 * -down[1].item(), dtype=torch.float64)
+    else:
+        v = torch.tensor([0.2, 1.0, 0.1], dtype=torch.float64) - x
+        d2 = (v * v).sum(-1)
+        exact = 0.6 / math.pi * 3.0 * (v[:, 1] / d2.sqrt()) / d2
+    exact = exact.reshape(36, 64).mean(1)
+    z = (mean[:, 0] - exact) / var[:, 0].sqrt().clamp_min(1e-12)
+    # 36 pixels: mean z^2 within 4 standard errors of 1, none beyond 5 sigma.
+    assert abs((z ** 2).mean().item() - 1) < 4 * math.sqrt(2 / 36) and z.abs().max() < 5

@@ -159,7 +159,7 @@ class Lights:
             w, pdf_w = self._sun_direction(si, u[:, 1:])
             m = kind == SUN
             wi = torch.where(m[:, None], w, wi)
-            weight = torch.where(m[:, None], self.sun_radiance[si] / pdf_w[:, None], weight)
+            weight = torch.where(m[:, None], self.sun_radiance[si] / torch.as_tensor(pdf_w)[..., None], weight)
             pdf = torch.where(m, pdf_w, pdf)
         return LightSample(wi, dist, point, normal, weight, pdf, delta)
 
@@ -172,7 +172,7 @@ class Lights:
         r = torch.sqrt(torch.clamp(1.0 - z * z, min=0.0))
         phi = 2.0 * math.pi * u[:, 1]
         local = torch.stack([r * torch.cos(phi), r * torch.sin(phi), z], -1)
-        pdf = 1.0 / (self.count * 2.0 * math.pi * (1.0 - cos_max))
+        pdf = 1.0 / (self.count * 2.0 * math.pi * (1.0 - cos_max))       # (N,)
         return to_world(local, s, t, to_sun), pdf
 
     # -- densities and emission for directions found by BSDF sampling -----------
@@ -241,5 +241,5 @@ class Lights:
             m = (kind == SUN)[:, None]
             y = torch.where(m, to_world(disk, s, t, to_sun) + center, y)
             w = torch.where(m, -to_sun, w)
-            beta1 = torch.where(m, self.sun_radiance[si] * (math.pi * radius ** 2 / pdf_w), beta1)
+            beta1 = torch.where(m, self.sun_radiance[si] * (math.pi * radius ** 2 / pdf_w)[:, None], beta1)
         return y, ny, w, beta0, beta1, kind == AREA

@@ -23,17 +23,24 @@ __all__ = ["RenderResult", "render"]
 @dataclass
 class RenderResult:
     """``image (H, W, 3)`` float32, samples per pixel (paths per pixel), paths traced,
-    seconds, and the error curve as a list of ``{"seconds", "spp", "rel_mse"}``."""
+    wall-clock and process CPU seconds, and the error curve as a list of
+    ``{"seconds", "spp", "rel_mse"}``."""
 
     image: torch.Tensor
     spp: int
     paths: int
     seconds: float
     curve: list = field(default_factory=list)
+    cpu_seconds: float = float("nan")
 
     @property
     def paths_per_second(self) -> float:
         return self.paths / max(self.seconds, 1e-12)
+
+    @property
+    def paths_per_cpu_second(self) -> float:
+        """Throughput per CPU-second (all threads): robust to a machine shared with others."""
+        return self.paths / max(self.cpu_seconds, 1e-12)
 
 
 def render(scene, integrator: str = "path_mis", spp: int | None = None,
@@ -67,6 +74,7 @@ def render(scene, integrator: str = "path_mis", spp: int | None = None,
         bar = tqdm(total=spp if spp else None, unit="spp", desc=f"{scene.name}/{integrator}")
     curve, done, paths = [], 0, 0
     start = time.perf_counter()
+    cpu_start = time.process_time()
     next_eval = interval
     with torch.no_grad():
         while True:
@@ -95,4 +103,4 @@ def render(scene, integrator: str = "path_mis", spp: int | None = None,
         bar.close()
     seconds_used = time.perf_counter() - start
     image = (accum / done).reshape(cam.height, cam.width, 3).float()
-    return RenderResult(image, done, paths, seconds_used, curve)
+    return RenderResult(image, done, paths, seconds_used, curve, time.process_time() - cpu_start)
