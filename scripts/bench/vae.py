@@ -115,9 +115,15 @@ def run(out_dir: Path, quick: bool = False) -> str:
                "runs": {k: {"config": v["config"], "records": v["records"]}
                         for k, v in runs.items()}}
     atomic_write_text(out_dir / "vae.json", json.dumps(summary, indent=1) + "\n")
+    return report(summary, {k: v["cfg"] for k, v in runs.items()})
 
+
+def report(summary: dict, cfgs: dict) -> str:
+    """The Markdown section from ``vae.json``'s content and the run configs."""
+    n_fd, floor = summary["fd_samples"], summary["fd_floor"]
+    meta = {"test_accuracy": summary["classifier_test_accuracy"]}
     rows, notes = [], []
-    for label, r in runs.items():
+    for label, r in summary["runs"].items():
         recs = r["records"][1:]
         last = recs[-1]
         best = min(x["fd"] for x in recs)
@@ -128,14 +134,9 @@ def run(out_dir: Path, quick: bool = False) -> str:
                     f"| {peak['elbo']:.2f} (step {peak['step']}) | {last['iwae100']:.2f} "
                     f"| {last['iwae100'] - last['elbo']:.2f} | {kl} | {au} | {last['fd']:.2f} "
                     f"| {best:.2f} |")
-        if peak["step"] < last["step"]:
-            notes.append(f"{label}'s test ELBO peaks at step {peak['step']} and then falls by "
-                         f"{peak['elbo'] - last['elbo']:.2f} nats while its IWAE-100 keeps "
-                         f"rising, so the gap between the bounds widens: consistent with an "
-                         f"encoder that generalizes worse than the decoder on the small train "
-                         f"split (the amortization gap, Cremer et al. 2018), which the "
-                         f"importance weights partly correct.")
-    cfgs = {k: v["cfg"] for k, v in runs.items()}
+        if peak["step"] < last["step"] and last["iwae100"] >= peak["iwae100"]:
+            notes.append(f"{label} at step {peak['step']}, {peak['elbo'] - last['elbo']:.2f} "
+                         "nats above its final value")
     v, h = cfgs["VAE"].model, cfgs["HVAE"].model
     return "\n".join([
         "## VAE and hierarchical VAE on digits",
@@ -159,7 +160,11 @@ def run(out_dir: Path, quick: bool = False) -> str:
         "|---|---|---|---|---|---|---|---|---|---|---|",
         *rows,
         "",
-        *([" ".join(notes), ""] if notes else []),
+        *([f"The test ELBO peaks before training ends ({'; '.join(notes)}) while IWAE-100 "
+           "keeps rising: the gap "
+           "between the bounds widens, consistent with an encoder that generalizes worse than "
+           "the decoder on the small train split (the amortization gap, Cremer et al. 2018), "
+           "which the importance weights partly correct.", ""] if notes else []),
         "![bounds and FD against time](vae_curves.png)",
         "",
         "`vae_curves.png`: left, test ELBO (solid) and IWAE-100 (dashed) against training "
