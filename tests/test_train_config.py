@@ -60,6 +60,14 @@ def test_bad_values_name_the_key(section, key, value, message):
         build_config(with_(section, **{key: value}))
 
 
+def test_fid_needs_digits():
+    raw = with_("train", fid_samples=100)
+    assert build_config(raw).train.fid_samples == 100
+    raw["data"] = {"name": "two_moons"}
+    with pytest.raises(ValueError, match=r"train\.fid_samples: .* needs data\.name: digits"):
+        build_config(raw)
+
+
 def test_model_name_errors():
     with pytest.raises(ValueError, match=r"model\.name: missing"):
         build_config({"model": {}})

@@ -264,13 +264,12 @@ def build_config(raw: dict) -> RunConfig:
     out_dir = raw.get("out_dir", f"runs/{name.split(':')[-1].lower()}")
     if not isinstance(out_dir, str):
         raise ValueError(f"out_dir must be a string, got {out_dir!r}")
-    return RunConfig(
-        model_name=name,
-        model=model_cfg,
-        data=from_dict(DataConfig, raw.get("data"), "data"),
-        train=from_dict(TrainConfig, raw.get("train"), "train"),
-        out_dir=out_dir,
-    )
+    data = from_dict(DataConfig, raw.get("data"), "data")
+    train = from_dict(TrainConfig, raw.get("train"), "train")
+    if train.fid_samples and data.name != "digits":
+        raise ValueError(f"train.fid_samples: the Fréchet digits distance needs data.name: "
+                         f"digits, not {data.name} (set train.fid_samples: 0)")
+    return RunConfig(model_name=name, model=model_cfg, data=data, train=train, out_dir=out_dir)
 
 
 def load_config(path: str | Path | None = None, overrides: list[str] | None = None,
