@@ -22,6 +22,10 @@ from torch import nn
 from diffusion_course.train import build_config, load_checkpoint, train
 
 ROOT = Path(__file__).resolve().parent.parent
+# the config names this module as "test_train_ddp:LinearAutoencoder"; make it importable
+# under any pytest import mode (the torchrun workers get it through PYTHONPATH)
+if str(ROOT / "tests") not in sys.path:
+    sys.path.insert(0, str(ROOT / "tests"))
 
 
 @dataclass
