@@ -11,13 +11,15 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from diffusion_course.render.camera import PinholeCamera
 from diffusion_course.render.cli import plot_error_curves
 from diffusion_course.render.imageio import atomic_write_bytes, read_pfm, write_pfm, write_png
 from diffusion_course.render.loader import load_scene
 from diffusion_course.render.render import render
 
 ROOT = Path(__file__).resolve().parents[2]
-SECONDS = 6.0
+SECONDS = 5.0
+RES = 64          # half the scene's resolution: the reference is averaged 2 x 2 (box filter)
 
 
 def run(out_dir: Path) -> list[str]:
@@ -25,9 +27,15 @@ def run(out_dir: Path) -> list[str]:
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     scene = load_scene(ROOT / "configs/scenes/cornell_box.yaml")
+    cam = scene.camera
+    scene.camera = PinholeCamera(cam.position.tolist(), (cam.position + cam.forward).tolist(),
+                                 cam.up.tolist(), 39.3077, [RES, RES])
     ref_path = ROOT / "benchmarks/render_ref_cornell_box.pfm"
     if ref_path.exists():
-        ref, ref_note = read_pfm(ref_path), f"the stored reference {ref_path.name}"
+        full = read_pfm(ref_path)
+        # A box-filtered pixel of the half-resolution image is the mean of its 2 x 2 pixels.
+        ref = full.reshape(RES, 2, RES, 2, 3).mean((1, 3))
+        ref_note = f"the stored reference {ref_path.name}"
     else:
         ref, ref_note = render(scene, "path_mis", seconds=3 * SECONDS, seed=99).image, "a longer render"
     lines, curves, summary = [], {}, {}

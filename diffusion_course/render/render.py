@@ -67,7 +67,9 @@ def render(scene, integrator: str = "path_mis", spp: int | None = None,
     gen = torch.Generator(device=dev).manual_seed(seed)
     dim = integ.dimension(scene)
     accum = torch.zeros(npix, 3, dtype=torch.float64, device=dev)
-    per_pass = max(1, batch_paths // npix)           # passes per batch (small images)
+    # Passes per batch: several for small images; one under a time budget, so
+    # that the budget is kept to within one pass.
+    per_pass = max(1, batch_paths // npix) if seconds is None else 1
     bar = None
     if progress:
         from tqdm import tqdm

@@ -88,7 +88,9 @@ def _mitsuba(scene_spp: int):
 
 def run(out_dir: Path, quick: bool = False) -> str:
     """Run the section; write JSON + PNGs into ``out_dir``; return its Markdown."""
-    torch.set_num_threads(2)
+    # One thread for the error curves: on a shared machine, two threads' barriers
+    # spin against other jobs and wall-clock time stops meaning anything.
+    torch.set_num_threads(1)
     budget = 3.0 if quick else 20.0
     results = {"threads": torch.get_num_threads(), "budget_seconds": budget, "scenes": {}}
     md = ["## Renderer", "",
@@ -147,37 +149,39 @@ def run(out_dir: Path, quick: bool = False) -> str:
     scene = load_scene(ROOT / "configs/scenes/cornell_box.yaml")
     spp = 4 if quick else 16
     ref, _ = _reference(out_dir, "cornell_box", quick)
-    render(scene, "path_mis", spp=1, seed=3)              # warm-up
-    pruned = render(scene, "path_mis", spp=spp, seed=3, reference=ref, interval=1e9)
-    forced = render(scene, "path_mis", spp=spp, seed=3, features=Features.everything())
-    bsdf = render(scene, "path", spp=spp, seed=3)
-    tp = {"spp": spp, "path_mis_paths_per_second": pruned.paths_per_second,
-          "path_mis_paths_per_cpu_second": pruned.paths_per_cpu_second,
-          "path_mis_forced_paths_per_cpu_second": forced.paths_per_cpu_second,
-          "path_paths_per_cpu_second": bsdf.paths_per_cpu_second,
-          "load_average": __import__("os").getloadavg()[0],
-          "path_mis_forced_paths_per_second": forced.paths_per_second,
-          "path_paths_per_second": bsdf.paths_per_second,
-          "pruning_speedup": pruned.paths_per_cpu_second / forced.paths_per_cpu_second,
-          "rel_mse_x_spp": pruned.curve[-1]["rel_mse"] * spp,
-          "forced_equals_pruned": bool(torch.allclose(pruned.image, forced.image, rtol=1e-4, atol=1e-5))}
+    tp = {"spp": spp, "load_average": __import__("os").getloadavg()[0], "threads": {}}
+    same = True
+    for threads in (1, 2):
+        torch.set_num_threads(threads)
+        render(scene, "path_mis", spp=1, seed=3)          # warm-up
+        pruned = render(scene, "path_mis", spp=spp, seed=3, reference=ref, interval=1e9)
+        forced = render(scene, "path_mis", spp=spp, seed=3, features=Features.everything())
+        bsdf = render(scene, "path", spp=spp, seed=3)
+        same = same and bool(torch.allclose(pruned.image, forced.image, rtol=1e-4, atol=1e-5))
+        tp["threads"][threads] = {
+            name: {"paths_per_second": r.paths_per_second, "paths_per_cpu_second": r.paths_per_cpu_second}
+            for name, r in (("path_mis", pruned), ("path_mis_forced", forced), ("path", bsdf))}
+        tp["rel_mse_x_spp"] = pruned.curve[-1]["rel_mse"] * spp
+    t1 = tp["threads"][1]
+    tp["pruning_speedup"] = t1["path_mis"]["paths_per_cpu_second"] / t1["path_mis_forced"]["paths_per_cpu_second"]
+    tp["forced_equals_pruned"] = same
     results["throughput"] = tp
     md += ["### Throughput on the Cornell box", "",
-           f"{spp} spp at 128 x 128, depth 8, load average {tp['load_average']:.1f} on this machine "
-           "while measuring (wall-clock rates suffer from other jobs; paths per CPU-second, all "
-           "threads counted, do much less):", "",
-           "| run | paths/s (wall) | paths per CPU-second |", "|---|---|---|",
-           f"| `path_mis`, features pruned | {tp['path_mis_paths_per_second']:.3g} | "
-           f"{tp['path_mis_paths_per_cpu_second']:.3g} |",
-           f"| `path_mis`, every feature forced on | {tp['path_mis_forced_paths_per_second']:.3g} | "
-           f"{tp['path_mis_forced_paths_per_cpu_second']:.3g} |",
-           f"| `path` (BSDF sampling only) | {tp['path_paths_per_second']:.3g} | "
-           f"{tp['path_paths_per_cpu_second']:.3g} |", "",
-           f"Forcing every feature on (dispatch over all material kinds, shading-normal "
-           f"evaluation, sun and delta-material checks) gives the same image "
-           f"({tp['forced_equals_pruned']}); pruning to what the scene needs is "
-           f"{tp['pruning_speedup']:.2f}x faster per CPU-second. relMSE x spp of `path_mis` on "
-           f"the Cornell box: {tp['rel_mse_x_spp']:.3g}.", ""]
+           f"{spp} spp at 128 x 128, depth 8; load average {tp['load_average']:.1f} on this 2-core "
+           "machine while measuring, so wall-clock rates are depressed by other jobs; paths per "
+           "CPU-second (all threads counted) are the steadier figure.", "",
+           "| run | threads | paths/s (wall) | paths per CPU-second |", "|---|---|---|---|"]
+    for threads, runs in tp["threads"].items():
+        for name, label in (("path_mis", "`path_mis`, features pruned"),
+                            ("path_mis_forced", "`path_mis`, every feature forced on"),
+                            ("path", "`path` (BSDF sampling only)")):
+            r = runs[name]
+            md.append(f"| {label} | {threads} | {r['paths_per_second']:.3g} | {r['paths_per_cpu_second']:.3g} |")
+    md += ["", f"Forcing every feature on (dispatch over all material kinds, shading-normal "
+           f"evaluation, sun and delta-material checks) gives the same image ({same}); pruning "
+           f"to what the scene needs is {tp['pruning_speedup']:.2f}x faster per CPU-second (1 thread). "
+           f"relMSE x spp of `path_mis` on the Cornell box: {tp['rel_mse_x_spp']:.3g}.", ""]
+    tp["path_mis_paths_per_cpu_second"] = t1["path_mis"]["paths_per_cpu_second"]
     mi = _mitsuba(spp)
     if mi is None:
         md += ["Mitsuba 3 is not installed here (`pip install mitsuba`, the `compare` extra): "
