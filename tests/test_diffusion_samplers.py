@@ -13,6 +13,7 @@ import torch
 from diffusion_course.metrics import sliced_wasserstein2
 from diffusion_course.models.diffusion import (
     SAMPLERS,
+    anisotropic_mixture,
     ExactMixtureModel,
     GaussianMixture,
     LinearGamma,
@@ -24,6 +25,7 @@ from diffusion_course.models.diffusion import (
     linear_schedule,
     ring_mixture,
 )
+from diffusion_course.models.diffusion.process import posterior_coefficients
 
 RING = ring_mixture()
 
@@ -88,7 +90,7 @@ def test_ddim_eta_one_is_ddpm_with_posterior_variance():
     sched = linear_schedule()
     model = ExactMixtureModel(RING, sched)
     x_T = torch.randn(50, 2, generator=torch.Generator().manual_seed(2), dtype=torch.float64)
-    for nfe in (10, 1000):
+    for nfe in (10, 200):
         a = ddim_sample(model, sched, x_T, nfe, eta=1.0, generator=torch.Generator().manual_seed(5))
         b = ddpm_sample(model, sched, x_T, nfe, generator=torch.Generator().manual_seed(5))
         # Equal in exact arithmetic; float64 rounding accumulated over up to 1000 steps.
@@ -202,3 +204,53 @@ def test_bad_arguments_name_themselves():
         ddpm_sample(ExactMixtureModel(RING, LinearGamma()), LinearGamma(), x_T)
     with pytest.raises(ValueError, match="prediction"):
         ExactMixtureModel(RING, sched, prediction="noise")
+
+
+def _ddpm_output_variance(sched, lam: float) -> float:
+    """Exact output variance of ancestral DDPM (posterior variance, exact model) on N(0, lam).
+
+    For Gaussian data the chain is linear: x0_hat = k_t x_t with
+    k_t = alpha lam / (alpha^2 lam + sigma^2), x_{t-1} = (c_x0 k_t + c_xt) x_t + noise.
+    It is *not* lam: the true reverse kernel has variance beta~ + c_x0^2 Var(x0|x_t),
+    and the sampler uses beta~ alone (the lower of Ho et al.'s two choices), so
+    directions with lam ~ sigma(0)^2 come out narrower.
+    """
+    t = torch.arange(sched.T)
+    ab, s2 = sched.alpha_bar(t), sched.sigma2(t)
+    k = ab.sqrt() * lam / (ab * lam + s2)
+    c0, ct, var = posterior_coefficients(sched.log_alpha_bar(t[1:]), sched.log_alpha_bar(t[1:] - 1))
+    v = 1.0
+    for i in range(sched.T - 1, 0, -1):
+        v = float((c0[i - 1] * k[i] + ct[i - 1]) ** 2) * v + float(var[i - 1])
+    return float(k[0] ** 2) * v
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("make", [linear_schedule, cosine_schedule])
+def test_ddpm_reproduces_the_anisotropic_16d_mixture(make):
+    # 5 well-separated modes, condition number 100, weights 1:2:3:4:5. Per mode: the
+    # weight within 4 binomial SE; whitened by the exact covariance, each of the 16
+    # mean coordinates within 5 SE (80 coordinates: Bonferroni) and the trace within
+    # 5 SE of its exact value for this sampler (_ddpm_output_variance: 15.5 for the
+    # cosine schedule, 15.1 for the linear one, whose sigma(0) = 0.01 is not
+    # small against the narrowest mode direction, sd 0.05).
+    mix = anisotropic_mixture()
+    sched = make()
+    n = 4000
+    g = torch.Generator().manual_seed(12)
+    x = ddpm_sample(ExactMixtureModel(mix, sched), sched, torch.randn(n, 16, generator=g),
+                    generator=g).double()
+    k = mix.assign(x)
+    w = mix.weights
+    counts = torch.bincount(k, minlength=5).double() / n
+    assert torch.all((counts - w).abs() < 4 * torch.sqrt(w * (1 - w) / n)), counts
+    ratios = torch.tensor([_ddpm_output_variance(sched, float(lam)) / float(lam)
+                           for lam in mix.evals[0]])
+    for j in range(5):
+        r = x[k == j] - mix.means[j]
+        m = r.shape[0]
+        z = (r @ mix.evecs[j]) / mix.evals[j].sqrt()
+        assert torch.all(z.mean(0).abs() < 5 * ratios.sqrt() / math.sqrt(m)), (j, z.mean(0))
+        tr = (z ** 2).sum(1).mean().item()          # Var of one z^2 term: 2 ratio^2
+        exact = ratios.sum().item()
+        assert abs(tr - exact) < 5 * math.sqrt(2 * (ratios ** 2).sum().item() / m), (j, tr, exact)

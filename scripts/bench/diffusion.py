@@ -373,6 +373,24 @@ def _markdown(exact: dict, digits: dict | None, files: list[str]) -> str:
     return "\n".join(lines)
 
 
+def crosscheck() -> str:
+    """Run the diffusers differential test (when diffusers is importable); one summary line."""
+    import subprocess
+    import sys
+
+    try:
+        import diffusers
+    except ImportError:
+        return "Cross-check against diffusers: not run (diffusers not installed)."
+    proc = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
+                           str(ROOT / "tests" / "test_diffusion_compare.py")],
+                          capture_output=True, text=True, cwd=ROOT)
+    last = (proc.stdout.strip().splitlines() or ["no output"])[-1]
+    return (f"Cross-check against diffusers {diffusers.__version__} "
+            f"(`tests/test_diffusion_compare.py`: schedule tables, one DDPM and one DDIM step "
+            f"for the same model output, to 1e-6): {last}.")
+
+
 def run(out_dir: Path, quick: bool = False) -> str:
     """Run both parts, write ``diffusion.json`` and the PNGs, return the Markdown section."""
     torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "1")))
@@ -380,8 +398,9 @@ def run(out_dir: Path, quick: bool = False) -> str:
     out_dir.mkdir(parents=True, exist_ok=True)
     exact = exact_study(quick)
     digits = digits_study(quick)
+    check = crosscheck()
     files = _plot(exact, digits, out_dir)
     tmp = out_dir / "diffusion.json.tmp"
     tmp.write_text(json.dumps({"exact": exact, "digits": digits}, indent=1, default=float))
     os.replace(tmp, out_dir / "diffusion.json")
-    return _markdown(exact, digits, files)
+    return _markdown(exact, digits, files) + "\n" + check + "\n"

@@ -108,6 +108,12 @@ class DDPM(nn.Module):
         return terms["nelbo"].mean() / self.data_dim
 
     @torch.no_grad()
+    def elbo(self, batch: torch.Tensor) -> torch.Tensor:
+        """Per-example ELBO in nats, ``(B, *data_shape) -> (B,)`` (one-sample estimate)."""
+        self._check(batch)
+        return -self._terms(batch)["nelbo"]
+
+    @torch.no_grad()
     def evaluate(self, batch: torch.Tensor) -> dict[str, float]:
         """Held-out ELBO terms (one t per example), simple loss and, for discrete data, bpd."""
         self._check(batch)

@@ -106,6 +106,11 @@ class VDM(nn.Module):
         return loss
 
     @torch.no_grad()
+    def elbo(self, batch: torch.Tensor) -> torch.Tensor:
+        """Per-example ELBO in nats, ``(B, *data_shape) -> (B,)`` (one-sample estimate)."""
+        return -self._terms(batch)["nelbo"]
+
+    @torch.no_grad()
     def evaluate(self, batch: torch.Tensor) -> dict[str, float]:
         """Held-out ELBO terms (nats per example), bpd for discrete data, gamma ends."""
         out = {k: float(v.mean()) for k, v in self._terms(batch).items()}
