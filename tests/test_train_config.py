@@ -1,5 +1,7 @@
 """Run configs: YAML onto dataclasses, errors that name the dotted key, overrides."""
 
+from pathlib import Path
+
 import pytest
 import yaml
 
@@ -103,3 +105,10 @@ def test_overrides_parse_as_yaml_and_apply(tmp_path):
         load_config(path, ["train.setps=3"])
     with pytest.raises(ValueError, match="does not exist"):
         load_config(tmp_path / "missing.yaml")
+
+
+@pytest.mark.parametrize("path", sorted((Path(__file__).resolve().parent.parent / "configs")
+                                        .glob("*vae_*.yaml")), ids=lambda p: p.name)
+def test_shipped_vae_configs_validate(path):
+    cfg = load_config(path)
+    assert cfg.model_name in ("vae", "hvae") and cfg.out_dir.startswith("runs/")
