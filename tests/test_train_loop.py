@@ -176,3 +176,18 @@ def test_cli_train_then_sample(tmp_path, capsys):
     assert sample_main(["--checkpoint", ck, "--num", "9", "--out", str(tmp_path / "s.png")]) == 0
     assert (tmp_path / "s.png").read_bytes()[:4] == b"\x89PNG"
     assert sample_main(["--checkpoint", ck, "--num", "9", "--out", str(tmp_path / "s.jpg")]) == 2
+
+
+def test_ema_weights_are_kept_and_loaded(tmp_path):
+    from diffusion_course.train.sample import load_trained
+
+    res = train(tiny(tmp_path, steps=3, eval_every=3, ema_decay=0.5))
+    ck = load_checkpoint(tmp_path / "checkpoint.pt")
+    raw, ema = ck["model"], ck["ema"]
+    # EMA after 3 steps: 0.125 w0 + 0.125 w1 + 0.25 w2 + 0.5 w3 differs from w3
+    assert any(not torch.equal(raw[k], ema[k]) for k in raw)
+    assert_same(weights(res.model), ema)  # train() returns the EMA model
+    model, _ = load_trained(tmp_path / "checkpoint.pt")
+    assert_same(weights(model), ema)
+    model, _ = load_trained(tmp_path / "checkpoint.pt", use_ema=False)
+    assert_same(weights(model), raw)
