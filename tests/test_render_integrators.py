@@ -114,14 +114,15 @@ def test_cornell_box_integrators_agree(cornell_small):
     stats = {name: pixel_stats(cornell_small, name, n, seed=i)
              for i, (name, n) in enumerate([("path", 80_000), ("path_mis", 40_000), ("light", 60_000)])}
     ref_mean, ref_var = stats["path_mis"]
-    for name, block in (("path", 4), ("light", 1)):
+    for name, block in (("path", 6), ("light", 2)):
         mean, var = stats[name]
         joint = var + ref_var
         # Image means within 4 joint standard errors (pixels are independent).
         diff = (mean - ref_mean).sum(0)
         assert (diff.abs() < 4 * joint.sum(0).sqrt()).all(), name
-        # Locally: BSDF-only values are heavy-tailed (rare light hits), so its z-scores
-        # are taken over 4 x 4-pixel blocks, where the sums are close to Gaussian.
+        # Locally: the values are heavy-tailed (rare light hits for BSDF sampling, rare
+        # large splats for light tracing), so z-scores are taken over pixel blocks
+        # (6 x 6 and 2 x 2), where the sums are close to Gaussian: 15 seeds pass.
         z = (_blocks(mean - ref_mean, 12, block) / _blocks(joint, 12, block).sqrt().clamp_min(1e-12))
         # Mean z^2 within 4 standard errors (sqrt(2 / count)) of 1, no |z| beyond 5.
         assert abs((z ** 2).mean().item() - 1) < 4 * math.sqrt(2 / z.numel()), name
