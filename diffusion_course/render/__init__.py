@@ -1,1 +1,30 @@
-"""A small physically based renderer: light paths as functions of primary samples."""
+"""A small physically based renderer in torch: light paths as functions of primary samples.
+
+Layers, bottom up (PBRT's, typed like Mitsuba's):
+
+* ``sampling`` (warps and densities), ``geometry`` (ray-primitive intersection),
+  ``microfacet`` + ``materials`` (BSDFs with ``sample/eval/pdf``), ``lights``
+  (area, point, sun: ``sample_li/pdf_li``), ``camera`` (pinhole);
+* ``scene`` (the compiled scene and its :class:`Features`) and ``loader`` (scene files);
+* ``path_space`` (f(x), per-technique area densities, MIS weights: the theory, explicit);
+* ``pathtracer`` and ``lighttracer`` (wavefront integrators ``u -> (film, value)``),
+  ``film`` (the integrator registry and the film), ``render`` (progressive loop with
+  error against time), ``imageio`` and ``cli`` (``dcourse render``).
+"""
+
+from .camera import PinholeCamera
+from .film import INTEGRATORS, get_integrator, relative_mse
+from .lighttracer import light_dimension, light_trace
+from .loader import load_scene, scene_from_dict
+from .mis import mis_weights
+from .path_space import Path, measurement_contribution, path_mis_weights, technique_pdfs
+from .pathtracer import path_dimension, path_trace
+from .render import RenderResult, render
+from .scene import Features, Scene
+
+__all__ = [
+    "PinholeCamera", "INTEGRATORS", "get_integrator", "relative_mse", "light_trace",
+    "light_dimension", "load_scene", "scene_from_dict", "mis_weights", "Path",
+    "measurement_contribution", "path_mis_weights", "technique_pdfs", "path_trace",
+    "path_dimension", "RenderResult", "render", "Features", "Scene",
+]
