@@ -240,3 +240,36 @@ def test_sun_and_point_light_over_a_plane(light, name):
     z = (mean[:, 0] - exact) / var[:, 0].sqrt().clamp_min(1e-12)
     # 36 pixels: mean z^2 within 4 standard errors of 1, none beyond 5 sigma.
     assert abs((z ** 2).mean().item() - 1) < 4 * math.sqrt(2 / 36) and z.abs().max() < 5
+
+
+def test_shading_normals_light_tracing_matches_path_tracing():
+    """A diffuse plane with wavy shading normals under a point light: light tracing needs
+    Veach's adjoint correction for shading normals to agree with path tracing."""
+    from diffusion_course.render.loader import scene_from_dict
+    scene = scene_from_dict({
+        "camera": {"position": [0, 2.5, 1.5], "target": [0, 0, 0], "fov": 35, "resolution": [12, 12]},
+        "materials": {"w": {"type": "diffuse", "reflectance": 0.7, "normal_waves": [
+            {"amplitude": 0.08, "wavelength": 0.6, "direction": [1, 0, 0.3]},
+            {"amplitude": 0.05, "wavelength": 0.4, "direction": [-0.2, 0, 1]}]}},
+        "shapes": [{"type": "rectangle", "material": "w",
+                    "to_world": [{"rotate": {"axis": [1, 0, 0], "angle": -90}}, {"scale": 4}]}],
+        "lights": [{"type": "point", "position": [0.5, 1.2, -0.3], "intensity": 2.0}],
+        "render": {"max_depth": 2}})
+    assert scene.features.normal_waves
+    a_mean, a_var = pixel_stats(scene, "path_mis", 30_000, seed=1)
+    b_mean, b_var = pixel_stats(scene, "light", 60_000, seed=2)
+    z = _blocks(b_mean - a_mean, 12, 2) / _blocks(a_var + b_var, 12, 2).sqrt().clamp_min(1e-12)
+    # 108 block values: mean z^2 within 4 standard errors of 1, none beyond 5 sigma.
+    assert abs((z ** 2).mean().item() - 1) < 4 * math.sqrt(2 / z.numel()) and z.abs().max() < 5
+    # The waves matter: the image differs from the flat plane's by far more than the noise.
+    flat = scene_from_dict({**{"camera": {"position": [0, 2.5, 1.5], "target": [0, 0, 0], "fov": 35,
+                                          "resolution": [12, 12]}},
+                            "materials": {"w": {"type": "diffuse", "reflectance": 0.7}},
+                            "shapes": [{"type": "rectangle", "material": "w",
+                                        "to_world": [{"rotate": {"axis": [1, 0, 0], "angle": -90}},
+                                                     {"scale": 4}]}],
+                            "lights": [{"type": "point", "position": [0.5, 1.2, -0.3], "intensity": 2.0}],
+                            "render": {"max_depth": 2}})
+    f_mean, f_var = pixel_stats(flat, "path_mis", 30_000, seed=3)
+    zf = (f_mean - a_mean) / (f_var + a_var).sqrt().clamp_min(1e-12)
+    assert (zf ** 2).mean() > 10
