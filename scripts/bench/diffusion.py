@@ -37,7 +37,8 @@ OURS = {
     "ddpm (posterior var)": lambda m, s, x, n, g: ddpm_sample(m, s, x, n, generator=g),
     "ddpm (beta var)": lambda m, s, x, n, g: ddpm_sample(m, s, x, n, variance="beta", generator=g),
     "ddim (eta=0)": lambda m, s, x, n, g: ddim_sample(m, s, x, n),
-    "heun (karras)": lambda m, s, x, n, g: heun_sample(m, s, x, n),
+    "heun (trailing)": lambda m, s, x, n, g: heun_sample(m, s, x, n),
+    "heun (karras)": lambda m, s, x, n, g: heun_sample(m, s, x, n, spacing="karras"),
     "dpm++2m (log-snr)": lambda m, s, x, n, g: dpmpp_2m_sample(m, s, x, n),
     "dpm++2m (trailing)": lambda m, s, x, n, g: dpmpp_2m_sample(m, s, x, n, spacing="trailing"),
 }
@@ -117,7 +118,7 @@ def _run_theirs(cls, kwargs, beta_schedule, mix, ours_sched, x_T, nfe, g):
 
 
 def exact_study(quick: bool) -> dict:
-    sizes = {"ring2d": 500, "aniso16d": 500} if quick else {"ring2d": 2000, "aniso16d": 3000}
+    sizes = {"ring2d": 500, "aniso16d": 500} if quick else {"ring2d": 2000, "aniso16d": 2500}
     nfes = [5, 20, 100] if quick else NFES
     mixtures = {"ring2d": ring_mixture(), "aniso16d": anisotropic_mixture()}
     schedules = {"linear": (linear_schedule(), "linear"),
@@ -214,7 +215,7 @@ def digits_study(quick: bool) -> dict:
     from diffusion_course.train.config import load_config
     from diffusion_course.train.loop import train
 
-    steps = 100 if quick else 1500
+    steps = 100 if quick else 1000
     _, test = load_dataset(DataConfig(name="digits", pixel_range="signed"))
     unit_test = (test + 1) / 2
     out = {"steps": steps, "floor_fd": frechet_floor(), "models": {}}

@@ -218,7 +218,7 @@ def ddpm_sample(model: Callable, schedule, x_T: torch.Tensor, nfe: int | None = 
 
 @torch.no_grad()
 def heun_sample(model: Callable, schedule, x_T: torch.Tensor, nfe: int, *,
-                spacing: str = "karras", prediction: str = "eps", clip_x0=None,
+                spacing: str = "trailing", prediction: str = "eps", clip_x0=None,
                 callback: Callable | None = None) -> torch.Tensor:
     """Heun's method on the probability-flow ODE, exactly ``nfe`` evaluations.
 
@@ -228,7 +228,9 @@ def heun_sample(model: Callable, schedule, x_T: torch.Tensor, nfe: int, *,
     correction) except the last, to the data, which is the x_0 prediction; an
     odd ``nfe = 2N - 1`` uses ``N`` grid points, an even ``nfe`` uses
     ``N = nfe/2 + 1`` and takes the first (noisiest, nearly linear) interval with
-    Euler alone.
+    Euler alone. The default spacing is ``"trailing"``: Karras et al.'s ``rho = 7``
+    (``spacing="karras"``) crowds the grid near ``sigma_min``, where a trapezoidal
+    correction across one huge interval overshoots badly below ~20 evaluations.
 
     Args:
         x_T: ``(batch, ...)``.
