@@ -169,8 +169,8 @@ def _digits(out_dir: Path, quick: bool) -> str:
             f"(the metric's floor, test vs train split: {floor:.3f}); training took "
             f"{result.records[-1]['wall_time']:.0f} s; negatives by `{model.cfg.sampler}` "
             f"(step {model.cfg.step_size:g}, noise {model.cfg.noise_scale:g}). "
-            "`ebm_samples_digits.png`: 64 of the samples (persistent chains continued for "
-            f"{model.cfg.sample_steps} more steps, clamped to [0, 1]).\n")
+            f"`ebm_samples_digits.png`: 64 of the samples ({model.cfg.sample_steps} steps from "
+            f"{model.cfg.sample_from}, clamped to [0, 1]).\n")
 
 
 def run(out_dir: Path, quick: bool = False) -> str:
@@ -185,7 +185,8 @@ def run(out_dir: Path, quick: bool = False) -> str:
     summary = (f"Lowest final KL: {best} ({runs[best]['final_grid_kl']:.3f}). " if finite else "")
     return ("## Energy-based models (contrastive divergence)\n\n"
             "The EBM p(x) = exp(f(x))/Z is trained by contrastive divergence; the negatives are "
-            "drawn by the sampler core's kernels with the EBM as target, from a replay buffer "
-            f"of persistent chains. {summary}Timings are on this machine's shared CPU.\n\n"
+            "drawn by the sampler core's kernels with the EBM as target (8 Gaussians: persistent "
+            "chains in a replay buffer; digits: short-run chains from noise). "
+            f"{summary}Timings are on this machine's shared CPU.\n\n"
             + toy_text + "\n![densities](ebm_density.png)\n\n" + digits_text
             + "\n![digit samples](ebm_samples_digits.png)\n")
