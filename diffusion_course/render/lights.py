@@ -136,7 +136,7 @@ class Lights:
             pdf_a = 1.0 / (self.count * self.emitter_area[loc.clamp(max=max(self.n_area - 1, 0))])
             pdf_w = pdf_a * d2 / cos_l.clamp_min(1e-30)
             le = self.area_radiance[loc.clamp(max=max(self.n_area - 1, 0))]
-            wt = torch.where((cos_l > 0)[:, None], le / pdf_w[:, None], torch.zeros_like(le))
+            wt = le / pdf_w[:, None] * (cos_l > 0)[:, None]          # pdf_w is finite (clamped)
             m = kind == AREA
             wi, dist = torch.where(m[:, None], w, wi), torch.where(m, d, dist)
             point, normal = torch.where(m[:, None], y, point), torch.where(m[:, None], ny, normal)
@@ -185,8 +185,7 @@ class Lights:
 
     def emitted(self, prim, ny, wo) -> torch.Tensor:
         """Radiance ``(N, 3)`` leaving ``prim`` towards ``wo`` (front side only)."""
-        le = self.prim_radiance[prim]
-        return torch.where((dot(ny, wo) > 0)[:, None], le, torch.zeros_like(le))
+        return self.prim_radiance[prim] * (dot(ny, wo) > 0)[:, None]
 
     def sun_escaped(self, d: torch.Tensor):
         """Sun radiance ``(N, 3)`` seen along escaping directions ``d``, and the NEE density ``(N,)``."""

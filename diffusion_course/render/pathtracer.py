@@ -94,7 +94,7 @@ def path_trace(scene, u: torch.Tensor, nee: bool = True, max_depth: int | None =
             value.index_add_(0, idx[miss], beta[miss] * le * w[:, None])
         # Missed rays are not compacted away here but carried with zero weight
         # to the single compaction at the end of the bounce (one gather, not two).
-        beta = torch.where(hit[:, None], beta, torch.zeros_like(beta))
+        beta = beta * hit[:, None]              # (finite values: a product is a cheap mask)
         prim = prim.clamp(min=0)
         t = torch.where(hit, t, torch.zeros_like(t))
         p = o + t[:, None] * d

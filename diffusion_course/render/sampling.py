@@ -24,8 +24,13 @@ __all__ = [
 
 
 def dot(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """Row-wise dot product: ``(..., 3), (..., 3) -> (...)``."""
-    return (a * b).sum(-1)
+    """Row-wise dot product: ``(..., 3), (..., 3) -> (...)``.
+
+    Written as two fused multiply-adds: a reduction over a last dimension of
+    size 3 is several times slower on CPU.
+    """
+    a, b = torch.broadcast_tensors(a, b)
+    return torch.addcmul(torch.addcmul(a[..., 0] * b[..., 0], a[..., 1], b[..., 1]), a[..., 2], b[..., 2])
 
 
 def coordinate_frame(n: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
