@@ -7,14 +7,15 @@ the Gaussian's precision), Pyro as a ``potential_fn`` that calls our torch
 float64, like our chains. Everything here is optional: ``available()`` says
 what is installed and the benchmark skips the rest with a note.
 
-Timing. NumPyro compiles on first use, so its run is split in three timed
-calls on one ``MCMC`` object: the warm-up (compilation included), a first
-sampling call (compilation of the sampling loop included) and a second,
-identical sampling call from where the first ended. ESS and gradient counts
-come from the second call, and its time is the sampling time; the compile
-time reported is (first call - second call). Pyro runs one chain (its
-multi-chain mode forks processes, which a 2-core machine cannot run in
-parallel) and is timed from its own per-iteration hook.
+Timing. NumPyro compiles on first use. Its compile time is measured by a
+probe: a separate ``MCMC`` with one warm-up iteration and one draw (so the
+figure is an upper bound: compilation plus two iterations). The real run is
+then timed in three calls on one ``MCMC`` object: the warm-up (which compiles
+again, for its own object), a first sampling call and a second, identical
+sampling call from where the first ended. ESS and gradient counts come from
+the second call, and its time is the sampling time, free of compilation.
+Pyro runs one chain (its multi-chain mode forks processes, which a 2-core
+machine cannot run in parallel) and is timed from its own per-iteration hook.
 """
 
 from __future__ import annotations
@@ -80,18 +81,27 @@ def run_numpyro(target, x0: torch.Tensor, num_samples: int, warmup: int, dense: 
     from numpyro.infer import MCMC, NUTS
 
     chains = x0.shape[0]
-    kernel = NUTS(potential_fn=_jax_potential(target), dense_mass=dense)
+    potential = _jax_potential(target)
+    init = jax.numpy.asarray(x0.detach().to(torch.float64).cpu().numpy())
+    keys = jax.random.split(jax.random.PRNGKey(seed), 4)
+
+    start = time.perf_counter()
+    probe = MCMC(NUTS(potential_fn=potential, dense_mass=dense), num_warmup=1, num_samples=1,
+                 num_chains=chains, chain_method="vectorized", progress_bar=False)
+    probe.run(keys[3], init_params=init)
+    jax.block_until_ready(probe.get_samples())
+    compile_time = time.perf_counter() - start
+
+    kernel = NUTS(potential_fn=potential, dense_mass=dense)
     mcmc = MCMC(kernel, num_warmup=warmup, num_samples=num_samples, num_chains=chains,
                 chain_method="vectorized", progress_bar=False)
-    init = jax.numpy.asarray(x0.detach().to(torch.float64).cpu().numpy())
-    keys = jax.random.split(jax.random.PRNGKey(seed), 3)
 
     start = time.perf_counter()
     mcmc.warmup(keys[0], init_params=init, extra_fields=("num_steps",), collect_warmup=True)
     warm_steps = int(np.asarray(mcmc.get_extra_fields()["num_steps"]).sum())
     warm_time = time.perf_counter() - start
     times = []
-    for key in keys[1:]:
+    for key in keys[1:3]:
         mcmc.post_warmup_state = mcmc.last_state
         start = time.perf_counter()
         mcmc.run(key, extra_fields=("num_steps",))
@@ -101,7 +111,7 @@ def run_numpyro(target, x0: torch.Tensor, num_samples: int, warmup: int, dense: 
     grads = int(np.asarray(mcmc.get_extra_fields()["num_steps"]).sum())
     out = _summary(draws, grads, times[1])
     out.update(version=numpyro.__version__, chains=chains, warmup_time_s=warm_time,
-               warmup_grad_evals=warm_steps, compile_time_s=max(times[0] - times[1], 0.0),
+               warmup_grad_evals=warm_steps, compile_time_s=compile_time,
                first_sampling_call_s=times[0], mass="dense" if dense else "diag",
                mean=draws.reshape(-1, draws.shape[-1]).mean(0).tolist())
     return out

@@ -116,6 +116,13 @@ def _f(value, fmt: str = ".3g") -> str:
     return format(value, fmt)
 
 
+def _load(payload: dict) -> str:
+    loads = payload.get("load_average")
+    if not loads:
+        return "not recorded"
+    return " -> ".join(f"{v:.1f}" for v in loads) + " (1-min, at start and end)"
+
+
 def _met(met) -> str:
     if isinstance(met, str):
         return met.replace("no", "**no**")
@@ -157,17 +164,29 @@ def _compare_table(payload: dict) -> list[str]:
     if not comp.get("runs") or not any(comp["installed"].values()):
         return ["NumPyro and Pyro are not installed (`pip install -e '.[compare]'`): comparison skipped."]
     lines = ["| target | sampler | chains | min bulk ESS/s | min ESS/1000 grads | max R-hat | "
-             "sampling s | warm-up s | compile s | ours (HMC dense) / theirs, ESS/s | "
-             "ours / theirs, ESS/1000 grads |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "sampling s | warm-up s | compile s | ours / theirs, ESS/s (HMC dense; diag) | "
+             "ours / theirs, ESS/1000 grads (dense; diag) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for tname, row in comp["runs"].items():
-        ours = payload["targets"][tname]["kernels"]["HMC dense"]
+        ours = payload["targets"][tname]["kernels"]
         for lib_name, r in row.items():
+            ratio = lambda key, ours=ours, r=r: "; ".join(_f(ours[k][key] / r[key])
+                                                          for k in ("HMC dense", "HMC diag"))
             lines.append(
                 f"| {tname} | {lib_name} {r['version']} NUTS ({r['mass']}) | {r['chains']} | "
                 f"{_f(r['ess_per_s'])} | {_f(r['ess_per_1000_grads'])} | {_f(r['rhat_max'], '.4f')} | "
                 f"{_f(r['sampling_time_s'])} | {_f(r['warmup_time_s'])} | "
-                f"{_f(r.get('compile_time_s'))} | {_f(ours['ess_per_s'] / r['ess_per_s'])} | "
-                f"{_f(ours['ess_per_1000_grads'] / r['ess_per_1000_grads'])} |")
+                f"{_f(r.get('compile_time_s'))} | {ratio('ess_per_s')} | {ratio('ess_per_1000_grads')} |")
+    lines += ["", "NumPyro runs its own potential written in JAX from the same data, 64 vectorized "
+              "chains, float64, one XLA thread; its warm-up time includes compiling its warm-up "
+              "loop, and 'compile s' is a separate probe run (one warm-up iteration, one draw), an "
+              "upper bound on compilation. Its sampling time is a second, identical sampling call, "
+              "free of compilation. On the logistic regression NumPyro uses its default diagonal "
+              "metric, on the stiff Gaussian a dense one (the only one that works there). Pyro "
+              "runs one chain on our torch `log_prob` (its multi-chain mode forks processes that "
+              "2 cores cannot run side by side); on the stiff Gaussian its short warm-up cannot "
+              "learn a 100x100 dense metric (see its R-hat), so there its time per leapfrog step is "
+              "the meaningful comparison, not its ESS."]
     pyro = [r for row in comp["runs"].values() for k, r in row.items() if k == "pyro"]
     if pyro:
         per = ", ".join(f"{1e3 * r['time_per_grad_s']:.2f} ms" for r in pyro)
@@ -183,7 +202,11 @@ def markdown(payload: dict, figures: list[str]) -> str:
         f"`python scripts/benchmark.py samplers{' --quick' if cfg['quick'] else ''}` "
         f"(torch {cfg['torch']}, {cfg['threads']} thread(s), {cfg['chains']} chains, "
         f"{cfg['warmup']} warm-up iterations, {cfg['samples']} draws per chain; "
-        f"total {payload['total_time_s']:.0f} s).", "",
+        f"total {payload['total_time_s']:.0f} s, load average {_load(payload)}).", "",
+        "Timings come from a shared 2-core machine: with a load average above 2 other jobs took "
+        "most of the CPU, so absolute times are slower than on an idle machine by about the "
+        "load / 2. Ratios taken within one run (overheads, ours / theirs) are the meaningful "
+        "numbers.", "",
         "Every kernel warms up for the same number of iterations (dual-averaging step size for MH "
         "at 0.234 and MALA at 0.574 acceptance; HMC at 0.8 with Stan's windowed diagonal or "
         "dense metric). ULA has no acceptance rate to aim at and uses MALA's adapted step. "
@@ -223,11 +246,17 @@ def markdown(payload: dict, figures: list[str]) -> str:
     for name in figures:
         what = "maximum standardized mean error" if "mean" in name else "relative covariance error"
         lines.append(
-            f"- `{name}`: one log-log panel per target, {what} of all chains' draws so far against "
-            "wall time since the start of warm-up, one line per kernel. Exact kernels that mix "
-            "fall along a line of slope -1/2 (Monte Carlo rate) until they reach the reference's "
-            "own error; a line that stays flat belongs to a kernel that is stuck (MH and ULA on "
-            "the stiff Gaussian) or biased (ULA's floor is its discretization bias).")
+            f"- `{name}`: one log-log panel per target, the {what} of all chains' draws so far "
+            "against wall time since the start of warm-up (so a kernel's line starts when its "
+            "warm-up ends), one line per kernel. A kernel that mixes falls along a slope of -1/2 "
+            "(the Monte Carlo rate) until it meets the ground truth's own error; a flat line "
+            "is a kernel that is stuck or biased.")
+    lines += ["", "Which kernels end within 5 standard errors of the true mean (what the figures "
+              "show at their right end):", ""]
+    for tname, row in results.items():
+        good = [k for k, v in row["kernels"].items() if v["moments_correct"]]
+        bad = [k for k, v in row["kernels"].items() if not v["moments_correct"]]
+        lines.append(f"- {tname}: correct: {', '.join(good) or 'none'}; off: {', '.join(bad) or 'none'}")
     return "\n".join(lines) + "\n"
 
 

@@ -43,7 +43,7 @@ FULL = dict(chains=64, warmup=1000, samples=1000, reference_samples=4000, max_le
             # vectorized chains adapt a 100x100 dense metric each from its own draws, so the stiff
             # Gaussian gets Stan's default 1000 warm-up iterations; Pyro runs one slow chain.
             compare={"logistic regression (1000 x 25)": (500, 500, 200, 200),
-                     "stiff Gaussian (100-d, cond 1e6)": (1000, 300, 100, 100)})
+                     "stiff Gaussian (100-d, cond 1e6)": (1000, 300, 200, 100)})
 QUICK = dict(chains=64, warmup=60, samples=40, reference_samples=100, max_leapfrog=20,
              bare_repeats=(10, 3), overhead_block_s=0.01, compare={})
 
@@ -217,6 +217,7 @@ def run(out_dir: Path, quick: bool = False) -> str:
     used = int(os.environ.get("OMP_NUM_THREADS", "1"))
     torch.set_num_threads(used)
     start = time.perf_counter()
+    load_start = os.getloadavg()[0] if hasattr(os, "getloadavg") else math.nan
     try:
         specs = build_targets(out_dir, cfg, quick)
         results: dict = {}
@@ -238,11 +239,15 @@ def run(out_dir: Path, quick: bool = False) -> str:
             results[tname] = {"dim": dim, "ground_truth": spec["how"], "bare_time_s": bare,
                               "kernels": measured}
         bar.close()
+        # Saved before the (long) comparison, so an interrupted run keeps our own numbers.
+        lib.write_json(out_dir / "samplers.json", {"config": cfg, "targets": results,
+                                                   "compare": {"pending": True}})
         comparison = _compare(specs, cfg, results)
     finally:
         torch.set_num_threads(threads)
     payload = {"config": dict(cfg, quick=quick, torch=torch.__version__, threads=used),
-               "total_time_s": time.perf_counter() - start, "targets": results, "compare": comparison}
+               "total_time_s": time.perf_counter() - start, "targets": results, "compare": comparison,
+               "load_average": [load_start, os.getloadavg()[0] if hasattr(os, "getloadavg") else math.nan]}
     payload["goals"] = report.goals(payload)
     lib.write_json(out_dir / "samplers.json", payload)
     figures = report.plot_errors(results, out_dir)
