@@ -75,26 +75,36 @@ def plot_errors(results: dict, out_dir: Path) -> list[str]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from matplotlib.ticker import NullFormatter
+
+    kernels = list(next(iter(results.values()))["kernels"])
+    colours = {k: f"C{i}" for i, k in enumerate(kernels)}  # fixed, even when a line is skipped
     names = []
     for key, label in (("mean_error", "max standardized mean error"),
                        ("cov_error", "relative covariance error")):
         cols = 4
         rows = math.ceil(len(results) / cols)
-        fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.4 * rows), squeeze=False)
+        fig, axes = plt.subplots(rows, cols, figsize=(4.4 * cols, 3.6 * rows), squeeze=False)
         for ax, (tname, row) in zip(axes.flat, results.items()):
             for kname, k in row["kernels"].items():
                 t, e = np.asarray(k["curve"]["time"], float), np.asarray(k["curve"][key], float)
                 ok = np.isfinite(e) & (e > 0)
                 if ok.any():
-                    ax.loglog(t[ok], e[ok], marker=".", label=kname)
+                    # A chain that ran off to 1e90 must not flatten the others: such errors are
+                    # drawn at 100, the top edge (noted in the text).
+                    ax.loglog(t[ok], np.minimum(e[ok], 1e2), marker=".", color=colours[kname],
+                              label=kname)
+            ax.xaxis.set_minor_formatter(NullFormatter())
             ax.set_title(tname, fontsize=9)
-            ax.set_xlabel("wall time incl. warm-up [s]")
+            ax.set_xlabel("wall time incl. warm-up [s]", fontsize=8)
             ax.set_ylabel(label, fontsize=8)
             ax.grid(True, which="both", alpha=0.3)
         for ax in list(axes.flat)[len(results):]:
             ax.axis("off")
-        axes.flat[0].legend(fontsize=7)
+        handles = [plt.Line2D([], [], color=colours[k], marker=".", label=k) for k in kernels]
+        axes.flat[-1].legend(handles=handles, loc="center", fontsize=9)
         fig.suptitle(f"{label} against wall time, 64 chains", fontsize=11)
+        fig.tight_layout()
         name = f"samplers_{key}_vs_time.png"
         _save(fig, out_dir / name)
         plt.close(fig)
@@ -250,7 +260,9 @@ def markdown(payload: dict, figures: list[str]) -> str:
             "against wall time since the start of warm-up (so a kernel's line starts when its "
             "warm-up ends), one line per kernel. A kernel that mixes falls along a slope of -1/2 "
             "(the Monte Carlo rate) until it meets the ground truth's own error; a flat line "
-            "is a kernel that is stuck or biased.")
+            "is a kernel that is stuck or biased. Errors above 100 are drawn at 100: a line there "
+            "is a run whose chains left the target (ULA on the banana, MH on kidiq); one missing "
+            "altogether had non-finite draws (ULA on kidiq).")
     lines += ["", "Which kernels end within 5 standard errors of the true mean (what the figures "
               "show at their right end):", ""]
     for tname, row in results.items():
