@@ -29,6 +29,18 @@ ROOT = Path(__file__).resolve().parents[2]
 SCENES = ["cornell_box", "cornell_spheres", "pool"]
 INTEGRATORS = ["path", "path_mis", "light"]
 REFERENCE_SPP = 1024
+NOTES = {
+    "cornell_box": [
+        "All three unbiased estimators converge at about the Monte Carlo rate; NEE + MIS and "
+        "light tracing have relMSE x spp about 80x below BSDF sampling alone (the light is "
+        "small). The reference's own relMSE is about 0.27 / 1024 = 2.6e-4, a floor that "
+        "flattens the last points of the best curves."],
+    "cornell_spheres": [
+        "Caustics under the glass sphere make `path_mis` heavy-tailed (fireflies: its error "
+        "falls unevenly, slope shallower than -1 over 20 s). Light tracing cannot reach the "
+        "camera through a specular vertex, so the spheres' interiors seen directly stay "
+        "black: its error levels off at that missing energy (the course's Fig. 6)."],
+}
 
 
 def _reference(out_dir: Path, name: str, quick: bool):
@@ -141,6 +153,7 @@ def run(out_dir: Path, quick: bool = False) -> str:
             md += [f"| {i} | {e['spp']} | {e['paths_per_second']:.3g} | "
                    f"{', '.join(f'{m:.3g}' for m in e['mean'])} | {e['black_fraction']:.1%} |"
                    for i, e in rows]
+        md += [""] + NOTES.get(name, [])
         md += ["", f"![renders](render_{name}.png)", "",
                f"Figure: `{name}` rendered in equal time by " + ", ".join(INTEGRATORS)
                + (" and the reference (right)" if ref is not None else "") + ", tonemapped (sRGB, clamped).", ""]
