@@ -121,6 +121,11 @@ class Geometry:
     # -- intersection ------------------------------------------------------
     def _planar_t(self, o, d):
         """Hit distances ``(N, P)`` (``inf`` for a miss) against the planar primitives."""
+        t, hit = self._planar_hits(o, d)
+        return torch.where(hit, t, torch.inf)
+
+    def _planar_hits(self, o, d):
+        """Plane distances ``t (N, P)`` and whether each is a hit (inside, ``t > 0``)."""
         oh = torch.cat([o, torch.ones_like(o[:, :1])], 1)
         t = (oh @ self._o_n) / (d @ self._d_n)            # plane: n.(o + t d - q) = 0
         a = torch.addcmul(oh @ self._o_a, t, d @ self._d_a)
@@ -131,7 +136,7 @@ class Geometry:
             inside = (a >= 0) & (b >= 0) & (b <= 1) & (torch.addcmul(a, b, self._tri) <= 1)
         else:
             inside = (a >= 0) & (b >= 0) & (a <= 1) & (b <= 1)
-        return torch.where(inside & (t > 0), t, torch.inf)
+        return t, inside & (t > 0)
 
     def _sphere_t(self, o, d):
         """Hit distances ``(N, S)`` against the spheres (nearest positive root)."""
@@ -191,9 +196,18 @@ class Geometry:
 
     def occluded(self, o: torch.Tensor, d: torch.Tensor, dist: torch.Tensor,
                  spheres: bool = True) -> torch.Tensor:
-        """Whether anything lies on the segment ``o + t d``, ``0 < t < dist``: ``(N,)`` bool."""
-        t, _ = self.intersect(o, d, spheres)
-        return t < dist
+        """Whether anything lies on the segment ``o + t d``, ``0 < t < dist``: ``(N,)`` bool.
+
+        An any-hit query: no nearest hit is needed, so no masked minimum either.
+        """
+        with torch.no_grad():
+            blocked = torch.zeros(o.shape[0], dtype=torch.bool, device=o.device)
+            if self.num_planar:
+                t, hit = self._planar_hits(o, d)
+                blocked = (hit & (t < dist[:, None])).any(1)
+            if spheres and self.num_spheres:
+                blocked = blocked | (self._sphere_t(o, d) < dist[:, None]).any(1)
+        return blocked
 
     # -- surface records ---------------------------------------------------
     def normal(self, p: torch.Tensor, prim: torch.Tensor, spheres: bool = True) -> torch.Tensor:

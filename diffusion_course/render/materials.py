@@ -75,18 +75,19 @@ class Diffuse:
 
     def sample(self, idx, wo, u, mode="radiance"):
         wi = square_to_cosine_hemisphere(u[:, 1:])
-        ok = (wo[:, 2] > 0) & (wi[:, 2] > 0)
+        # All values are finite here, so multiplying by the mask is a cheap where().
+        ok = ((wo[:, 2] > 0) & (wi[:, 2] > 0)).to(wo.dtype)
         one = torch.ones_like(wo[:, 0])
-        return BSDFSample(wi, _valid(self.reflectance[idx], ok), _valid(cosine_hemisphere_pdf(wi), ok),
-                          torch.zeros_like(ok), one)
+        return BSDFSample(wi, self.reflectance[idx] * ok[:, None], cosine_hemisphere_pdf(wi) * ok,
+                          torch.zeros_like(ok, dtype=torch.bool), one)
 
     def eval(self, idx, wo, wi, mode="radiance"):
-        ok = (wo[:, 2] > 0) & (wi[:, 2] > 0)
-        return _valid(self.reflectance[idx] * (wi[:, 2] / math.pi)[:, None], ok)
+        ok = ((wo[:, 2] > 0) & (wi[:, 2] > 0)).to(wo.dtype)
+        return self.reflectance[idx] * (wi[:, 2] * ok / math.pi)[:, None]
 
     def pdf(self, idx, wo, wi):
-        ok = (wo[:, 2] > 0) & (wi[:, 2] > 0)
-        return _valid(cosine_hemisphere_pdf(wi), ok)
+        ok = ((wo[:, 2] > 0) & (wi[:, 2] > 0)).to(wo.dtype)
+        return cosine_hemisphere_pdf(wi) * ok
 
 
 class Mirror:
