@@ -54,10 +54,11 @@ def test_ula_with_a_step_far_too_large_reports_divergence():
     # On N(0, I) a ULA step of h = 50 multiplies x by (1 - h) = -49: float32 overflows within
     # 25 steps, the core rejects the non-finite step and counts a divergence for every chain.
     model = _gaussian_model(sampler="ula", step_size=50.0, mcmc_steps=40, init="noise")
-    with pytest.warns(RuntimeWarning, match="diverged"):
-        loss = model.loss(torch.zeros(32, 2))
+    with pytest.warns(RuntimeWarning, match="exploded"):  # chains parked near 1e37 ...
+        with pytest.warns(RuntimeWarning, match="diverged"):
+            loss = model.loss(torch.zeros(32, 2))
     assert model.last_terms["divergent_frac"] == 1.0
-    assert not torch.isfinite(loss)  # chains parked at ~1e37: their energies overflow
+    assert not torch.isfinite(loss)  # ... have energies that overflow: the loop would stop
 
 
 def test_mh_with_very_low_acceptance_is_reported():
