@@ -5,7 +5,7 @@ import math
 
 import pytest
 import torch
-from render_helpers import (
+from test_render_helpers import (
     form_factor_irradiance,
     form_factor_scene,
     furnace_scene,

@@ -12,7 +12,7 @@ import torch
 
 mi = pytest.importorskip("mitsuba")
 
-from render_helpers import pixel_stats  # noqa: E402
+from test_render_helpers import pixel_stats  # noqa: E402
 
 from diffusion_course.render.camera import PinholeCamera  # noqa: E402
 from diffusion_course.render.loader import load_scene  # noqa: E402

@@ -4,7 +4,7 @@ their MIS combination is unbiased against the closed-form direct lighting."""
 import math
 
 import torch
-from render_helpers import form_factor_irradiance, form_factor_scene
+from test_render_helpers import form_factor_irradiance, form_factor_scene
 
 from diffusion_course.render.lighttracer import light_trace
 from diffusion_course.render.path_space import (

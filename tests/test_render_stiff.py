@@ -5,7 +5,7 @@ import math
 
 import pytest
 import torch
-from render_helpers import form_factor_scene, furnace_scene, path_totals
+from test_render_helpers import form_factor_scene, furnace_scene, path_totals
 
 from diffusion_course.render.film import get_integrator
 from diffusion_course.render.geometry import offset_origin

@@ -1,4 +1,5 @@
-"""Small scenes with closed-form answers and Monte Carlo statistics for the renderer tests."""
+"""Shared scenes with closed-form answers and Monte Carlo statistics for the renderer tests
+(no tests of its own: a helper module named to sit with the renderer's test files)."""
 
 import math
 
