@@ -11,6 +11,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import torch
+
 from diffusion_course.render.camera import PinholeCamera
 from diffusion_course.render.cli import plot_error_curves
 from diffusion_course.render.imageio import atomic_write_bytes, read_pfm, write_pfm, write_png
@@ -23,8 +25,20 @@ RES = 64          # half the scene's resolution: the reference is averaged 2 x 2
 
 
 def run(out_dir: Path) -> list[str]:
-    """Render, write the images and the error curve into ``out_dir``; one line per file."""
-    out_dir = Path(out_dir)
+    """Render, write the images and the error curve into ``out_dir``; one line per file.
+
+    Runs on one thread (restored afterwards): batches of a few thousand paths gain
+    little from two, and on a busy machine two threads' barriers can cost tenfold.
+    """
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        return _run(Path(out_dir))
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _run(out_dir: Path) -> list[str]:
     out_dir.mkdir(parents=True, exist_ok=True)
     scene = load_scene(ROOT / "configs/scenes/cornell_box.yaml")
     cam = scene.camera
