@@ -273,3 +273,14 @@ def test_shading_normals_light_tracing_matches_path_tracing():
     f_mean, f_var = pixel_stats(flat, "path_mis", 30_000, seed=3)
     zf = (f_mean - a_mean) / (f_var + a_var).sqrt().clamp_min(1e-12)
     assert (zf ** 2).mean() > 10
+
+
+@pytest.mark.slow
+def test_cornell_box_light_tracing_agrees_precisely(cornell_small):
+    """Ten times the samples of the fast agreement test: sensitive enough to catch a
+    missing cosine in the sensor importance (mean z^2 near 6 with that bug planted)."""
+    ref_mean, ref_var = pixel_stats(cornell_small, "path_mis", 400_000, seed=21)
+    mean, var = pixel_stats(cornell_small, "light", 600_000, seed=22)
+    z = _blocks(mean - ref_mean, 12, 2) / _blocks(var + ref_var, 12, 2).sqrt().clamp_min(1e-12)
+    # 108 block values: mean z^2 within 4 standard errors of 1, none beyond 5 sigma.
+    assert abs((z ** 2).mean().item() - 1) < 4 * math.sqrt(2 / z.numel()) and z.abs().max() < 5
