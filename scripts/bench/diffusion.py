@@ -330,7 +330,9 @@ def _markdown(exact: dict, digits: dict | None, files: list[str]) -> str:
             lines.append("")
     # Best of ours vs best of theirs on the 16-D mixture.
     lines += ["**Best sampler per NFE on the 16-D mixture** (lowest SW2 among those run)", "",
-              "| schedule | NFE | best of ours | best of diffusers |", "|---|---|---|---|"]
+              "| schedule | NFE | best of ours | best of diffusers | ours - theirs, in floor sd |",
+              "|---|---|---|---|---|"]
+    sd = exact["floors"]["aniso16d"]["sw2_sd"]
     for sname in ("linear", "cosine"):
         for i, nfe in enumerate(exact["nfes"]):
             best = {}
@@ -342,8 +344,19 @@ def _markdown(exact: dict, digits: dict | None, files: list[str]) -> str:
                     by_name.setdefault(r["sampler"], []).append(r)
                 cands = [v[i] for v in by_name.values() if len(v) > i]
                 b = min(cands, key=lambda r: r["sw2"]) if cands else None
-                best[who] = f"{b['sampler']} {b['sw2']:.3f}" if b else "—"
-            lines.append(f"| {sname} | {nfe} | {best['ours']} | {best['diffusers']} |")
+                best[who] = b
+            cell = {k: f"{b['sampler']} {b['sw2']:.3f}" if b else "—" for k, b in best.items()}
+            gap = (f"{(best['ours']['sw2'] - best['diffusers']['sw2']) / sd:+.2f}"
+                   if best["ours"] and best["diffusers"] else "—")
+            lines.append(f"| {sname} | {nfe} | {cell['ours']} | {cell['diffusers']} | {gap} |")
+    lines += ["", "Reading: a gap below +1 floor sd is a tie at this sample size (the two "
+              "sides share x_T, so the deterministic samplers agree to many digits where they "
+              "are the same method: our DDIM and diffusers' DDIM/Euler rows coincide). Heun with "
+              "either side's spacing needs ~20+ evaluations and diverges at 5 on the cosine "
+              "schedule (its first interval starts at sigma/alpha ~ 2e4); diffusers' Heun on the "
+              "16-D mixture levels off above the floor under this driver (not investigated). "
+              "DPM-Solver++ is best with log-SNR spacing on the cosine schedule and with trailing "
+              "spacing on the linear one."]
     lines += ["", "**Stress cases** (16-D mixture): finite output or not. Ours keep float64 "
               "log-alpha-bar tables and strictly decreasing integer grids.", "",
               "| case | sampler | SW2 | NaN or error |", "|---|---|---|---|"]
@@ -359,14 +372,27 @@ def _markdown(exact: dict, digits: dict | None, files: list[str]) -> str:
         lines += [f"**Digits** ({digits['steps']} training steps each on CPU; the Fréchet floor "
                   f"test-vs-train is {digits['floor_fd']:.2f}; see the VAE section for the VAE and "
                   "HVAE rows on the same metric)", "",
-                  "| model | final test bpd | train time (s) | sampler | NFE | FD | sampling time (s) |",
+                  "| model | final test bpd | training wall time (s) | sampler | NFE | FD | sampling time (s) |",
                   "|---|---|---|---|---|---|---|"]
         for name, m in digits["models"].items():
-            bpd = [r["bpd"] for r in m["records"] if "bpd" in r]
+            bpd = [r["bpd"] for r in m["records"] if r.get("bpd") is not None]
+            wall = m["records"][-1].get("wall_time", float("nan")) if m["records"] else float("nan")
             for r in m["sampling"]:
                 lines.append(f"| {name} | {bpd[-1] if bpd else float('nan'):.3f} | "
-                             f"{m['train_wall_s']:.0f} | {r['sampler']} | {r['nfe']} | "
+                             f"{wall:.0f} | {r['sampler']} | {r['nfe']} | "
                              f"{r['fd']:.2f} | {r['wall_s']:.2f} |")
+        vae = ROOT / "benchmarks" / "vae.json"
+        if vae.exists():
+            info = json.loads(vae.read_text())
+            lines += ["", f"VAE section rows on the same Fréchet metric (its own protocol: "
+                      f"{info.get('fd_samples')} samples against the *binarized* test split, floor "
+                      f"{info.get('fd_floor', float('nan')):.2f}; Bernoulli likelihood, so no bits/dim "
+                      "comparable with the 17-level bound above):", "",
+                      "| model | final FD | final test ELBO (nats/image) |", "|---|---|---|"]
+            for name, run in info.get("runs", {}).items():
+                recs = [r for r in run.get("records", []) if r.get("fd") is not None]
+                if recs:
+                    lines.append(f"| {name} | {recs[-1]['fd']:.2f} | {recs[-1].get('elbo', float('nan')):.2f} |")
         lines += ["", "`diffusion_digits.png`: left, held-out bits/dim (discretised decoder over "
                   "the 17 levels) against wall time; middle, training loss against wall time; "
                   "right, the digits Fréchet distance against sampling NFE for each sampler, with "
