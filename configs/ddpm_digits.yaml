@@ -1,11 +1,13 @@
 # DDPM on scikit-learn's digits (8x8, 17 intensity levels scaled to [-1, 1]), small UNet.
 # Bits/dim use the discretised Gaussian decoder over the 17 levels (no dequantisation noise).
+# v-prediction (Salimans & Ho 2022): with the cosine schedule alpha(T-1) ~ 5e-5, and an
+# eps-network's error would be multiplied by 1/alpha ~ 2e4 in x0 = (x - sigma eps)/alpha.
 # python scripts/train.py --config configs/ddpm_digits.yaml
 model:
   name: ddpm
   schedule: cosine
   T: 1000
-  prediction: eps
+  prediction: v
   loss: simple
   channels: [32, 64]
   emb_dim: 64
