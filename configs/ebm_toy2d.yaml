@@ -1,12 +1,16 @@
 # Energy-based model on a 2-D toy density, trained by contrastive divergence with
-# persistent ULA chains (replay buffer). Other toy sets and samplers by override:
+# persistent ULA chains (replay buffer). Tuned for 8 Gaussians: grid KL(true || model)
+# 0.058 after 1500 steps (seed 0; MALA 0.053, MH 0.066, see benchmarks/ebm.md).
 #   python scripts/train.py --config configs/ebm_toy2d.yaml
-#   python scripts/train.py --config configs/ebm_toy2d.yaml --set data.name=two_moons --set model.grid_reference=two_moons
-#   python scripts/train.py --config configs/ebm_toy2d.yaml --set data.name=checkerboard --set model.grid_reference=checkerboard
-#   python scripts/train.py --config configs/ebm_toy2d.yaml --set data.name=pinwheel --set model.grid_reference=null
 #   python scripts/train.py --config configs/ebm_toy2d.yaml --set model.sampler=mala --set model.step_size=0.05
 #   python scripts/train.py --config configs/ebm_toy2d.yaml --set model.sampler=mh --set model.step_size=0.3
-# (pinwheel has no closed-form density: its run reports grid_nll, not grid_kl).
+# The thinner sets need a gentler run: lr 1e-3 and a small energy regularizer, which pins
+# the free constant of f (without it f drifts and the run stops with exploding energies).
+# Measured with seed 0 after 1500 steps: two moons KL 0.19, checkerboard KL 0.28 (default
+# settings), pinwheel held-out grid NLL 2.59 (no closed-form density, so no KL).
+#   python scripts/train.py --config configs/ebm_toy2d.yaml --set data.name=two_moons --set model.grid_reference=two_moons --set train.lr=1e-3 --set model.energy_reg=0.01
+#   python scripts/train.py --config configs/ebm_toy2d.yaml --set data.name=checkerboard --set model.grid_reference=checkerboard
+#   python scripts/train.py --config configs/ebm_toy2d.yaml --set data.name=pinwheel --set model.grid_reference=null --set train.lr=1e-3 --set model.energy_reg=0.01
 model:
   name: ebm
   net: mlp

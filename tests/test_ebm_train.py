@@ -76,9 +76,9 @@ def test_sample_script_writes_samples_of_a_trained_run(tmp_path):
 
 
 @pytest.mark.parametrize("overrides", [
-    ["data.name=two_moons", "model.grid_reference=two_moons"],
+    ["data.name=two_moons", "model.grid_reference=two_moons", "train.lr=1e-3", "model.energy_reg=0.01"],
     ["data.name=checkerboard", "model.grid_reference=checkerboard"],
-    ["data.name=pinwheel", "model.grid_reference=null"],
+    ["data.name=pinwheel", "model.grid_reference=null", "train.lr=1e-3", "model.energy_reg=0.01"],
     ["model.sampler=mala", "model.step_size=0.05"],
     ["model.sampler=mh", "model.step_size=0.3"],
 ])
