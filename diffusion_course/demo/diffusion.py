@@ -70,9 +70,11 @@ def _tiny_digits(out_dir: Path, plt) -> list[str]:
 
     config = Path(__file__).resolve().parents[2] / "configs" / "ddpm_digits.yaml"
     run_dir = out_dir / "ddpm_digits_tiny"
-    cfg = load_config(config, ["train.steps=300", "train.eval_every=150", "train.fid_samples=0",
+    # EMA off: with 0.999 a few hundred steps would still sample mostly the initial weights.
+    cfg = load_config(config, ["train.steps=500", "train.eval_every=250", "train.fid_samples=0",
                                "train.batch_size=64", "model.channels=[16,32]",
-                               "train.checkpoint_every=300", f"out_dir={run_dir}",
+                               "train.checkpoint_every=500", "train.ema_decay=0",
+                               f"out_dir={run_dir}",
                                "train.progress=false"])
     result = train(cfg, resume=False)
     with torch.no_grad():
@@ -80,12 +82,12 @@ def _tiny_digits(out_dir: Path, plt) -> list[str]:
     img = ((x + 1) / 2).clamp(0, 1).reshape(6, 6, 8, 8).permute(0, 2, 1, 3).reshape(48, 48)
     fig, ax = plt.subplots(figsize=(4, 4))
     ax.imshow(img, cmap="gray_r")
-    ax.set(title="DDPM, 300 steps, DPM-Solver++ 10 NFE", xticks=[], yticks=[])
+    ax.set(title="DDPM, 500 steps, DPM-Solver++ 10 NFE", xticks=[], yticks=[])
     path = out_dir / "ddpm_digits_tiny_samples.png"
     _atomic_savefig(fig, path)
     plt.close(fig)
     bpd = [r["bpd"] for r in result.records if r.get("bpd") is not None]
-    return [f"{path}: 36 digits from a DDPM trained for 300 steps",
+    return [f"{path}: 36 digits from a DDPM trained for 500 steps",
             f"{run_dir}: its run folder (checkpoint, metrics, curve); final test bits/dim "
             f"{bpd[-1]:.2f}" if bpd else f"{run_dir}: its run folder"]
 
