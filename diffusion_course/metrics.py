@@ -347,9 +347,16 @@ def _grid(p, box, resolution, name: str) -> torch.Tensor:
 
 
 def _with_outside(p: torch.Tensor) -> torch.Tensor:
-    """Append the mass outside the box as one extra cell: (r, r) -> (r*r + 1,)."""
+    """Append the mass outside the box as one extra cell: (r, r) -> (r*r + 1,).
+
+    Outside mass below 1e-12 is rounding of a grid normalized over the box
+    (1 - sum is ~1e-16 for one grid and 0 for another), not real mass, and is
+    set to zero; otherwise it would make KL between two in-box grids infinite.
+    """
     flat = p.reshape(-1)
-    return torch.cat([flat, (1.0 - flat.sum()).clamp_min(0.0).reshape(1)])
+    outside = (1.0 - flat.sum()).clamp_min(0.0)
+    outside = torch.where(outside < 1e-12, torch.zeros_like(outside), outside)
+    return torch.cat([flat, outside.reshape(1)])
 
 
 def grid_kl(p_true, q_model, box=(-4.0, 4.0, -4.0, 4.0), resolution: int = 180) -> float:

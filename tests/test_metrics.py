@@ -239,3 +239,19 @@ def test_error_curve_prefixes_and_times():
     assert errs.error[-1] < 4.0 / math.sqrt(4000)
     with pytest.raises(ValueError, match="timestamps"):
         M.error_curve(draws, timestamps[:10], lambda d: 0.0)
+
+
+def test_grid_kl_ignores_rounding_outside_the_box():
+    """Two grids normalized over the box: float rounding must not create an
+    'outside' cell that p charges and q does not (which would give inf)."""
+    from diffusion_course.metrics import grid_kl
+    g = torch.Generator().manual_seed(0)
+    p = torch.rand(50, 50, generator=g, dtype=torch.float64)
+    p = p / p.sum()
+    p = p * (1 - 1e-15)  # leaves ~1e-15 of 'outside' mass, as rounding does
+    q = torch.rand(50, 50, generator=g, dtype=torch.float64)
+    q = q / q.sum()
+    q[0, 0] += 1.0 - q.sum()  # exactly 1: no outside mass at all
+    kl = grid_kl(p, q)
+    exact = float((p * (p / q).log()).sum())
+    assert abs(kl - exact) < 1e-9
