@@ -12,6 +12,7 @@ from diffusion_course.samplers import (
     leapfrog,
     sample,
 )
+from diffusion_course.samplers.base import standard_normal
 from diffusion_course.samplers.targets import Gaussian, log_prob_and_score
 
 OSC = Gaussian(torch.zeros(2), torch.diag(torch.tensor([1.0, 4.0])))  # frequencies 1 and 1/2
@@ -117,8 +118,24 @@ def test_ula_is_euler_maruyama_on_the_langevin_sde():
     h, steps = 0.05, 30
     x0 = torch.randn(8, 2, generator=torch.Generator().manual_seed(6), dtype=torch.float64)
     g = torch.Generator().manual_seed(7)
-    noise = torch.randn(steps, 8, 2, generator=g, dtype=torch.float64)
+    noise = torch.stack([standard_normal(x0, g) for _ in range(steps)])  # the kernels' stream
     times = torch.arange(steps + 1, dtype=torch.float64) * h
     em = euler_maruyama(x0, lambda x, t: target.grad_log_prob(x), math.sqrt(2), times, noise=noise)
     res = sample(ULA(h), target, x0, steps, adapt=None, generator=torch.Generator().manual_seed(7))
     assert torch.allclose(em[1:], res.samples, atol=1e-12)
+
+
+def test_metric_momentum_has_covariance_m_and_its_kinetic_energy():
+    from diffusion_course.samplers import Metric
+    inv_mass = torch.tensor([[2.0, 0.5], [0.5, 1.0]], dtype=torch.float64)
+    n = 200000
+    for metric, mass in ((Metric(inv_mass), torch.linalg.inv(inv_mass)),
+                         (Metric(torch.tensor([2.0, 0.5], dtype=torch.float64)),
+                          torch.diag(torch.tensor([0.5, 2.0], dtype=torch.float64))),
+                         (Metric(None), torch.eye(2, dtype=torch.float64))):
+        p, k = metric.sample_momentum(torch.zeros(n, 2, dtype=torch.float64),
+                                      torch.Generator().manual_seed(8))
+        assert torch.allclose(k, metric.kinetic(p), atol=1e-12)  # K(p) from z is exact
+        # Entries of a sample covariance have sd <= sqrt(2/n) * max variance; 5 of those.
+        tol = 5 * (2 / n) ** 0.5 * mass.diagonal().max()
+        assert (torch.cov(p.T) - mass).abs().max() < tol

@@ -79,10 +79,23 @@ def divergence_mask(energy_error: torch.Tensor, threshold: float = 1000.0) -> to
     return ~torch.isfinite(energy_error) | (energy_error > threshold)
 
 
+def standard_normal(x: torch.Tensor, generator) -> torch.Tensor:
+    """N(0, I) noise shaped, typed and placed like ``x``: ``(chains, dim)``.
+
+    Every kernel and integrator draws its Gaussian noise here. It is drawn in
+    float32 and widened: torch's float64 normal sampler is 4-5x slower on CPU
+    (64 x 100 draws: ~110 us against ~25 us), which made the noise cost more
+    than a cheap target's gradient, and 24-bit noise lies far below any chain's
+    Monte Carlo error. Ground-truth ``sample`` methods of targets stay float64.
+    """
+    return torch.randn(x.shape, generator=generator, dtype=torch.float32,
+                       device=x.device).to(x.dtype)
+
+
 def nan_to_inf(t: torch.Tensor) -> torch.Tensor:
     """Map NaN to +inf so that comparisons reject rather than propagate."""
     return torch.where(torch.isnan(t), torch.full_like(t, math.inf), t)
 
 
 __all__ = ["State", "Info", "check_positions", "check_initial_log_prob", "check_step_size",
-           "divergence_mask", "nan_to_inf"]
+           "divergence_mask", "nan_to_inf", "standard_normal"]

@@ -16,15 +16,8 @@ from typing import Any
 
 import torch
 
-from .base import (
-    Info,
-    State,
-    check_initial_log_prob,
-    check_positions,
-    check_step_size,
-    divergence_mask,
-    nan_to_inf,
-)
+from .base import (Info, State, check_initial_log_prob, check_positions, check_step_size,
+                   divergence_mask, nan_to_inf, standard_normal)
 from .integrators import leapfrog
 from .rules import metropolis_accept, metropolis_log_ratio, select
 from .targets import log_prob_and_score, require_log_prob
@@ -54,8 +47,10 @@ class Metric:
         elif m.dim() == 2 and m.shape[0] == m.shape[1]:
             self.kind, self._inv = "dense", 0.5 * (m + m.T)
             try:
-                # p ~ N(0, M) with M = (M^{-1})^{-1}: p = L^{-T} z where M^{-1} = L L^T.
-                self._chol = torch.linalg.cholesky(self._inv)
+                # p ~ N(0, M) as p = C z with M = C C^T, C cached once: a
+                # matrix product per draw instead of a triangular solve.
+                mass = torch.cholesky_inverse(torch.linalg.cholesky(self._inv))
+                self._chol_mass = torch.linalg.cholesky(0.5 * (mass + mass.T))
             except RuntimeError as err:
                 raise ValueError("a dense inverse_mass must be symmetric positive definite") from err
         else:
@@ -65,15 +60,19 @@ class Metric:
         if self.kind != "identity" and self._inv.shape[0] != dim:
             raise ValueError(f"inverse_mass is for dim {self._inv.shape[0]}, but x has dim {dim}")
 
-    def sample_momentum(self, x: torch.Tensor, generator) -> torch.Tensor:
-        """p ~ N(0, M), ``(chains, dim)``."""
-        z = torch.randn(x.shape, generator=generator, dtype=x.dtype, device=x.device)
+    def sample_momentum(self, x: torch.Tensor, generator):
+        """p ~ N(0, M) and its kinetic energy K(p), shapes ``(chains, dim)``, ``(chains,)``.
+
+        With p = C z (M = C C^T), K(p) = p^T M^{-1} p / 2 = |z|^2 / 2, so the
+        kinetic energy of a fresh momentum costs no product with M^{-1}.
+        """
+        z = standard_normal(x, generator)
+        kinetic = 0.5 * (z * z).sum(-1)
         if self.kind == "identity":
-            return z
+            return z, kinetic
         if self.kind == "diag":
-            return z * self._sqrt_mass.to(x)
-        # Rows: p = z L^{-1}, i.e. solve p L = z.
-        return torch.linalg.solve_triangular(self._chol.to(x), z, upper=False, left=False)
+            return z * self._sqrt_mass.to(x), kinetic
+        return z @ self._chol_mass.to(x).T, kinetic
 
     def velocity(self, p: torch.Tensor) -> torch.Tensor:
         """dK/dp = M^{-1} p, ``(chains, dim)``."""
@@ -156,13 +155,13 @@ class HMC:
     def step(self, state: State, target, generator=None):
         """One HMC transition for all chains; ``num_leapfrog`` gradients per chain."""
         x = state.x
-        p0 = self.metric.sample_momentum(x, generator)
+        p0, k0 = self.metric.sample_momentum(x, generator)
         grad_fn = lambda z: log_prob_and_score(target, z)
         y, p1, lp_y, s_y = leapfrog(x, p0, grad_fn, self._step_sizes(x, generator),
                                     self.num_leapfrog, self.metric.velocity,
                                     grad=(state.log_prob, state.score))
         # H = -log p + K; the flip p -> -p leaves K unchanged, so it is implicit.
-        h0 = -state.log_prob + self.metric.kinetic(p0)
+        h0 = -state.log_prob + k0
         h1 = -lp_y + self.metric.kinetic(p1)
         energy_error = nan_to_inf(h1 - h0)
         log_ratio = metropolis_log_ratio(-h1, -h0)

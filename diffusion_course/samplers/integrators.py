@@ -14,6 +14,8 @@ from typing import Callable
 
 import torch
 
+from .base import standard_normal
+
 # ---------------------------------------------------------------------------
 # Helpers
 
@@ -28,7 +30,7 @@ def _time_grid(times, x: torch.Tensor) -> torch.Tensor:
 
 
 def _noise_like(x, generator):
-    return torch.randn(x.shape, generator=generator, dtype=x.dtype, device=x.device)
+    return standard_normal(x, generator)
 
 
 # ---------------------------------------------------------------------------

@@ -21,15 +21,8 @@ from typing import Any
 
 import torch
 
-from .base import (
-    Info,
-    State,
-    check_initial_log_prob,
-    check_positions,
-    check_step_size,
-    divergence_mask,
-    nan_to_inf,
-)
+from .base import (Info, State, check_initial_log_prob, check_positions, check_step_size,
+                   divergence_mask, nan_to_inf, standard_normal)
 from .rules import (
     langevin_log_density,
     langevin_update,
@@ -44,7 +37,7 @@ from .targets import log_prob_and_score, require_log_prob, score
 
 
 def _noise(x, generator):
-    return torch.randn(x.shape, generator=generator, dtype=x.dtype, device=x.device)
+    return standard_normal(x, generator)
 
 
 def _finite_rows(x):

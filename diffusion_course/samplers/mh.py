@@ -14,7 +14,8 @@ from typing import Any
 
 import torch
 
-from .base import Info, State, check_initial_log_prob, check_positions, check_step_size
+from .base import (Info, State, check_initial_log_prob, check_positions, check_step_size,
+                   standard_normal)
 from .rules import metropolis_accept, metropolis_log_ratio, select
 from .targets import require_log_prob
 
@@ -66,7 +67,7 @@ class RandomWalkMH:
         x = state.x
         if self.proposal is None:
             scale = torch.as_tensor(self.scale, dtype=x.dtype, device=x.device)
-            y = x + scale * torch.randn(x.shape, generator=generator, dtype=x.dtype, device=x.device)
+            y = x + scale * standard_normal(x, generator)
             lp_y = target.log_prob(y)
             log_ratio = metropolis_log_ratio(lp_y, state.log_prob)
         else:
