@@ -25,6 +25,6 @@ train:
   seed: 0
   eval_every: 500
   checkpoint_every: 1000
-  ema_decay: 0.999
+  ema_decay: 0.995
   fid_samples: 500
 out_dir: runs/ddpm_digits

@@ -1,12 +1,14 @@
 # Continuous-time VDM on digits (17 levels on [-1, 1]), learned monotone gamma(t), small UNet.
 # The loss is the negative ELBO per dimension; bits/dim as for ddpm_digits.
+# v-prediction: eps_hat = sigma z + alpha v enters the ELBO; x0 = alpha z - sigma v stays
+# bounded where alpha(1) is small (eps-prediction divides by it in the ODE samplers).
 # python scripts/train.py --config configs/vdm_digits.yaml
 model:
   name: vdm
   gamma_min: -13.3
   gamma_max: 5.0
   learned_schedule: true
-  prediction: eps
+  prediction: v
   antithetic: true
   channels: [32, 64]
   emb_dim: 64
@@ -24,6 +26,6 @@ train:
   seed: 0
   eval_every: 500
   checkpoint_every: 1000
-  ema_decay: 0.999
+  ema_decay: 0.995
   fid_samples: 500
 out_dir: runs/vdm_digits

@@ -370,8 +370,9 @@ def _markdown(exact: dict, digits: dict | None, files: list[str]) -> str:
               "to the metric's resolution.", ""]
     if digits:
         lines += [f"**Digits** ({digits['steps']} training steps each on CPU; the Fréchet floor "
-                  f"test-vs-train is {digits['floor_fd']:.2f}; see the VAE section for the VAE and "
-                  "HVAE rows on the same metric)", "",
+                  f"test-vs-train is {digits['floor_fd']:.2f}, computed with all 1438 train images while "
+                  "each model row uses 500 samples against the gray [0, 1] test split, so values "
+                  "near or below the floor are ties; one sampling seed per row)", "",
                   "| model | final test bpd | training wall time (s) | sampler | NFE | FD | sampling time (s) |",
                   "|---|---|---|---|---|---|---|"]
         for name, m in digits["models"].items():
