@@ -18,6 +18,7 @@ the noise. The base class
 
 from __future__ import annotations
 
+import abc
 import math
 
 import torch
@@ -66,7 +67,7 @@ def check_common(lr, temperature, grad_clip) -> None:
 # The shared optimizer
 
 
-class StochasticGradientMCMC(torch.optim.Optimizer):
+class StochasticGradientMCMC(torch.optim.Optimizer, abc.ABC):
     """Base class: subclasses define ``_propose`` (the update rule) and ``name``.
 
     Args:
@@ -110,9 +111,10 @@ class StochasticGradientMCMC(torch.optim.Optimizer):
         # stacked in one tensor independent; a norm clip would couple them.
         return grad if clip is None else grad.clamp(-clip, clip)
 
+    @abc.abstractmethod
     def _propose(self, p: torch.Tensor, grad: torch.Tensor, group: dict, state: dict):
         """Return ``(new_p, new_state)`` without modifying anything."""
-        raise NotImplementedError
+        ...
 
     def _check_group(self, group: dict) -> None:
         """Raise ``ValueError`` naming any out-of-range hyper-parameter of ``group``."""

@@ -29,6 +29,7 @@ for discrete schedules; callers cast.
 
 from __future__ import annotations
 
+import abc
 import math
 
 import torch
@@ -159,15 +160,16 @@ def cosine_schedule(T: int = 1000, offset: float = 0.008, max_beta: float = 0.99
 # Continuous schedules: gamma(t) = -log SNR(t)
 
 
-class ContinuousSchedule(nn.Module):
+class ContinuousSchedule(nn.Module, abc.ABC):
     """Base class: subclasses define ``gamma(t)``, increasing on ``t in [0, 1]``."""
 
     discrete = False
     t_min = 0.0
     t_max = 1.0
 
-    def gamma(self, t: torch.Tensor) -> torch.Tensor:  # pragma: no cover - abstract
-        raise NotImplementedError
+    @abc.abstractmethod
+    def gamma(self, t: torch.Tensor) -> torch.Tensor:
+        ...
 
     def _t(self, t) -> torch.Tensor:
         t = torch.as_tensor(t)
