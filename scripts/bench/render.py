@@ -72,30 +72,73 @@ def _slope(curve):
     return float((x * (y - y.mean())).sum() / (x * x).sum())
 
 
-def _mitsuba(scene_spp: int):
-    """Mitsuba 3 on its own Cornell box (same layout), if installed: {variant: paths/s, relMSE x spp}."""
+def _mitsuba(spp: int, ref, thread_counts=(1, 2)):
+    """Mitsuba 3's path tracer on its own Cornell box (the same scene: ``tests/test_render_mitsuba.py``)
+    at 128 x 128, box filter, max depth 8, RR from depth 5, if installed.
+
+    Returns ``{variant: {"threads": {n: paths/s}, "rel_mse_x_spp": ...}}`` (or ``{"error": ...}``),
+    thread counts set with ``drjit.set_thread_count``; None when mitsuba is not importable.
+    Each timed render follows an untimed one at the same spp (the LLVM variant compiles
+    its kernel per spp), and ``.numpy()`` waits for the result. relMSE is against our reference.
+    ``llvm_ad_rgb`` needs libLLVM, found through ``DRJIT_LIBLLVM_PATH``.
+    """
     try:
+        import drjit as dr
         import mitsuba as mi
     except ImportError:
         return None
+    from diffusion_course.render.film import relative_mse
     out = {}
     for variant in ("scalar_rgb", "llvm_ad_rgb"):
         try:
             mi.set_variant(variant)
+            d = mi.cornell_box()
+            d["sensor"]["film"].update(width=128, height=128, rfilter={"type": "box"})
+            d["integrator"].update(max_depth=8, rr_depth=5)
+            sc = mi.load_dict(d)
+            entry = {"threads": {}}
+            for threads in thread_counts:
+                dr.set_thread_count(threads)
+                mi.render(sc, spp=spp, seed=0).numpy()            # warm-up / kernel compile
+                t0 = time.perf_counter()
+                img = torch.tensor(mi.render(sc, spp=spp, seed=3).numpy())
+                entry["threads"][threads] = {"paths_per_second": 128 * 128 * spp / (time.perf_counter() - t0)}
+            entry["rel_mse_x_spp"] = relative_mse(img.to(ref), ref) * spp
+            entry["mean"] = img.double().mean((0, 1)).tolist()
+            out[variant] = entry
         except Exception as err:                          # variant not built / no LLVM
-            out[variant] = {"error": str(err)[:200]}
-            continue
-        d = mi.cornell_box()
-        d["sensor"]["film"]["width"] = d["sensor"]["film"]["height"] = 128
-        d["sensor"]["film"]["rfilter"] = {"type": "box"}
-        d["integrator"]["max_depth"] = 8
-        sc = mi.load_dict(d)
-        mi.render(sc, spp=1)                              # compile / warm up
-        t0 = time.perf_counter()
-        img = torch.tensor(mi.render(sc, spp=scene_spp).numpy())
-        dt = time.perf_counter() - t0
-        out[variant] = {"paths_per_second": 128 * 128 * scene_spp / dt, "image": img}
+            out[variant] = {"error": str(err).strip().splitlines()[0][:200] if str(err).strip() else repr(err)}
     return out
+
+
+def _mitsuba_md(tp, mitsuba) -> list[str]:
+    """The Markdown rows comparing our ``path_mis`` with Mitsuba at equal thread counts."""
+    md = ["#### Against Mitsuba 3", "",
+          f"Same run, same machine, same scene (Mitsuba's `cornell_box()`, 128 x 128, box filter, "
+          f"depth 8, RR from depth 5), {tp['spp']} spp, thread counts set on both sides "
+          "(`torch.set_num_threads`, `drjit.set_thread_count`); relMSE against our reference. "
+          "Mitsuba `path` is BSDF sampling + NEE with MIS, like our `path_mis`.", "",
+          "| renderer | threads | paths/s (wall) | ours / this | relMSE x spp | ours / this |",
+          "|---|---|---|---|---|---|"]
+    for threads, runs in tp["threads"].items():
+        md.append(f"| ours `path_mis` | {threads} | {runs['path_mis']['paths_per_second']:.3g} | 1 | "
+                  f"{tp['rel_mse_x_spp']:.3g} | 1 |")
+    for variant, r in mitsuba.items():
+        if "error" in r:
+            md.append(f"| Mitsuba `{variant}` | - | unavailable: {r['error']} | | | |")
+            continue
+        for threads, t in r["threads"].items():
+            ours = tp["threads"][threads]["path_mis"]["paths_per_second"]
+            md.append(f"| Mitsuba {mitsuba_version()} `{variant}` | {threads} | {t['paths_per_second']:.3g} | "
+                      f"{ours / t['paths_per_second']:.2f} | {r['rel_mse_x_spp']:.3g} | "
+                      f"{tp['rel_mse_x_spp'] / r['rel_mse_x_spp']:.2f} |")
+    md.append("")
+    return md
+
+
+def mitsuba_version() -> str:
+    import mitsuba as mi
+    return getattr(mi, "__version__", "")
 
 
 def run(out_dir: Path, quick: bool = False) -> str:
@@ -195,8 +238,8 @@ def run(out_dir: Path, quick: bool = False) -> str:
            f"to what the scene needs is {tp['pruning_speedup']:.2f}x faster per CPU-second (1 thread). "
            f"relMSE x spp of `path_mis` on the Cornell box: {tp['rel_mse_x_spp']:.3g}.", ""]
     tp["path_mis_paths_per_cpu_second"] = t1["path_mis"]["paths_per_cpu_second"]
-    mi = _mitsuba(spp)
-    if mi is None:
+    mitsuba = _mitsuba(spp, ref, tuple(tp["threads"]))
+    if mitsuba is None:
         md += ["Mitsuba 3 is not installed here (`pip install mitsuba`, the `compare` extra): "
                "the issue's figures for this machine kind (2 threads) are 1.3 M paths/s "
                "(`scalar_rgb`), 4.1 M paths/s (`llvm_ad_rgb`) and relMSE x spp about 0.27. "
@@ -205,13 +248,7 @@ def run(out_dir: Path, quick: bool = False) -> str:
                f"`scalar_rgb` (goal 0.5) and a relMSE x spp ratio of "
                f"{tp['rel_mse_x_spp'] / 0.27:.2f} (goal <= 1.2).", ""]
     else:
-        for variant, r in mi.items():
-            if "error" in r:
-                md.append(f"Mitsuba `{variant}`: unavailable ({r['error']}).")
-                continue
-            ratio = tp["path_mis_paths_per_second"] / r["paths_per_second"]
-            results.setdefault("mitsuba", {})[variant] = {"paths_per_second": r["paths_per_second"]}
-            md.append(f"Mitsuba `{variant}`: {r['paths_per_second']:.3g} paths/s; ours / theirs = {ratio:.2f}.")
-        md.append("")
+        results["mitsuba"] = mitsuba
+        md += _mitsuba_md(tp, mitsuba)
     atomic_write_bytes(out_dir / "render.json", json.dumps(results, indent=1).encode())
     return "\n".join(md)
