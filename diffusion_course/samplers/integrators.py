@@ -29,6 +29,15 @@ def _time_grid(times, x: torch.Tensor) -> torch.Tensor:
     return t
 
 
+def _axpy(x, h, v):
+    """``x + h * v`` as one fused op (h: a float or a ``(chains, 1)`` tensor).
+
+    The leapfrog runs this twice per gradient; on cheap targets the saved
+    temporaries are a measurable share of the step.
+    """
+    return torch.addcmul(x, h, v) if isinstance(h, torch.Tensor) else torch.add(x, v, alpha=h)
+
+
 def _noise_like(x, generator):
     return standard_normal(x, generator)
 
@@ -121,11 +130,11 @@ def leapfrog(x: torch.Tensor, p: torch.Tensor, grad_fn: Callable, step_size, num
         raise ValueError(f"num_steps must be >= 1, got {num_steps}")
     lp, s = grad_fn(x) if grad is None else grad
     ### BEGIN SOLUTION leapfrog.1
-    p = p + 0.5 * step_size * s
+    p = _axpy(p, 0.5 * step_size, s)  # p + (h/2) * score
     for k in range(num_steps):
-        x = x + step_size * velocity(p)
+        x = _axpy(x, step_size, velocity(p))  # x + h * M^{-1} p
         lp, s = grad_fn(x)
-        p = p + (step_size if k < num_steps - 1 else 0.5 * step_size) * s
+        p = _axpy(p, step_size if k < num_steps - 1 else 0.5 * step_size, s)
     ### END SOLUTION
     #: # TODO(leapfrog.1): half kick, alternate drifts and kicks, end with a half kick.
     #: raise NotImplementedError("leapfrog.1")
