@@ -13,7 +13,10 @@ import math
 import pytest
 import torch
 
-mi = pytest.importorskip("mitsuba")
+try:                                   # absent, or installed without its libraries
+    import mitsuba as mi
+except ImportError as err:
+    pytest.skip(f"mitsuba not importable: {err}", allow_module_level=True)
 
 from test_render_helpers import pixel_stats  # noqa: E402
 

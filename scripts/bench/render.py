@@ -72,15 +72,19 @@ def _slope(curve):
     return float((x * (y - y.mean())).sum() / (x * x).sum())
 
 
-def _mitsuba(spp: int, ref, thread_counts=(1, 2)):
-    """Mitsuba 3's path tracer on its own Cornell box (the same scene: ``tests/test_render_mitsuba.py``)
-    at 128 x 128, box filter, max depth 8, RR from depth 5, if installed.
+def _mitsuba(spp: int, ref, thread_counts=(1, 2), reps: int = 3):
+    """Our ``path_mis`` and Mitsuba 3's path tracer side by side on the Cornell box, if installed.
 
-    Returns ``{variant: {"threads": {n: paths/s}, "rel_mse_x_spp": ...}}`` (or ``{"error": ...}``),
-    thread counts set with ``drjit.set_thread_count``; None when mitsuba is not importable.
-    Each timed render follows an untimed one at the same spp (the LLVM variant compiles
-    its kernel per spp), and ``.numpy()`` waits for the result. relMSE is against our reference.
-    ``llvm_ad_rgb`` needs libLLVM, found through ``DRJIT_LIBLLVM_PATH``.
+    Mitsuba renders its own ``cornell_box()`` (the same scene: ``tests/test_render_mitsuba.py``)
+    at 128 x 128, box filter, max depth 8, RR from depth 5; ours renders
+    ``configs/scenes/cornell_box.yaml``. For each thread count (``torch.set_num_threads``,
+    ``drjit.set_thread_count``) the renderers take turns, ``reps`` rounds, and each keeps
+    its best wall-clock rate, so a burst of load from other jobs hits all of them alike.
+    Each Mitsuba variant renders once untimed at the same spp first (the LLVM variant
+    compiles its kernel per spp); ``.numpy()`` waits for the result. relMSE is against our
+    reference. ``llvm_ad_rgb`` needs libLLVM, found through ``DRJIT_LIBLLVM_PATH``.
+    Returns ``{"ours": ..., variant: {"threads": {n: {"paths_per_second"}}, "rel_mse_x_spp",
+    "mean"} or {"error"}}``; None when mitsuba is not importable.
     """
     try:
         import drjit as dr
@@ -88,57 +92,98 @@ def _mitsuba(spp: int, ref, thread_counts=(1, 2)):
     except ImportError:
         return None
     from diffusion_course.render.film import relative_mse
-    out = {}
+    scenes, out = {}, {"version": getattr(mi, "__version__", ""), "spp": spp, "reps": reps,
+                       "load_average_before": __import__("os").getloadavg()[0]}
     for variant in ("scalar_rgb", "llvm_ad_rgb"):
         try:
             mi.set_variant(variant)
             d = mi.cornell_box()
             d["sensor"]["film"].update(width=128, height=128, rfilter={"type": "box"})
             d["integrator"].update(max_depth=8, rr_depth=5)
-            sc = mi.load_dict(d)
-            entry = {"threads": {}}
-            for threads in thread_counts:
-                dr.set_thread_count(threads)
-                mi.render(sc, spp=spp, seed=0).numpy()            # warm-up / kernel compile
+            scenes[variant] = mi.load_dict(d)
+            mi.render(scenes[variant], spp=spp, seed=0).numpy()       # warm-up / kernel compile
+            out[variant] = {"threads": {}}
+        except Exception as err:                          # variant not built / no LLVM
+            msg = str(err).strip()
+            out[variant] = {"error": msg.splitlines()[0][:200] if msg else repr(err)}
+    ours_scene = load_scene(ROOT / "configs/scenes/cornell_box.yaml")
+    ours = out["ours"] = {"threads": {}}
+    for threads in thread_counts:
+        torch.set_num_threads(threads)
+        dr.set_thread_count(threads)
+        render(ours_scene, "path_mis", spp=1, seed=3)     # warm-up
+        for _ in range(reps):
+            r = render(ours_scene, "path_mis", spp=spp, seed=3, reference=ref, interval=1e9)
+            best = ours["threads"].setdefault(threads, {"paths_per_second": 0.0})
+            best["paths_per_second"] = max(best["paths_per_second"], r.paths_per_second)
+            ours["rel_mse_x_spp"] = r.curve[-1]["rel_mse"] * spp
+            for variant, sc in scenes.items():
+                mi.set_variant(variant)
                 t0 = time.perf_counter()
                 img = torch.tensor(mi.render(sc, spp=spp, seed=3).numpy())
-                entry["threads"][threads] = {"paths_per_second": 128 * 128 * spp / (time.perf_counter() - t0)}
-            entry["rel_mse_x_spp"] = relative_mse(img.to(ref), ref) * spp
-            entry["mean"] = img.double().mean((0, 1)).tolist()
-            out[variant] = entry
-        except Exception as err:                          # variant not built / no LLVM
-            out[variant] = {"error": str(err).strip().splitlines()[0][:200] if str(err).strip() else repr(err)}
+                rate = 128 * 128 * spp / (time.perf_counter() - t0)
+                best = out[variant]["threads"].setdefault(threads, {"paths_per_second": 0.0})
+                best["paths_per_second"] = max(best["paths_per_second"], rate)
+                out[variant]["rel_mse_x_spp"] = relative_mse(img.to(ref), ref) * spp
+                out[variant]["mean"] = img.double().mean((0, 1)).tolist()
+    out["load_average_after"] = __import__("os").getloadavg()[0]
     return out
 
 
-def _mitsuba_md(tp, mitsuba) -> list[str]:
-    """The Markdown rows comparing our ``path_mis`` with Mitsuba at equal thread counts."""
+def _mitsuba_md(mitsuba) -> list[str]:
+    """The Markdown comparing our ``path_mis`` with Mitsuba at equal thread counts."""
+    ours = mitsuba["ours"]
     md = ["#### Against Mitsuba 3", "",
-          f"Same run, same machine, same scene (Mitsuba's `cornell_box()`, 128 x 128, box filter, "
-          f"depth 8, RR from depth 5), {tp['spp']} spp, thread counts set on both sides "
-          "(`torch.set_num_threads`, `drjit.set_thread_count`); relMSE against our reference. "
-          "Mitsuba `path` is BSDF sampling + NEE with MIS, like our `path_mis`.", "",
-          "| renderer | threads | paths/s (wall) | ours / this | relMSE x spp | ours / this |",
+          f"Mitsuba {mitsuba['version']} and ours measured in turns on the same machine in the same "
+          f"run (best of {mitsuba['reps']} rounds each), same scene (Mitsuba's `cornell_box()`, "
+          f"128 x 128, box filter, depth 8, RR from depth 5), {mitsuba['spp']} spp, the same thread "
+          "count set on both sides (`torch.set_num_threads`, `drjit.set_thread_count`); load "
+          f"average {mitsuba['load_average_before']:.1f} before, {mitsuba['load_average_after']:.1f} "
+          "after. relMSE is against our reference; Mitsuba's `path` is BSDF sampling + NEE with "
+          "MIS, like our `path_mis`.", "",
+          "| renderer | threads | paths/s (wall) | ours / this (paths/s) | relMSE x spp | ours / this (relMSE x spp) |",
           "|---|---|---|---|---|---|"]
-    for threads, runs in tp["threads"].items():
-        md.append(f"| ours `path_mis` | {threads} | {runs['path_mis']['paths_per_second']:.3g} | 1 | "
-                  f"{tp['rel_mse_x_spp']:.3g} | 1 |")
-    for variant, r in mitsuba.items():
+    for threads, t in ours["threads"].items():
+        md.append(f"| ours `path_mis` | {threads} | {t['paths_per_second']:.3g} | 1 | "
+                  f"{ours['rel_mse_x_spp']:.3g} | 1 |")
+    for variant in ("scalar_rgb", "llvm_ad_rgb"):
+        r = mitsuba.get(variant)
+        if r is None:
+            continue
         if "error" in r:
             md.append(f"| Mitsuba `{variant}` | - | unavailable: {r['error']} | | | |")
             continue
         for threads, t in r["threads"].items():
-            ours = tp["threads"][threads]["path_mis"]["paths_per_second"]
-            md.append(f"| Mitsuba {mitsuba_version()} `{variant}` | {threads} | {t['paths_per_second']:.3g} | "
-                      f"{ours / t['paths_per_second']:.2f} | {r['rel_mse_x_spp']:.3g} | "
-                      f"{tp['rel_mse_x_spp'] / r['rel_mse_x_spp']:.2f} |")
+            mine = ours["threads"][threads]["paths_per_second"]
+            md.append(f"| Mitsuba `{variant}` | {threads} | {t['paths_per_second']:.3g} | "
+                      f"{mine / t['paths_per_second']:.2f} | {r['rel_mse_x_spp']:.3g} | "
+                      f"{ours['rel_mse_x_spp'] / r['rel_mse_x_spp']:.2f} |")
+    cpus = __import__("os").cpu_count() or 1
+    if max(mitsuba["load_average_before"], mitsuba["load_average_after"]) > cpus - 1:
+        md += ["", f"Other jobs kept the load average above {cpus - 1} on this {cpus}-CPU machine, "
+               "so the rows with more than one thread measure contention (torch's worker barrier "
+               "spins against the other jobs) more than the renderers: read the 1-thread rows."]
     md.append("")
     return md
 
 
-def mitsuba_version() -> str:
-    import mitsuba as mi
-    return getattr(mi, "__version__", "")
+def run_only_mitsuba(out_dir: Path = ROOT / "benchmarks") -> None:
+    """Re-measure only the side-by-side Mitsuba comparison and merge it into the saved
+    ``render.json`` / ``render.md`` (the rest of the section is left as it was)."""
+    spp = 16
+    ref, _ = _reference(out_dir, "cornell_box", quick=False)
+    mitsuba = _mitsuba(spp, ref)
+    if mitsuba is None:
+        raise SystemExit("mitsuba is not importable")
+    results = json.loads((out_dir / "render.json").read_text())
+    results["mitsuba"] = mitsuba
+    atomic_write_bytes(out_dir / "render.json", json.dumps(results, indent=1).encode())
+    md = (out_dir / "render.md").read_text()
+    for marker in ("#### Against Mitsuba 3", "Mitsuba 3 is not installed here"):
+        if marker in md:
+            md = md[:md.index(marker)].rstrip() + "\n"
+            break
+    (out_dir / "render.md").write_text(md + "\n" + "\n".join(_mitsuba_md(mitsuba)).strip() + "\n")
 
 
 def run(out_dir: Path, quick: bool = False) -> str:
@@ -249,6 +294,15 @@ def run(out_dir: Path, quick: bool = False) -> str:
                f"{tp['rel_mse_x_spp'] / 0.27:.2f} (goal <= 1.2).", ""]
     else:
         results["mitsuba"] = mitsuba
-        md += _mitsuba_md(tp, mitsuba)
+        md += _mitsuba_md(mitsuba)
     atomic_write_bytes(out_dir / "render.json", json.dumps(results, indent=1).encode())
     return "\n".join(md)
+
+
+if __name__ == "__main__":
+    # ``python scripts/bench/render.py --only-mitsuba``: just the Mitsuba comparison, merged in.
+    import sys
+    if sys.argv[1:] != ["--only-mitsuba"]:
+        raise SystemExit("usage: python scripts/bench/render.py --only-mitsuba "
+                         "(the full section: python scripts/benchmark.py render)")
+    run_only_mitsuba()
