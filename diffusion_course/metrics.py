@@ -39,6 +39,15 @@ def _samples(x, name: str) -> torch.Tensor:
     return x.detach().reshape(-1, x.shape[-1])
 
 
+def _sample_pair(a, b) -> tuple[torch.Tensor, torch.Tensor]:
+    """Two sample sets of one dimension, ``b`` cast to ``a``'s dtype and device."""
+    a = _samples(a, "a")
+    b = _samples(b, "b").to(a)
+    if a.shape[-1] != b.shape[-1]:
+        raise ValueError(f"a and b must have the same dim, got {a.shape[-1]} and {b.shape[-1]}")
+    return a, b
+
+
 def _like(value, ref: torch.Tensor, name: str, shape: tuple) -> torch.Tensor:
     """Tensor on ``ref``'s device and dtype, checked against an allowed shape."""
     t = torch.as_tensor(value, dtype=ref.dtype, device=ref.device)
@@ -170,10 +179,7 @@ def sliced_wasserstein2(a, b, num_projections: int = 128, generator=None) -> flo
     Returns:
         A float.
     """
-    a = _samples(a, "a")
-    b = _samples(b, "b").to(a)
-    if a.shape[-1] != b.shape[-1]:
-        raise ValueError(f"a and b must have the same dim, got {a.shape[-1]} and {b.shape[-1]}")
+    a, b = _sample_pair(a, b)
     if num_projections < 1:
         raise ValueError(f"num_projections must be >= 1, got {num_projections}")
     theta = torch.randn(num_projections, a.shape[-1], generator=generator,
@@ -245,10 +251,7 @@ def mmd(a, b, bandwidth: float | None = None, block: int = 2048) -> float:
     Returns:
         A float.
     """
-    a = _samples(a, "a")
-    b = _samples(b, "b").to(a)
-    if a.shape[-1] != b.shape[-1]:
-        raise ValueError(f"a and b must have the same dim, got {a.shape[-1]} and {b.shape[-1]}")
+    a, b = _sample_pair(a, b)
     if a.shape[0] < 2 or b.shape[0] < 2:
         raise ValueError("a and b need at least 2 samples each for the unbiased MMD")
     h = median_bandwidth(a, b) if bandwidth is None else float(bandwidth)
