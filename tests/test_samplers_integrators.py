@@ -139,3 +139,16 @@ def test_metric_momentum_has_covariance_m_and_its_kinetic_energy():
         # Entries of a sample covariance have sd <= sqrt(2/n) * max variance; 5 of those.
         tol = 5 * (2 / n) ** 0.5 * mass.diagonal().max()
         assert (torch.cov(p.T) - mass).abs().max() < tol
+
+
+def test_metric_drift_is_the_same_leapfrog():
+    """The fused drift of each metric gives the same trajectory as velocity()."""
+    from diffusion_course.samplers import Metric
+    x0, p0 = _start()
+    inv = torch.tensor([[2.0, 0.5], [0.5, 1.0]], dtype=torch.float64)
+    for metric in (Metric(None), Metric(inv.diagonal()), Metric(inv)):
+        for h in (0.1, torch.tensor([[0.1], [0.05]], dtype=torch.float64)):
+            plain = leapfrog(x0, p0, _grad_fn, h, 7, metric.velocity)
+            fused = leapfrog(x0, p0, _grad_fn, h, 7, metric.velocity, drift=metric.drift(h, x0))
+            for a, b in zip(plain, fused):
+                assert torch.allclose(a, b, rtol=1e-12, atol=1e-13)

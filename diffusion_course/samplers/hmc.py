@@ -74,6 +74,23 @@ class Metric:
             return z * self._sqrt_mass.to(x), kinetic
         return z @ self._chol_mass.to(x).T, kinetic
 
+    def drift(self, step_size, like: torch.Tensor):
+        """``(x, p) -> x + h M^{-1} p`` as one fused op, ``h`` folded in once per trajectory.
+
+        step_size: a float or ``(chains, 1)``; like: a tensor of the chains' dtype/device.
+        """
+        h = step_size
+        if self.kind == "identity":
+            return (lambda x, p: torch.addcmul(x, h, p)) if isinstance(h, torch.Tensor) \
+                else (lambda x, p: torch.add(x, p, alpha=h))
+        if self.kind == "diag":
+            scaled = h * self._inv.to(like)  # (dim,) or (chains, dim)
+            return lambda x, p: torch.addcmul(x, scaled, p)
+        inv = self._inv.to(like)
+        if isinstance(h, torch.Tensor):
+            return lambda x, p: torch.addcmul(x, h, p @ inv)
+        return lambda x, p: torch.addmm(x, p, inv, alpha=h)
+
     def velocity(self, p: torch.Tensor) -> torch.Tensor:
         """dK/dp = M^{-1} p, ``(chains, dim)``."""
         if self.kind == "identity":
@@ -157,9 +174,10 @@ class HMC:
         x = state.x
         p0, k0 = self.metric.sample_momentum(x, generator)
         grad_fn = lambda z: log_prob_and_score(target, z)
-        y, p1, lp_y, s_y = leapfrog(x, p0, grad_fn, self._step_sizes(x, generator),
-                                    self.num_leapfrog, self.metric.velocity,
-                                    grad=(state.log_prob, state.score))
+        h = self._step_sizes(x, generator)
+        y, p1, lp_y, s_y = leapfrog(x, p0, grad_fn, h, self.num_leapfrog, self.metric.velocity,
+                                    grad=(state.log_prob, state.score),
+                                    drift=self.metric.drift(h, x))
         # H = -log p + K; the flip p -> -p leaves K unchanged, so it is implicit.
         h0 = -state.log_prob + k0
         h1 = -lp_y + self.metric.kinetic(p1)

@@ -108,7 +108,7 @@ def brownian_motion(x0: torch.Tensor, times, generator=None, scale: float = 1.0,
 
 
 def leapfrog(x: torch.Tensor, p: torch.Tensor, grad_fn: Callable, step_size, num_steps: int,
-             velocity: Callable = lambda p: p, grad=None):
+             velocity: Callable = lambda p: p, grad=None, drift: Callable | None = None):
     """Leapfrog (velocity Verlet) for H(x, p) = -log p(x) + K(p).
 
     Half kick, then ``num_steps - 1`` alternating drifts and full kicks, a
@@ -123,6 +123,8 @@ def leapfrog(x: torch.Tensor, p: torch.Tensor, grad_fn: Callable, step_size, num
         num_steps: number of leapfrog steps, >= 1.
         velocity: ``p -> dK/dp = M^{-1} p``, ``(chains, dim)``.
         grad: ``(log_prob, score)`` at ``x`` if already known (saves one evaluation).
+        drift: optional ``(x, p) -> x + h * velocity(p)`` in one fused op (a
+            metric's ``drift``); the same map, cheaper on small targets.
     Returns:
         ``(x, p, log_prob, score)`` at the end of the trajectory.
     """
@@ -131,8 +133,10 @@ def leapfrog(x: torch.Tensor, p: torch.Tensor, grad_fn: Callable, step_size, num
     lp, s = grad_fn(x) if grad is None else grad
     ### BEGIN SOLUTION leapfrog.1
     p = _axpy(p, 0.5 * step_size, s)  # p + (h/2) * score
+    if drift is None:
+        drift = lambda x, p: _axpy(x, step_size, velocity(p))  # x + h * M^{-1} p
     for k in range(num_steps):
-        x = _axpy(x, step_size, velocity(p))  # x + h * M^{-1} p
+        x = drift(x, p)
         lp, s = grad_fn(x)
         p = _axpy(p, step_size if k < num_steps - 1 else 0.5 * step_size, s)
     ### END SOLUTION
