@@ -24,6 +24,7 @@ returns ``(n, 2)`` on the generator's device; ``log_prob(x)`` maps
 
 from __future__ import annotations
 
+import abc
 import math
 
 import torch
@@ -105,28 +106,19 @@ class Checkerboard:
         return torch.where(inside & even, torch.full_like(out, -math.log(32.0)), out)
 
 
-class _CurvePlusNoise:
-    """A uniform parameter t on [t0, t1] mapped to curve(t), plus N(0, std^2 I)."""
+class _CurvePlusNoise(abc.ABC):
+    """A uniformly drawn point of a curve plus N(0, std^2 I); the density by quadrature."""
 
     std: float
     nodes: int = 1024
 
-    def _curve(self, t: torch.Tensor) -> torch.Tensor:  # (m,) -> (m, 2)
-        raise NotImplementedError
-
-    def _draw_t(self, n: int, generator, dev) -> torch.Tensor:
-        raise NotImplementedError
-
-    def _quadrature(self, device, dtype) -> tuple[torch.Tensor, torch.Tensor]:
-        """Curve points at quadrature nodes ``(m, 2)`` and their log weights ``(m,)``."""
-        raise NotImplementedError
-
+    @abc.abstractmethod
     def sample(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
         """``n`` draws, ``(n, 2)``."""
-        dev = _device(generator)
-        t = self._draw_t(n, generator, dev)
-        eps = torch.randn(n, 2, generator=generator, device=dev)
-        return self._curve(t) + self.std * eps
+
+    @abc.abstractmethod
+    def _quadrature(self, device, dtype) -> tuple[torch.Tensor, torch.Tensor]:
+        """Curve points at quadrature nodes ``(m, 2)`` and their log weights ``(m,)``."""
 
     def log_prob(self, x: torch.Tensor, chunk: int = 4096) -> torch.Tensor:
         """log E_t N(x; curve(t), std^2 I) by the midpoint rule, ``(..., 2) -> (...)``."""
@@ -177,8 +169,12 @@ class SwissRoll(_CurvePlusNoise):
     def _curve(self, t):
         return torch.stack([t * t.cos(), t * t.sin()], -1) / 5.0
 
-    def _draw_t(self, n, generator, dev):
-        return self.t0 + (self.t1 - self.t0) * torch.rand(n, generator=generator, device=dev)
+    def sample(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
+        """``n`` draws, ``(n, 2)``: a uniform t, its curve point, Gaussian noise."""
+        dev = _device(generator)
+        t = self.t0 + (self.t1 - self.t0) * torch.rand(n, generator=generator, device=dev)
+        eps = torch.randn(n, 2, generator=generator, device=dev)
+        return self._curve(t) + self.std * eps
 
     def _quadrature(self, device, dtype):
         m = self.nodes

@@ -20,6 +20,7 @@ with a scale parameter) and tested against autograd.
 
 from __future__ import annotations
 
+import abc
 import json
 import math
 from functools import cached_property
@@ -80,7 +81,7 @@ def _load_json(path: Path):
 # The shared interface
 
 
-class Posterior:
+class Posterior(abc.ABC):
     """A posteriordb posterior: unconstrained target plus constrained reference draws.
 
     Subclasses set ``name``, ``dim``, ``unconstrained_names``, ``param_names``
@@ -92,12 +93,13 @@ class Posterior:
     unconstrained_names: list[str]
     param_names: list[str]
 
-    def log_prob_and_grad(self, x: torch.Tensor):  # pragma: no cover - abstract
-        raise NotImplementedError
+    @abc.abstractmethod
+    def log_prob_and_grad(self, x: torch.Tensor):
+        """``(..., dim) -> (...), (..., dim)``: log density and its gradient."""
 
-    def constrain(self, x: torch.Tensor) -> torch.Tensor:  # pragma: no cover - abstract
+    @abc.abstractmethod
+    def constrain(self, x: torch.Tensor) -> torch.Tensor:
         """``(..., dim) -> (..., len(param_names))``: the quantities of the reference draws."""
-        raise NotImplementedError
 
     def log_prob(self, x: torch.Tensor) -> torch.Tensor:
         """Unnormalized log posterior density in the unconstrained space, ``(..., dim) -> (...)``."""
