@@ -163,7 +163,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
     if args.retrain:
-        from diffusion_course.train.checkpoint import atomic_write_bytes
+        from diffusion_course.atomic import atomic_write_bytes
 
         model, acc = train_classifier(args.seed)
         buf = io.BytesIO()

@@ -6,9 +6,6 @@ place with ``os.replace``, so a reader never sees half a file.
 
 from __future__ import annotations
 
-import json
-import os
-import tempfile
 from pathlib import Path
 
 import matplotlib
@@ -16,41 +13,17 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-
-def _atomic_path(path: Path):
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=path.suffix)
-    os.close(fd)
-    return tmp
+from ..atomic import atomic_save_figure, atomic_write_json  # noqa: E402
 
 
 def write_json(path: str | Path, obj) -> Path:
     """Write ``obj`` as indented JSON, atomically. Returns the path."""
-    path = Path(path)
-    tmp = _atomic_path(path)
-    try:
-        with open(tmp, "w") as fh:
-            json.dump(obj, fh, indent=2)
-            fh.write("\n")
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-    return path
+    return atomic_write_json(path, obj)
 
 
 def save_figure(fig, path: str | Path, dpi: int = 110) -> Path:
     """Save a matplotlib figure as PNG, atomically, and close it. Returns the path."""
-    path = Path(path)
-    tmp = _atomic_path(path)
-    try:
-        fig.savefig(tmp, dpi=dpi, bbox_inches="tight", format="png")
-        os.replace(tmp, path)
-    finally:
-        plt.close(fig)
-        if os.path.exists(tmp):
-            os.remove(tmp)
-    return path
+    return atomic_save_figure(fig, path, dpi=dpi, bbox_inches="tight")
 
 
 def log_axes(ax, logx: bool = True, logy: bool = True) -> None:

@@ -9,11 +9,11 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import torch
 
+from diffusion_course.atomic import atomic_save_figure
 from diffusion_course.metrics import sliced_wasserstein2
 from diffusion_course.models.diffusion import (
     ExactMixtureModel,
@@ -29,9 +29,7 @@ __all__ = ["run"]
 
 
 def _atomic_savefig(fig, path: Path) -> None:
-    tmp = path.with_name(path.stem + ".tmp" + path.suffix)
-    fig.savefig(tmp, dpi=100)
-    os.replace(tmp, path)
+    atomic_save_figure(fig, path, close=False, dpi=100)
 
 
 def _exact_ring(out_dir: Path, plt) -> list[str]:

@@ -32,7 +32,7 @@ def _figure(model, out: Path) -> None:
     from diffusion_course.data import toy_density
     from diffusion_course.metrics import density_grid
     from diffusion_course.samplers import MALA, ULA
-    from diffusion_course.train.checkpoint import atomic_write_bytes
+    from diffusion_course.atomic import atomic_write_bytes
 
     box = model.grid_box
     true = density_grid(lambda x: toy_density("eight_gaussians").log_prob(x).double(), box, 100)
@@ -62,7 +62,7 @@ def _figure(model, out: Path) -> None:
 def run(out_dir: Path) -> list[str]:
     """Train, plot, write; returns one line per file written."""
     from diffusion_course.train import load_config, train
-    from diffusion_course.train.checkpoint import atomic_write_text
+    from diffusion_course.atomic import atomic_write_text
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)

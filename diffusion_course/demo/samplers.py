@@ -22,11 +22,11 @@ from __future__ import annotations
 import csv
 import io
 import math
-import os
 from pathlib import Path
 
 import torch
 
+from ..atomic import atomic_save_figure, atomic_write_text
 from ..metrics import (
     cov_error,
     density_grid,
@@ -66,17 +66,12 @@ def matplotlib_ticker():
 
 
 def _save_fig(fig, path: Path) -> None:
-    """Write a figure atomically (temporary file, then rename)."""
-    tmp = path.with_name(path.stem + ".tmp" + path.suffix)
-    fig.savefig(tmp, dpi=110, bbox_inches="tight")
-    os.replace(tmp, path)
-    _plt().close(fig)
+    """Write a figure atomically and close it."""
+    atomic_save_figure(fig, path, dpi=110, bbox_inches="tight")
 
 
 def _save_text(text: str, path: Path) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    atomic_write_text(path, text)
 
 
 def _contours(ax, target, box, resolution: int = 160) -> None:

@@ -15,7 +15,7 @@ import json
 import math
 from pathlib import Path
 
-from diffusion_course.train.checkpoint import atomic_write_bytes, atomic_write_text
+from diffusion_course.atomic import atomic_write_bytes, atomic_write_text
 
 __all__ = ["write_metrics", "plot_curves"]
 

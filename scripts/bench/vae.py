@@ -22,7 +22,7 @@ import torch
 from diffusion_course.data import DataConfig, load_dataset
 from diffusion_course.fid import frechet_digits_distance, load_classifier
 from diffusion_course.train import load_config, train
-from diffusion_course.train.checkpoint import atomic_write_text
+from diffusion_course.atomic import atomic_write_text
 from diffusion_course.train.sample import image_grid
 
 ROOT = Path(__file__).resolve().parents[2]
