@@ -11,7 +11,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from diffusion_course.atomic import atomic_write_text
 from diffusion_course.metrics import cov_error, error_curve, mean_error
 from diffusion_course.samplers import HMC, Adaptation, sample
 from diffusion_course.samplers.targets import log_prob_and_score
@@ -44,10 +44,7 @@ def _plain(value):
 
 def write_json(path: Path, payload) -> None:
     """Write ``payload`` as JSON atomically (temporary file, then ``os.replace``)."""
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(_plain(payload), indent=1))
-    os.replace(tmp, path)
+    atomic_write_text(path, json.dumps(_plain(payload), indent=1))
 
 
 # ---------------------------------------------------------------------------

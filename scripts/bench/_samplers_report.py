@@ -7,10 +7,11 @@ can be regenerated from ``benchmarks/samplers.json`` without sampling again.
 from __future__ import annotations
 
 import math
-import os
 from pathlib import Path
 
 import numpy as np
+
+from diffusion_course.atomic import atomic_save_figure
 
 STIFF = "stiff Gaussian (100-d, cond 1e6)"
 LOGREG = "logistic regression (1000 x 25)"
@@ -63,9 +64,7 @@ def goals(payload: dict) -> list[dict]:
 
 
 def _save(fig, path: Path) -> None:
-    tmp = path.with_name(path.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=110, bbox_inches="tight")
-    os.replace(tmp, path)
+    atomic_save_figure(fig, path, close=False, dpi=110, bbox_inches="tight")
 
 
 def plot_errors(results: dict, out_dir: Path) -> list[str]:

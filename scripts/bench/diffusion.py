@@ -18,6 +18,7 @@ from pathlib import Path
 
 import torch
 
+from diffusion_course.atomic import atomic_write_text
 from diffusion_course.metrics import sliced_wasserstein2
 from diffusion_course.models.diffusion import (
     ExactMixtureModel,
@@ -428,7 +429,6 @@ def run(out_dir: Path, quick: bool = False) -> str:
     digits = digits_study(quick)
     check = crosscheck()
     files = _plot(exact, digits, out_dir)
-    tmp = out_dir / "diffusion.json.tmp"
-    tmp.write_text(json.dumps({"exact": exact, "digits": digits}, indent=1, default=float))
-    os.replace(tmp, out_dir / "diffusion.json")
+    atomic_write_text(out_dir / "diffusion.json",
+                      json.dumps({"exact": exact, "digits": digits}, indent=1, default=float))
     return _markdown(exact, digits, files) + "\n" + check + "\n"
