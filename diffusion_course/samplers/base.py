@@ -76,7 +76,8 @@ def check_step_size(value, name: str = "step_size") -> None:
 
 def divergence_mask(energy_error: torch.Tensor, threshold: float = 1000.0) -> torch.Tensor:
     """A step diverges when its energy error is non-finite or above ``threshold`` (Stan's 1000)."""
-    return ~torch.isfinite(energy_error) | (energy_error > threshold)
+    # NaN fails both comparisons: four elementwise ops instead of isfinite's seven.
+    return ~((energy_error <= threshold) & (energy_error > -math.inf))
 
 
 def standard_normal(x: torch.Tensor, generator) -> torch.Tensor:
@@ -94,7 +95,7 @@ def standard_normal(x: torch.Tensor, generator) -> torch.Tensor:
 
 def nan_to_inf(t: torch.Tensor) -> torch.Tensor:
     """Map NaN to +inf so that comparisons reject rather than propagate."""
-    return torch.where(torch.isnan(t), torch.full_like(t, math.inf), t)
+    return torch.nan_to_num(t, nan=math.inf, posinf=math.inf, neginf=-math.inf)
 
 
 __all__ = ["State", "Info", "check_positions", "check_initial_log_prob", "check_step_size",

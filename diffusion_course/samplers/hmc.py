@@ -17,10 +17,10 @@ from typing import Any
 import torch
 
 from .base import (Info, State, check_initial_log_prob, check_positions, check_step_size,
-                   divergence_mask, nan_to_inf, standard_normal)
+                   divergence_mask, standard_normal)
 from .integrators import leapfrog
 from .rules import metropolis_accept, metropolis_log_ratio, select
-from .targets import log_prob_and_score, require_log_prob
+from .targets import log_prob_and_score, require_log_prob, score
 
 # ---------------------------------------------------------------------------
 # The metric
@@ -164,25 +164,27 @@ class HMC:
         return State(x=x, log_prob=lp, score=s)
 
     def _step_sizes(self, x, generator):
+        """h, or per chain ``h * (1 + jitter * (2u - 1))`` drawn directly as a uniform, ``(chains, 1)``."""
         if self.jitter == 0.0:
             return self.step_size
-        u = torch.rand(x.shape[0], 1, generator=generator, dtype=x.dtype, device=x.device)
-        return self.step_size * (1.0 + self.jitter * (2.0 * u - 1.0))
+        j = self.jitter
+        u = torch.empty(x.shape[0], 1, dtype=x.dtype, device=x.device)
+        return u.uniform_(1.0 - j, 1.0 + j, generator=generator) * self.step_size
 
     def step(self, state: State, target, generator=None):
         """One HMC transition for all chains; ``num_leapfrog`` gradients per chain."""
         x = state.x
         p0, k0 = self.metric.sample_momentum(x, generator)
-        grad_fn = lambda z: log_prob_and_score(target, z)
         h = self._step_sizes(x, generator)
-        y, p1, lp_y, s_y = leapfrog(x, p0, grad_fn, h, self.num_leapfrog, self.metric.velocity,
-                                    grad=(state.log_prob, state.score),
-                                    drift=self.metric.drift(h, x))
-        # H = -log p + K; the flip p -> -p leaves K unchanged, so it is implicit.
-        h0 = -state.log_prob + k0
-        h1 = -lp_y + self.metric.kinetic(p1)
-        energy_error = nan_to_inf(h1 - h0)
-        log_ratio = metropolis_log_ratio(-h1, -h0)
+        # Only the trajectory's end needs log p: interior points ask for the score alone.
+        y, p1, lp_y, s_y = leapfrog(x, p0, lambda z: log_prob_and_score(target, z), h,
+                                    self.num_leapfrog, self.metric.velocity,
+                                    grad=(state.log_prob, state.score), drift=self.metric.drift(h, x),
+                                    score_fn=lambda z: score(target, z))
+        # The test on -H = log p - K; the flip p -> -p leaves K unchanged, so it is implicit.
+        # A non-finite end has log ratio -inf, hence energy error +inf: rejected and divergent.
+        log_ratio = metropolis_log_ratio(lp_y - self.metric.kinetic(p1), state.log_prob - k0)
+        energy_error = -log_ratio  # H(end) - H(start)
         log_u = torch.log(torch.rand(x.shape[0], generator=generator, dtype=x.dtype, device=x.device))
         accepted, accept_prob = metropolis_accept(log_ratio, log_u)
         new = State(x=select(accepted, y, x), log_prob=torch.where(accepted, lp_y, state.log_prob),

@@ -108,7 +108,8 @@ def brownian_motion(x0: torch.Tensor, times, generator=None, scale: float = 1.0,
 
 
 def leapfrog(x: torch.Tensor, p: torch.Tensor, grad_fn: Callable, step_size, num_steps: int,
-             velocity: Callable = lambda p: p, grad=None, drift: Callable | None = None):
+             velocity: Callable = lambda p: p, grad=None, drift: Callable | None = None,
+             score_fn: Callable | None = None):
     """Leapfrog (velocity Verlet) for H(x, p) = -log p(x) + K(p).
 
     Half kick, then ``num_steps - 1`` alternating drifts and full kicks, a
@@ -125,20 +126,27 @@ def leapfrog(x: torch.Tensor, p: torch.Tensor, grad_fn: Callable, step_size, num
         grad: ``(log_prob, score)`` at ``x`` if already known (saves one evaluation).
         drift: optional ``(x, p) -> x + h * velocity(p)`` in one fused op (a
             metric's ``drift``); the same map, cheaper on small targets.
+        score_fn: optional ``x -> score``, ``(chains, dim)``, for the interior
+            points, whose log-density nobody reads; on targets with a separate
+            gradient it skips that work. Default: ``grad_fn``'s score.
     Returns:
         ``(x, p, log_prob, score)`` at the end of the trajectory.
     """
     if num_steps < 1:
         raise ValueError(f"num_steps must be >= 1, got {num_steps}")
     lp, s = grad_fn(x) if grad is None else grad
+    if score_fn is None:
+        score_fn = lambda x: grad_fn(x)[1]
     ### BEGIN SOLUTION leapfrog.1
     p = _axpy(p, 0.5 * step_size, s)  # p + (h/2) * score
     if drift is None:
         drift = lambda x, p: _axpy(x, step_size, velocity(p))  # x + h * M^{-1} p
-    for k in range(num_steps):
+    for _ in range(num_steps - 1):
         x = drift(x, p)
-        lp, s = grad_fn(x)
-        p = _axpy(p, step_size if k < num_steps - 1 else 0.5 * step_size, s)
+        p = _axpy(p, step_size, score_fn(x))  # two half kicks merged
+    x = drift(x, p)
+    lp, s = grad_fn(x)
+    p = _axpy(p, 0.5 * step_size, s)
     ### END SOLUTION
     #: # TODO(leapfrog.1): half kick, alternate drifts and kicks, end with a half kick.
     #: raise NotImplementedError("leapfrog.1")

@@ -94,8 +94,8 @@ class Posterior(abc.ABC):
     param_names: list[str]
 
     @abc.abstractmethod
-    def log_prob_and_grad(self, x: torch.Tensor):
-        """``(..., dim) -> (...), (..., dim)``: log density and its gradient."""
+    def log_prob_and_grad(self, x: torch.Tensor, need_log_prob: bool = True):
+        """``(..., dim) -> (...), (..., dim)``: log density (``None`` unless needed) and its gradient."""
 
     @abc.abstractmethod
     def constrain(self, x: torch.Tensor) -> torch.Tensor:
@@ -107,7 +107,7 @@ class Posterior(abc.ABC):
 
     def grad_log_prob(self, x: torch.Tensor) -> torch.Tensor:
         """Its gradient, ``(..., dim) -> (..., dim)``."""
-        return self.log_prob_and_grad(x)[1]
+        return self.log_prob_and_grad(x, need_log_prob=False)[1]
 
     def _check(self, x: torch.Tensor) -> None:
         if x.shape[-1:] != (self.dim,):
@@ -183,7 +183,7 @@ class LinearRegressionPosterior(Posterior):
         self.param_names = list(weight_names) + ["sigma"]
         self.unconstrained_names = list(weight_names) + ["log_sigma"]
 
-    def log_prob_and_grad(self, x: torch.Tensor):
+    def log_prob_and_grad(self, x: torch.Tensor, need_log_prob: bool = True):
         """``(..., dim) -> (...), (..., dim)``; one product with Z serves both."""
         self._check(x)
         Z, y = self.Z.to(x), self.y.to(x)
@@ -191,11 +191,15 @@ class LinearRegressionPosterior(Posterior):
         lik, d_residual, d_l = _normal_lik(y - w @ Z.T, l)
         prior_l, d_prior_l = _scale_prior(l, *self.scale_prior)
         grad_w = -d_residual @ Z  # the residual is y - Z w
+        if self.weight_sd is not None:
+            grad_w = grad_w - w / self.weight_sd**2
+        grad = torch.cat([grad_w, (d_l + d_prior_l)[..., None]], dim=-1)
+        if not need_log_prob:
+            return None, grad
         lp = lik + prior_l
         if self.weight_sd is not None:
             lp = lp + _normal_log_pdf(w, self.weight_sd).sum(-1)
-            grad_w = grad_w - w / self.weight_sd**2
-        return lp, torch.cat([grad_w, (d_l + d_prior_l)[..., None]], dim=-1)
+        return lp, grad
 
     def constrain(self, x: torch.Tensor) -> torch.Tensor:
         """``(..., dim) -> (..., dim)``: (w, sigma)."""
@@ -254,7 +258,7 @@ class EightSchoolsNoncentered(Posterior):
         self.param_names = [f"theta[{j}]" for j in schools] + ["mu", "tau"]
         self.unconstrained_names = [f"theta_trans[{j}]" for j in schools] + ["mu", "log_tau"]
 
-    def log_prob_and_grad(self, x: torch.Tensor):
+    def log_prob_and_grad(self, x: torch.Tensor, need_log_prob: bool = True):
         """``(..., 10) -> (...), (..., 10)``."""
         self._check(x)
         y, sigma = self.y.to(x), self.sigma.to(x)
@@ -263,13 +267,16 @@ class EightSchoolsNoncentered(Posterior):
         theta = mu[..., None] + tau[..., None] * z
         # Weighted residual r_j / sigma_j^2 is d log N(y_j | theta_j, sigma_j) / d theta_j.
         pull = (y - theta) / sigma**2
-        lik = (-0.5 * _LOG_2PI - torch.log(sigma) - 0.5 * ((y - theta) / sigma) ** 2).sum(-1)
         prior_tau, d_prior_l = _scale_prior(l, "half_cauchy", 5.0)
-        lp = lik + _normal_log_pdf(z, 1.0).sum(-1) + _normal_log_pdf(mu, 5.0) + prior_tau
         grad_z = tau[..., None] * pull - z
         grad_mu = pull.sum(-1) - mu / 25.0
         grad_l = tau * (pull * z).sum(-1) + d_prior_l
-        return lp, torch.cat([grad_z, grad_mu[..., None], grad_l[..., None]], dim=-1)
+        grad = torch.cat([grad_z, grad_mu[..., None], grad_l[..., None]], dim=-1)
+        if not need_log_prob:
+            return None, grad
+        lik = (-0.5 * _LOG_2PI - torch.log(sigma) - 0.5 * ((y - theta) / sigma) ** 2).sum(-1)
+        lp = lik + _normal_log_pdf(z, 1.0).sum(-1) + _normal_log_pdf(mu, 5.0) + prior_tau
+        return lp, grad
 
     def constrain(self, x: torch.Tensor) -> torch.Tensor:
         """``(..., 10) -> (..., 10)``: (theta_1..J, mu, tau)."""

@@ -30,8 +30,7 @@ def langevin_update(x: torch.Tensor, score: torch.Tensor, step_size, noise: torc
         ``(chains, dim)``.
     """
     ### BEGIN SOLUTION langevin.1
-    return x + step_size * score + torch.sqrt(2.0 * torch.as_tensor(step_size, dtype=x.dtype,
-                                                                     device=x.device)) * noise
+    return x + step_size * score + (2.0 * step_size) ** 0.5 * noise
     ### END SOLUTION
     #: # TODO(langevin.1): move by h along the score, then add sqrt(2h) Gaussian noise.
     #: raise NotImplementedError("langevin.1")
@@ -97,8 +96,9 @@ def metropolis_log_ratio(log_prob_new: torch.Tensor, log_prob_old: torch.Tensor,
     ### END SOLUTION
     #: # TODO(mh.1): the log acceptance ratio, with the Hastings term when q is given.
     #: raise NotImplementedError("mh.1")
-    bad = torch.isnan(log_ratio) | ~torch.isfinite(log_prob_new)
-    return torch.where(bad, torch.full_like(log_ratio, -math.inf), log_ratio)
+    # Three ops, not six: on cheap targets the test's own cost is a visible share of a step.
+    log_ratio = torch.nan_to_num(log_ratio, nan=-math.inf, posinf=math.inf, neginf=-math.inf)
+    return torch.where(torch.isfinite(log_prob_new), log_ratio, -math.inf)
 
 
 def metropolis_accept(log_ratio: torch.Tensor, log_uniform: torch.Tensor):

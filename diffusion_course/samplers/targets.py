@@ -44,18 +44,20 @@ def require_log_prob(target, kernel_name: str) -> None:
 def log_prob_and_score(target, x: torch.Tensor, need_log_prob: bool = True):
     """``(log p(x), grad log p(x))`` for ``x: (chains, dim)``; shapes ``(chains,)``, ``(chains, dim)``.
 
-    Uses ``target.log_prob_and_grad`` or ``target.grad_log_prob`` when present,
-    otherwise autograd on the input only (inside a local ``enable_grad`` so it
-    works under ``no_grad``; a model's parameters are never touched). The
-    log-prob is ``None`` when ``need_log_prob`` is false and it would cost extra.
+    Uses ``target.log_prob_and_grad`` or ``target.grad_log_prob`` when present
+    (the latter alone when ``need_log_prob`` is false: a score without its
+    log-density is cheaper on analytic targets), otherwise autograd on the input
+    only (inside a local ``enable_grad`` so it works under ``no_grad``; a model's
+    parameters are never touched). The log-prob is ``None`` when
+    ``need_log_prob`` is false and it would cost extra.
     """
     both = getattr(target, "log_prob_and_grad", None)
-    if both is not None:
-        return both(x)
     grad = getattr(target, "grad_log_prob", None)
-    if grad is not None:
+    if grad is not None and (both is None or not need_log_prob):
         lp = target.log_prob(x) if need_log_prob and has_log_prob(target) else None
         return lp, grad(x)
+    if both is not None:
+        return both(x)
     with torch.enable_grad():
         xr = x.detach().requires_grad_(True)
         lp = target.log_prob(xr)
@@ -66,6 +68,27 @@ def log_prob_and_score(target, x: torch.Tensor, need_log_prob: bool = True):
 def score(target, x: torch.Tensor) -> torch.Tensor:
     """``grad log p(x)``, ``(chains, dim)``; see ``log_prob_and_score``."""
     return log_prob_and_score(target, x, need_log_prob=False)[1]
+
+
+class AnalyticTarget:
+    """A target written as one ``log_prob_and_grad(x, need_log_prob=True)``.
+
+    Subclasses compute the shared work once and return ``(None, score)`` early
+    when the log-density is not wanted — which is what a leapfrog's interior
+    points ask for. ``log_prob`` and ``grad_log_prob`` follow from it.
+    """
+
+    def log_prob_and_grad(self, x: torch.Tensor, need_log_prob: bool = True):
+        """``(..., dim) -> (...) or None, (..., dim)``."""
+        raise NotImplementedError
+
+    def log_prob(self, x: torch.Tensor) -> torch.Tensor:
+        """``(..., dim) -> (...)``."""
+        return self.log_prob_and_grad(x)[0]
+
+    def grad_log_prob(self, x: torch.Tensor) -> torch.Tensor:
+        """``(..., dim) -> (..., dim)``."""
+        return self.log_prob_and_grad(x, need_log_prob=False)[1]
 
 
 def _like(t: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
@@ -82,7 +105,7 @@ def _as64(v) -> torch.Tensor:
 # Gaussians
 
 
-class Gaussian:
+class Gaussian(AnalyticTarget):
     """N(mean, cov) with exact ground truth. ``mean: (dim,)``, ``cov: (dim, dim)``."""
 
     def __init__(self, mean, cov):
@@ -102,19 +125,13 @@ class Gaussian:
         self._log_norm = -0.5 * d * math.log(2 * math.pi) - torch.log(torch.diagonal(self._chol)).sum().item()
         self.dim = d
 
-    def log_prob_and_grad(self, x):
+    def log_prob_and_grad(self, x, need_log_prob: bool = True):
         """Both at once, from one product with the precision. ``x: (..., dim)``."""
         diff = x - _like(self.mean, x)
         pdiff = diff @ _like(self.precision, x)
+        if not need_log_prob:
+            return None, -pdiff
         return -0.5 * (diff * pdiff).sum(-1) + self._log_norm, -pdiff
-
-    def log_prob(self, x):
-        """``(..., dim) -> (...)``."""
-        return self.log_prob_and_grad(x)[0]
-
-    def grad_log_prob(self, x):
-        """``(..., dim) -> (..., dim)``."""
-        return -(x - _like(self.mean, x)) @ _like(self.precision, x)
 
     def sample(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
         """Exact draws, ``(n, dim)`` float64."""
@@ -147,7 +164,7 @@ class IllConditionedGaussian(Gaussian):
 # Non-Gaussian targets with exact ground truth
 
 
-class NealsFunnel:
+class NealsFunnel(AnalyticTarget):
     """Neal's funnel, centered: v ~ N(0, 3^2), x_i | v ~ N(0, exp(v)), i = 1 .. dim-1.
 
     Coordinate 0 is v. Exact: mean 0, cov diag(9, e^{4.5}, ...), ``sample``.
@@ -162,18 +179,18 @@ class NealsFunnel:
         self.mean = torch.zeros(dim, dtype=torch.float64)
         self.cov = torch.diag(_as64([9.0] + [math.exp(4.5)] * (dim - 1)))
 
-    def log_prob_and_grad(self, x):
+    def log_prob_and_grad(self, x, need_log_prob: bool = True):
         """``(..., dim) -> (...), (..., dim)``."""
         v, z = x[..., 0], x[..., 1:]
         k = self.dim - 1
         ez = torch.exp(-v)
         sq = (z * z).sum(-1)
-        lp = -v * v / 18.0 - 0.5 * k * v - 0.5 * sq * ez - 0.5 * self.dim * math.log(2 * math.pi) - math.log(3.0)
         gv = -v / 9.0 - 0.5 * k + 0.5 * sq * ez
-        return lp, torch.cat([gv.unsqueeze(-1), -z * ez.unsqueeze(-1)], dim=-1)
-
-    def log_prob(self, x):
-        return self.log_prob_and_grad(x)[0]
+        grad = torch.cat([gv.unsqueeze(-1), -z * ez.unsqueeze(-1)], dim=-1)
+        if not need_log_prob:
+            return None, grad
+        lp = -v * v / 18.0 - 0.5 * k * v - 0.5 * sq * ez - 0.5 * self.dim * math.log(2 * math.pi) - math.log(3.0)
+        return lp, grad
 
     def sample(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
         """Exact draws, ``(n, dim)`` float64."""
@@ -182,7 +199,7 @@ class NealsFunnel:
         return torch.cat([v, z], dim=-1)
 
 
-class Rosenbrock:
+class Rosenbrock(AnalyticTarget):
     """The banana: x1 ~ N(a, 1), x2 | x1 ~ N(x1^2, scale^2), with a = 1, scale = 0.1.
 
     Exact moments for a = 1: mean (1, 2); Var x1 = 1, Cov = E[x1^3] - 2 = 2,
@@ -199,16 +216,17 @@ class Rosenbrock:
         var2 = (a ** 4 + 6 * a * a + 3) - m2 * m2 + scale * scale
         self.cov = _as64([[1.0, cov12], [cov12, var2]])
 
-    def log_prob_and_grad(self, x):
+    def log_prob_and_grad(self, x, need_log_prob: bool = True):
+        """``(..., 2) -> (...), (..., 2)``."""
         x1, x2 = x[..., 0], x[..., 1]
         r = (x2 - x1 * x1) / self.scale
-        lp = -0.5 * (x1 - self.a) ** 2 - 0.5 * r * r - math.log(2 * math.pi * self.scale)
         g2 = -r / self.scale
         g1 = -(x1 - self.a) - 2.0 * x1 * g2
-        return lp, torch.stack([g1, g2], dim=-1)
-
-    def log_prob(self, x):
-        return self.log_prob_and_grad(x)[0]
+        grad = torch.stack([g1, g2], dim=-1)
+        if not need_log_prob:
+            return None, grad
+        lp = -0.5 * (x1 - self.a) ** 2 - 0.5 * r * r - math.log(2 * math.pi * self.scale)
+        return lp, grad
 
     def sample(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
         """Exact draws, ``(n, 2)`` float64."""
@@ -217,7 +235,7 @@ class Rosenbrock:
         return torch.stack([x1, x2], dim=-1)
 
 
-class GaussianMixture:
+class GaussianMixture(AnalyticTarget):
     """Sum_k w_k N(means[k], covs[k]). ``means: (K, dim)``, ``covs: (K, dim, dim)``, ``weights: (K,)``.
 
     Exact mean, cov (law of total covariance) and ``sample``.
@@ -257,11 +275,12 @@ class GaussianMixture:
         pdiff = torch.einsum("...kd,kde->...ke", diff, _like(self.precisions, x))
         return -0.5 * (diff * pdiff).sum(-1) + _like(self._log_norm, x), pdiff
 
-    def log_prob_and_grad(self, x):
+    def log_prob_and_grad(self, x, need_log_prob: bool = True):
+        """``(..., dim) -> (...), (..., dim)``."""
         comp, pdiff = self.component_log_probs(x)
-        lp = torch.logsumexp(comp, dim=-1)
         resp = torch.softmax(comp, dim=-1)  # posterior responsibilities
-        return lp, -(resp.unsqueeze(-1) * pdiff).sum(-2)
+        grad = -(resp.unsqueeze(-1) * pdiff).sum(-2)
+        return (torch.logsumexp(comp, dim=-1) if need_log_prob else None), grad
 
     def log_prob(self, x):
         return torch.logsumexp(self.component_log_probs(x)[0], dim=-1)
@@ -274,7 +293,7 @@ class GaussianMixture:
         return (x, k) if return_labels else x
 
 
-class BayesianLogisticRegression:
+class BayesianLogisticRegression(AnalyticTarget):
     """Posterior over weights w: w ~ N(0, prior_scale^2 I), y_i ~ Bernoulli(sigmoid(x_i . w)).
 
     ``X: (rows, features)``, ``y: (rows,)`` in {0, 1}. No closed-form posterior:
@@ -308,21 +327,21 @@ class BayesianLogisticRegression:
         target.true_weights = w
         return target
 
-    def log_prob_and_grad(self, w):
+    def log_prob_and_grad(self, w, need_log_prob: bool = True):
         """``(..., features) -> (...), (..., features)``; one matmul shared by both."""
         X, y = _like(self.X, w), _like(self.y, w)
         logits = w @ X.T
         inv_var = 1.0 / self.prior_scale ** 2
-        lp = (y * logits - torch.nn.functional.softplus(logits)).sum(-1) - 0.5 * inv_var * (w * w).sum(-1)
         grad = (y - torch.sigmoid(logits)) @ X - inv_var * w
+        if not need_log_prob:
+            return None, grad
+        lp = (y * logits - torch.nn.functional.softplus(logits)).sum(-1) - 0.5 * inv_var * (w * w).sum(-1)
         return lp, grad
-
-    def log_prob(self, w):
-        return self.log_prob_and_grad(w)[0]
 
 
 __all__ = [
     "Target",
+    "AnalyticTarget",
     "log_prob_and_score",
     "score",
     "has_log_prob",

@@ -73,7 +73,7 @@ def time_per_call(fn, repeats: int = 50, blocks: int = 5, warmup: int = 3,
 
 
 def bare_times(target, x: torch.Tensor, repeats: int = 50, blocks: int = 5) -> dict:
-    """Bare batched costs on ``x: (chains, dim)``: ``log_prob`` and ``log_prob`` + gradient.
+    """Bare batched costs on ``x: (chains, dim)``: ``log_prob``, ``log_prob`` + gradient, gradient alone.
 
     The gradient is timed through ``targets.log_prob_and_score``, the very call
     the kernels make, so the ratio to the sampler's time per evaluation is the
@@ -82,7 +82,8 @@ def bare_times(target, x: torch.Tensor, repeats: int = 50, blocks: int = 5) -> d
     with torch.no_grad():
         lp = time_per_call(lambda: target.log_prob(x), repeats, blocks)
     grad = time_per_call(lambda: log_prob_and_score(target, x), repeats, blocks)
-    return {"log_prob": lp, "log_prob_and_grad": grad}
+    score = time_per_call(lambda: log_prob_and_score(target, x, need_log_prob=False), repeats, blocks)
+    return {"log_prob": lp, "log_prob_and_grad": grad, "grad": score}
 
 
 def overhead_ratio(wall_time: float, batched_evals: int, bare_time: float) -> float:
@@ -103,19 +104,22 @@ def _block(fn, min_seconds: float, clock) -> tuple[int, float]:
             return calls, elapsed
 
 
-def paired_overhead(kernel, state, target, blocks: int = 5, min_seconds: float = 0.03,
+def paired_overhead(kernel, state, target, blocks: int = 7, min_seconds: float = 0.03,
                     clock=time.perf_counter) -> dict:
     """Sampler time per target evaluation over the bare evaluation, timed in alternating blocks.
 
-    Each block times ``kernel.step`` (continuing the chains from ``state``)
-    and then the bare batched call the kernel makes per evaluation
+    Each block times ``kernel.step`` (continuing the chains from ``state``),
+    then the bare batched call the kernel makes per evaluation
     (``log_prob_and_score``, or ``log_prob`` for a gradient-free kernel) on
-    the same positions; the ratio of the two per-evaluation times is taken
-    per block and the median reported. Pairing neighbouring blocks cancels
-    most of the slow drifts in load of a shared machine.
+    the same positions, then (gradient kernels) the score alone; the ratios of
+    the per-evaluation times are taken per block and their medians reported.
+    Pairing neighbouring blocks cancels most of the slow drifts in load of a
+    shared machine.
 
-    Returns ``{"ratio", "step_time_per_eval_s", "bare_time_s"}``; ``clock`` is
-    injectable for exact tests.
+    Returns ``{"ratio", "ratio_score", "step_time_per_eval_s", "bare_time_s",
+    "score_time_s"}`` (``ratio`` is against log p + gradient, the issue's
+    yardstick; ``ratio_score`` against the score alone, the stricter one, equal
+    to ``ratio`` for gradient-free kernels); ``clock`` is injectable for exact tests.
     """
     box = {"state": state}
     evals = []
@@ -128,20 +132,26 @@ def paired_overhead(kernel, state, target, blocks: int = 5, min_seconds: float =
     x = state.x
     uses_grad = state.score is not None
     bare = (lambda: log_prob_and_score(target, x)) if uses_grad else (lambda: target.log_prob(x))
+    score = (lambda: log_prob_and_score(target, x, need_log_prob=False)) if uses_grad else bare
     step()
     bare()
-    ratios, per_step, per_bare = [], [], []
+    score()
+    ratios, ratios_score, per_step, per_bare, per_score = [], [], [], [], []
     with torch.no_grad():
         for _ in range(blocks):
             evals.clear()
             _, t = _block(step, min_seconds, clock)
             ts = t / sum(evals)
             nb, tb = _block(bare, min_seconds, clock)
+            ns, tsc = _block(score, min_seconds, clock) if uses_grad else (nb, tb)
             ratios.append(ts / (tb / nb))
+            ratios_score.append(ts / (tsc / ns))
             per_step.append(ts)
             per_bare.append(tb / nb)
-    return {"ratio": float(np.median(ratios)), "step_time_per_eval_s": float(np.median(per_step)),
-            "bare_time_s": float(np.median(per_bare))}
+            per_score.append(tsc / ns)
+    return {"ratio": float(np.median(ratios)), "ratio_score": float(np.median(ratios_score)),
+            "step_time_per_eval_s": float(np.median(per_step)),
+            "bare_time_s": float(np.median(per_bare)), "score_time_s": float(np.median(per_score))}
 
 
 # ---------------------------------------------------------------------------

@@ -140,12 +140,17 @@ def _met(met) -> str:
 
 def _overhead_table(results: dict) -> list[str]:
     kernels = list(next(iter(results.values()))["kernels"])
-    lines = ["| target | bare log p + grad, µs | " + " | ".join(kernels) + " |",
-             "|---|---|" + "---|" * len(kernels)]
+    lines = ["| target | bare log p + grad / grad alone, µs | " + " | ".join(kernels)
+             + " | dense M^-1 product, µs |", "|---|---|" + "---|" * (len(kernels) + 1)]
     for tname, row in results.items():
-        cells = [_f(row["kernels"][k]["overhead"], ".2f") for k in kernels]
-        lines.append(f"| {tname} | {1e6 * row['bare_time_s']['log_prob_and_grad']:.0f} | "
-                     + " | ".join(cells) + " |")
+        ks = row["kernels"]
+        cells = [f"{_f(ks[k]['overhead'], '.2f')} / {_f(ks[k]['overhead_detail'].get('ratio_score'), '.2f')}"
+                 for k in kernels]
+        bare = row["bare_time_s"]
+        product = ks.get("HMC dense", {}).get("metric_product_s")
+        lines.append(f"| {tname} | {1e6 * bare['log_prob_and_grad']:.0f} / "
+                     f"{1e6 * bare.get('grad', math.nan):.0f} | " + " | ".join(cells)
+                     + f" | {_f(None if product is None else 1e6 * product, '.0f')} |")
     return lines
 
 
@@ -245,7 +250,16 @@ def markdown(payload: dict, figures: list[str]) -> str:
     lines += ["", "Bare batched cost per call (64 chains), log-density / log-density + gradient:", ""]
     lines += [f"- {t}: {1e6 * row['bare_time_s']['log_prob']:.0f} µs / "
               f"{1e6 * row['bare_time_s']['log_prob_and_grad']:.0f} µs" for t, row in results.items()]
-    lines += ["", "### Sampler overhead (paired timing, per target evaluation over the bare call)", ""]
+    lines += ["", "### Sampler overhead (paired timing, per target evaluation over the bare call)", "",
+              "Each cell: wall time per evaluation over the bare batched log p + gradient (the "
+              "issue's yardstick) / over the bare gradient alone (the stricter one). HMC asks for "
+              "log p only at a trajectory's end — the interior leapfrog points need the score "
+              "alone, which analytic targets return without their log-density terms — so its "
+              "time per gradient can fall below the first yardstick; the second counts only "
+              "what the sampler adds. The dense metric costs one product with M^-1 per gradient "
+              "(last column): on the stiff Gaussian, whose own gradient is one product of the "
+              "same size, that product alone is most of a bare gradient, so dense HMC there "
+              "cannot come near 1 whatever the bookkeeping.", ""]
     lines += _overhead_table(results)
     lines += ["", "### NumPyro and Pyro NUTS", ""] + _compare_table(payload)
     lines += ["", "### Goals", "", "| goal | measured | met |", "|---|---|---|"]

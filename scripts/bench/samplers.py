@@ -38,7 +38,7 @@ KERNELS = ["RandomWalkMH", "MALA", "ULA", "HMC diag", "HMC dense"]
 REFERENCE_FILE = "samplers_logreg_reference.json"
 # max_leapfrog caps HMC's trajectory (NUTS's maximum tree depth plays that part there).
 FULL = dict(chains=64, warmup=1000, samples=1000, reference_samples=4000, max_leapfrog=100,
-            bare_repeats=(50, 5), overhead_block_s=0.05,
+            bare_repeats=(50, 5), overhead_block_s=0.08,
             # (NumPyro warm-up, draws, Pyro warm-up, draws) per compared target. NumPyro's
             # vectorized chains adapt a 100x100 dense metric each from its own draws, so the stiff
             # Gaussian gets Stan's default 1000 warm-up iterations; Pyro runs one slow chain.
@@ -235,6 +235,12 @@ def run(out_dir: Path, quick: bool = False) -> str:
                 paired = lib.paired_overhead(run.result.kernel, run.result.final_state, target,
                                              min_seconds=cfg["overhead_block_s"])
                 measured[kname] = _measure(run, spec, cfg["chains"], bare, paired)
+                if kname == "HMC dense":
+                    # The one product with the dense M^-1 that each gradient brings: algorithm, not
+                    # bookkeeping, and as costly as a cheap target's whole gradient.
+                    velocity, p = run.result.kernel.metric.velocity, run.result.final_state.score
+                    measured[kname]["metric_product_s"] = lib.time_per_call(
+                        lambda f=velocity, p=p: f(p), *cfg["bare_repeats"])
                 bar.update(1)
             results[tname] = {"dim": dim, "ground_truth": spec["how"], "bare_time_s": bare,
                               "kernels": measured}
