@@ -88,6 +88,9 @@ def test_gradient_matches_autograd(name):
     lp, grad = p.log_prob_and_grad(x)
     np.testing.assert_allclose(grad.numpy(), auto.numpy(), rtol=1e-10, atol=1e-10)
     np.testing.assert_allclose(lp.numpy(), p.log_prob(x).numpy())
+    # The score alone (what a leapfrog's interior points ask for) is the same gradient.
+    none, alone = p.log_prob_and_grad(x, need_log_prob=False)
+    assert none is None and torch.equal(alone, grad) and torch.equal(p.grad_log_prob(x), grad)
     # float32 inputs get float32 outputs.
     assert p.log_prob(x.float()).dtype == torch.float32
 
