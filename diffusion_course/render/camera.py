@@ -19,7 +19,7 @@ import math
 
 import torch
 
-from .sampling import dot
+from .sampling import dot, norm
 
 __all__ = ["PinholeCamera"]
 
@@ -52,8 +52,9 @@ class PinholeCamera:
         """Rays through film points ``(N, 2)``: origins ``(N, 3)`` and unit directions ``(N, 3)``."""
         x = (2.0 * film[:, 0] - 1.0) * self.tan_x
         y = (1.0 - 2.0 * film[:, 1]) * self.tan_y
-        d = self.forward + x[:, None] * self.right + y[:, None] * self.up
-        d = d / d.norm(dim=-1, keepdim=True)
+        # Built as (3, N) and viewed as (N, 3): the layout of ``sampling.vec3``.
+        d = (self.forward[:, None] + x * self.right[:, None] + y * self.up[:, None]).T
+        d = d / norm(d)[:, None]
         return self.position.expand_as(d), d
 
     def importance(self, cos_theta: torch.Tensor) -> torch.Tensor:
@@ -68,7 +69,7 @@ class PinholeCamera:
         and ``cos_theta`` with the optical axis ``(N,)``.
         """
         v = p - self.position
-        dist = v.norm(dim=-1)
+        dist = norm(v)
         d = v / dist.clamp_min(1e-30)[:, None]
         cos = dot(d, self.forward)
         z = cos.clamp_min(1e-30)

@@ -9,9 +9,11 @@ Two primitive kinds cover every shape the scene files offer:
 
 Primitive ids are global: planar primitives first, then spheres. A flipped
 primitive has its normal reversed (so a closed sphere can face inwards).
-Intersection is a dense ``(rays, primitives)`` computation: the scenes of the
+Intersection is a dense ``(primitives, rays)`` computation: the scenes of the
 course hold tens of primitives, where brute force in a few tensor operations
-beats any acceleration structure written in Python.
+beats any acceleration structure written in Python. Rays run along the long,
+innermost axis, so torch vectorizes along them and the reductions over
+primitives (nearest hit, any hit) are row-wise minima.
 
 Ray origins are offset off the surface by the caller (:func:`offset_origin`),
 so intersection keeps only ``t > 0``. Not about materials or lights.
@@ -23,7 +25,7 @@ from dataclasses import dataclass
 
 import torch
 
-from .sampling import dot, square_to_triangle, square_to_uniform_sphere
+from .sampling import dot, norm, square_to_triangle, square_to_uniform_sphere, take
 
 __all__ = ["Geometry", "offset_origin", "shadow_ray", "RAY_EPSILON"]
 
@@ -56,7 +58,7 @@ def shadow_ray(p, ng, y, ny, wi, dist):
     finite = torch.isfinite(dist)
     target = offset_origin(torch.where(finite[:, None], y, p), ny, -wi)
     v = target - o
-    length = v.norm(dim=-1)
+    length = norm(v)
     d = torch.where(finite[:, None], v / length.clamp_min(1e-30)[:, None], wi)
     # 1e-5 relative: a float32 hit on the target's plane may land slightly short.
     return o, d, torch.where(finite, length * (1.0 - 1e-5), torch.inf)
@@ -92,15 +94,19 @@ class Geometry:
         g1 = c1 / dot(self.e1, c1)[:, None]
         g2 = c2 / dot(self.e2, c2)[:, None]
         # Six small matrices so that matmuls project every ray on every plane,
-        # each result a contiguous (N, P) block: [n | g1 | g2] . (o - q) with o in
+        # each result a contiguous (P, N) block (primitives by rays: the long
+        # axis innermost, where torch's CPU loops vectorize, and the reductions
+        # over primitives run along rows): [n | g1 | g2] . (o - q) with o in
         # homogeneous coordinates (the offset folded into the product), and
-        # -n . d, g1 . d, g2 . d (measured fastest for K = 3 or 4 on CPU).
+        # -n . d, g1 . d, g2 . d.
         def homog(vec):
-            return torch.cat([vec.T, -dot(self.origin, vec)[None]], 0).contiguous()   # (4, P)
+            return torch.cat([vec, -dot(self.origin, vec)[:, None]], 1).contiguous()   # (P, 4)
         self._o_n, self._o_a, self._o_b = homog(self._unit_n), homog(g1), homog(g2)
-        self._d_n, self._d_a, self._d_b = (-self._unit_n.T).contiguous(), g1.T.contiguous(), g2.T.contiguous()
+        self._d_n, self._d_a, self._d_b = (-self._unit_n).contiguous(), g1.contiguous(), g2.contiguous()
         self._has_tri = bool(self.is_triangle.any())
-        self._tri = self.is_triangle.to(self.origin.dtype)
+        self._tri = self.is_triangle.to(self.origin.dtype)[:, None]           # (P, 1)
+        self._first = torch.arange(self.num_primitives, dtype=torch.int32,
+                                   device=self.origin.device)[:, None]            # (P + S, 1)
         self.areas = torch.cat([
             torch.linalg.cross(self.e1, self.e2).norm(dim=-1) * torch.where(
                 self.is_triangle, 0.5, 1.0).to(self.origin.dtype),
@@ -120,34 +126,52 @@ class Geometry:
 
     # -- intersection ------------------------------------------------------
     def _planar_t(self, o, d):
-        """Hit distances ``(N, P)`` (``inf`` for a miss) against the planar primitives."""
+        """Hit distances ``(P, N)`` (``inf`` for a miss) against the planar primitives."""
         t, hit = self._planar_hits(o, d)
         return torch.where(hit, t, torch.inf)
 
     def _planar_hits(self, o, d):
-        """Plane distances ``t (N, P)`` and whether each is a hit (inside, ``t > 0``)."""
-        oh = torch.cat([o, torch.ones_like(o[:, :1])], 1)
-        t = (oh @ self._o_n) / (d @ self._d_n)            # plane: n.(o + t d - q) = 0
-        a = torch.addcmul(oh @ self._o_a, t, d @ self._d_a)
-        b = torch.addcmul(oh @ self._o_b, t, d @ self._d_b)
+        """Plane distances ``t (P, N)`` and whether each is a hit (inside, ``t > 0``)."""
+        oh = torch.cat([o.T, torch.ones_like(o[:, 0])[None]], 0)    # (4, N)
+        dt = d.T                                                     # (3, N)
+        t = torch.mm(self._o_n, oh).div_(torch.mm(self._d_n, dt))  # plane: n.(o + t d - q) = 0
+        a = torch.mm(self._o_a, oh).addcmul_(t, torch.mm(self._d_a, dt))
+        b = torch.mm(self._o_b, oh).addcmul_(t, torch.mm(self._d_b, dt))
         # Inside test: a, b >= 0 and (a + b <= 1 for triangles, a <= 1 and b <= 1
         # for parallelograms); NaN from rays parallel to a plane fails every test.
         if self._has_tri:
             inside = (a >= 0) & (b >= 0) & (b <= 1) & (torch.addcmul(a, b, self._tri) <= 1)
         else:
-            inside = (a >= 0) & (b >= 0) & (a <= 1) & (b <= 1)
+            # 0 <= a <= 1 exactly when a - a^2 >= 0 (rounding keeps the sign:
+            # fl(a^2) <= a on [0, 1], > a above 1): two in-place updates and one
+            # comparison instead of four comparisons.
+            a.addcmul_(a, a, value=-1.0)
+            b.addcmul_(b, b, value=-1.0)
+            inside = torch.minimum(a, b) >= 0
         return t, inside & (t > 0)
 
     def _sphere_t(self, o, d):
-        """Hit distances ``(N, S)`` against the spheres (nearest positive root)."""
-        oc = o[:, None, :] - self.center[None]            # (N, S, 3)
-        b = (oc * d[:, None, :]).sum(-1)
-        c = (oc * oc).sum(-1) - self.radius ** 2
-        disc = b * b - c
+        """Hit distances ``(S, N)`` against the spheres (nearest positive root)."""
+        c = self.center
+        oc = [o[:, k][None] - c[:, k][:, None] for k in range(3)]       # (S, N) each
+        b = oc[0] * d[:, 0] + oc[1] * d[:, 1] + oc[2] * d[:, 2]
+        cc = oc[0] * oc[0] + oc[1] * oc[1] + oc[2] * oc[2] - (self.radius ** 2)[:, None]
+        disc = b * b - cc
         root = torch.sqrt(torch.clamp(disc, min=0.0))
         t0, t1 = -b - root, -b + root
         t = torch.where(t0 > 0, t0, t1)
         return torch.where((disc >= 0) & (t > 0), t, torch.inf)
+
+    def _all_t(self, o, d, spheres):
+        """Hit distances ``(P + S, N)`` against every primitive (``inf``: a miss), or None."""
+        parts = []
+        if self.num_planar:
+            parts.append(self._planar_t(o, d))
+        if spheres and self.num_spheres:
+            parts.append(self._sphere_t(o, d))
+        if not parts:
+            return None
+        return parts[0] if len(parts) == 1 else torch.cat(parts, 0)
 
     def intersect(self, o: torch.Tensor, d: torch.Tensor, spheres: bool = True):
         """Nearest hit of rays ``o + t d`` (``d`` unit). ``o, d``: ``(N, 3)``.
@@ -157,16 +181,14 @@ class Geometry:
         ``t`` is differentiable in ``o`` and ``d`` when they require gradients.
         """
         with torch.no_grad():       # the search: which primitive (a discrete choice)
-            parts = []
-            if self.num_planar:
-                parts.append(self._planar_t(o, d))
-            if spheres and self.num_spheres:
-                parts.append(self._sphere_t(o, d))
-            if not parts:
+            if not self.num_planar and not (spheres and self.num_spheres):
                 t = torch.full(o.shape[:1], torch.inf, dtype=o.dtype, device=o.device)
                 return t, torch.full_like(t, -1, dtype=torch.long)
-            t_all = parts[0] if len(parts) == 1 else torch.cat(parts, 1)
-            t, prim = t_all.min(1)
+            t_all = self._all_t(o, d, spheres)
+            t = t_all.amin(0)
+            # The first primitive at the nearest distance (a min over rows is
+            # several times cheaper than a min with indices on CPU).
+            prim = torch.where(t_all == t, self._first[:t_all.shape[0]], t_all.shape[0]).amin(0).long()
             hit = torch.isfinite(t)
             prim = torch.where(hit, prim, -1)
         if torch.is_grad_enabled() and (o.requires_grad or d.requires_grad):
@@ -179,15 +201,15 @@ class Geometry:
         t = t_found
         if self.num_planar:
             pl = prim.clamp(max=self.num_planar - 1)
-            n, q = self._unit_n[pl], self.origin[pl]
+            n, q = take(self._unit_n, pl), take(self.origin, pl)
             den = dot(d, n)
             den = torch.where(den != 0, den, torch.ones_like(den))
             t = torch.where(prim < self.num_planar, dot(q - o, n) / den, t)
         if spheres and self.num_spheres:
             si = (prim - self.num_planar).clamp(0, self.num_spheres - 1)
-            oc = o - self.center[si]
+            oc = o - take(self.center, si)
             b = dot(oc, d)
-            disc = (b * b - dot(oc, oc) + self.radius[si] ** 2).clamp_min(1e-30)
+            disc = (b * b - dot(oc, oc) + take(self.radius, si) ** 2).clamp_min(1e-30)
             root = torch.sqrt(disc)
             t0, t1 = -b - root, -b + root
             ts = torch.where((t0 - t_found).abs() <= (t1 - t_found).abs(), t0, t1)
@@ -198,29 +220,25 @@ class Geometry:
                  spheres: bool = True) -> torch.Tensor:
         """Whether anything lies on the segment ``o + t d``, ``0 < t < dist``: ``(N,)`` bool.
 
-        An any-hit query: no nearest hit is needed, so no masked minimum either.
+        An any-hit query: the nearest distance against ``dist``, no primitive index.
         """
         with torch.no_grad():
-            blocked = torch.zeros(o.shape[0], dtype=torch.bool, device=o.device)
-            if self.num_planar:
-                t, hit = self._planar_hits(o, d)
-                blocked = (hit & (t < dist[:, None])).any(1)
-            if spheres and self.num_spheres:
-                blocked = blocked | (self._sphere_t(o, d) < dist[:, None]).any(1)
-        return blocked
+            if not self.num_planar and not (spheres and self.num_spheres):
+                return torch.zeros(o.shape[0], dtype=torch.bool, device=o.device)
+            return self._all_t(o, d, spheres).amin(0) < dist
 
     # -- surface records ---------------------------------------------------
     def normal(self, p: torch.Tensor, prim: torch.Tensor, spheres: bool = True) -> torch.Tensor:
         """Geometric unit normal ``(N, 3)`` at points ``p`` ``(N, 3)`` on primitives ``prim`` ``(N,)``."""
         pl = prim.clamp(max=max(self.num_planar - 1, 0))
-        n = self.planar_normal[pl] if self.num_planar else torch.zeros_like(p)
+        n = take(self.planar_normal, pl) if self.num_planar else torch.zeros_like(p)
         if spheres and self.num_spheres:
             si = (prim - self.num_planar).clamp(0, self.num_spheres - 1)
-            ns = p - self.center[si]
+            ns = p - take(self.center, si)
             # Normalize by the actual length, not the radius: p carries rounding
             # error, and a non-unit normal would skew every frame built on it.
-            ns = ns / ns.norm(dim=-1, keepdim=True)
-            ns = torch.where(self.sphere_flip[si][:, None], -ns, ns)
+            ns = ns / norm(ns)[:, None]
+            ns = torch.where(take(self.sphere_flip, si)[:, None], -ns, ns)
             n = torch.where((prim >= self.num_planar)[:, None], ns, n)
         return n
 
@@ -234,15 +252,16 @@ class Geometry:
         p = torch.zeros(u.shape[0], 3, dtype=u.dtype, device=u.device)
         n = torch.zeros_like(p)
         if self.num_planar:
-            tri = self.is_triangle[pl][:, None]
-            ab = torch.where(tri, square_to_triangle(u), u)
-            p = self.origin[pl] + ab[:, :1] * self.e1[pl] + ab[:, 1:] * self.e2[pl]
-            n = self.planar_normal[pl]
+            ab = u
+            if self._has_tri:     # (the square root warp only where a scene has triangles)
+                ab = torch.where(take(self.is_triangle, pl)[:, None], square_to_triangle(u), u)
+            p = take(self.origin, pl) + ab[:, :1] * take(self.e1, pl) + ab[:, 1:] * take(self.e2, pl)
+            n = take(self.planar_normal, pl)
         if spheres and self.num_spheres:
             si = (prim - self.num_planar).clamp(0, self.num_spheres - 1)
             w = square_to_uniform_sphere(u)
-            ps = self.center[si] + self.radius[si][:, None] * w
-            ns = torch.where(self.sphere_flip[si][:, None], -w, w)
+            ps = take(self.center, si) + take(self.radius, si)[:, None] * w
+            ns = torch.where(take(self.sphere_flip, si)[:, None], -w, w)
             is_s = (prim >= self.num_planar)[:, None]
             p, n = torch.where(is_s, ps, p), torch.where(is_s, ns, n)
         return p, n

@@ -29,7 +29,9 @@ from .sampling import (
     dot,
     square_to_cosine_hemisphere,
     square_to_uniform_sphere,
+    take,
     to_world,
+    vec3,
 )
 
 __all__ = ["Lights", "LightSample"]
@@ -51,6 +53,9 @@ class LightSample:
     weight: torch.Tensor
     pdf: torch.Tensor
     delta: torch.Tensor
+
+    def fields(self):
+        return (self.wi, self.dist, self.point, self.normal, self.weight, self.pdf, self.delta)
 
 
 class Lights:
@@ -108,70 +113,79 @@ class Lights:
         return e, (x - e).clamp(0.0, 1.0 - 1e-7)
 
     def _area_point(self, e_local, u_prim, u_pos, spheres):
-        prim = self.area_prims[torch.searchsorted(self.area_cdf, e_local + u_prim).clamp(
-            max=len(self.area_prims) - 1)]
+        prim = take(self.area_prims, torch.searchsorted(self.area_cdf, e_local + u_prim).clamp(
+            max=len(self.area_prims) - 1))
         y, ny = self.geometry.sample_point(prim, u_pos, spheres)
         return prim, y, ny
 
     # -- next-event estimation --------------------------------------------------
+    def _li_area(self, p, loc, u0, u, spheres) -> LightSample:
+        """NEE towards a point drawn on area light ``loc`` (every row an area light)."""
+        li = loc.clamp(max=max(self.n_area - 1, 0))
+        _, y, ny = self._area_point(loc.to(p.dtype), u0, u, spheres)
+        v = y - p
+        d2 = dot(v, v)
+        d = torch.sqrt(d2.clamp_min(1e-30))
+        w = v / d.clamp_min(1e-30)[:, None]
+        cos_l = -dot(ny, w)
+        facing = cos_l > 0
+        # Area density 1 / (count * area) turned into solid angle: * d^2 / cos (clamped: finite).
+        pdf_w = d2 / (self.count * take(self.emitter_area, li) * cos_l.clamp_min(1e-30))
+        weight = take(self.area_radiance, li) * (facing / pdf_w)[:, None]
+        pdf = pdf_w * facing
+        return LightSample(w, d, y, ny, weight, pdf, torch.zeros_like(facing))
+
+    def _li_point(self, p, loc) -> LightSample:
+        li = loc.clamp(max=max(self.n_point - 1, 0))
+        y = take(self.point_position, li)
+        v = y - p
+        d2 = dot(v, v)
+        d = torch.sqrt(d2.clamp_min(1e-30))
+        weight = take(self.point_intensity, li) * (self.count / d2)[:, None]
+        return LightSample(v / d[:, None], d, y, torch.zeros_like(p), weight,
+                           torch.zeros_like(d), torch.ones_like(d, dtype=torch.bool))
+
+    def _li_sun(self, p, loc, u) -> LightSample:
+        si = loc.clamp(max=max(self.n_sun - 1, 0))
+        w, pdf_w = self._sun_direction(si, u)
+        pdf = torch.as_tensor(pdf_w, dtype=p.dtype, device=p.device).expand(p.shape[0])
+        return LightSample(w, torch.full_like(p[:, 0], torch.inf), p, torch.zeros_like(p),
+                           take(self.sun_radiance, si) / pdf[:, None], pdf,
+                           torch.zeros_like(pdf, dtype=torch.bool))
+
     def sample_li(self, p: torch.Tensor, u: torch.Tensor, kinds, spheres=True) -> LightSample:
         """A direction from ``p (N, 3)`` to a light with ``u (N, 3)``; ``kinds``: emitter kinds
         present (``"area"``, ``"point"``, ``"sun"``)."""
-        n = p.shape[0]
         e, u0 = self._choose(u[:, 0])
         kind, loc = self.kind[e], self.local[e]
-        wi = torch.zeros_like(p)
-        dist = torch.full_like(p[:, 0], torch.inf)
-        weight = torch.zeros_like(p)
-        pdf = torch.zeros_like(dist)
-        delta = torch.zeros(n, dtype=torch.bool, device=p.device)
-        point, normal = p, torch.zeros_like(p)
+        parts = []                        # (kind, its sample for every row) per kind present
         if "area" in kinds and self.n_area:
-            _, y, ny = self._area_point(loc.to(p.dtype), u0, u[:, 1:], spheres)
-            v = y - p
-            d2 = dot(v, v)
-            d = torch.sqrt(d2.clamp_min(1e-30))
-            w = v / d.clamp_min(1e-30)[:, None]
-            cos_l = -dot(ny, w)
-            pdf_a = 1.0 / (self.count * self.emitter_area[loc.clamp(max=max(self.n_area - 1, 0))])
-            pdf_w = pdf_a * d2 / cos_l.clamp_min(1e-30)
-            le = self.area_radiance[loc.clamp(max=max(self.n_area - 1, 0))]
-            wt = le / pdf_w[:, None] * (cos_l > 0)[:, None]          # pdf_w is finite (clamped)
-            m = kind == AREA
-            wi, dist = torch.where(m[:, None], w, wi), torch.where(m, d, dist)
-            point, normal = torch.where(m[:, None], y, point), torch.where(m[:, None], ny, normal)
-            weight = torch.where(m[:, None], wt, weight)
-            pdf = torch.where(m, torch.where(cos_l > 0, pdf_w, torch.zeros_like(pdf_w)), pdf)
+            parts.append((AREA, self.n_area, self._li_area(p, loc, u0, u[:, 1:], spheres)))
         if "point" in kinds and self.n_point:
-            li = loc.clamp(max=max(self.n_point - 1, 0))
-            v = self.point_position[li] - p
-            d2 = dot(v, v)
-            d = torch.sqrt(d2.clamp_min(1e-30))
-            m = kind == POINT
-            wi = torch.where(m[:, None], v / d[:, None], wi)
-            dist = torch.where(m, d, dist)
-            point = torch.where(m[:, None], self.point_position[li], point)
-            weight = torch.where(m[:, None], self.point_intensity[li] * (self.count / d2)[:, None],
-                                 weight)
-            delta = delta | m
+            parts.append((POINT, self.n_point, self._li_point(p, loc)))
         if "sun" in kinds and self.n_sun:
-            si = loc.clamp(max=max(self.n_sun - 1, 0))
-            w, pdf_w = self._sun_direction(si, u[:, 1:])
-            m = kind == SUN
-            wi = torch.where(m[:, None], w, wi)
-            weight = torch.where(m[:, None], self.sun_radiance[si] / torch.as_tensor(pdf_w)[..., None], weight)
-            pdf = torch.where(m, pdf_w, pdf)
-        return LightSample(wi, dist, point, normal, weight, pdf, delta)
+            parts.append((SUN, self.n_sun, self._li_sun(p, loc, u[:, 1:])))
+        if len(parts) == 1 and parts[0][1] == self.count:
+            return parts[0][2]            # one kind of emitter: no selection to merge
+        # Several kinds: each row takes the sample of the kind it chose.
+        out = LightSample(torch.zeros_like(p), torch.full_like(p[:, 0], torch.inf), p,
+                          torch.zeros_like(p), torch.zeros_like(p), torch.zeros_like(p[:, 0]),
+                          torch.zeros_like(p[:, 0], dtype=torch.bool))
+        for k, _, ls in parts:
+            m = kind == k
+            out = LightSample(*(torch.where(m[:, None] if new.dim() == 2 else m, new, old)
+                                for new, old in zip(ls.fields(), out.fields())))
+        return out
 
     def _sun_direction(self, si, u):
         """Direction towards the sun, uniform in its cone, and its density (with selection)."""
-        to_sun = -self.sun_direction[si]
+        to_sun = -take(self.sun_direction, si)
         s, t = coordinate_frame(to_sun)
-        cos_max = self.sun_cos_max[si]
+        cos_max = take(self.sun_cos_max, si)
         z = 1.0 - u[:, 0] * (1.0 - cos_max)
         r = torch.sqrt(torch.clamp(1.0 - z * z, min=0.0))
         phi = 2.0 * math.pi * u[:, 1]
-        local = torch.stack([r * torch.cos(phi), r * torch.sin(phi), z], -1)
+        local = vec3(r * torch.cos(phi), r * torch.sin(phi), z)
         pdf = 1.0 / (self.count * 2.0 * math.pi * (1.0 - cos_max))       # (N,)
         return to_world(local, s, t, to_sun), pdf
 
@@ -181,11 +195,11 @@ class Lights:
         v = y - p_prev
         d2 = dot(v, v)
         cos_l = (-dot(ny, v) / torch.sqrt(d2.clamp_min(1e-30))).abs()
-        return self.prim_pdf_area[prim] * d2 / cos_l.clamp_min(1e-30)
+        return take(self.prim_pdf_area, prim) * d2 / cos_l.clamp_min(1e-30)
 
     def emitted(self, prim, ny, wo) -> torch.Tensor:
         """Radiance ``(N, 3)`` leaving ``prim`` towards ``wo`` (front side only)."""
-        return self.prim_radiance[prim] * (dot(ny, wo) > 0)[:, None]
+        return take(self.prim_radiance, prim) * (dot(ny, wo) > 0)[:, None]
 
     def sun_escaped(self, d: torch.Tensor):
         """Sun radiance ``(N, 3)`` seen along escaping directions ``d``, and the NEE density ``(N,)``."""
@@ -236,7 +250,7 @@ class Lights:
             # A disk of the scene's bounding radius, facing the sun, outside the scene.
             r = radius * torch.sqrt(u[:, 1])
             phi = 2.0 * math.pi * u[:, 2]
-            disk = torch.stack([r * torch.cos(phi), r * torch.sin(phi), torch.full_like(r, radius)], -1)
+            disk = vec3(r * torch.cos(phi), r * torch.sin(phi), torch.full_like(r, radius))
             m = (kind == SUN)[:, None]
             y = torch.where(m, to_world(disk, s, t, to_sun) + center, y)
             w = torch.where(m, -to_sun, w)

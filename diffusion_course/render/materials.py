@@ -38,7 +38,7 @@ from .microfacet import (
     reflect,
     refract,
 )
-from .sampling import cosine_hemisphere_pdf, square_to_cosine_hemisphere
+from .sampling import cosine_hemisphere_pdf, dot, norm, square_to_cosine_hemisphere, take
 
 __all__ = ["BSDFSample", "Diffuse", "Mirror", "Dielectric", "RoughConductor",
            "MaterialTable", "KINDS"]
@@ -78,12 +78,12 @@ class Diffuse:
         # All values are finite here, so multiplying by the mask is a cheap where().
         ok = ((wo[:, 2] > 0) & (wi[:, 2] > 0)).to(wo.dtype)
         one = torch.ones_like(wo[:, 0])
-        return BSDFSample(wi, self.reflectance[idx] * ok[:, None], cosine_hemisphere_pdf(wi) * ok,
+        return BSDFSample(wi, take(self.reflectance, idx) * ok[:, None], cosine_hemisphere_pdf(wi) * ok,
                           torch.zeros_like(ok, dtype=torch.bool), one)
 
     def eval(self, idx, wo, wi, mode="radiance"):
         ok = ((wo[:, 2] > 0) & (wi[:, 2] > 0)).to(wo.dtype)
-        return self.reflectance[idx] * (wi[:, 2] * ok / math.pi)[:, None]
+        return take(self.reflectance, idx) * (wi[:, 2] * ok / math.pi)[:, None]
 
     def pdf(self, idx, wo, wi):
         ok = ((wo[:, 2] > 0) & (wi[:, 2] > 0)).to(wo.dtype)
@@ -102,7 +102,7 @@ class Mirror:
     def sample(self, idx, wo, u, mode="radiance"):
         ok = wo[:, 2] > 0
         one = torch.ones_like(wo[:, 0])
-        return BSDFSample(reflect(wo), _valid(self.reflectance[idx], ok), _valid(one, ok),
+        return BSDFSample(reflect(wo), _valid(take(self.reflectance, idx), ok), _valid(one, ok),
                           torch.ones_like(ok), one)
 
     def eval(self, idx, wo, wi, mode="radiance"):
@@ -123,7 +123,7 @@ class Dielectric:
         self.ior = ior                                  # (K,)
 
     def sample(self, idx, wo, u, mode="radiance"):
-        f, cos_t, eta_it, eta_ti = fresnel_dielectric(wo[:, 2], self.ior[idx])
+        f, cos_t, eta_it, eta_ti = fresnel_dielectric(wo[:, 2], take(self.ior, idx))
         choose_r = u[:, 0] < f
         wi = torch.where(choose_r[:, None], reflect(wo), refract(wo, cos_t, eta_ti))
         # Choosing each lobe with its Fresnel probability makes the weight 1,
@@ -155,37 +155,39 @@ class RoughConductor:
         self.alpha, self.eta, self.k, self.reflectance = alpha, eta, k, reflectance
 
     def _f_cos(self, idx, wo, wi, m):
-        a = self.alpha[idx]
-        fr = fresnel_conductor((wi * m).sum(-1), self.eta[idx], self.k[idx]) * self.reflectance[idx]
+        a = take(self.alpha, idx)
+        fr = fresnel_conductor(dot(wi, m), take(self.eta, idx), take(self.k, idx))
+        fr = fr * take(self.reflectance, idx)
         val = ggx_d(m, a) * ggx_g1(wi, m, a) * ggx_g1(wo, m, a) / (4.0 * wo[:, 2].clamp_min(1e-30))
         return fr * val[:, None]
 
     def sample(self, idx, wo, u, mode="radiance"):
-        a = self.alpha[idx]
+        a = take(self.alpha, idx)
         wo_up = torch.where((wo[:, 2] > 0)[:, None], wo,
                             torch.tensor([0.0, 0.0, 1.0], dtype=wo.dtype, device=wo.device))
         m = ggx_sample_visible(wo_up, a, u[:, 1:])
         wi = reflect(wo, m)
         ok = (wo[:, 2] > 0) & (wi[:, 2] > 0)
         # weight = f cos / pdf = F R G1(wi): D and G1(wo) cancel (Heitz 2018, Eq. 19).
-        fr = fresnel_conductor((wi * m).sum(-1), self.eta[idx], self.k[idx]) * self.reflectance[idx]
+        fr = fresnel_conductor(dot(wi, m), take(self.eta, idx), take(self.k, idx))
+        fr = fr * take(self.reflectance, idx)
         weight = fr * ggx_g1(wi, m, a)[:, None]
-        pdf = ggx_pdf_visible(wo_up, m, a) / (4.0 * (wo * m).sum(-1).abs().clamp_min(1e-30))
+        pdf = ggx_pdf_visible(wo_up, m, a) / (4.0 * dot(wo, m).abs().clamp_min(1e-30))
         one = torch.ones_like(a)
         return BSDFSample(wi, _valid(weight, ok), _valid(pdf, ok), torch.zeros_like(ok), one)
 
     def eval(self, idx, wo, wi, mode="radiance"):
         ok = (wo[:, 2] > 0) & (wi[:, 2] > 0)
         m = wo + wi
-        m = m / m.norm(dim=-1, keepdim=True).clamp_min(1e-30)
+        m = m / norm(m).clamp_min(1e-30)[:, None]
         return _valid(self._f_cos(idx, wo, wi, m), ok)
 
     def pdf(self, idx, wo, wi):
         ok = (wo[:, 2] > 0) & (wi[:, 2] > 0)
         m = wo + wi
-        m = m / m.norm(dim=-1, keepdim=True).clamp_min(1e-30)
+        m = m / norm(m).clamp_min(1e-30)[:, None]
         # Jacobian of the reflection map: dw_m / dw_i = 1 / (4 |wo.m|).
-        val = ggx_pdf_visible(wo, m, self.alpha[idx]) / (4.0 * (wo * m).sum(-1).abs().clamp_min(1e-30))
+        val = ggx_pdf_visible(wo, m, take(self.alpha, idx)) / (4.0 * dot(wo, m).abs().clamp_min(1e-30))
         return _valid(val, ok)
 
 
@@ -225,7 +227,7 @@ class MaterialTable:
         active = self.used if active is None else active
         if len(active) == 1 and active == self.used:
             fn = getattr(self.kinds[active[0]], method)
-            return fn(self.index_of[mat], *args)
+            return fn(take(self.index_of, mat), *args)
         parts = []
         for name in active:
             rows = (self.kind_of[mat] == self.order.index(name)).nonzero().squeeze(1)

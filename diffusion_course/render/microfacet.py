@@ -21,6 +21,8 @@ import math
 
 import torch
 
+from .sampling import dot, norm, vec3
+
 __all__ = [
     "fresnel_dielectric", "fresnel_conductor", "reflect", "refract",
     "ggx_d", "ggx_g1", "ggx_sample_visible", "ggx_pdf_visible",
@@ -77,13 +79,13 @@ def fresnel_conductor(cos_i: torch.Tensor, eta: torch.Tensor, k: torch.Tensor) -
 def reflect(w: torch.Tensor, m: torch.Tensor | None = None) -> torch.Tensor:
     """Mirror ``w`` about ``m`` (about ``+z`` when ``m`` is None). ``(N, 3)``."""
     if m is None:
-        return torch.stack([-w[:, 0], -w[:, 1], w[:, 2]], -1)
-    return 2.0 * (w * m).sum(-1, keepdim=True) * m - w
+        return vec3(-w[:, 0], -w[:, 1], w[:, 2])
+    return 2.0 * dot(w, m)[:, None] * m - w
 
 
 def refract(w: torch.Tensor, cos_t: torch.Tensor, eta_ti: torch.Tensor) -> torch.Tensor:
     """Refract ``w`` through the ``z = 0`` interface, given the signed ``cos_t`` from Fresnel."""
-    return torch.stack([-eta_ti * w[:, 0], -eta_ti * w[:, 1], cos_t], -1)
+    return vec3(-eta_ti * w[:, 0], -eta_ti * w[:, 1], cos_t)
 
 
 def ggx_d(m: torch.Tensor, alpha: torch.Tensor) -> torch.Tensor:
@@ -100,7 +102,7 @@ def ggx_g1(w: torch.Tensor, m: torch.Tensor, alpha: torch.Tensor) -> torch.Tenso
     cos2 = w[:, 2] * w[:, 2]
     tan2 = torch.clamp(1.0 - cos2, min=0.0) / cos2.clamp_min(1e-30)
     g = 2.0 / (1.0 + torch.sqrt(1.0 + alpha * alpha * tan2))
-    ok = ((w * m).sum(-1) * w[:, 2]) > 0
+    ok = (dot(w, m) * w[:, 2]) > 0
     return torch.where(ok, g, torch.zeros_like(g))
 
 
@@ -112,13 +114,12 @@ def ggx_sample_visible(wo: torch.Tensor, alpha: torch.Tensor, u: torch.Tensor) -
     hemisphere there, and unstretch.
     """
     a = alpha[:, None]
-    vh = torch.stack([a[:, 0] * wo[:, 0], a[:, 0] * wo[:, 1], wo[:, 2]], -1)
-    vh = vh / vh.norm(dim=-1, keepdim=True)
+    vh = vec3(a[:, 0] * wo[:, 0], a[:, 0] * wo[:, 1], wo[:, 2])
+    vh = vh / norm(vh)[:, None]
     lensq = vh[:, 0] ** 2 + vh[:, 1] ** 2
     safe = lensq > 1e-20
     inv = torch.rsqrt(lensq.clamp_min(1e-20))
-    t1 = torch.where(safe[:, None], torch.stack([-vh[:, 1] * inv, vh[:, 0] * inv,
-                                                 torch.zeros_like(inv)], -1),
+    t1 = torch.where(safe[:, None], vec3(-vh[:, 1] * inv, vh[:, 0] * inv, torch.zeros_like(inv)),
                      torch.tensor([1.0, 0.0, 0.0], dtype=wo.dtype, device=wo.device))
     t2 = torch.linalg.cross(vh, t1)
     r = torch.sqrt(u[:, 0])
@@ -129,12 +130,12 @@ def ggx_sample_visible(wo: torch.Tensor, alpha: torch.Tensor, u: torch.Tensor) -
     p2 = (1.0 - s) * torch.sqrt(torch.clamp(1.0 - p1 * p1, min=0.0)) + s * p2
     p3 = torch.sqrt(torch.clamp(1.0 - p1 * p1 - p2 * p2, min=0.0))
     nh = p1[:, None] * t1 + p2[:, None] * t2 + p3[:, None] * vh
-    m = torch.stack([a[:, 0] * nh[:, 0], a[:, 0] * nh[:, 1], torch.clamp(nh[:, 2], min=0.0)], -1)
-    return m / m.norm(dim=-1, keepdim=True).clamp_min(1e-30)
+    m = vec3(a[:, 0] * nh[:, 0], a[:, 0] * nh[:, 1], torch.clamp(nh[:, 2], min=0.0))
+    return m / norm(m).clamp_min(1e-30)[:, None]
 
 
 def ggx_pdf_visible(wo: torch.Tensor, m: torch.Tensor, alpha: torch.Tensor) -> torch.Tensor:
     """Density of :func:`ggx_sample_visible` over normals: ``G1(wo) D(m) max(0, wo.m) / wo_z``."""
-    wom = (wo * m).sum(-1)
+    wom = dot(wo, m)
     val = ggx_g1(wo, m, alpha) * ggx_d(m, alpha) * torch.clamp(wom, min=0.0) / wo[:, 2].abs()
     return torch.where(wo[:, 2] > 0, val, torch.zeros_like(val))

@@ -29,7 +29,7 @@ import torch
 
 from .geometry import offset_origin, shadow_ray
 from .mis import balance_heuristic, power_heuristic
-from .sampling import coordinate_frame, dot, to_local, to_world
+from .sampling import coordinate_frame, dot, norm, take, to_local, to_world
 
 __all__ = ["path_trace", "path_dimension"]
 
@@ -74,10 +74,11 @@ def path_trace(scene, u: torch.Tensor, nee: bool = True, max_depth: int | None =
     n = u.shape[0]
     film = u[:, :2]
     o, d = scene.camera.generate_ray(film)
-    value = torch.zeros(n, 3, dtype=u.dtype, device=u.device)
+    # Accumulated as (3, N), the layout of ``sampling.vec3``, returned as its (N, 3) view.
+    value_t = torch.zeros(3, n, dtype=u.dtype, device=u.device)
     idx = torch.arange(n, device=u.device)
-    beta = torch.ones_like(value)
-    eta = torch.ones_like(value[:, 0])
+    beta = torch.ones_like(d)
+    eta = torch.ones_like(d[:, 0])
     prev_pdf = torch.ones_like(eta)
     prev_delta = torch.ones(n, dtype=torch.bool, device=u.device)   # the camera ray: no MIS
 
@@ -91,7 +92,7 @@ def path_trace(scene, u: torch.Tensor, nee: bool = True, max_depth: int | None =
             w = torch.ones_like(pdf_l)
             if nee:
                 w = torch.where(prev_delta[miss], w, mis(prev_pdf[miss], pdf_l))
-            value.index_add_(0, idx[miss], beta[miss] * le * w[:, None])
+            value_t.index_add_(1, idx[miss], (beta[miss] * le * w[:, None]).T)
         # Missed rays are not compacted away here but carried with zero weight
         # to the single compaction at the end of the bounce (one gather, not two).
         beta = beta * hit[:, None]              # (finite values: a product is a cheap mask)
@@ -111,11 +112,11 @@ def path_trace(scene, u: torch.Tensor, nee: bool = True, max_depth: int | None =
                 pdf_l = lights.pdf_li_area(o, p, ng, prim)
                 w = torch.where(prev_delta, torch.ones_like(pdf_l), mis(prev_pdf, pdf_l))
                 le = le * w[:, None]
-            value.index_add_(0, idx, beta * le)
+            value_t.index_add_(1, idx, (beta * le).T)
         if depth == max_depth:
             break
 
-        mat = scene.prim_material[prim]
+        mat = take(scene.prim_material, prim)
         ns = scene.waves.shading_normal(mat, p, ng) if feats.normal_waves else ng
         fs, ft = coordinate_frame(ns)
         wo = to_local(wo_w, fs, ft, ns)
@@ -125,9 +126,9 @@ def path_trace(scene, u: torch.Tensor, nee: bool = True, max_depth: int | None =
         if nee:
             sel = None
             if any(mats.kinds[k].is_delta for k in mats.used) or feats.forced:
-                sel = (~mats.delta[mat]).nonzero().squeeze(1)
+                sel = (~take(mats.delta, mat)).nonzero().squeeze(1)
             def ii(x, sel=sel):
-                return x if sel is None else x[sel]
+                return x if sel is None else take(x, sel)
             pp, ngg, mm = ii(p), ii(ng), ii(mat)
             ls = lights.sample_li(pp, ii(ub[:, 4:7]), feats.emitters, spheres)
             wi_l = to_local(ls.wi, ii(fs), ii(ft), ii(ns))
@@ -142,15 +143,15 @@ def path_trace(scene, u: torch.Tensor, nee: bool = True, max_depth: int | None =
                                       contrib, torch.zeros_like(contrib))
             live = (contrib.amax(-1) > 0).nonzero().squeeze(1)
             if live.numel():
-                origin, sd, tmax = shadow_ray(pp[live], ngg[live], ls.point[live], ls.normal[live],
-                                              ls.wi[live], ls.dist[live])
+                origin, sd, tmax = shadow_ray(*(take(x, live) for x in (
+                    pp, ngg, ls.point, ls.normal, ls.wi, ls.dist)))
                 blocked = geom.occluded(origin, sd, tmax, spheres)
-                value.index_add_(0, ii(idx)[live], contrib[live] * (~blocked)[:, None])
+                value_t.index_add_(1, take(ii(idx), live), (take(contrib, live) * (~blocked)[:, None]).T)
 
         # -- BSDF sampling ---------------------------------------------------------
         bs = mats.sample(mat, wo, ub[:, 0:3], "radiance", active_kinds)
         wi_w = to_world(bs.wi, fs, ft, ns)
-        wi_w = wi_w / wi_w.norm(dim=-1, keepdim=True).clamp_min(1e-30)   # keep |d| = 1 exactly
+        wi_w = wi_w / norm(wi_w).clamp_min(1e-30)[:, None]   # keep |d| = 1 exactly
         weight = bs.weight
         if feats.normal_waves:
             # Shading normals can send a "reflected" ray through the surface:
@@ -172,6 +173,6 @@ def path_trace(scene, u: torch.Tensor, nee: bool = True, max_depth: int | None =
         if keep.numel() == 0:
             break
         p, ng, d, idx, beta, eta, prev_pdf, prev_delta = (
-            x.index_select(0, keep) for x in (p, ng, wi_w, idx, beta, eta, prev_pdf, prev_delta))
+            take(x, keep) for x in (p, ng, wi_w, idx, beta, eta, prev_pdf, prev_delta))
         o = offset_origin(p, ng, d)
-    return film, value
+    return film, value_t.T

@@ -6,6 +6,13 @@ function of its primary samples ``u in [0, 1)^D``. Densities are with respect
 to solid angle for directions and to area for points. Shapes: ``u`` is
 ``(..., 2)``, directions and points ``(..., 3)``, densities ``(...)``.
 
+Vectors are ``(..., 3)`` tensors, but the renderer builds them with
+:func:`vec3`, as views of ``(3, ...)`` storage ("structure of arrays"): torch
+runs a CPU loop along the innermost storage axis, and an axis of length 3 there
+makes broadcasts, ``where`` and dots several times slower than the same work
+along the long axis of rays. Shapes and indexing are the same either way;
+only :func:`take` (rows by index) and :func:`norm` must know, and do.
+
 This file holds no scene knowledge: frames, warps and their pdfs only.
 """
 
@@ -16,11 +23,33 @@ import math
 import torch
 
 __all__ = [
-    "coordinate_frame", "to_local", "to_world", "dot",
+    "vec3", "take", "norm", "coordinate_frame", "to_local", "to_world", "dot",
     "square_to_cosine_hemisphere", "cosine_hemisphere_pdf",
     "square_to_uniform_sphere", "uniform_sphere_pdf",
     "square_to_uniform_cone", "uniform_cone_pdf", "square_to_triangle",
 ]
+
+
+def vec3(x: torch.Tensor, y: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+    """Components ``(...)`` into vectors ``(..., 3)``, stored as ``(3, ...)`` (see above)."""
+    return torch.stack([x, y, z], 0).movedim(0, -1)
+
+
+def take(v: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+    """Rows ``v[idx]``: ``v (K,)`` or ``(K, C)``, ``idx (N,)`` long -> ``(N,)`` or ``(N, C)``.
+
+    A 2-D result comes out in the layout of :func:`vec3` (gathered along the
+    long axis: ``index_select`` of whole rows is slow for narrow rows).
+    Inputs are small tables or vectors built by :func:`vec3`.
+    """
+    if v.dim() == 1:
+        return v.index_select(0, idx)
+    return v.T.index_select(1, idx).T
+
+
+def norm(v: torch.Tensor) -> torch.Tensor:
+    """Euclidean length ``(...)`` of vectors ``(..., 3)``, fast in either layout."""
+    return torch.sqrt(dot(v, v))
 
 
 def dot(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -44,14 +73,14 @@ def coordinate_frame(n: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     sign = torch.copysign(torch.ones_like(z), z)
     a = -1.0 / (sign + z)
     b = x * y * a
-    s = torch.stack([1.0 + sign * x * x * a, sign * b, -sign * x], -1)
-    t = torch.stack([b, sign + y * y * a, -y], -1)
+    s = vec3(1.0 + sign * x * x * a, sign * b, -sign * x)
+    t = vec3(b, sign + y * y * a, -y)
     return s, t
 
 
 def to_local(v, s, t, n):
     """World vector ``(..., 3)`` into the frame ``(s, t, n)``: local ``z`` is along ``n``."""
-    return torch.stack([dot(v, s), dot(v, t), dot(v, n)], -1)
+    return vec3(dot(v, s), dot(v, t), dot(v, n))
 
 
 def to_world(v, s, t, n):
@@ -68,7 +97,7 @@ def square_to_cosine_hemisphere(u: torch.Tensor) -> torch.Tensor:
     r = torch.sqrt(u[..., 0])
     phi = 2.0 * math.pi * u[..., 1]
     z = torch.sqrt(torch.clamp(1.0 - u[..., 0], min=0.0))
-    return torch.stack([r * torch.cos(phi), r * torch.sin(phi), z], -1)
+    return vec3(r * torch.cos(phi), r * torch.sin(phi), z)
 
 
 def cosine_hemisphere_pdf(w: torch.Tensor) -> torch.Tensor:
@@ -81,7 +110,7 @@ def square_to_uniform_sphere(u: torch.Tensor) -> torch.Tensor:
     z = 1.0 - 2.0 * u[..., 0]
     r = torch.sqrt(torch.clamp(1.0 - z * z, min=0.0))
     phi = 2.0 * math.pi * u[..., 1]
-    return torch.stack([r * torch.cos(phi), r * torch.sin(phi), z], -1)
+    return vec3(r * torch.cos(phi), r * torch.sin(phi), z)
 
 
 def uniform_sphere_pdf(w: torch.Tensor) -> torch.Tensor:
@@ -97,7 +126,7 @@ def square_to_uniform_cone(u: torch.Tensor, cos_max: float) -> torch.Tensor:
     z = 1.0 - u[..., 0] * (1.0 - cos_max)
     r = torch.sqrt(torch.clamp(1.0 - z * z, min=0.0))
     phi = 2.0 * math.pi * u[..., 1]
-    return torch.stack([r * torch.cos(phi), r * torch.sin(phi), z], -1)
+    return vec3(r * torch.cos(phi), r * torch.sin(phi), z)
 
 
 def uniform_cone_pdf(w: torch.Tensor, cos_max: float) -> torch.Tensor:

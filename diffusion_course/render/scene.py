@@ -15,7 +15,7 @@ from dataclasses import dataclass, field, fields
 
 import torch
 
-from .sampling import dot
+from .sampling import dot, norm
 
 __all__ = ["Features", "Scene", "NormalWaves"]
 
@@ -69,7 +69,7 @@ class NormalWaves:
         grad = ((a * torch.cos(arg))[..., None] * k).sum(1)                     # (N, 3)
         grad_t = grad - dot(grad, ng)[:, None] * ng
         ns = ng - grad_t
-        return ns / ns.norm(dim=-1, keepdim=True)
+        return ns / norm(ns)[:, None]
 
 
 class Scene:
