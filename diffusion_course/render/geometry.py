@@ -46,15 +46,20 @@ def offset_origin(p: torch.Tensor, ng: torch.Tensor, d: torch.Tensor) -> torch.T
     return p + (side * scale)[:, None] * ng
 
 
-def shadow_ray(p, ng, y, ny, wi, dist):
+def shadow_ray(p, ng, y, ny, wi, dist, unbounded: bool = True):
     """A visibility ray from ``p`` (normal ``ng``) to ``y`` (normal ``ny``, zero for points).
 
     Both ends are offset off their surfaces, and the distance is measured
     between the offset ends, so the target surface itself never counts as an
     occluder. Rows with ``dist = inf`` (the sun) shoot along ``wi`` without
-    limit. All ``(N, 3)`` / ``(N,)``; returns origin, unit direction, ``t_max``.
+    limit; ``unbounded=False`` says there are none (no sun in the scene).
+    All ``(N, 3)`` / ``(N,)``; returns origin, unit direction, ``t_max``.
     """
     o = offset_origin(p, ng, wi)
+    if not unbounded:
+        v = offset_origin(y, ny, -wi) - o
+        length = norm(v)
+        return o, v / length.clamp_min(1e-30)[:, None], length * (1.0 - 1e-5)
     finite = torch.isfinite(dist)
     target = offset_origin(torch.where(finite[:, None], y, p), ny, -wi)
     v = target - o

@@ -96,6 +96,7 @@ class Lights:
             # searchsorted on e + u finds the primitive of the chosen emitter.
             cdf.append(e + torch.cumsum(areas, 0) / total)
             prims.append(ids)
+        self.emits = (self.prim_radiance > 0).any(-1)          # (P_total,) bool
         self.area_cdf = torch.cat(cdf) if cdf else torch.zeros(0, dtype=dt, device=dev)
         self.area_prims = torch.cat(prims) if prims else torch.zeros(0, dtype=torch.long, device=dev)
         if self.n_area:

@@ -89,6 +89,11 @@ class Diffuse:
         ok = ((wo[:, 2] > 0) & (wi[:, 2] > 0)).to(wo.dtype)
         return cosine_hemisphere_pdf(wi) * ok
 
+    def eval_pdf(self, idx, wo, wi, mode="radiance"):
+        # f cos = R cos / pi = R * pdf: one mask and one density for both.
+        pdf = self.pdf(idx, wo, wi)
+        return take(self.reflectance, idx) * pdf[:, None], pdf
+
 
 class Mirror:
     """Perfect specular reflector with reflectance ``R`` (a delta BSDF)."""
@@ -110,6 +115,9 @@ class Mirror:
 
     def pdf(self, idx, wo, wi):
         return torch.zeros_like(wo[:, 0])
+
+    def eval_pdf(self, idx, wo, wi, mode="radiance"):
+        return self.eval(idx, wo, wi, mode), self.pdf(idx, wo, wi)
 
 
 class Dielectric:
@@ -139,6 +147,9 @@ class Dielectric:
 
     def pdf(self, idx, wo, wi):
         return torch.zeros_like(wo[:, 0])
+
+    def eval_pdf(self, idx, wo, wi, mode="radiance"):
+        return self.eval(idx, wo, wi, mode), self.pdf(idx, wo, wi)
 
 
 class RoughConductor:
@@ -190,6 +201,9 @@ class RoughConductor:
         val = ggx_pdf_visible(wo, m, take(self.alpha, idx)) / (4.0 * dot(wo, m).abs().clamp_min(1e-30))
         return _valid(val, ok)
 
+    def eval_pdf(self, idx, wo, wi, mode="radiance"):
+        return self.eval(idx, wo, wi, mode), self.pdf(idx, wo, wi)
+
 
 # Kinds in a fixed order; the scene loader maps the names of scene files to these.
 KINDS = (Diffuse, Mirror, Dielectric, RoughConductor)
@@ -234,7 +248,8 @@ class MaterialTable:
             fn = getattr(self.kinds[name], method)
             sub = [a[rows] if isinstance(a, torch.Tensor) else a for a in args]
             res = fn(self.index_of[mat[rows]], *sub)
-            parts.append((rows, res.fields() if isinstance(res, BSDFSample) else (res,)))
+            parts.append((rows, res.fields() if isinstance(res, BSDFSample)
+                          else res if isinstance(res, tuple) else (res,)))
         return parts
 
     def sample(self, mat, wo, u, mode="radiance", active=None) -> BSDFSample:
@@ -253,3 +268,8 @@ class MaterialTable:
         """Solid-angle density of sampling ``wi`` given ``wo``, ``(N,)``."""
         res = self._run("pdf", mat, (wo, wi), active, wo.shape[0])
         return res if isinstance(res, torch.Tensor) else _scatter(wo.shape[0], res, wo)[0]
+
+    def eval_pdf(self, mat, wo, wi, mode="radiance", active=None):
+        """``eval`` and ``pdf`` together (they share masks and densities): ``(N, 3), (N,)``."""
+        res = self._run("eval_pdf", mat, (wo, wi, mode), active, wo.shape[0])
+        return res if isinstance(res, tuple) else tuple(_scatter(wo.shape[0], res, wo))

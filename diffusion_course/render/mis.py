@@ -38,10 +38,17 @@ def mis_weights(pdfs: torch.Tensor, counts=None, heuristic: str = "balance",
 
 
 def power_heuristic(pdf_a: torch.Tensor, pdf_b: torch.Tensor) -> torch.Tensor:
-    """Power-heuristic (beta = 2) weight of technique ``a`` against ``b``, ``(N,)``."""
-    return mis_weights(torch.stack([pdf_a, pdf_b]), heuristic="power")[0]
+    """Power-heuristic (beta = 2) weight of technique ``a`` against ``b``, ``(N,)``.
+
+    ``a^2 / (a^2 + b^2)`` written as ``1 / (1 + (b / a)^2)``, which cannot
+    overflow; zero where ``a = 0`` (also where both are zero, as in :func:`mis_weights`).
+    """
+    a, b = pdf_a.clamp(0.0, 1e30), pdf_b.clamp(0.0, 1e30)
+    r = b / a
+    return torch.where(a > 0, 1.0 / (1.0 + r * r), 0.0)
 
 
 def balance_heuristic(pdf_a: torch.Tensor, pdf_b: torch.Tensor) -> torch.Tensor:
-    """Balance-heuristic weight of technique ``a`` against ``b``, ``(N,)``."""
-    return mis_weights(torch.stack([pdf_a, pdf_b]), heuristic="balance")[0]
+    """Balance-heuristic weight ``a / (a + b)`` of technique ``a`` against ``b``, ``(N,)``."""
+    a, b = pdf_a.clamp(0.0, 1e30), pdf_b.clamp(0.0, 1e30)
+    return torch.where(a > 0, 1.0 / (1.0 + b / a), 0.0)

@@ -104,15 +104,19 @@ def path_trace(scene, u: torch.Tensor, nee: bool = True, max_depth: int | None =
 
         # -- emission (emitters found by BSDF sampling) ------------------------------
         if area:
-            le = lights.emitted(prim, ng, wo_w)
-            if nee:
-                # Measured from the ray's (offset) origin, the point this segment
-                # actually left from; NEE measures from the vertex itself. The two
-                # differ only for grazing rays on curved surfaces (offset / chord).
-                pdf_l = lights.pdf_li_area(o, p, ng, prim)
-                w = torch.where(prev_delta, torch.ones_like(pdf_l), mis(prev_pdf, pdf_l))
-                le = le * w[:, None]
-            value_t.index_add_(1, idx, (beta * le).T)
+            # Only the few rows that hit an emitter can see emission: work on those.
+            em = (take(lights.emits, prim) & hit).nonzero().squeeze(1)
+            if em.numel():
+                p_e, ng_e, prim_e = take(p, em), take(ng, em), take(prim, em)
+                le = lights.emitted(prim_e, ng_e, take(wo_w, em))
+                if nee and depth > 1:          # (the camera ray is not a MIS technique)
+                    # Measured from the ray's (offset) origin, the point this segment
+                    # actually left from; NEE measures from the vertex itself. The two
+                    # differ only for grazing rays on curved surfaces (offset / chord).
+                    pdf_l = lights.pdf_li_area(take(o, em), p_e, ng_e, prim_e)
+                    w = torch.where(take(prev_delta, em), 1.0, mis(take(prev_pdf, em), pdf_l))
+                    le = le * w[:, None]
+                value_t.index_add_(1, take(idx, em), (take(beta, em) * le).T)
         if depth == max_depth:
             break
 
@@ -133,9 +137,10 @@ def path_trace(scene, u: torch.Tensor, nee: bool = True, max_depth: int | None =
             ls = lights.sample_li(pp, ii(ub[:, 4:7]), feats.emitters, spheres)
             wi_l = to_local(ls.wi, ii(fs), ii(ft), ii(ns))
             wo_l = ii(wo)
-            f = mats.eval(mm, wo_l, wi_l, "radiance", active_kinds)
-            w = torch.where(ls.delta, torch.ones_like(ls.pdf),
-                            mis(ls.pdf, mats.pdf(mm, wo_l, wi_l, active_kinds)))
+            f, pdf_bsdf = mats.eval_pdf(mm, wo_l, wi_l, "radiance", active_kinds)
+            w = mis(ls.pdf, pdf_bsdf)
+            if "point" in feats.emitters:      # a point light is reached by NEE only
+                w = torch.where(ls.delta, 1.0, w)
             contrib = ii(beta) * f * ls.weight * w[:, None]
             if feats.normal_waves:
                 # A light behind the geometric surface is not reachable by reflection.
@@ -144,7 +149,7 @@ def path_trace(scene, u: torch.Tensor, nee: bool = True, max_depth: int | None =
             live = (contrib.amax(-1) > 0).nonzero().squeeze(1)
             if live.numel():
                 origin, sd, tmax = shadow_ray(*(take(x, live) for x in (
-                    pp, ngg, ls.point, ls.normal, ls.wi, ls.dist)))
+                    pp, ngg, ls.point, ls.normal, ls.wi, ls.dist)), unbounded=sun)
                 blocked = geom.occluded(origin, sd, tmax, spheres)
                 value_t.index_add_(1, take(ii(idx), live), (take(contrib, live) * (~blocked)[:, None]).T)
 

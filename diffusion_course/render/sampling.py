@@ -38,13 +38,15 @@ def vec3(x: torch.Tensor, y: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
 def take(v: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
     """Rows ``v[idx]``: ``v (K,)`` or ``(K, C)``, ``idx (N,)`` long -> ``(N,)`` or ``(N, C)``.
 
-    A 2-D result comes out in the layout of :func:`vec3` (gathered along the
-    long axis: ``index_select`` of whole rows is slow for narrow rows).
-    Inputs are small tables or vectors built by :func:`vec3`.
+    Vectors in the layout of :func:`vec3` and small tables are gathered along
+    the long axis (``index_select`` of whole narrow rows is slow), so the result
+    comes out in that layout; other row-major tensors, row by row.
     """
     if v.dim() == 1:
         return v.index_select(0, idx)
-    return v.T.index_select(1, idx).T
+    if v.stride(0) == 1 or v.shape[0] <= 256:
+        return v.T.index_select(1, idx).T
+    return v.index_select(0, idx)
 
 
 def norm(v: torch.Tensor) -> torch.Tensor:
