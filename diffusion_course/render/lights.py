@@ -158,7 +158,7 @@ class Lights:
         """A direction from ``p (N, 3)`` to a light with ``u (N, 3)``; ``kinds``: emitter kinds
         present (``"area"``, ``"point"``, ``"sun"``)."""
         e, u0 = self._choose(u[:, 0])
-        kind, loc = self.kind[e], self.local[e]
+        loc = take(self.local, e)
         parts = []                        # (kind, its sample for every row) per kind present
         if "area" in kinds and self.n_area:
             parts.append((AREA, self.n_area, self._li_area(p, loc, u0, u[:, 1:], spheres)))
@@ -169,6 +169,7 @@ class Lights:
         if len(parts) == 1 and parts[0][1] == self.count:
             return parts[0][2]            # one kind of emitter: no selection to merge
         # Several kinds: each row takes the sample of the kind it chose.
+        kind = take(self.kind, e)
         out = LightSample(torch.zeros_like(p), torch.full_like(p[:, 0], torch.inf), p,
                           torch.zeros_like(p), torch.zeros_like(p), torch.zeros_like(p[:, 0]),
                           torch.zeros_like(p[:, 0], dtype=torch.bool))

@@ -124,7 +124,9 @@ def path_trace(scene, u: torch.Tensor, nee: bool = True, max_depth: int | None =
         ns = scene.waves.shading_normal(mat, p, ng) if feats.normal_waves else ng
         fs, ft = coordinate_frame(ns)
         wo = to_local(wo_w, fs, ft, ns)
-        ub = u.narrow(1, 2 + (depth - 1) * block, block).index_select(0, idx)
+        ub = u.narrow(1, 2 + (depth - 1) * block, block)
+        if depth > 1:                            # (rows of u follow the surviving paths)
+            ub = ub.index_select(0, idx)
 
         # -- next-event estimation -----------------------------------------------
         if nee:
