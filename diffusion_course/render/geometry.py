@@ -78,6 +78,10 @@ class Geometry:
         is_triangle: ``(P,)`` bool.
         planar_normal: ``(P, 3)`` unit normal ``e1 x e2 / |e1 x e2|``, negated if flipped.
         center: ``(S, 3)``, radius: ``(S,)``, sphere_flip: ``(S,)`` bool.
+        box_to_local: ``(B, 3, 4)`` affine maps from world space to ``[-1, 1]^3`` for the
+            boxes (cubes) among the planar primitives, and box_faces: ``(B, 6)`` the ids of
+            their faces at local ``x = -1, +1, y = -1, +1, z = -1, +1`` (or None: no boxes).
+            A box's six faces are intersected together by one slab test.
     """
 
     origin: torch.Tensor
@@ -88,6 +92,8 @@ class Geometry:
     center: torch.Tensor
     radius: torch.Tensor
     sphere_flip: torch.Tensor
+    box_to_local: torch.Tensor | None = None
+    box_faces: torch.Tensor | None = None
 
     def __post_init__(self):
         n = torch.linalg.cross(self.e1, self.e2)
@@ -106,12 +112,25 @@ class Geometry:
         # -n . d, g1 . d, g2 . d.
         def homog(vec):
             return torch.cat([vec, -dot(self.origin, vec)[:, None]], 1).contiguous()   # (P, 4)
-        self._o_n, self._o_a, self._o_b = homog(self._unit_n), homog(g1), homog(g2)
-        self._d_n, self._d_a, self._d_b = (-self._unit_n).contiguous(), g1.contiguous(), g2.contiguous()
-        self._has_tri = bool(self.is_triangle.any())
-        self._tri = self.is_triangle.to(self.origin.dtype)[:, None]           # (P, 1)
-        self._first = torch.arange(self.num_primitives, dtype=torch.int32,
-                                   device=self.origin.device)[:, None]            # (P + S, 1)
+        dev = self.origin.device
+        # Faces of boxes leave the one-by-one test: rows of the dense search are
+        # the other planar primitives, then one per box, then the spheres.
+        free = torch.ones(self.num_planar, dtype=torch.bool, device=dev)
+        self._num_boxes = 0 if self.box_faces is None else self.box_faces.shape[0]
+        if self._num_boxes:
+            free[self.box_faces.reshape(-1)] = False
+            self._box_o = self.box_to_local.reshape(-1, 4).contiguous()               # (3B, 4)
+            self._box_d = self.box_to_local[:, :, :3].reshape(-1, 3).contiguous()     # (3B, 3)
+        rows = free.nonzero().squeeze(1)
+        self._num_free = rows.numel()
+        self._o_n, self._o_a, self._o_b = (homog(v)[rows] for v in (self._unit_n, g1, g2))
+        self._d_n, self._d_a, self._d_b = (v[rows].contiguous() for v in (-self._unit_n, g1, g2))
+        self._has_tri = bool(self.is_triangle[rows].any())
+        self._tri = self.is_triangle[rows].to(self.origin.dtype)[:, None]     # (F, 1)
+        # Primitive id of each search row (-1 for box rows: their face is found later).
+        self._row_prim = torch.cat([rows, torch.full((self._num_boxes,), -1, device=dev),
+                                    torch.arange(self.num_spheres, device=dev) + self.num_planar])
+        self._first = torch.arange(self._row_prim.numel(), dtype=torch.int32, device=dev)[:, None]
         self.areas = torch.cat([
             torch.linalg.cross(self.e1, self.e2).norm(dim=-1) * torch.where(
                 self.is_triangle, 0.5, 1.0).to(self.origin.dtype),
@@ -167,11 +186,47 @@ class Geometry:
         t = torch.where(t0 > 0, t0, t1)
         return torch.where((disc >= 0) & (t > 0), t, torch.inf)
 
+    def _box_local(self, o, d):
+        """Ray origins and directions in every box's frame: two ``(B, 3, N)``."""
+        oh = torch.cat([o.T, torch.ones_like(o[:, 0])[None]], 0)
+        b = self._num_boxes
+        return torch.mm(self._box_o, oh).view(b, 3, -1), torch.mm(self._box_d, d.T).view(b, 3, -1)
+
+    def _box_t(self, o, d):
+        """Hit distances ``(B, N)`` against the boxes: the slab test (Kay and Kajiya 1986).
+
+        Per axis the ray is between the planes ``x = -1`` and ``x = +1`` for ``t``
+        in ``[min(t1, t2), max(t1, t2)]``; it is inside the box on the
+        intersection of the three intervals, ``[near, far]``. The surface is
+        crossed at ``near`` (entering) or, from inside, at ``far``.
+        """
+        ol, dl = self._box_local(o, d)
+        inv = 1.0 / dl                   # +-inf on a slab the ray runs parallel to
+        t1 = (-1.0 - ol) * inv
+        t2 = (1.0 - ol) * inv
+        near = torch.minimum(t1, t2).amax(1)
+        far = torch.maximum(t1, t2).amin(1)
+        t = torch.where(near > 0, near, far)
+        return torch.where((near <= far) & (t > 0), t, torch.inf)
+
+    def _box_face(self, o, d, t, box):
+        """The face ``(N,)`` hit at distance ``t (N,)`` of box ``box (N,)``: its largest
+        local coordinate in magnitude names the axis, the coordinate's sign the side."""
+        ol, dl = self._box_local(o, d)
+        pl = ol + t * dl                                           # (B, 3, N)
+        pl = pl.gather(0, box.view(1, 1, -1).expand(1, 3, -1))[0]  # (3, N): the chosen box
+        ax = pl.abs()
+        axis = torch.where((ax[0] >= ax[1]) & (ax[0] >= ax[2]), 0, torch.where(ax[1] >= ax[2], 1, 2))
+        side = (pl.gather(0, axis[None])[0] > 0).long()
+        return take(self.box_faces.reshape(-1), box * 6 + axis * 2 + side)
+
     def _all_t(self, o, d, spheres):
-        """Hit distances ``(P + S, N)`` against every primitive (``inf``: a miss), or None."""
+        """Hit distances ``(rows, N)`` against every search row (``inf``: a miss), or None."""
         parts = []
-        if self.num_planar:
+        if self._num_free:
             parts.append(self._planar_t(o, d))
+        if self._num_boxes:
+            parts.append(self._box_t(o, d))
         if spheres and self.num_spheres:
             parts.append(self._sphere_t(o, d))
         if not parts:
@@ -186,14 +241,20 @@ class Geometry:
         ``t`` is differentiable in ``o`` and ``d`` when they require gradients.
         """
         with torch.no_grad():       # the search: which primitive (a discrete choice)
-            if not self.num_planar and not (spheres and self.num_spheres):
+            if not (self._num_free or self._num_boxes) and not (spheres and self.num_spheres):
                 t = torch.full(o.shape[:1], torch.inf, dtype=o.dtype, device=o.device)
                 return t, torch.full_like(t, -1, dtype=torch.long)
             t_all = self._all_t(o, d, spheres)
             t = t_all.amin(0)
-            # The first primitive at the nearest distance (a min over rows is
-            # several times cheaper than a min with indices on CPU).
-            prim = torch.where(t_all == t, self._first[:t_all.shape[0]], t_all.shape[0]).amin(0).long()
+            # The first row at the nearest distance (a min over rows is several
+            # times cheaper than a min with indices on CPU), then its primitive.
+            row = torch.where(t_all == t, self._first[:t_all.shape[0]], t_all.shape[0]).amin(0).long()
+            prim = take(self._row_prim, row.clamp(max=t_all.shape[0] - 1))
+            if self._num_boxes:
+                box = row - self._num_free
+                in_box = (box >= 0) & (box < self._num_boxes)
+                face = self._box_face(o, d, torch.where(in_box, t, 0.0), box.clamp(0, self._num_boxes - 1))
+                prim = torch.where(in_box, face, prim)
             hit = torch.isfinite(t)
             prim = torch.where(hit, prim, -1)
         if torch.is_grad_enabled() and (o.requires_grad or d.requires_grad):
@@ -228,7 +289,7 @@ class Geometry:
         An any-hit query: the nearest distance against ``dist``, no primitive index.
         """
         with torch.no_grad():
-            if not self.num_planar and not (spheres and self.num_spheres):
+            if not (self._num_free or self._num_boxes) and not (spheres and self.num_spheres):
                 return torch.zeros(o.shape[0], dtype=torch.bool, device=o.device)
             return self._all_t(o, d, spheres).amin(0) < dist
 

@@ -120,6 +120,10 @@ _CUBE = [((-1, -1, 1), (2, 0, 0), (0, 2, 0)), ((-1, -1, -1), (0, 2, 0), (2, 0, 0
          ((-1, 1, -1), (0, 0, 2), (2, 0, 0)), ((-1, -1, -1), (2, 0, 0), (0, 0, 2))]
 
 
+# Positions in _CUBE of the faces at x = -1, +1, y = -1, +1, z = -1, +1 (Geometry.box_faces).
+_CUBE_SLAB_ORDER = (3, 2, 5, 4, 1, 0)
+
+
 def _planar_faces(where, shape):
     """List of (origin, e1, e2, is_triangle) in float64 for a planar shape entry."""
     kind = shape["type"]
@@ -232,6 +236,7 @@ def scene_from_dict(d: dict, device=None, dtype=torch.float32, name: str = "scen
     if not isinstance(shapes, list) or not shapes:
         raise ValueError("shapes: expected a non-empty list")
     planar, spheres = [], []            # (entry data, material id, shape index)
+    boxes = []                          # (world -> [-1, 1]^3 map (3, 4), face ids (6,))
     for i, s in enumerate(shapes):
         where = f"shapes[{i}]"
         kind = s.get("type") if isinstance(s, dict) else None
@@ -256,6 +261,10 @@ def scene_from_dict(d: dict, device=None, dtype=torch.float32, name: str = "scen
         else:
             if kind == "rectangle" and "origin" in s and not {"edge1", "edge2"} <= set(s):
                 raise ValueError(f"{where}: origin needs edge1 and edge2")
+            if kind == "cube":        # its faces, in _CUBE's order, also form one box
+                first = len(planar)
+                to_local = torch.linalg.inv(_transform(f"{where}.to_world", s.get("to_world", [])))
+                boxes.append((to_local[:3].tolist(), [first + j for j in _CUBE_SLAB_ORDER]))
             for q, e1, e2, tri in _planar_faces(where, s):
                 if flip:
                     e1, e2 = e2, e1
@@ -268,7 +277,10 @@ def scene_from_dict(d: dict, device=None, dtype=torch.float32, name: str = "scen
                     torch.tensor([p[3] for p in planar], dtype=torch.bool, device=device).reshape(-1),
                     n / n.norm(dim=-1, keepdim=True).clamp_min(1e-30),
                     t([s[0] for s in spheres], (3,)), t([s[1] for s in spheres], ()),
-                    torch.tensor([s[2] for s in spheres], dtype=torch.bool, device=device).reshape(-1))
+                    torch.tensor([s[2] for s in spheres], dtype=torch.bool, device=device).reshape(-1),
+                    t([b[0] for b in boxes], (3, 4)) if boxes else None,
+                    torch.tensor([b[1] for b in boxes], dtype=torch.long, device=device)
+                    if boxes else None)
     prim_material = torch.tensor([p[4] for p in planar] + [s[3] for s in spheres],
                                  dtype=torch.long, device=device)
     # Area lights: one per emitting shape entry, over all of its primitives.
