@@ -14,6 +14,7 @@ when Mitsuba 3 is installed, its path tracers on the same scene.
 from __future__ import annotations
 
 import json
+import os
 import time
 from pathlib import Path
 
@@ -72,19 +73,59 @@ def _slope(curve):
     return float((x * (y - y.mean())).sum() / (x * x).sum())
 
 
-def _mitsuba(spp: int, ref, thread_counts=(1, 2), reps: int = 3):
+def _other_load(seconds: float = 2.0) -> float:
+    """CPUs kept busy by other jobs while this process sleeps ``seconds`` (from ``/proc/stat``).
+
+    The load average counts this benchmark's own work too; for deciding whether
+    a 2-thread measurement can mean anything, what matters is what the others
+    use right now. Falls back to the 1-minute load average where ``/proc`` is absent.
+    """
+    def sample():
+        with open("/proc/stat") as f:
+            v = [float(x) for x in f.readline().split()[1:]]
+        return sum(v), v[3] + (v[4] if len(v) > 4 else 0.0)      # total, idle + iowait
+    try:
+        t0, i0 = sample()
+        time.sleep(seconds)
+        t1, i1 = sample()
+    except OSError:
+        return os.getloadavg()[0]
+    return (1.0 - (i1 - i0) / max(t1 - t0, 1e-9)) * (os.cpu_count() or 1)
+
+
+def _quiet(threads: int) -> tuple[bool, float, float]:
+    """Whether a ``threads``-thread measurement can run now: 1 thread always; more only
+    when other jobs leave the machine nearly idle (under 0.5 CPUs busy, load average < 1
+    not counting this process). Returns (quiet, other CPUs busy, load average)."""
+    load = os.getloadavg()[0]
+    if threads == 1:
+        return True, float("nan"), load
+    busy = _other_load()
+    return busy < 0.5 and load - 1.0 < 1.0, busy, load
+
+
+def _median(xs):
+    xs = sorted(xs)
+    return 0.5 * (xs[(len(xs) - 1) // 2] + xs[len(xs) // 2])
+
+
+def _mitsuba(spp: int, ref, thread_counts=(1, 2), reps: int = 5):
     """Our ``path_mis`` and Mitsuba 3's path tracer side by side on the Cornell box, if installed.
 
     Mitsuba renders its own ``cornell_box()`` (the same scene: ``tests/test_render_mitsuba.py``)
     at 128 x 128, box filter, max depth 8, RR from depth 5; ours renders
     ``configs/scenes/cornell_box.yaml``. For each thread count (``torch.set_num_threads``,
-    ``drjit.set_thread_count``) the renderers take turns, ``reps`` rounds, and each keeps
-    its best wall-clock rate, so a burst of load from other jobs hits all of them alike.
+    ``drjit.set_thread_count``) the renderers take turns, ``reps`` rounds (ours,
+    ``scalar_rgb``, ``llvm_ad_rgb``, ours, ...), so a burst of load from other jobs
+    hits all of them alike; every round's rate is kept, and each side reports its
+    best and its median round. Thread counts above 1 run only at a quiet moment
+    (:func:`_quiet`); otherwise they are recorded as skipped, with the reason.
     Each Mitsuba variant renders once untimed at the same spp first (the LLVM variant
     compiles its kernel per spp); ``.numpy()`` waits for the result. relMSE is against our
     reference. ``llvm_ad_rgb`` needs libLLVM, found through ``DRJIT_LIBLLVM_PATH``.
-    Returns ``{"ours": ..., variant: {"threads": {n: {"paths_per_second"}}, "rel_mse_x_spp",
-    "mean"} or {"error"}}``; None when mitsuba is not importable.
+    Returns ``{"ours": ..., variant: {"threads": {n: {"paths_per_second" (best),
+    "median_paths_per_second", "rounds"}}, "rel_mse_x_spp", "mean"} or {"error"},
+    "skipped": {n: reason}}``; None when mitsuba is not importable.
     """
     try:
         import drjit as dr
@@ -93,7 +134,8 @@ def _mitsuba(spp: int, ref, thread_counts=(1, 2), reps: int = 3):
         return None
     from diffusion_course.render.film import relative_mse
     scenes, out = {}, {"version": getattr(mi, "__version__", ""), "spp": spp, "reps": reps,
-                       "load_average_before": __import__("os").getloadavg()[0]}
+                       "statistic": "best and median of the rounds", "skipped": {},
+                       "load_average_before": os.getloadavg()[0]}
     for variant in ("scalar_rgb", "llvm_ad_rgb"):
         try:
             mi.set_variant(variant)
@@ -108,25 +150,32 @@ def _mitsuba(spp: int, ref, thread_counts=(1, 2), reps: int = 3):
             out[variant] = {"error": msg.splitlines()[0][:200] if msg else repr(err)}
     ours_scene = load_scene(ROOT / "configs/scenes/cornell_box.yaml")
     ours = out["ours"] = {"threads": {}}
+    rounds = {}
     for threads in thread_counts:
+        quiet, busy, load = _quiet(threads)
+        if not quiet:
+            out["skipped"][threads] = (f"other jobs kept {busy:.1f} CPUs busy (load average "
+                                       f"{load:.1f}) on this {os.cpu_count()}-CPU machine")
+            continue
         torch.set_num_threads(threads)
         dr.set_thread_count(threads)
         render(ours_scene, "path_mis", spp=1, seed=3)     # warm-up
         for _ in range(reps):
             r = render(ours_scene, "path_mis", spp=spp, seed=3, reference=ref, interval=1e9)
-            best = ours["threads"].setdefault(threads, {"paths_per_second": 0.0})
-            best["paths_per_second"] = max(best["paths_per_second"], r.paths_per_second)
+            rounds.setdefault(("ours", threads), []).append(r.paths_per_second)
             ours["rel_mse_x_spp"] = r.curve[-1]["rel_mse"] * spp
             for variant, sc in scenes.items():
                 mi.set_variant(variant)
                 t0 = time.perf_counter()
                 img = torch.tensor(mi.render(sc, spp=spp, seed=3).numpy())
-                rate = 128 * 128 * spp / (time.perf_counter() - t0)
-                best = out[variant]["threads"].setdefault(threads, {"paths_per_second": 0.0})
-                best["paths_per_second"] = max(best["paths_per_second"], rate)
+                rounds.setdefault((variant, threads), []).append(128 * 128 * spp / (time.perf_counter() - t0))
                 out[variant]["rel_mse_x_spp"] = relative_mse(img.to(ref), ref) * spp
                 out[variant]["mean"] = img.double().mean((0, 1)).tolist()
-    out["load_average_after"] = __import__("os").getloadavg()[0]
+    torch.set_num_threads(1)
+    for (name, threads), rates in rounds.items():
+        out[name]["threads"][threads] = {"paths_per_second": max(rates),
+                                         "median_paths_per_second": _median(rates), "rounds": rates}
+    out["load_average_after"] = os.getloadavg()[0]
     return out
 
 
@@ -135,34 +184,39 @@ def _mitsuba_md(mitsuba) -> list[str]:
     ours = mitsuba["ours"]
     md = ["#### Against Mitsuba 3", "",
           f"Mitsuba {mitsuba['version']} and ours measured in turns on the same machine in the same "
-          f"run (best of {mitsuba['reps']} rounds each), same scene (Mitsuba's `cornell_box()`, "
+          f"run ({mitsuba['reps']} rounds, each round ours then each Mitsuba variant; best and "
+          f"median round per renderer), same scene (Mitsuba's `cornell_box()`, "
           f"128 x 128, box filter, depth 8, RR from depth 5), {mitsuba['spp']} spp, the same thread "
           "count set on both sides (`torch.set_num_threads`, `drjit.set_thread_count`); load "
           f"average {mitsuba['load_average_before']:.1f} before, {mitsuba['load_average_after']:.1f} "
-          "after. relMSE is against our reference; Mitsuba's `path` is BSDF sampling + NEE with "
-          "MIS, like our `path_mis`.", "",
-          "| renderer | threads | paths/s (wall) | ours / this (paths/s) | relMSE x spp | ours / this (relMSE x spp) |",
-          "|---|---|---|---|---|---|"]
+          "after (this benchmark's own thread counts as 1). The ratios compare best with best "
+          "and median with median. relMSE is against our reference; Mitsuba's `path` is BSDF "
+          "sampling + NEE with MIS, like our `path_mis`.", "",
+          "| renderer | threads | paths/s, best (wall) | paths/s, median | ours / this, best | "
+          "ours / this, median | relMSE x spp | ours / this (relMSE x spp) |",
+          "|---|---|---|---|---|---|---|---|"]
     for threads, t in ours["threads"].items():
-        md.append(f"| ours `path_mis` | {threads} | {t['paths_per_second']:.3g} | 1 | "
-                  f"{ours['rel_mse_x_spp']:.3g} | 1 |")
+        md.append(f"| ours `path_mis` | {threads} | {t['paths_per_second']:.3g} | "
+                  f"{t['median_paths_per_second']:.3g} | 1 | 1 | {ours['rel_mse_x_spp']:.3g} | 1 |")
     for variant in ("scalar_rgb", "llvm_ad_rgb"):
         r = mitsuba.get(variant)
         if r is None:
             continue
         if "error" in r:
-            md.append(f"| Mitsuba `{variant}` | - | unavailable: {r['error']} | | | |")
+            md.append(f"| Mitsuba `{variant}` | - | unavailable: {r['error']} | | | | | |")
             continue
         for threads, t in r["threads"].items():
-            mine = ours["threads"][threads]["paths_per_second"]
+            mine = ours["threads"][threads]
             md.append(f"| Mitsuba `{variant}` | {threads} | {t['paths_per_second']:.3g} | "
-                      f"{mine / t['paths_per_second']:.2f} | {r['rel_mse_x_spp']:.3g} | "
-                      f"{ours['rel_mse_x_spp'] / r['rel_mse_x_spp']:.2f} |")
-    cpus = __import__("os").cpu_count() or 1
-    if max(mitsuba["load_average_before"], mitsuba["load_average_after"]) > cpus - 1:
-        md += ["", f"Other jobs kept the load average above {cpus - 1} on this {cpus}-CPU machine, "
-               "so the rows with more than one thread measure contention (torch's worker barrier "
-               "spins against the other jobs) more than the renderers: read the 1-thread rows."]
+                      f"{t['median_paths_per_second']:.3g} | "
+                      f"{mine['paths_per_second'] / t['paths_per_second']:.2f} | "
+                      f"{mine['median_paths_per_second'] / t['median_paths_per_second']:.2f} | "
+                      f"{r['rel_mse_x_spp']:.3g} | {ours['rel_mse_x_spp'] / r['rel_mse_x_spp']:.2f} |")
+    for threads, why in mitsuba.get("skipped", {}).items():
+        md += ["", f"The {threads}-thread rows were skipped: {why} just before they were due, "
+               f"and {threads} threads need the machine to themselves (torch's worker barrier "
+               "spins against other jobs, so the rate would measure the contention, not the "
+               "renderers)."]
     md.append("")
     return md
 
@@ -183,7 +237,8 @@ def run_only_mitsuba(out_dir: Path = ROOT / "benchmarks") -> None:
         if marker in md:
             md = md[:md.index(marker)].rstrip() + "\n"
             break
-    (out_dir / "render.md").write_text(md + "\n" + "\n".join(_mitsuba_md(mitsuba)).strip() + "\n")
+    atomic_write_bytes(out_dir / "render.md",
+                       (md + "\n" + "\n".join(_mitsuba_md(mitsuba)).strip() + "\n").encode())
 
 
 def run(out_dir: Path, quick: bool = False) -> str:
@@ -250,27 +305,39 @@ def run(out_dir: Path, quick: bool = False) -> str:
     scene = load_scene(ROOT / "configs/scenes/cornell_box.yaml")
     spp = 4 if quick else 16
     ref, _ = _reference(out_dir, "cornell_box", quick)
-    tp = {"spp": spp, "load_average": __import__("os").getloadavg()[0], "threads": {}}
+    tp = {"spp": spp, "load_average": os.getloadavg()[0], "threads": {}, "skipped": {},
+          "rounds": 3, "statistic": "best of the rounds"}
     same = True
     for threads in (1, 2):
+        quiet, busy, load = _quiet(threads)
+        if not quiet:
+            tp["skipped"][threads] = (f"other jobs kept {busy:.1f} CPUs busy (load average "
+                                      f"{load:.1f}) on this {os.cpu_count()}-CPU machine")
+            continue
         torch.set_num_threads(threads)
         render(scene, "path_mis", spp=1, seed=3)          # warm-up
-        pruned = render(scene, "path_mis", spp=spp, seed=3, reference=ref, interval=1e9)
-        forced = render(scene, "path_mis", spp=spp, seed=3, features=Features.everything())
-        bsdf = render(scene, "path", spp=spp, seed=3)
-        same = same and bool(torch.allclose(pruned.image, forced.image, rtol=1e-4, atol=1e-5))
-        tp["threads"][threads] = {
-            name: {"paths_per_second": r.paths_per_second, "paths_per_cpu_second": r.paths_per_cpu_second}
-            for name, r in (("path_mis", pruned), ("path_mis_forced", forced), ("path", bsdf))}
+        best = {}
+        for _ in range(tp["rounds"]):     # in turns, so a burst of load hits all three alike
+            pruned = render(scene, "path_mis", spp=spp, seed=3, reference=ref, interval=1e9)
+            forced = render(scene, "path_mis", spp=spp, seed=3, features=Features.everything())
+            bsdf = render(scene, "path", spp=spp, seed=3)
+            same = same and bool(torch.allclose(pruned.image, forced.image, rtol=1e-4, atol=1e-5))
+            for name, r in (("path_mis", pruned), ("path_mis_forced", forced), ("path", bsdf)):
+                b = best.setdefault(name, {"paths_per_second": 0.0, "paths_per_cpu_second": 0.0})
+                b["paths_per_second"] = max(b["paths_per_second"], r.paths_per_second)
+                b["paths_per_cpu_second"] = max(b["paths_per_cpu_second"], r.paths_per_cpu_second)
+        tp["threads"][threads] = best
         tp["rel_mse_x_spp"] = pruned.curve[-1]["rel_mse"] * spp
+    torch.set_num_threads(1)
     t1 = tp["threads"][1]
     tp["pruning_speedup"] = t1["path_mis"]["paths_per_cpu_second"] / t1["path_mis_forced"]["paths_per_cpu_second"]
     tp["forced_equals_pruned"] = same
     results["throughput"] = tp
     md += ["### Throughput on the Cornell box", "",
-           f"{spp} spp at 128 x 128, depth 8; load average {tp['load_average']:.1f} on this 2-core "
-           "machine while measuring, so wall-clock rates are depressed by other jobs; paths per "
-           "CPU-second (all threads counted) are the steadier figure.", "",
+           f"{spp} spp at 128 x 128, depth 8, best of {tp['rounds']} rounds taken in turns; load "
+           f"average {tp['load_average']:.1f} on this {os.cpu_count()}-CPU machine while measuring "
+           "(this benchmark counts 1), so wall-clock rates may be depressed by other jobs; paths "
+           "per CPU-second (all threads counted) are the steadier figure.", "",
            "| run | threads | paths/s (wall) | paths per CPU-second |", "|---|---|---|---|"]
     for threads, runs in tp["threads"].items():
         for name, label in (("path_mis", "`path_mis`, features pruned"),
@@ -278,12 +345,15 @@ def run(out_dir: Path, quick: bool = False) -> str:
                             ("path", "`path` (BSDF sampling only)")):
             r = runs[name]
             md.append(f"| {label} | {threads} | {r['paths_per_second']:.3g} | {r['paths_per_cpu_second']:.3g} |")
+    for threads, why in tp["skipped"].items():
+        md += ["", f"The {threads}-thread rows were skipped: {why}, and {threads} threads need the "
+               "machine to themselves (torch's worker barrier spins against other jobs)."]
     md += ["", f"Forcing every feature on (dispatch over all material kinds, shading-normal "
            f"evaluation, sun and delta-material checks) gives the same image ({same}); pruning "
            f"to what the scene needs is {tp['pruning_speedup']:.2f}x faster per CPU-second (1 thread). "
            f"relMSE x spp of `path_mis` on the Cornell box: {tp['rel_mse_x_spp']:.3g}.", ""]
     tp["path_mis_paths_per_cpu_second"] = t1["path_mis"]["paths_per_cpu_second"]
-    mitsuba = _mitsuba(spp, ref, tuple(tp["threads"]))
+    mitsuba = _mitsuba(spp, ref)
     if mitsuba is None:
         md += ["Mitsuba 3 is not installed here (`pip install mitsuba`, the `compare` extra): "
                "the issue's figures for this machine kind (2 threads) are 1.3 M paths/s "
