@@ -6,6 +6,7 @@ import torch
 from mcse import chain_mean_and_se
 
 from diffusion_course.samplers import RandomWalkMH, sample
+from diffusion_course.samplers.base import divergence_mask
 from diffusion_course.samplers.rules import (
     langevin_log_density,
     langevin_update,
@@ -44,11 +45,18 @@ def test_langevin_log_density_matches_normal():
     assert torch.allclose(langevin_log_density(y, x, s, h) + const, exact, atol=1e-12)
 
 
+def test_divergence_mask():
+    e = torch.tensor([0.0, -5.0, 999.0, 1001.0, math.inf, math.nan], dtype=torch.float64)
+    assert divergence_mask(e, 1000.0).tolist() == [False, False, False, True, True, True]
+
+
 def test_metropolis_ratio_and_accept():
     new = torch.tensor([0.0, -1.0, float("nan"), float("-inf"), 2.0], dtype=torch.float64)
     old = torch.zeros(5, dtype=torch.float64)
     r = metropolis_log_ratio(new, old)
     assert r[0] == 0 and r[1] == -1 and r[2] == -math.inf and r[3] == -math.inf and r[4] == 2
+    # A proposal where the target is +inf (broken there) is rejected, not taken.
+    assert metropolis_log_ratio(torch.tensor([math.inf]), torch.zeros(1)).item() == -math.inf
     qb, qf = torch.full((5,), 0.5, dtype=torch.float64), torch.full((5,), 0.2, dtype=torch.float64)
     assert torch.allclose(metropolis_log_ratio(new, old, qb, qf)[[0, 1, 4]],
                           torch.tensor([0.3, -0.7, 2.3], dtype=torch.float64))

@@ -75,9 +75,12 @@ def check_step_size(value, name: str = "step_size") -> None:
 
 
 def divergence_mask(energy_error: torch.Tensor, threshold: float = 1000.0) -> torch.Tensor:
-    """A step diverges when its energy error is non-finite or above ``threshold`` (Stan's 1000)."""
-    # NaN fails both comparisons: four elementwise ops instead of isfinite's seven.
-    return ~((energy_error <= threshold) & (energy_error > -math.inf))
+    """A step diverges when its energy error is NaN, ``+inf`` or above ``threshold`` (Stan's 1000).
+
+    Energy errors are ``-log_ratio`` of ``rules.metropolis_log_ratio``, which is
+    never NaN or ``+inf``, so they are never ``-inf``; NaN fails the comparison.
+    """
+    return ~(energy_error <= threshold)
 
 
 def standard_normal(x: torch.Tensor, generator) -> torch.Tensor:

@@ -67,7 +67,7 @@ class Metric:
         kinetic energy of a fresh momentum costs no product with M^{-1}.
         """
         z = standard_normal(x, generator)
-        kinetic = 0.5 * (z * z).sum(-1)
+        kinetic = 0.5 * torch.linalg.vecdot(z, z)
         if self.kind == "identity":
             return z, kinetic
         if self.kind == "diag":
@@ -101,7 +101,7 @@ class Metric:
 
     def kinetic(self, p: torch.Tensor) -> torch.Tensor:
         """K(p), ``(chains,)``."""
-        return 0.5 * (p * self.velocity(p)).sum(-1)
+        return 0.5 * torch.linalg.vecdot(p, self.velocity(p))
 
 
 # ---------------------------------------------------------------------------

@@ -138,7 +138,8 @@ def leapfrog(x: torch.Tensor, p: torch.Tensor, grad_fn: Callable, step_size, num
     if score_fn is None:
         score_fn = lambda x: grad_fn(x)[1]
     ### BEGIN SOLUTION leapfrog.1
-    p = _axpy(p, 0.5 * step_size, s)  # p + (h/2) * score
+    half = 0.5 * step_size
+    p = _axpy(p, half, s)  # p + (h/2) * score
     if drift is None:
         drift = lambda x, p: _axpy(x, step_size, velocity(p))  # x + h * M^{-1} p
     for _ in range(num_steps - 1):
@@ -146,7 +147,7 @@ def leapfrog(x: torch.Tensor, p: torch.Tensor, grad_fn: Callable, step_size, num
         p = _axpy(p, step_size, score_fn(x))  # two half kicks merged
     x = drift(x, p)
     lp, s = grad_fn(x)
-    p = _axpy(p, 0.5 * step_size, s)
+    p = _axpy(p, half, s)
     ### END SOLUTION
     #: # TODO(leapfrog.1): half kick, alternate drifts and kicks, end with a half kick.
     #: raise NotImplementedError("leapfrog.1")

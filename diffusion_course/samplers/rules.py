@@ -86,8 +86,11 @@ def metropolis_log_ratio(log_prob_new: torch.Tensor, log_prob_old: torch.Tensor,
     Args:
         all: ``(chains,)``.
     Returns:
-        ``(chains,)``, ``-inf`` wherever the ratio is NaN or the proposal's
-        log-density is not finite (such proposals are always rejected).
+        ``(chains,)``, ``-inf`` wherever the ratio is NaN or ``+inf``: with the
+        chains' own ``log_prob_old`` finite (kernels check it at ``init`` and
+        accept only finite proposals), that is wherever the proposal's
+        log-density is not finite or its proposal density underflowed. Such
+        proposals are always rejected.
     """
     ### BEGIN SOLUTION mh.1
     log_ratio = log_prob_new - log_prob_old
@@ -96,9 +99,8 @@ def metropolis_log_ratio(log_prob_new: torch.Tensor, log_prob_old: torch.Tensor,
     ### END SOLUTION
     #: # TODO(mh.1): the log acceptance ratio, with the Hastings term when q is given.
     #: raise NotImplementedError("mh.1")
-    # Three ops, not six: on cheap targets the test's own cost is a visible share of a step.
-    log_ratio = torch.nan_to_num(log_ratio, nan=-math.inf, posinf=math.inf, neginf=-math.inf)
-    return torch.where(torch.isfinite(log_prob_new), log_ratio, -math.inf)
+    # One op, not six: on cheap targets the test's own cost is a visible share of a step.
+    return torch.nan_to_num(log_ratio, nan=-math.inf, posinf=-math.inf, neginf=-math.inf)
 
 
 def metropolis_accept(log_ratio: torch.Tensor, log_uniform: torch.Tensor):
@@ -125,7 +127,9 @@ def select(accepted: torch.Tensor, new: torch.Tensor, old: torch.Tensor) -> torc
     Args:
         accepted: bool ``(chains,)``; new, old: ``(chains, ...)``.
     """
-    mask = accepted.reshape(accepted.shape + (1,) * (new.dim() - accepted.dim()))
+    mask = accepted
+    for _ in range(new.dim() - accepted.dim()):
+        mask = mask.unsqueeze(-1)  # a third of reshape's cost on small batches
     return torch.where(mask, new, old)
 
 
