@@ -150,12 +150,13 @@ class Geometry:
 
     # -- intersection ------------------------------------------------------
     def _planar_t(self, o, d):
-        """Hit distances ``(P, N)`` (``inf`` for a miss) against the planar primitives."""
+        """Hit distances ``(F, N)`` (``inf`` for a miss) against the planar primitives
+        that are not faces of boxes."""
         t, hit = self._planar_hits(o, d)
         return torch.where(hit, t, torch.inf)
 
     def _planar_hits(self, o, d):
-        """Plane distances ``t (P, N)`` and whether each is a hit (inside, ``t > 0``)."""
+        """Plane distances ``t (F, N)`` and whether each is a hit (inside, ``t > 0``)."""
         oh = torch.cat([o.T, torch.ones_like(o[:, 0])[None]], 0)    # (4, N)
         dt = d.T                                                     # (3, N)
         t = torch.mm(self._o_n, oh).div_(torch.mm(self._d_n, dt))  # plane: n.(o + t d - q) = 0
@@ -192,15 +193,15 @@ class Geometry:
         b = self._num_boxes
         return torch.mm(self._box_o, oh).view(b, 3, -1), torch.mm(self._box_d, d.T).view(b, 3, -1)
 
-    def _box_t(self, o, d):
-        """Hit distances ``(B, N)`` against the boxes: the slab test (Kay and Kajiya 1986).
+    def _box_t(self, ol, dl):
+        """Hit distances ``(B, N)`` against the boxes, given the rays in their frames
+        (:meth:`_box_local`): the slab test (Kay and Kajiya 1986).
 
         Per axis the ray is between the planes ``x = -1`` and ``x = +1`` for ``t``
         in ``[min(t1, t2), max(t1, t2)]``; it is inside the box on the
         intersection of the three intervals, ``[near, far]``. The surface is
         crossed at ``near`` (entering) or, from inside, at ``far``.
         """
-        ol, dl = self._box_local(o, d)
         inv = 1.0 / dl                   # +-inf on a slab the ray runs parallel to
         t1 = (-1.0 - ol) * inv
         t2 = (1.0 - ol) * inv
@@ -209,10 +210,9 @@ class Geometry:
         t = torch.where(near > 0, near, far)
         return torch.where((near <= far) & (t > 0), t, torch.inf)
 
-    def _box_face(self, o, d, t, box):
+    def _box_face(self, ol, dl, t, box):
         """The face ``(N,)`` hit at distance ``t (N,)`` of box ``box (N,)``: its largest
         local coordinate in magnitude names the axis, the coordinate's sign the side."""
-        ol, dl = self._box_local(o, d)
         pl = ol + t * dl                                           # (B, 3, N)
         pl = pl.gather(0, box.view(1, 1, -1).expand(1, 3, -1))[0]  # (3, N): the chosen box
         ax = pl.abs()
@@ -221,17 +221,17 @@ class Geometry:
         return take(self.box_faces.reshape(-1), box * 6 + axis * 2 + side)
 
     def _all_t(self, o, d, spheres):
-        """Hit distances ``(rows, N)`` against every search row (``inf``: a miss), or None."""
-        parts = []
+        """Hit distances ``(rows, N)`` against every search row (``inf``: a miss), and the
+        rays in the boxes' frames (None without boxes)."""
+        parts, local = [], None
         if self._num_free:
             parts.append(self._planar_t(o, d))
         if self._num_boxes:
-            parts.append(self._box_t(o, d))
+            local = self._box_local(o, d)
+            parts.append(self._box_t(*local))
         if spheres and self.num_spheres:
             parts.append(self._sphere_t(o, d))
-        if not parts:
-            return None
-        return parts[0] if len(parts) == 1 else torch.cat(parts, 0)
+        return (parts[0] if len(parts) == 1 else torch.cat(parts, 0)), local
 
     def intersect(self, o: torch.Tensor, d: torch.Tensor, spheres: bool = True):
         """Nearest hit of rays ``o + t d`` (``d`` unit). ``o, d``: ``(N, 3)``.
@@ -244,7 +244,7 @@ class Geometry:
             if not (self._num_free or self._num_boxes) and not (spheres and self.num_spheres):
                 t = torch.full(o.shape[:1], torch.inf, dtype=o.dtype, device=o.device)
                 return t, torch.full_like(t, -1, dtype=torch.long)
-            t_all = self._all_t(o, d, spheres)
+            t_all, local = self._all_t(o, d, spheres)
             t = t_all.amin(0)
             # The first row at the nearest distance (a min over rows is several
             # times cheaper than a min with indices on CPU), then its primitive.
@@ -253,7 +253,7 @@ class Geometry:
             if self._num_boxes:
                 box = row - self._num_free
                 in_box = (box >= 0) & (box < self._num_boxes)
-                face = self._box_face(o, d, torch.where(in_box, t, 0.0), box.clamp(0, self._num_boxes - 1))
+                face = self._box_face(*local, torch.where(in_box, t, 0.0), box.clamp(0, self._num_boxes - 1))
                 prim = torch.where(in_box, face, prim)
             hit = torch.isfinite(t)
             prim = torch.where(hit, prim, -1)
@@ -291,7 +291,7 @@ class Geometry:
         with torch.no_grad():
             if not (self._num_free or self._num_boxes) and not (spheres and self.num_spheres):
                 return torch.zeros(o.shape[0], dtype=torch.bool, device=o.device)
-            return self._all_t(o, d, spheres).amin(0) < dist
+            return self._all_t(o, d, spheres)[0].amin(0) < dist
 
     # -- surface records ---------------------------------------------------
     def normal(self, p: torch.Tensor, prim: torch.Tensor, spheres: bool = True) -> torch.Tensor:
