@@ -7,7 +7,6 @@ chain, and is never carried from step to step.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import torch
@@ -96,10 +95,5 @@ def standard_normal(x: torch.Tensor, generator) -> torch.Tensor:
                        device=x.device).to(x.dtype)
 
 
-def nan_to_inf(t: torch.Tensor) -> torch.Tensor:
-    """Map NaN to +inf so that comparisons reject rather than propagate."""
-    return torch.nan_to_num(t, nan=math.inf, posinf=math.inf, neginf=-math.inf)
-
-
 __all__ = ["State", "Info", "check_positions", "check_initial_log_prob", "check_step_size",
-           "divergence_mask", "nan_to_inf", "standard_normal"]
+           "divergence_mask", "standard_normal"]

@@ -22,7 +22,7 @@ from typing import Any
 import torch
 
 from .base import (Info, State, check_initial_log_prob, check_positions, check_step_size,
-                   divergence_mask, nan_to_inf, standard_normal)
+                   divergence_mask, standard_normal)
 from .rules import (
     langevin_log_density,
     langevin_update,
@@ -125,7 +125,7 @@ class MALA(_StepSized):
         accepted, accept_prob = metropolis_accept(log_ratio, log_u)
         new = State(x=select(accepted, y, x), log_prob=torch.where(accepted, lp_y, state.log_prob),
                     score=select(accepted, s_y, state.score), step=state.step + 1)
-        energy_error = nan_to_inf(-log_ratio)
+        energy_error = -log_ratio  # never NaN: metropolis_log_ratio maps NaN to -inf
         return new, Info(accept_prob, accepted, divergence_mask(energy_error), energy_error, grad_evals=1)
 
 

@@ -51,7 +51,7 @@ def langevin_log_density(x_to: torch.Tensor, x_from: torch.Tensor, score_from: t
     """
     ### BEGIN SOLUTION mala.1
     diff = x_to - x_from - step_size * score_from
-    return -(diff * diff / (4.0 * step_size)).sum(-1)
+    return (diff * diff / (-4.0 * step_size)).sum(-1)
     ### END SOLUTION
     #: # TODO(mala.1): the Gaussian log-density of the Langevin proposal, without its constant.
     #: raise NotImplementedError("mala.1")
