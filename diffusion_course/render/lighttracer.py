@@ -23,7 +23,7 @@ from __future__ import annotations
 import torch
 
 from .geometry import offset_origin, shadow_ray
-from .sampling import coordinate_frame, dot, to_local, to_world
+from .sampling import coordinate_frame, dot, norm, to_local, to_world
 
 __all__ = ["light_trace", "light_dimension"]
 
@@ -119,7 +119,7 @@ def light_trace(scene, u: torch.Tensor, max_depth: int | None = None, rr_depth: 
         ub = u[idx, 5 + (depth - 1) * 4: 5 + depth * 4]
         bs = mats.sample(mat, wo, ub[:, 0:3], "importance", active_kinds)
         wi_w = to_world(bs.wi, fs, ft, ns)
-        wi_w = wi_w / wi_w.norm(dim=-1, keepdim=True).clamp_min(1e-30)   # keep |d| = 1 exactly
+        wi_w = wi_w / norm(wi_w).clamp_min(1e-30)[:, None]   # keep |d| = 1 exactly
         weight = bs.weight
         if feats.normal_waves:
             same = (dot(wi_w, ng) * dot(wo_w, ng) > 0) == (bs.wi[:, 2] * wo[:, 2] > 0)

@@ -37,7 +37,7 @@ import torch
 
 from .geometry import shadow_ray
 from .mis import mis_weights
-from .sampling import coordinate_frame, dot, to_local
+from .sampling import coordinate_frame, dot, norm, to_local
 
 __all__ = ["Path", "measurement_contribution", "technique_pdfs", "path_mis_weights"]
 
@@ -52,7 +52,7 @@ class Path:
 
 
 def _unit(v):
-    d = v.norm(dim=-1)
+    d = norm(v)
     return v / d.clamp_min(1e-30)[..., None], d
 
 
