@@ -97,7 +97,7 @@ def path_trace(scene, u: torch.Tensor, nee: bool = True, max_depth: int | None =
         # to the single compaction at the end of the bounce (one gather, not two).
         beta = beta * hit[:, None]              # (finite values: a product is a cheap mask)
         prim = prim.clamp(min=0)
-        t = torch.where(hit, t, torch.zeros_like(t))
+        t = torch.where(hit, t, 0.0)
         p = o + t[:, None] * d
         ng = geom.normal(p, prim, spheres)
         wo_w = -d
