@@ -137,6 +137,14 @@ def test_time_per_call_measures_a_known_cost():
         lib.time_per_call(lambda: None, repeats=0)
 
 
+class _CheapScoreTarget(_CostlyTarget):
+    """Its score alone costs half of log p + score."""
+
+    def grad_log_prob(self, x):
+        self.clock.now += 0.5 * self.cost
+        return torch.ones_like(x)
+
+
 def test_paired_overhead_counts_evaluations():
     clock = _Clock()
     target = _CostlyTarget(clock)
@@ -154,25 +162,12 @@ def test_paired_overhead_counts_evaluations():
                                 min_seconds=0.02, clock=clock)
     assert extra["ratio"] == pytest.approx(1.25, rel=1e-9)
     assert extra["ratio_score"] == pytest.approx(1.25, rel=1e-9)  # no cheaper score: the same
-
-
-class _CheapScoreTarget(_CostlyTarget):
-    """Its score alone costs half of log p + score."""
-
-    def grad_log_prob(self, x):
-        self.clock.now += 0.5 * self.cost
-        return torch.ones_like(x)
-
-
-def test_paired_overhead_against_the_score_alone():
-    clock = _Clock()
-    target = _CheapScoreTarget(clock)
-    x = torch.zeros(8, 2)
-    state = State(x=x, log_prob=x.sum(-1), score=torch.ones_like(x))
-    out = lib.paired_overhead(_TwiceKernel(2, clock), state, target, min_seconds=0.02, clock=clock)
-    assert out["ratio"] == pytest.approx(1.0, rel=1e-9)
-    assert out["ratio_score"] == pytest.approx(2.0, rel=1e-9)
-    assert out["score_time_s"] == pytest.approx(0.5 * target.cost, rel=1e-9)
+    # A target whose score alone costs half: no overhead against log p + score, 2x against the score.
+    cheap = lib.paired_overhead(_TwiceKernel(2, clock), state, _CheapScoreTarget(clock),
+                                min_seconds=0.02, clock=clock)
+    assert cheap["ratio"] == pytest.approx(1.0, rel=1e-9)
+    assert cheap["ratio_score"] == pytest.approx(2.0, rel=1e-9)
+    assert cheap["score_time_s"] == pytest.approx(0.5 * target.cost, rel=1e-9)
 
 
 def test_overhead_ratio_arithmetic():
