@@ -67,9 +67,10 @@ def render(scene, integrator: str = "path_mis", spp: int | None = None,
     gen = torch.Generator(device=dev).manual_seed(seed)
     dim = integ.dimension(scene)
     accum = torch.zeros(npix, 3, dtype=torch.float64, device=dev)
-    # Passes per batch: several for small images; one under a time budget, so
-    # that the budget is kept to within one pass.
-    per_pass = max(1, batch_paths // npix) if seconds is None else 1
+    # Passes per batch: several for small images, so that every batch is a
+    # full wave of about ``batch_paths`` paths (small waves pay torch's per-call
+    # overhead); a time budget is therefore kept to within one batch.
+    per_pass = max(1, batch_paths // npix)
     bar = None
     if progress:
         from tqdm import tqdm
