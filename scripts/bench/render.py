@@ -34,8 +34,10 @@ NOTES = {
     "cornell_box": [
         "All three unbiased estimators converge at about the Monte Carlo rate; NEE + MIS and "
         "light tracing have relMSE x spp about 80x below BSDF sampling alone (the light is "
-        "small). The reference's own relMSE is about 0.27 / 1024 = 2.6e-4, a floor that "
-        "flattens the last points of the best curves."],
+        "small). The reference's own relMSE is about 0.27 / 1024 = 2.6e-4, a floor the two "
+        "good estimators approach within the budget: it flattens their last points (fitted "
+        "slopes above -1) and adds about 2.6e-4 x spp to their final relMSE x spp. Their own "
+        "relMSE x spp is the 16-spp figure of the throughput section below (0.27)."],
     "cornell_spheres": [
         "Caustics under the glass sphere make `path_mis` heavy-tailed (fireflies: its error "
         "falls unevenly, slope shallower than -1 over 20 s). Light tracing cannot reach the "
@@ -189,15 +191,18 @@ def _mitsuba_md(mitsuba) -> list[str]:
           f"128 x 128, box filter, depth 8, RR from depth 5), {mitsuba['spp']} spp, the same thread "
           "count set on both sides (`torch.set_num_threads`, `drjit.set_thread_count`); load "
           f"average {mitsuba['load_average_before']:.1f} before, {mitsuba['load_average_after']:.1f} "
-          "after (this benchmark's own thread counts as 1). The ratios compare best with best "
-          "and median with median. relMSE is against our reference; Mitsuba's `path` is BSDF "
-          "sampling + NEE with MIS, like our `path_mis`.", "",
+          "after (this benchmark's own thread counts as 1). The ratios compare best with best, "
+          "median with median, and, least sensitive to load that drifts during the run, the "
+          "median of the per-round ratios (each round's two renders are seconds apart). relMSE "
+          "is against our reference; Mitsuba's `path` is BSDF sampling + NEE with MIS, like our "
+          "`path_mis`.", "",
           "| renderer | threads | paths/s, best (wall) | paths/s, median | ours / this, best | "
-          "ours / this, median | relMSE x spp | ours / this (relMSE x spp) |",
-          "|---|---|---|---|---|---|---|---|"]
+          "ours / this, median | ours / this, median round | relMSE x spp | "
+          "ours / this (relMSE x spp) |",
+          "|---|---|---|---|---|---|---|---|---|"]
     for threads, t in ours["threads"].items():
         md.append(f"| ours `path_mis` | {threads} | {t['paths_per_second']:.3g} | "
-                  f"{t['median_paths_per_second']:.3g} | 1 | 1 | {ours['rel_mse_x_spp']:.3g} | 1 |")
+                  f"{t['median_paths_per_second']:.3g} | 1 | 1 | 1 | {ours['rel_mse_x_spp']:.3g} | 1 |")
     for variant in ("scalar_rgb", "llvm_ad_rgb"):
         r = mitsuba.get(variant)
         if r is None:
@@ -207,11 +212,13 @@ def _mitsuba_md(mitsuba) -> list[str]:
             continue
         for threads, t in r["threads"].items():
             mine = ours["threads"][threads]
+            per_round = _median([a / b for a, b in zip(mine["rounds"], t["rounds"])])
             md.append(f"| Mitsuba `{variant}` | {threads} | {t['paths_per_second']:.3g} | "
                       f"{t['median_paths_per_second']:.3g} | "
                       f"{mine['paths_per_second'] / t['paths_per_second']:.2f} | "
                       f"{mine['median_paths_per_second'] / t['median_paths_per_second']:.2f} | "
-                      f"{r['rel_mse_x_spp']:.3g} | {ours['rel_mse_x_spp'] / r['rel_mse_x_spp']:.2f} |")
+                      f"{per_round:.2f} | {r['rel_mse_x_spp']:.3g} | "
+                      f"{ours['rel_mse_x_spp'] / r['rel_mse_x_spp']:.2f} |")
     for threads, why in mitsuba.get("skipped", {}).items():
         md += ["", f"The {threads}-thread rows were skipped: {why} just before they were due, "
                f"and {threads} threads need the machine to themselves (torch's worker barrier "
