@@ -9,6 +9,9 @@ Two primitive kinds cover every shape the scene files offer:
 
 Primitive ids are global: planar primitives first, then spheres. A flipped
 primitive has its normal reversed (so a closed sphere can face inwards).
+The six faces of a box (a ``cube`` shape) stay planar primitives for
+everything else, but are intersected together by one slab test, which costs
+about what two rectangles cost; the face hit is read off the local hit point.
 Intersection is a dense ``(primitives, rays)`` computation: the scenes of the
 course hold tens of primitives, where brute force in a few tensor operations
 beats any acceleration structure written in Python. Rays run along the long,
