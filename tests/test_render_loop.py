@@ -1,0 +1,93 @@
+"""The progressive render loop: waves on worker threads give the same image for any thread
+count, a time budget keeps a prefix of the waves, the furnace's exact radiance, bad input."""
+
+import os
+
+import pytest
+import torch
+from test_render_helpers import form_factor_scene, furnace_scene
+
+from diffusion_course.render import film
+from diffusion_course.render.film import Integrator
+from diffusion_course.render.render import render, wave_seed
+
+SEED = 3 + int(os.environ.get("DC_SEED_OFFSET", "0"))
+
+
+@pytest.mark.parametrize("name", ["path", "path_mis", "light"])
+@pytest.mark.parametrize("passes", [1, 5])
+def test_image_does_not_depend_on_the_number_of_workers(name, passes):
+    """Per-wave seeds, per-wave films and a sum in wave order: bitwise-equal images.
+    ``passes`` passes per wave (batch_paths = passes * 64 pixels); 12 spp = 12 waves of
+    one pass, or waves of 5, 5 and 2 passes (the last one partial)."""
+    scene = form_factor_scene(res=8) if name != "path" else furnace_scene(res=8)
+    images = [render(scene, name, spp=12, seed=1, batch_paths=64 * passes, workers=w).image
+              for w in (1, 2, 3)]
+    assert torch.isfinite(images[0]).all() and images[0].amax() > 0
+    assert torch.equal(images[0], images[1]) and torch.equal(images[0], images[2])
+
+
+def test_time_budget_is_kept_and_renders_a_prefix_of_the_waves():
+    """Under a time budget, waves not started are cancelled newest first: the image is
+    exactly the ``spp = m`` render (waves 0 .. m-1), finished within about one wave."""
+    scene = furnace_scene(res=8)
+    ref = torch.full((8, 8, 3), 2.0)
+    res = render(scene, "path", seconds=0.3, seed=2, batch_paths=64, workers=2,
+                 reference=ref, interval=0.05)
+    # One wave is 64 paths (a few ms); 0.25 s of slack for a machine shared with others.
+    assert 0.3 <= res.seconds < 0.55 and res.spp >= 2 and res.workers == 2
+    assert len(res.curve) >= 2 and res.curve[-1]["spp"] == res.spp
+    assert all(c["seconds"] <= res.seconds for c in res.curve)
+    same = render(scene, "path", spp=res.spp, seed=2, batch_paths=64, workers=1)
+    assert torch.equal(res.image, same.image)
+
+
+def test_furnace_radiance_and_independent_waves():
+    """Inside the furnace (albedo 0.5, L = 1) every pixel's expectation is
+    (1 - 0.5^40) / (1 - 0.5): the 2-worker image's pixel mean is within 4 standard errors
+    of it. Waves must be independent: 16 one-pass waves cut the spread between pixels
+    16-fold against one pass. The ratio of the two pixel variances is 1/16 up to heavy-tailed
+    sampling error (16x the ratio ranged 0.56 .. 2.3 over 40 seeds), so < 1/4 keeps a 1.7x
+    margin above that and still separates it from 1, what waves sharing one seed give."""
+    scene = furnace_scene(albedo=0.5, res=16)
+    exact = (1 - 0.5 ** scene.max_depth) / (1 - 0.5)
+    one = render(scene, "path", spp=1, seed=SEED, batch_paths=256, workers=2).image[..., 0]
+    many = render(scene, "path", spp=16, seed=SEED, batch_paths=256, workers=2).image[..., 0]
+    se = many.std() / many.numel() ** 0.5
+    assert abs(many.mean() - exact) < 4 * se
+    assert many.var() / one.var() < 1 / 4
+
+
+def test_wave_seeds_are_distinct_32_bit_streams():
+    """torch's CPU generator reads 32 bits of a seed: a render's wave seeds must differ there."""
+    seeds = [wave_seed(7, w) for w in range(20_000)]
+    assert len(set(seeds)) == len(seeds) and all(0 <= s < 2 ** 32 for s in seeds)
+    assert wave_seed(7, 0) != wave_seed(8, 0) != wave_seed(7 + 2 ** 32, 0)
+
+
+def test_torch_threads_are_restored_even_when_a_wave_fails(monkeypatch):
+    scene = furnace_scene(res=4)
+    before = torch.get_num_threads()
+
+    def boom(scene, u, features=None):
+        raise RuntimeError("boom")
+    monkeypatch.setitem(film.INTEGRATORS, "boom",
+                        Integrator("boom", boom, lambda s: 2 + 4 * 39, True))
+    try:
+        torch.set_num_threads(2)
+        render(scene, "path", spp=2, workers=2)
+        assert torch.get_num_threads() == 2
+        with pytest.raises(RuntimeError, match="boom"):
+            render(scene, "boom", spp=8, batch_paths=16, workers=2)
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)
+
+
+def test_invalid_workers_and_batch_paths():
+    scene = furnace_scene(res=4)
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(ValueError, match="workers"):
+            render(scene, "path", spp=1, workers=bad)
+    with pytest.raises(ValueError, match="batch_paths"):
+        render(scene, "path", spp=1, batch_paths=0)
