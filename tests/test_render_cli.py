@@ -26,7 +26,7 @@ def test_cli_writes_images_and_error_curve(tmp_path):
                  "--seed", "1"]) == 0
     (tmp_path / "cornell_box_path_mis.pfm").rename(ref)
     assert main(["--scene", scene, "--integrator", "light", "--time", "0.5", "--resolution", "16", "16",
-                 "--reference", str(ref), "--interval", "0.1", "--out", str(tmp_path)]) == 0
+                 "--reference", str(ref), "--interval", "0.1", "--out", str(tmp_path), "--threads", "2"]) == 0
     for suffix in (".pfm", ".png", "_error.json", "_error.png"):
         assert (tmp_path / f"cornell_box_light{suffix}").exists()
     data = json.loads((tmp_path / "cornell_box_light_error.json").read_text())
@@ -42,3 +42,5 @@ def test_cli_rejects_bad_arguments(tmp_path):
         main(["--scene", "configs/scenes/cornell_box.yaml", "--spp", "1", "--time", "1"])
     with pytest.raises(SystemExit):
         main(["--scene", "configs/scenes/cornell_box.yaml", "--spp", "1", "--integrator", "bdpt"])
+    with pytest.raises(SystemExit):
+        main(["--scene", "configs/scenes/cornell_box.yaml", "--spp", "1", "--threads", "0"])

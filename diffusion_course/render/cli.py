@@ -2,6 +2,7 @@
 
     dcourse render --scene configs/scenes/cornell_box.yaml --integrator path_mis --spp 64
     dcourse render --scene ... --time 30 --reference benchmarks/render_ref_cornell_box.pfm
+    dcourse render --scene ... --spp 64 --threads 2      # two waves rendered at a time
 
 Writes ``<out>/<scene>_<integrator>.pfm`` (float32 HDR), ``.png`` (tonemapped)
 and, with ``--reference``, ``_error.json`` and ``_error.png`` (relative MSE
@@ -71,14 +72,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--max-depth", type=int, help="path segments (default: the scene's)")
     ap.add_argument("--resolution", type=int, nargs=2, metavar=("W", "H"))
     ap.add_argument("--device", default="cpu")
-    ap.add_argument("--threads", type=int, help="torch CPU threads")
+    ap.add_argument("--threads", type=int,
+                    help="worker threads rendering waves concurrently (default: torch's thread count)")
     args = ap.parse_args(argv)
     if args.spp is not None and args.spp < 1:
         ap.error("--spp: expected a positive integer")
     if args.time is not None and not args.time > 0:
         ap.error("--time: expected a positive number of seconds")
-    if args.threads:
-        torch.set_num_threads(args.threads)
+    if args.threads is not None and args.threads < 1:
+        ap.error("--threads: expected a positive integer")
     scene = load_scene(args.scene, device=torch.device(args.device))
     if args.max_depth is not None:
         if args.max_depth < 1:
@@ -93,12 +95,12 @@ def main(argv: list[str] | None = None) -> int:
                                      device=scene.device)
     ref = read_pfm(args.reference) if args.reference else None
     res = render(scene, args.integrator, spp=args.spp, seconds=args.time, seed=args.seed,
-                 reference=ref, interval=args.interval, progress=True)
+                 reference=ref, interval=args.interval, progress=True, workers=args.threads)
     stem = args.out / f"{scene.name}_{args.integrator}"
     write_pfm(stem.with_suffix(".pfm"), res.image)
     write_png(stem.with_suffix(".png"), res.image)
     print(f"{scene.name}/{args.integrator}: {res.spp} spp, {res.paths} paths in {res.seconds:.2f} s "
-          f"({res.paths_per_second:.3g} paths/s)")
+          f"({res.paths_per_second:.3g} paths/s, {res.workers} worker threads)")
     print(f"wrote {stem.with_suffix('.pfm')}, {stem.with_suffix('.png')}")
     if ref is not None:
         data = {"scene": scene.name, "integrator": args.integrator, "spp": res.spp,
