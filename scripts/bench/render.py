@@ -116,8 +116,9 @@ def _mitsuba(spp: int, ref, thread_counts=(1, 2), reps: int = 5):
 
     Mitsuba renders its own ``cornell_box()`` (the same scene: ``tests/test_render_mitsuba.py``)
     at 128 x 128, box filter, max depth 8, RR from depth 5; ours renders
-    ``configs/scenes/cornell_box.yaml``. For each thread count (``torch.set_num_threads``,
-    ``drjit.set_thread_count``) the renderers take turns, ``reps`` rounds (ours,
+    ``configs/scenes/cornell_box.yaml``. For each thread count (ours: ``workers`` threads
+    rendering whole waves, torch's intra-op count 1; Mitsuba: ``drjit.set_thread_count``)
+    the renderers take turns, ``reps`` rounds (ours,
     ``scalar_rgb``, ``llvm_ad_rgb``, ours, ...), so a burst of load from other jobs
     hits all of them alike; every round's rate is kept, and each side reports its
     best and its median round. Thread counts above 1 run only at a quiet moment
@@ -161,9 +162,10 @@ def _mitsuba(spp: int, ref, thread_counts=(1, 2), reps: int = 5):
             continue
         torch.set_num_threads(threads)
         dr.set_thread_count(threads)
-        render(ours_scene, "path_mis", spp=1, seed=3)     # warm-up
+        render(ours_scene, "path_mis", spp=1, seed=3, workers=threads)     # warm-up
         for _ in range(reps):
-            r = render(ours_scene, "path_mis", spp=spp, seed=3, reference=ref, interval=1e9)
+            r = render(ours_scene, "path_mis", spp=spp, seed=3, reference=ref, interval=1e9,
+                       workers=threads)
             rounds.setdefault(("ours", threads), []).append(r.paths_per_second)
             ours["rel_mse_x_spp"] = r.curve[-1]["rel_mse"] * spp
             for variant, sc in scenes.items():
@@ -189,7 +191,9 @@ def _mitsuba_md(mitsuba) -> list[str]:
           f"run ({mitsuba['reps']} rounds, each round ours then each Mitsuba variant; best and "
           f"median round per renderer), same scene (Mitsuba's `cornell_box()`, "
           f"128 x 128, box filter, depth 8, RR from depth 5), {mitsuba['spp']} spp, the same thread "
-          "count set on both sides (`torch.set_num_threads`, `drjit.set_thread_count`); load "
+          "count on both sides (ours: `render(..., workers=n)`, n threads each rendering whole "
+          "waves of 65k paths with torch's intra-op threading at 1; Mitsuba: "
+          "`drjit.set_thread_count`); load "
           f"average {mitsuba['load_average_before']:.1f} before, {mitsuba['load_average_after']:.1f} "
           "after (this benchmark's own thread counts as 1). The ratios compare best with best, "
           "median with median, and, least sensitive to load that drifts during the run, the "
@@ -322,12 +326,14 @@ def run(out_dir: Path, quick: bool = False) -> str:
                                       f"{load:.1f}) on this {os.cpu_count()}-CPU machine")
             continue
         torch.set_num_threads(threads)
-        render(scene, "path_mis", spp=1, seed=3)          # warm-up
+        render(scene, "path_mis", spp=1, seed=3, workers=threads)          # warm-up
         best = {}
         for _ in range(tp["rounds"]):     # in turns, so a burst of load hits all three alike
-            pruned = render(scene, "path_mis", spp=spp, seed=3, reference=ref, interval=1e9)
-            forced = render(scene, "path_mis", spp=spp, seed=3, features=Features.everything())
-            bsdf = render(scene, "path", spp=spp, seed=3)
+            pruned = render(scene, "path_mis", spp=spp, seed=3, reference=ref, interval=1e9,
+                            workers=threads)
+            forced = render(scene, "path_mis", spp=spp, seed=3, features=Features.everything(),
+                            workers=threads)
+            bsdf = render(scene, "path", spp=spp, seed=3, workers=threads)
             same = same and bool(torch.allclose(pruned.image, forced.image, rtol=1e-4, atol=1e-5))
             for name, r in (("path_mis", pruned), ("path_mis_forced", forced), ("path", bsdf)):
                 b = best.setdefault(name, {"paths_per_second": 0.0, "paths_per_cpu_second": 0.0})
