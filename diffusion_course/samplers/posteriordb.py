@@ -45,30 +45,33 @@ def _normal_log_pdf(x, sd: float):
     return -0.5 * _LOG_2PI - math.log(sd) - 0.5 * (x / sd) ** 2
 
 
-def _scale_prior(l: torch.Tensor, kind: str, scale: float):
-    """log p(sigma) + log |d sigma / d l| and its l-derivative, sigma = exp(l). ``l: (...)``.
+def _scale_prior(l: torch.Tensor, kind: str, scale: float, need_log_prob: bool = True):
+    """log p(sigma) + log |d sigma / d l| (``None`` unless needed) and its l-derivative, sigma = exp(l).
 
-    half_cauchy: p(sigma) = 2 / (pi A (1 + (sigma/A)^2)); log(1 + (sigma/A)^2)
+    ``l: (...)``. half_cauchy: p(sigma) = 2 / (pi A (1 + (sigma/A)^2)); log(1 + (sigma/A)^2)
     is softplus(2 (l - log A)), stable for any l. half_normal: p(sigma) =
     2 N(sigma | 0, S^2). The Jacobian term log sigma = l adds 1 to the derivative.
     """
     if kind == "half_cauchy":
         u = 2.0 * (l - math.log(scale))
-        lp = math.log(2.0 / (math.pi * scale)) - F.softplus(u) + l
+        lp = math.log(2.0 / (math.pi * scale)) - F.softplus(u) + l if need_log_prob else None
         return lp, 1.0 - 2.0 * torch.sigmoid(u)
     if kind == "half_normal":
         s2 = torch.exp(2.0 * l) / scale**2
-        lp = math.log(2.0) - 0.5 * _LOG_2PI - math.log(scale) - 0.5 * s2 + l
+        lp = math.log(2.0) - 0.5 * _LOG_2PI - math.log(scale) - 0.5 * s2 + l if need_log_prob else None
         return lp, 1.0 - s2
     raise ValueError(f"unknown scale prior {kind!r}")
 
 
-def _normal_lik(residual: torch.Tensor, l: torch.Tensor):
-    """sum_n log N(r_n | 0, exp(l)^2) and its derivatives in r and l. ``residual: (..., N)``."""
+def _normal_lik(residual: torch.Tensor, l: torch.Tensor, need_log_prob: bool = True):
+    """sum_n log N(r_n | 0, exp(l)^2) (``None`` unless needed) and its derivatives in r and l.
+
+    ``residual: (..., N)``.
+    """
     n = residual.shape[-1]
     inv_var = torch.exp(-2.0 * l)
     ss = residual.square().sum(-1)
-    lp = -0.5 * n * _LOG_2PI - n * l - 0.5 * ss * inv_var
+    lp = -0.5 * n * _LOG_2PI - n * l - 0.5 * ss * inv_var if need_log_prob else None
     return lp, -residual * inv_var[..., None], ss * inv_var - n
 
 
@@ -188,8 +191,8 @@ class LinearRegressionPosterior(Posterior):
         self._check(x)
         Z, y = self.Z.to(x), self.y.to(x)
         w, l = x[..., :-1], x[..., -1]
-        lik, d_residual, d_l = _normal_lik(y - w @ Z.T, l)
-        prior_l, d_prior_l = _scale_prior(l, *self.scale_prior)
+        lik, d_residual, d_l = _normal_lik(y - w @ Z.T, l, need_log_prob)
+        prior_l, d_prior_l = _scale_prior(l, *self.scale_prior, need_log_prob)
         grad_w = -d_residual @ Z  # the residual is y - Z w
         if self.weight_sd is not None:
             grad_w = grad_w - w / self.weight_sd**2
@@ -267,7 +270,7 @@ class EightSchoolsNoncentered(Posterior):
         theta = mu[..., None] + tau[..., None] * z
         # Weighted residual r_j / sigma_j^2 is d log N(y_j | theta_j, sigma_j) / d theta_j.
         pull = (y - theta) / sigma**2
-        prior_tau, d_prior_l = _scale_prior(l, "half_cauchy", 5.0)
+        prior_tau, d_prior_l = _scale_prior(l, "half_cauchy", 5.0, need_log_prob)
         grad_z = tau[..., None] * pull - z
         grad_mu = pull.sum(-1) - mu / 25.0
         grad_l = tau * (pull * z).sum(-1) + d_prior_l
