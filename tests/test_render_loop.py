@@ -8,8 +8,9 @@ import torch
 from test_render_helpers import form_factor_scene, furnace_scene
 
 from diffusion_course.render import film
-from diffusion_course.render.film import Integrator
-from diffusion_course.render.render import render, wave_seed
+from diffusion_course.render.film import Integrator, get_integrator
+from diffusion_course.render.render import render
+from diffusion_course.render.waves import render_wave, wave_seed, waves_in_order
 
 SEED = 3 + int(os.environ.get("DC_SEED_OFFSET", "0"))
 
@@ -25,6 +26,23 @@ def test_image_does_not_depend_on_the_number_of_workers(name, passes):
               for w in (1, 2, 3)]
     assert torch.isfinite(images[0]).all() and images[0].amax() > 0
     assert torch.equal(images[0], images[1]) and torch.equal(images[0], images[2])
+
+
+@pytest.mark.parametrize("processes", [True, False])
+def test_forked_and_threaded_workers_yield_the_waves_in_order(processes):
+    """The two worker kinds (forked processes, the threads fallback) against waves rendered
+    one by one: the same films, in wave order, ending where ``passes`` says."""
+    scene, integ = form_factor_scene(res=8), get_integrator("path_mis")
+
+    def job(wave, k):
+        return render_wave(scene, integ, wave, k, 5, 64)
+    def passes(wave):
+        return (1, 2, 1, 3, 1)[wave] if wave < 5 else 0
+    torch.set_num_threads(1)                   # (the conftest's setting, made explicit)
+    got = list(waves_in_order(job, passes, 3, 64, processes=processes))
+    assert [k for k, _ in got] == [1, 2, 1, 3, 1]
+    for wave, (k, f) in enumerate(got):
+        assert f.dtype == torch.float64 and torch.equal(f, job(wave, k))
 
 
 def test_time_budget_is_kept_and_renders_a_prefix_of_the_waves():
@@ -78,6 +96,16 @@ def test_torch_threads_are_restored_even_when_a_wave_fails(monkeypatch):
         render(scene, "path", spp=2, workers=2)
         assert torch.get_num_threads() == 2
         with pytest.raises(RuntimeError, match="boom"):
+            render(scene, "boom", spp=8, batch_paths=16, workers=2)
+        # A wave failing in a forked worker (wave 1, not the caller's wave 0) is raised too.
+        def boom_later(scene, u, features=None):
+            if os.getpid() != parent:
+                raise RuntimeError("boom in a worker")
+            return film.INTEGRATORS["path"].trace(scene, u, features)
+        parent = os.getpid()
+        monkeypatch.setitem(film.INTEGRATORS, "boom",
+                            Integrator("boom", boom_later, lambda s: 2 + 4 * 39, True))
+        with pytest.raises(RuntimeError, match="boom in a worker"):
             render(scene, "boom", spp=8, batch_paths=16, workers=2)
         assert torch.get_num_threads() == 2
     finally:

@@ -8,48 +8,33 @@ jittered sample in every pixel; for light tracing one pass traces
 ``num_pixels`` light paths (the same number of paths). A wave is a few passes,
 about ``batch_paths`` paths. Not about files (see ``imageio.py``).
 
-Threads over waves, not within operations. A wave is a few hundred torch
-operations on tensors of ~65k rows; torch's intra-op threading splits every
-one of them across threads and meets at a barrier after each, so on two
-threads most operations are too short to gain and the renderer sped up only
-1.1-1.3x. Waves are independent, so ``workers`` Python threads render whole
-waves concurrently, each with torch's intra-op threading set to one: torch
-releases the GIL inside its kernels, so the threads overlap except for the
-Python glue between operations, and never wait for each other mid-wave.
-What the image is does not depend on the thread count or the scheduling:
-
-* wave ``i`` draws its primary samples from its own generator, seeded by
-  :func:`wave_seed` ``(seed, i)`` only;
-* each wave splats into its own film (one thread per wave, no shared buffer);
-* the main thread adds the wave films into the image in wave order, 0, 1, 2 ...
-
+Parallelism is over whole waves, each rendered with torch's intra-op
+threading at one (``waves.py`` says why, and how): ``workers`` waves at a
+time, each with its own seed and film, added into the image in wave order,
 so any number of workers gives a bitwise-equal image (tested). Under a time
-budget, waves not yet started when the budget runs out are cancelled and the
-ones running are finished, so the image is always waves ``0 .. m-1`` -- the
-same image as ``spp = m * passes per wave`` -- and the budget is kept to
-within one wave. On other devices than the CPU, ``workers`` defaults to 1.
+budget the image is always waves ``0 .. m-1`` -- the same image as ``spp =
+m * passes per wave`` -- and the budget is kept to within about one wave.
+On other devices than the CPU, ``workers`` defaults to 1.
 """
 
 from __future__ import annotations
 
 import time
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import torch
 
-from .film import get_integrator, relative_mse, splat, stratified_film
+from .film import get_integrator, relative_mse
+from .waves import render_wave, waves_in_order
 
-__all__ = ["RenderResult", "render", "wave_seed"]
-
-_MASK32 = 0xFFFFFFFF
+__all__ = ["RenderResult", "render"]
 
 
 @dataclass
 class RenderResult:
     """``image (H, W, 3)`` float32, samples per pixel (paths per pixel), paths traced,
     wall-clock and process CPU seconds, the error curve as a list of
-    ``{"seconds", "spp", "rel_mse"}``, and the number of worker threads used."""
+    ``{"seconds", "spp", "rel_mse"}``, and the number of workers used."""
 
     image: torch.Tensor
     spp: int
@@ -69,61 +54,21 @@ class RenderResult:
         return self.paths / max(self.cpu_seconds, 1e-12)
 
 
-# -- waves -------------------------------------------------------------------------
-
-def _mix32(x: int) -> int:
-    """An invertible 32-bit mixer (xor-shift / odd multiply rounds): nearby inputs, far outputs."""
-    x &= _MASK32
-    x ^= x >> 16
-    x = (x * 0x7FEB352D) & _MASK32
-    x ^= x >> 15
-    x = (x * 0x846CA68B) & _MASK32
-    return x ^ (x >> 16)
+def _cpu_seconds() -> float:
+    """CPU seconds of this process and of its finished (forked) workers."""
+    try:
+        import resource
+    except ImportError:                          # no resource module: this process only
+        return time.process_time()
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return time.process_time() + kids.ru_utime + kids.ru_stime
 
 
-def wave_seed(seed: int, wave: int) -> int:
-    """The generator seed of wave ``wave`` of a render with ``seed`` (a 32-bit integer).
-
-    torch's CPU generator (mt19937) keeps only the low 32 bits of a seed, so the
-    seed is 32 bits, and for a fixed ``seed`` it is a bijection of ``wave``
-    (a bijective mixer of ``hash(seed) + wave``): the first 2^32 waves of a
-    render never share a stream.
-    """
-    return _mix32((_mix32(seed) ^ _mix32(seed >> 32)) + wave)
+def _point(accum, done, cam, reference, elapsed) -> dict:
+    img = (accum / done).reshape(cam.height, cam.width, 3).float()
+    return {"seconds": elapsed, "spp": done, "rel_mse": relative_mse(img, reference)}
 
 
-class _Done:
-    """A finished "future" for the one-worker case (rendered in the calling thread)."""
-
-    def __init__(self, value):
-        self.value = value
-
-    def result(self):
-        return self.value
-
-    def cancel(self) -> bool:
-        return False
-
-
-def _wave(scene, integ, wave: int, passes: int, seed: int, batch_paths: int, features):
-    """Film ``(num_pixels, 3)`` float64: the sum of the values of wave ``wave``
-    (``passes * num_pixels`` paths, primary samples from ``wave_seed(seed, wave)``)."""
-    cam = scene.camera
-    dev, dt = scene.device, scene.dtype
-    with torch.no_grad():                    # (grad mode is per thread: set it here)
-        gen = torch.Generator(device=dev).manual_seed(wave_seed(seed, wave))
-        u = torch.rand(passes * cam.num_pixels, integ.dimension(scene), generator=gen,
-                       device=dev, dtype=dt)
-        if integ.camera:
-            u[:, :2] = stratified_film(cam, passes, gen, dev, dt)
-        accum = torch.zeros(cam.num_pixels, 3, dtype=torch.float64, device=dev)
-        for chunk in u.split(batch_paths):
-            film, value, _ = integ.trace(scene, chunk, features=features)
-            splat(accum, cam, film, value.to(accum.dtype))
-    return accum
-
-
-# -- the progressive loop ------------------------------------------------------------
 
 def render(scene, integrator: str = "path_mis", spp: int | None = None,
            seconds: float | None = None, seed: int = 0, reference: torch.Tensor | None = None,
@@ -134,9 +79,10 @@ def render(scene, integrator: str = "path_mis", spp: int | None = None,
     ``reference (H, W, 3)``: if given, the relative MSE is recorded every
     ``interval`` seconds (and at the end). ``batch_paths``: paths per wave and
     per integrator call (memory vs. overhead). ``features``: override the
-    scene's features. ``workers``: threads rendering waves concurrently
-    (default ``torch.get_num_threads()`` on the CPU, 1 elsewhere); torch's
-    intra-op thread count is 1 while rendering and restored afterwards.
+    scene's features. ``workers``: waves rendered at a time (forked processes
+    on the CPU, threads elsewhere; default ``torch.get_num_threads()`` on the
+    CPU, 1 elsewhere); torch's intra-op thread count is 1 while rendering and
+    restored afterwards. CPU seconds include the forked workers'.
     Deterministic for a given ``seed`` and ``spp``, whatever ``workers`` is.
     """
     if (spp is None) == (seconds is None):
@@ -159,64 +105,48 @@ def render(scene, integrator: str = "path_mis", spp: int | None = None,
     # Passes per wave: several for small images, so that every wave is a full
     # batch of about ``batch_paths`` paths (small waves pay torch's per-call overhead).
     per_pass = max(1, batch_paths // npix)
-    # Waves queued ahead of the oldest unfinished one: two per worker keep every
-    # worker busy while the main thread waits for the oldest (the fixed summing order).
-    depth = 1 if workers == 1 else 2 * workers
     bar = None
     if progress:
         from tqdm import tqdm
         bar = tqdm(total=spp if spp else None, unit="spp", desc=f"{scene.name}/{integrator}")
+
+    def passes(wave):
+        """Passes in wave ``wave``: full waves, the last one cut at ``spp``; 0 after it."""
+        return per_pass if spp is None else max(0, min(per_pass, spp - wave * per_pass))
+
+    def job(wave, k):
+        return render_wave(scene, integ, wave, k, seed, batch_paths, features)
+
     curve, done, paths = [], 0, 0
-    pending = []                             # [(passes, future)] by wave, oldest first
     threads_before = torch.get_num_threads()
-    pool = None
     start = time.perf_counter()
-    cpu_start = time.process_time()
+    cpu_start = _cpu_seconds()
+    deadline = None if seconds is None else start + seconds
     next_eval = interval
+    waves = None
     try:
         if cpu:
             torch.set_num_threads(1)
-        if workers > 1:
-            pool = ThreadPoolExecutor(workers, thread_name_prefix="render-wave",
-                                      initializer=torch.set_num_threads, initargs=(1,))
-        queued, waves, stop = 0, 0, False    # passes and waves handed out; stop: no new waves
-        while True:
-            while not stop and len(pending) < depth and (spp is None or queued < spp):
-                k = per_pass if spp is None else min(per_pass, spp - queued)
-                args = (scene, integ, waves, k, seed, batch_paths, features)
-                fut = pool.submit(_wave, *args) if pool else _Done(_wave(*args))
-                pending.append((k, fut))
-                queued, waves = queued + k, waves + 1
-            if not pending:
-                break
-            k, fut = pending.pop(0)
-            accum += fut.result()            # in wave order: the sum never depends on timing
+        waves = waves_in_order(job, passes, workers, npix, deadline, processes=cpu)
+        for k, film in waves:
+            accum += film.to(accum.device)          # in wave order: never depends on timing
             done += k
             paths += k * npix
             if bar is not None:
                 bar.update(k)
             elapsed = time.perf_counter() - start
-            if seconds is not None and elapsed >= seconds and not stop:
-                stop = True
-                # Cancel from the newest back: workers start waves in order, so the
-                # waves that still run (and are kept) are always a prefix 0 .. m-1.
-                while pending and pending[-1][1].cancel():
-                    pending.pop()
-            finished = not pending and (stop or (spp is not None and done >= spp))
-            if reference is not None and (elapsed >= next_eval or finished):
-                img = (accum / done).reshape(cam.height, cam.width, 3).float()
-                curve.append({"seconds": elapsed, "spp": done,
-                              "rel_mse": relative_mse(img, reference)})
+            if reference is not None and elapsed >= next_eval:
+                curve.append(_point(accum, done, cam, reference, elapsed))
                 next_eval = elapsed + interval
     finally:
-        for _, fut in pending:
-            fut.cancel()
-        if pool is not None:
-            pool.shutdown(wait=True)
+        if waves is not None:
+            waves.close()                           # stops the workers
         torch.set_num_threads(threads_before)
         if bar is not None:
             bar.close()
     seconds_used = time.perf_counter() - start
+    if reference is not None and (not curve or curve[-1]["spp"] != done):
+        curve.append(_point(accum, done, cam, reference, seconds_used))
     image = (accum / done).reshape(cam.height, cam.width, 3).float()
-    return RenderResult(image, done, paths, seconds_used, curve, time.process_time() - cpu_start,
+    return RenderResult(image, done, paths, seconds_used, curve, _cpu_seconds() - cpu_start,
                         workers)
