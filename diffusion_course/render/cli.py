@@ -2,7 +2,7 @@
 
     dcourse render --scene configs/scenes/cornell_box.yaml --integrator path_mis --spp 64
     dcourse render --scene ... --time 30 --reference benchmarks/render_ref_cornell_box.pfm
-    dcourse render --scene ... --spp 64 --threads 2      # two waves rendered at a time
+    dcourse render --scene ... --spp 64 --threads 2      # two waves at a time (two cores)
 
 Writes ``<out>/<scene>_<integrator>.pfm`` (float32 HDR), ``.png`` (tonemapped)
 and, with ``--reference``, ``_error.json`` and ``_error.png`` (relative MSE
@@ -73,7 +73,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--resolution", type=int, nargs=2, metavar=("W", "H"))
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--threads", type=int,
-                    help="worker threads rendering waves concurrently (default: torch's thread count)")
+                    help="workers rendering waves at a time (default: torch's thread count)")
     args = ap.parse_args(argv)
     if args.spp is not None and args.spp < 1:
         ap.error("--spp: expected a positive integer")
@@ -100,7 +100,7 @@ def main(argv: list[str] | None = None) -> int:
     write_pfm(stem.with_suffix(".pfm"), res.image)
     write_png(stem.with_suffix(".png"), res.image)
     print(f"{scene.name}/{args.integrator}: {res.spp} spp, {res.paths} paths in {res.seconds:.2f} s "
-          f"({res.paths_per_second:.3g} paths/s, {res.workers} worker threads)")
+          f"({res.paths_per_second:.3g} paths/s, {res.workers} workers)")
     print(f"wrote {stem.with_suffix('.pfm')}, {stem.with_suffix('.png')}")
     if ref is not None:
         data = {"scene": scene.name, "integrator": args.integrator, "spp": res.spp,

@@ -116,8 +116,9 @@ def _mitsuba(spp: int, ref, thread_counts=(1, 2), reps: int = 5):
 
     Mitsuba renders its own ``cornell_box()`` (the same scene: ``tests/test_render_mitsuba.py``)
     at 128 x 128, box filter, max depth 8, RR from depth 5; ours renders
-    ``configs/scenes/cornell_box.yaml``. For each thread count (ours: ``workers`` threads
-    rendering whole waves, torch's intra-op count 1; Mitsuba: ``drjit.set_thread_count``)
+    ``configs/scenes/cornell_box.yaml``. For each thread count (ours: ``workers=n``, n
+    workers each rendering whole waves with torch's intra-op count 1, ``waves.py``;
+    Mitsuba: ``drjit.set_thread_count``)
     the renderers take turns, ``reps`` rounds (ours,
     ``scalar_rgb``, ``llvm_ad_rgb``, ours, ...), so a burst of load from other jobs
     hits all of them alike; every round's rate is kept, and each side reports its
@@ -191,9 +192,9 @@ def _mitsuba_md(mitsuba) -> list[str]:
           f"run ({mitsuba['reps']} rounds, each round ours then each Mitsuba variant; best and "
           f"median round per renderer), same scene (Mitsuba's `cornell_box()`, "
           f"128 x 128, box filter, depth 8, RR from depth 5), {mitsuba['spp']} spp, the same thread "
-          "count on both sides (ours: `render(..., workers=n)`, n threads each rendering whole "
-          "waves of 65k paths with torch's intra-op threading at 1; Mitsuba: "
-          "`drjit.set_thread_count`); load "
+          "count on both sides (ours: `render(..., workers=n)`, n workers -- the caller and "
+          "n - 1 forked processes -- each rendering whole waves of 65k paths with torch's "
+          "intra-op threading at 1; Mitsuba: `drjit.set_thread_count`); load "
           f"average {mitsuba['load_average_before']:.1f} before, {mitsuba['load_average_after']:.1f} "
           "after (this benchmark's own thread counts as 1). The ratios compare best with best, "
           "median with median, and, least sensitive to load that drifts during the run, the "
