@@ -256,10 +256,12 @@ def markdown(payload: dict, figures: list[str]) -> str:
               "log p only at a trajectory's end — the interior leapfrog points need the score "
               "alone, which analytic targets return without their log-density terms — so its "
               "time per gradient can fall below the first yardstick; the second counts only "
-              "what the sampler adds. The dense metric costs one product with M^-1 per gradient "
-              "(last column): on the stiff Gaussian, whose own gradient is one product of the "
-              "same size, that product alone is most of a bare gradient, so dense HMC there "
-              "cannot come near 1 whatever the bookkeeping.", ""]
+              "what the sampler adds. The dense metric costs L + 2 products with a dim x dim matrix "
+              "per trajectory of L gradients (one per drift, one for the momentum draw p = C z, "
+              "one for the final kinetic energy; last column: one such product): on the stiff "
+              "Gaussian, whose own gradient is a single product of the same size, these alone "
+              "cost more than the gradients, so dense HMC there cannot come near 1 whatever the "
+              "bookkeeping — the ratio measures the metric's arithmetic, not overhead.", ""]
     lines += _overhead_table(results)
     lines += ["", "### NumPyro and Pyro NUTS", ""] + _compare_table(payload)
     lines += ["", "### Goals", "", "| goal | measured | met |", "|---|---|---|"]
