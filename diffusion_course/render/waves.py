@@ -11,15 +11,17 @@ Why whole waves per worker, not torch's intra-op threads. A wave is about
 each of them across threads and meets at a barrier after each: on two threads
 most operations are too short to gain, and the renderer sped up 1.1-1.3x.
 Python threads rendering whole waves (torch releases the GIL inside its
-kernels) do better but still hand the GIL over thousands of times per wave,
-and every hand-over wakes a thread on the other core: about 1.6x on two
-cores. Forked worker processes share nothing but a pipe, so they scale like
-separate programs; that is what runs on the CPU where ``os.fork`` exists
-(Linux, macOS), with threads as the fallback elsewhere. A forked worker
-renders its share of waves (wave ``i`` on worker ``i % workers``; worker 0 is
-the calling process itself, so ``workers - 1`` forks) and writes each film,
-``num_pixels * 3`` float64 numbers, to its pipe; it never returns into the
-caller's code (it leaves by ``os._exit``).
+kernels) do better, but hand the GIL over thousands of times per wave, each
+hand-over waking a thread on the other core. Forked worker processes share
+nothing but a pipe. Measured on a 2-core machine (Cornell box, 16 spp, 4
+waves): 1 worker 5.2e5 paths/s, 2 threads 7.7e5 (1.5x), 2 forked workers
+8.4e5 (1.6x; Mitsuba's own 2-thread gain there was 1.6-1.8x). So forked
+workers run on the CPU where ``os.fork`` exists (Linux, macOS), threads
+elsewhere. Wave ``i`` goes to worker ``i % workers``; worker 0 is the calling
+process itself (``workers - 1`` forks, each a few ms). A forked worker writes
+each film, ``num_pixels * 3`` float64 numbers, to its pipe, and never returns
+into the caller's code (it leaves by ``os._exit``); it is killed once the
+caller stops reading (a time budget, an error, a closed generator).
 
 Time budgets: no wave starts after ``deadline`` (except wave 0), and the
 films yielded are always a prefix ``0 .. m-1`` -- if a worker stopped before
