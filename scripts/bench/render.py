@@ -226,8 +226,8 @@ def _mitsuba_md(mitsuba) -> list[str]:
                       f"{ours['rel_mse_x_spp'] / r['rel_mse_x_spp']:.2f} |")
     for threads, why in mitsuba.get("skipped", {}).items():
         md += ["", f"The {threads}-thread rows were skipped: {why} just before they were due, "
-               f"and {threads} threads need the machine to themselves (torch's worker barrier "
-               "spins against other jobs, so the rate would measure the contention, not the "
+               f"and {threads} threads need the machine to themselves (a job on a core slows "
+               "whatever shares it, so the rate would measure the contention, not the "
                "renderers)."]
     md.append("")
     return md
@@ -351,7 +351,7 @@ def run(out_dir: Path, quick: bool = False) -> str:
            f"{spp} spp at 128 x 128, depth 8, best of {tp['rounds']} rounds taken in turns; load "
            f"average {tp['load_average']:.1f} on this {os.cpu_count()}-CPU machine while measuring "
            "(this benchmark counts 1), so wall-clock rates may be depressed by other jobs; paths "
-           "per CPU-second (all threads counted) are the steadier figure.", "",
+           "per CPU-second (all workers counted, forked ones included) are the steadier figure.", "",
            "| run | threads | paths/s (wall) | paths per CPU-second |", "|---|---|---|---|"]
     for threads, runs in tp["threads"].items():
         for name, label in (("path_mis", "`path_mis`, features pruned"),
@@ -361,7 +361,12 @@ def run(out_dir: Path, quick: bool = False) -> str:
             md.append(f"| {label} | {threads} | {r['paths_per_second']:.3g} | {r['paths_per_cpu_second']:.3g} |")
     for threads, why in tp["skipped"].items():
         md += ["", f"The {threads}-thread rows were skipped: {why}, and {threads} threads need the "
-               "machine to themselves (torch's worker barrier spins against other jobs)."]
+               "machine to themselves (a job on a core slows whatever shares it)."]
+    if 2 in tp["threads"]:
+        md += ["", "With 2 threads, `render(..., workers=2)`: the caller and one forked process "
+               "render whole waves (`diffusion_course/render/waves.py`), "
+               f"{tp['threads'][2]['path_mis']['paths_per_second'] / t1['path_mis']['paths_per_second']:.2f}x "
+               "the 1-thread wall-clock rate of `path_mis` here."]
     md += ["", f"Forcing every feature on (dispatch over all material kinds, shading-normal "
            f"evaluation, sun and delta-material checks) gives the same image ({same}); pruning "
            f"to what the scene needs is {tp['pruning_speedup']:.2f}x faster per CPU-second (1 thread). "
