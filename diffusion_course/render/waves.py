@@ -16,8 +16,8 @@ hand-over waking a thread on the other core. Forked worker processes share
 nothing but a pipe. Measured on a 2-core machine (Cornell box, 16 spp, 4
 waves): 1 worker 5.2e5 paths/s, 2 threads 7.7e5 (1.5x), 2 forked workers
 8.4e5 (1.6x; Mitsuba's own 2-thread gain there was 1.6-1.8x). So forked
-workers run on the CPU where ``os.fork`` exists (Linux, macOS), threads
-elsewhere. Wave ``i`` goes to worker ``i % workers``; worker 0 is the calling
+workers run on the CPU on Linux (fork is unsafe with macOS system
+libraries, and absent on Windows), threads elsewhere. Wave ``i`` goes to worker ``i % workers``; worker 0 is the calling
 process itself (``workers - 1`` forks, each a few ms). A forked worker writes
 each film, ``num_pixels * 3`` float64 numbers, to its pipe, and never returns
 into the caller's code (it leaves by ``os._exit``); it is killed once the
@@ -34,6 +34,7 @@ from __future__ import annotations
 import os
 import queue
 import signal
+import sys
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -205,12 +206,11 @@ def waves_in_order(job, passes, workers: int, num_pixels: int, deadline: float |
     ``job(wave, passes) -> film (num_pixels, 3)`` float64 (on the CPU when
     ``workers > 1``); ``passes(wave)``: passes of wave ``wave``, 0 when there are no
     more; ``deadline``: a ``time.perf_counter()`` time after which no wave starts
-    (wave 0 always runs). ``processes``: forked workers where ``os.fork`` exists,
-    else threads. The caller sets torch's intra-op thread count (1) beforehand:
+    (wave 0 always runs). ``processes``: forked workers on Linux, else threads. The caller sets torch's intra-op thread count (1) beforehand:
     forked workers inherit it.
     """
     if workers == 1:
         return _inline(job, passes, deadline)
-    if processes and hasattr(os, "fork"):
+    if processes and sys.platform.startswith("linux"):
         return _forked(job, passes, workers, deadline, num_pixels * 3 * 8)
     return _threads(job, passes, workers, deadline)
