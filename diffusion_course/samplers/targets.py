@@ -13,6 +13,7 @@ the input, so one target serves float32 and float64 chains on any device.
 
 from __future__ import annotations
 
+import abc
 import math
 from typing import Protocol, runtime_checkable
 
@@ -70,7 +71,7 @@ def score(target, x: torch.Tensor) -> torch.Tensor:
     return log_prob_and_score(target, x, need_log_prob=False)[1]
 
 
-class AnalyticTarget:
+class AnalyticTarget(abc.ABC):
     """A target written as one ``log_prob_and_grad(x, need_log_prob=True)``.
 
     Subclasses compute the shared work once and return ``(None, score)`` early
@@ -78,9 +79,9 @@ class AnalyticTarget:
     points ask for. ``log_prob`` and ``grad_log_prob`` follow from it.
     """
 
+    @abc.abstractmethod
     def log_prob_and_grad(self, x: torch.Tensor, need_log_prob: bool = True):
         """``(..., dim) -> (...) or None, (..., dim)``."""
-        raise NotImplementedError
 
     def log_prob(self, x: torch.Tensor) -> torch.Tensor:
         """``(..., dim) -> (...)``."""
