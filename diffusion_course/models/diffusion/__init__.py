@@ -4,7 +4,8 @@ Read in this order: ``schedules`` (how much noise at each time, the one index
 convention), ``process`` (forward process, posterior, parameterisations),
 ``losses`` (the simple loss, the ELBO's three terms, the continuous VDM ELBO),
 ``grids`` and ``sampling`` (DDPM, DDIM, Heun, DPM-Solver++(2M)), ``exact``
-(Gaussian mixtures with an exact noised score), then the models ``ddpm`` and ``vdm``.
+(Gaussian mixtures with an exact noised score), then ``base`` (what the two models
+share) and the models ``ddpm`` and ``vdm``.
 """
 
 from .ddpm import DDPM, DDPMConfig

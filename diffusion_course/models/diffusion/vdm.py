@@ -12,77 +12,55 @@ differentiates through the network input). The surrogate adds 0 to the loss's va
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Literal
 
 import torch
-from torch import nn
 
+from .base import DiffusionConfig, DiffusionModel
 from .denoiser import Denoiser
-from .losses import bits_per_dim, vdm_terms
-from .sampling import SAMPLERS
+from .losses import vdm_terms
 from .schedules import LearnedGamma, LinearGamma
 
 __all__ = ["VDMConfig", "VDM"]
 
 
 @dataclass
-class VDMConfig:
-    """VDM settings; ``gamma_min/max`` are the initial (or fixed) ends of ``gamma``.
-    ``data_levels = 0`` means continuous data. ``clip_x0`` as in ``DDPMConfig``."""
+class VDMConfig(DiffusionConfig):
+    """VDM settings (network and data settings: ``DiffusionConfig``); ``gamma_min/max``
+    are the initial (or fixed) ends of ``gamma``."""
 
     gamma_min: float = -13.3
     gamma_max: float = 5.0
     learned_schedule: bool = False
     prediction: Literal["eps", "v"] = "eps"
     antithetic: bool = True
-    width: int = 128
-    depth: int = 3
-    channels: tuple[int, ...] = (32, 64)
-    emb_dim: int = 64
-    sampler: Literal["ddpm", "ddim", "heun", "dpmpp_2m"] = "ddpm"
     nfe: int = 200
-    data_levels: int = 0
-    data_range: tuple[float, float] = (-1.0, 1.0)
-    clip_x0: bool = False
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         if not -30 < self.gamma_min < self.gamma_max < 30:
             raise ValueError(f"gamma_min must satisfy -30 < gamma_min < gamma_max < 30, "
                              f"got {self.gamma_min}, {self.gamma_max}")
         if self.nfe < 1:
             raise ValueError(f"nfe must be >= 1, got {self.nfe}")
-        if self.data_levels == 1 or self.data_levels < 0:
-            raise ValueError(f"data_levels must be 0 (continuous) or >= 2, got {self.data_levels}")
-        if len(self.data_range) != 2 or not self.data_range[0] < self.data_range[1]:
-            raise ValueError(f"data_range must be [lo, hi] with lo < hi, got {self.data_range}")
 
 
-class VDM(nn.Module):
-    """Continuous-time diffusion model; same contract as ``DDPM``."""
+class VDM(DiffusionModel):
+    """Continuous-time diffusion model; the contract of ``DiffusionModel``.
+
+    ``evaluate`` adds the schedule's ends ``gamma_0``, ``gamma_1``.
+    """
 
     Config = VDMConfig
 
     def __init__(self, cfg: VDMConfig, data_shape: tuple[int, ...]):
-        super().__init__()
-        self.cfg, self.data_shape = cfg, tuple(data_shape)
-        self.data_dim = math.prod(self.data_shape)
+        super().__init__(cfg, data_shape)
         self.schedule = (LearnedGamma(cfg.gamma_min, cfg.gamma_max) if cfg.learned_schedule
                          else LinearGamma(cfg.gamma_min, cfg.gamma_max))
         self.net = Denoiser(self.data_shape, 1.0, cfg.width, cfg.depth, cfg.channels, cfg.emb_dim)
-        self.last_terms: dict[str, float] = {}
 
-    @classmethod
-    def from_config(cls, cfg: VDMConfig, data_shape: tuple[int, ...]) -> VDM:
-        return cls(cfg, data_shape)
-
-    def forward(self, z_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-        return self.net(z_t, t)
-
-    def _terms(self, batch: torch.Tensor) -> dict[str, torch.Tensor]:
-        if tuple(batch.shape[1:]) != self.data_shape:
-            raise ValueError(f"batch: expected shape (B, {self.data_shape}), got {tuple(batch.shape)}")
+    def _elbo_terms(self, batch: torch.Tensor) -> dict[str, torch.Tensor]:
         return vdm_terms(self, self.schedule, batch, self.cfg.prediction,
                          self.cfg.data_levels or None, self.cfg.data_range, self.cfg.antithetic)
 
@@ -106,33 +84,12 @@ class VDM(nn.Module):
         return loss
 
     @torch.no_grad()
-    def elbo(self, batch: torch.Tensor) -> torch.Tensor:
-        """Per-example ELBO in nats, ``(B, *data_shape) -> (B,)`` (one-sample estimate)."""
-        return -self._terms(batch)["nelbo"]
-
-    @torch.no_grad()
     def evaluate(self, batch: torch.Tensor) -> dict[str, float]:
         """Held-out ELBO terms (nats per example), bpd for discrete data, gamma ends."""
-        out = {k: float(v.mean()) for k, v in self._terms(batch).items()}
-        if self.cfg.data_levels:
-            out["bpd"] = float(bits_per_dim(torch.tensor(out["nelbo"]), self.data_dim))
+        out = super().evaluate(batch)
         ends = self.schedule.gamma(torch.tensor([0.0, 1.0], device=batch.device))
         out["gamma_0"], out["gamma_1"] = float(ends[0]), float(ends[1])
         return out
-
-    @torch.no_grad()
-    def sample(self, n: int, generator: torch.Generator | None = None, nfe: int | None = None,
-               sampler: str | None = None) -> torch.Tensor:
-        """``(n, *data_shape)`` samples with ``cfg.sampler`` (or ``sampler``) at ``nfe``."""
-        device = next(self.parameters()).device
-        gdev = generator.device if generator is not None else device
-        x_T = torch.randn((n, *self.data_shape), generator=generator, device=gdev).to(device)
-        name = sampler or self.cfg.sampler
-        kwargs = {"prediction": self.cfg.prediction,
-                  "clip_x0": self.cfg.data_range if self.cfg.clip_x0 else None}
-        if name in ("ddpm", "ddim"):
-            kwargs["generator"] = generator
-        return SAMPLERS[name](self, self.schedule, x_T, nfe or self.cfg.nfe, **kwargs)
 
 
 class _Detached:
