@@ -30,13 +30,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Literal
 
 import torch
 from torch import nn
 
 from diffusion_course.models.vae import (
     Decoder,
+    EncoderDecoderConfig,
     GaussianLayer,
     check_unit_interval,
     count_active_units,
@@ -50,7 +50,7 @@ __all__ = ["HierarchicalVAE", "HVAEConfig"]
 
 
 @dataclass
-class HVAEConfig:
+class HVAEConfig(EncoderDecoderConfig):
     """HVAE settings. ``latent_dims`` lists z_1 (next to x) ... z_T (top); T = its length.
 
     ``variance``: how every latent Gaussian gets its log-variance: from the
@@ -61,35 +61,18 @@ class HVAEConfig:
     """
 
     latent_dims: tuple[int, ...] = (16, 8)
-    hidden: tuple[int, ...] = (256, 256)
-    activation: Literal["relu", "silu", "tanh", "gelu"] = "silu"
-    likelihood: Literal["bernoulli", "gaussian"] = "bernoulli"
-    decoder_var: Literal["per_pixel", "shared"] = "per_pixel"
-    variance: Literal["network", "parameter"] = "network"
-    logvar_min: float = -10.0
-    logvar_max: float = 4.0
-    decoder_logvar_min: float = -6.0
     kl_warmup_steps: int = 0
     free_bits: float = 0.0
-    iwae_k: int = 100
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         if not self.latent_dims or any(d < 1 for d in self.latent_dims):
             raise ValueError(f"latent_dims must be a non-empty list of sizes >= 1, got "
                              f"{list(self.latent_dims)}")
-        if any(h < 1 for h in self.hidden):
-            raise ValueError(f"hidden sizes must be >= 1, got {list(self.hidden)}")
-        if not self.logvar_min < self.logvar_max:
-            raise ValueError(f"logvar_min must be < logvar_max, got {self.logvar_min}")
-        if not self.decoder_logvar_min < self.logvar_max:
-            raise ValueError(f"decoder_logvar_min must be < logvar_max, got "
-                             f"{self.decoder_logvar_min}")
         if self.kl_warmup_steps < 0:
             raise ValueError(f"kl_warmup_steps must be >= 0, got {self.kl_warmup_steps}")
         if self.free_bits < 0:
             raise ValueError(f"free_bits must be >= 0, got {self.free_bits}")
-        if self.iwae_k < 1:
-            raise ValueError(f"iwae_k must be >= 1, got {self.iwae_k}")
 
 
 class HierarchicalVAE(nn.Module):

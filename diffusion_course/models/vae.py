@@ -37,6 +37,7 @@ from diffusion_course.nets.mlp import MLP
 __all__ = [
     "VAE",
     "VAEConfig",
+    "EncoderDecoderConfig",
     "soft_clamp",
     "log_normal",
     "kl_normal",
@@ -180,7 +181,33 @@ def check_unit_interval(x: torch.Tensor, likelihood: str) -> None:
 # The model
 # ----------------------------------------------------------------------------
 @dataclass
-class VAEConfig:
+class EncoderDecoderConfig:
+    """Network and likelihood settings shared by ``VAEConfig`` and ``HVAEConfig``, with their checks."""
+
+    hidden: tuple[int, ...] = (256, 256)
+    activation: Literal["relu", "silu", "tanh", "gelu"] = "silu"
+    likelihood: Literal["bernoulli", "gaussian"] = "bernoulli"
+    decoder_var: Literal["per_pixel", "shared"] = "per_pixel"
+    variance: Literal["network", "parameter"] = "network"
+    logvar_min: float = -10.0
+    logvar_max: float = 4.0
+    decoder_logvar_min: float = -6.0
+    iwae_k: int = 100
+
+    def __post_init__(self) -> None:
+        if any(h < 1 for h in self.hidden):
+            raise ValueError(f"hidden sizes must be >= 1, got {list(self.hidden)}")
+        if not self.logvar_min < self.logvar_max:
+            raise ValueError(f"logvar_min must be < logvar_max, got {self.logvar_min}")
+        if not self.decoder_logvar_min < self.logvar_max:
+            raise ValueError(f"decoder_logvar_min must be < logvar_max, got "
+                             f"{self.decoder_logvar_min}")
+        if self.iwae_k < 1:
+            raise ValueError(f"iwae_k must be >= 1, got {self.iwae_k}")
+
+
+@dataclass
+class VAEConfig(EncoderDecoderConfig):
     """VAE settings. ``hidden=[]`` makes encoder and decoder affine (linear VAE).
 
     ``decoder_var`` (Gaussian likelihood): one learned variance per pixel or
@@ -194,29 +221,12 @@ class VAEConfig:
     """
 
     latent_dim: int = 8
-    hidden: tuple[int, ...] = (256, 256)
-    activation: Literal["relu", "silu", "tanh", "gelu"] = "silu"
-    likelihood: Literal["bernoulli", "gaussian"] = "bernoulli"
-    decoder_var: Literal["per_pixel", "shared"] = "per_pixel"
-    variance: Literal["network", "parameter"] = "network"
-    logvar_min: float = -10.0
-    logvar_max: float = 4.0
-    decoder_logvar_min: float = -6.0
-    iwae_k: int = 100
     beta: float = 1.0
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         if self.latent_dim < 1:
             raise ValueError(f"latent_dim must be >= 1, got {self.latent_dim}")
-        if any(h < 1 for h in self.hidden):
-            raise ValueError(f"hidden sizes must be >= 1, got {list(self.hidden)}")
-        if not self.logvar_min < self.logvar_max:
-            raise ValueError(f"logvar_min must be < logvar_max, got {self.logvar_min}")
-        if not self.decoder_logvar_min < self.logvar_max:
-            raise ValueError(f"decoder_logvar_min must be < logvar_max, got "
-                             f"{self.decoder_logvar_min}")
-        if self.iwae_k < 1:
-            raise ValueError(f"iwae_k must be >= 1, got {self.iwae_k}")
         if self.beta < 0:
             raise ValueError(f"beta must be >= 0, got {self.beta}")
 
