@@ -95,20 +95,11 @@ class Diffuse:
         return take(self.reflectance, idx) * pdf[:, None], pdf
 
 
-class Mirror:
-    """Perfect specular reflector with reflectance ``R`` (a delta BSDF)."""
+class _Delta:
+    """A delta BSDF (mirror, smooth dielectric): only ``sample`` can find its directions,
+    so its value and density at any given pair of directions are zero."""
 
-    kind = "mirror"
     is_delta = True
-
-    def __init__(self, reflectance: torch.Tensor):
-        self.reflectance = reflectance                  # (K, 3)
-
-    def sample(self, idx, wo, u, mode="radiance"):
-        ok = wo[:, 2] > 0
-        one = torch.ones_like(wo[:, 0])
-        return BSDFSample(reflect(wo), _valid(take(self.reflectance, idx), ok), _valid(one, ok),
-                          torch.ones_like(ok), one)
 
     def eval(self, idx, wo, wi, mode="radiance"):
         return torch.zeros_like(wo)
@@ -120,12 +111,26 @@ class Mirror:
         return self.eval(idx, wo, wi, mode), self.pdf(idx, wo, wi)
 
 
-class Dielectric:
+class Mirror(_Delta):
+    """Perfect specular reflector with reflectance ``R`` (a delta BSDF)."""
+
+    kind = "mirror"
+
+    def __init__(self, reflectance: torch.Tensor):
+        self.reflectance = reflectance                  # (K, 3)
+
+    def sample(self, idx, wo, u, mode="radiance"):
+        ok = wo[:, 2] > 0
+        one = torch.ones_like(wo[:, 0])
+        return BSDFSample(reflect(wo), _valid(take(self.reflectance, idx), ok), _valid(one, ok),
+                          torch.ones_like(ok), one)
+
+
+class Dielectric(_Delta):
     """Smooth interface of interior index ``ior`` (exterior 1): Fresnel-weighted choice
     between reflection and refraction; total internal reflection where Snell has no root."""
 
     kind = "dielectric"
-    is_delta = True
 
     def __init__(self, ior: torch.Tensor):
         self.ior = ior                                  # (K,)
@@ -141,15 +146,6 @@ class Dielectric:
         pdf = torch.where(choose_r, f, 1.0 - f)
         eta = torch.where(choose_r, torch.ones_like(f), eta_it)
         return BSDFSample(wi, w[:, None].expand(-1, 3).clone(), pdf, torch.ones_like(choose_r), eta)
-
-    def eval(self, idx, wo, wi, mode="radiance"):
-        return torch.zeros_like(wo)
-
-    def pdf(self, idx, wo, wi):
-        return torch.zeros_like(wo[:, 0])
-
-    def eval_pdf(self, idx, wo, wi, mode="radiance"):
-        return self.eval(idx, wo, wi, mode), self.pdf(idx, wo, wi)
 
 
 class RoughConductor:
