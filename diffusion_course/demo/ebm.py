@@ -9,7 +9,6 @@ against the origin, which needs no partition function.
 
 from __future__ import annotations
 
-import io
 import math
 from pathlib import Path
 
@@ -32,7 +31,7 @@ def _figure(model, out: Path) -> None:
     from diffusion_course.data import toy_density
     from diffusion_course.metrics import density_grid
     from diffusion_course.samplers import MALA, ULA
-    from diffusion_course.atomic import atomic_write_bytes
+    from diffusion_course.atomic import atomic_save_figure
 
     box = model.grid_box
     true = density_grid(lambda x: toy_density("eight_gaussians").log_prob(x).double(), box, 100)
@@ -53,10 +52,7 @@ def _figure(model, out: Path) -> None:
         ax.set_xticks([])
         ax.set_yticks([])
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=90)
-    plt.close(fig)
-    atomic_write_bytes(out, buf.getvalue())
+    atomic_save_figure(fig, out, dpi=90)
 
 
 def run(out_dir: Path) -> list[str]:

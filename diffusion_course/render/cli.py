@@ -18,6 +18,8 @@ from pathlib import Path
 import torch
 
 from .film import INTEGRATORS
+from diffusion_course.atomic import atomic_save_figure
+
 from .imageio import atomic_write_bytes, read_pfm, write_pfm, write_png
 from .loader import load_scene
 from .render import render
@@ -30,7 +32,6 @@ def plot_error_curves(path, curves: dict, title: str = "") -> None:
 
     Monte Carlo error falls as 1/N, so relMSE against time is a line of slope -1.
     """
-    import io
 
     import matplotlib
     matplotlib.use("Agg")
@@ -49,11 +50,8 @@ def plot_error_curves(path, curves: dict, title: str = "") -> None:
     ax.set_title(title + "  (dashed: slope -1)")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
-    buf = io.BytesIO()
     fig.tight_layout()
-    fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
-    atomic_write_bytes(path, buf.getvalue())
+    atomic_save_figure(fig, path, dpi=110)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -15,7 +15,7 @@ import json
 import math
 from pathlib import Path
 
-from diffusion_course.atomic import atomic_write_bytes, atomic_write_text
+from diffusion_course.atomic import atomic_save_figure, atomic_write_text
 
 __all__ = ["write_metrics", "plot_curves"]
 
@@ -65,7 +65,4 @@ def plot_curves(run_dir: str | Path, records: list[dict], title: str = "") -> No
     if title:
         fig.suptitle(title)
     fig.subplots_adjust(left=0.08, right=0.98, bottom=0.18, top=0.8, wspace=0.35)
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=90)
-    plt.close(fig)
-    atomic_write_bytes(Path(run_dir) / "curve.png", buf.getvalue())
+    atomic_save_figure(fig, Path(run_dir) / "curve.png", dpi=90)

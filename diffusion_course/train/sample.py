@@ -16,6 +16,7 @@ from pathlib import Path
 
 import torch
 
+from diffusion_course.atomic import atomic_save_figure
 from diffusion_course.train.checkpoint import atomic_write_bytes, load_checkpoint
 
 __all__ = ["main", "load_trained", "image_grid", "save_png"]
@@ -81,10 +82,7 @@ def save_png(samples: torch.Tensor, path: str | Path, title: str = "",
     if title:
         ax.set_title(title)
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=100)
-    plt.close(fig)
-    atomic_write_bytes(path, buf.getvalue())
+    atomic_save_figure(fig, path, dpi=100)
 
 
 def main(argv: list[str] | None = None) -> int:

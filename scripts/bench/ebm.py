@@ -17,7 +17,6 @@ Writes ``ebm_toy2d.json``, ``ebm_digits.json``, ``ebm_kl_vs_time.png``,
 
 from __future__ import annotations
 
-import io
 import json
 import math
 import os
@@ -31,7 +30,8 @@ import torch
 from diffusion_course.data import toy_density
 from diffusion_course.metrics import density_grid
 from diffusion_course.train import load_config, train
-from diffusion_course.train.checkpoint import atomic_write_bytes, atomic_write_text
+from diffusion_course.atomic import atomic_save_figure
+from diffusion_course.train.checkpoint import atomic_write_text
 from diffusion_course.train.sample import image_grid
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -40,12 +40,6 @@ SAMPLERS = {  # name -> overrides; step sizes are each kernel's own scale (see t
     "MALA": ["model.sampler=mala", "model.step_size=0.05"],
     "MH": ["model.sampler=mh", "model.step_size=0.3"],
 }
-
-
-def _save_fig(fig, path: Path) -> None:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=100)
-    atomic_write_bytes(path, buf.getvalue())
 
 
 def _run(config: str, overrides: list[str], tmp: str):
@@ -89,8 +83,7 @@ def _toy(out_dir: Path, quick: bool) -> tuple[str, dict]:
     ax.grid(alpha=0.3, which="both")
     ax.legend()
     fig.tight_layout()
-    _save_fig(fig, out_dir / "ebm_kl_vs_time.png")
-    plt.close(fig)
+    atomic_save_figure(fig, out_dir / "ebm_kl_vs_time.png", dpi=100)
 
     box = (-4.0, 4.0, -4.0, 4.0)
     true = density_grid(lambda x: toy_density("eight_gaussians").log_prob(x).double(), box, 180)
@@ -103,8 +96,7 @@ def _toy(out_dir: Path, quick: bool) -> tuple[str, dict]:
         ax.set_xticks([])
         ax.set_yticks([])
     fig.tight_layout()
-    _save_fig(fig, out_dir / "ebm_density.png")
-    plt.close(fig)
+    atomic_save_figure(fig, out_dir / "ebm_density.png", dpi=100)
 
     fig, axes = plt.subplots(1, len(models), figsize=(3.0 * len(models), 3.2))
     for ax, (name, model) in zip(axes, models.items()):
@@ -115,8 +107,7 @@ def _toy(out_dir: Path, quick: bool) -> tuple[str, dict]:
         ax.set_aspect("equal")
         ax.set_title(f"{name}: {model.cfg.sample_steps} steps from noise", fontsize=9)
     fig.tight_layout()
-    _save_fig(fig, out_dir / "ebm_samples_toy2d.png")
-    plt.close(fig)
+    atomic_save_figure(fig, out_dir / "ebm_samples_toy2d.png", dpi=100)
 
     rows = "\n".join(
         f"| {n} | {' '.join(r['overrides'])} | {r['final_grid_kl']:.3f} | "
@@ -162,8 +153,7 @@ def _digits(out_dir: Path, quick: bool) -> str:
     ax.axis("off")
     ax.set_title(f"EBM digits, FD {fd:.2f} (floor {floor:.2f})", fontsize=9)
     fig.tight_layout()
-    _save_fig(fig, out_dir / "ebm_samples_digits.png")
-    plt.close(fig)
+    atomic_save_figure(fig, out_dir / "ebm_samples_digits.png", dpi=100)
     return (f"### Digits, {steps} CD steps (configs/ebm_digits.yaml)\n\n"
             f"Fréchet digits distance of 500 samples to the test split: **{fd:.3f}** "
             f"(the metric's floor, test vs train split: {floor:.3f}); training took "
