@@ -95,15 +95,17 @@ def _other_load(seconds: float = 2.0) -> float:
     return (1.0 - (i1 - i0) / max(t1 - t0, 1e-9)) * (os.cpu_count() or 1)
 
 
-def _quiet(threads: int) -> tuple[bool, float, float]:
-    """Whether a ``threads``-thread measurement can run now: 1 thread always; more only
-    when other jobs leave the machine nearly idle (under 0.5 CPUs busy, load average < 1
-    not counting this process). Returns (quiet, other CPUs busy, load average)."""
-    load = os.getloadavg()[0]
+def _busy_reason(threads: int) -> str | None:
+    """Why a ``threads``-thread measurement cannot run now, or ``None`` if it can: 1 thread
+    always can; more only when other jobs leave the machine nearly idle (under 0.5 CPUs
+    busy, load average < 1 not counting this process)."""
     if threads == 1:
-        return True, float("nan"), load
-    busy = _other_load()
-    return busy < 0.5 and load - 1.0 < 1.0, busy, load
+        return None
+    load, busy = os.getloadavg()[0], _other_load()
+    if busy < 0.5 and load - 1.0 < 1.0:
+        return None
+    return (f"other jobs kept {busy:.1f} CPUs busy (load average {load:.1f}) on this "
+            f"{os.cpu_count()}-CPU machine")
 
 
 def _median(xs):
@@ -123,7 +125,7 @@ def _mitsuba(spp: int, ref, thread_counts=(1, 2), reps: int = 5):
     ``scalar_rgb``, ``llvm_ad_rgb``, ours, ...), so a burst of load from other jobs
     hits all of them alike; every round's rate is kept, and each side reports its
     best and its median round. Thread counts above 1 run only at a quiet moment
-    (:func:`_quiet`); otherwise they are recorded as skipped, with the reason.
+    (:func:`_busy_reason`); otherwise they are recorded as skipped, with the reason.
     Each Mitsuba variant renders once untimed at the same spp first (the LLVM variant
     compiles its kernel per spp); ``.numpy()`` waits for the result. relMSE is against our
     reference. ``llvm_ad_rgb`` needs libLLVM, found through ``DRJIT_LIBLLVM_PATH``.
@@ -156,10 +158,8 @@ def _mitsuba(spp: int, ref, thread_counts=(1, 2), reps: int = 5):
     ours = out["ours"] = {"threads": {}}
     rounds = {}
     for threads in thread_counts:
-        quiet, busy, load = _quiet(threads)
-        if not quiet:
-            out["skipped"][threads] = (f"other jobs kept {busy:.1f} CPUs busy (load average "
-                                       f"{load:.1f}) on this {os.cpu_count()}-CPU machine")
+        if (reason := _busy_reason(threads)) is not None:
+            out["skipped"][threads] = reason
             continue
         torch.set_num_threads(threads)
         dr.set_thread_count(threads)
@@ -321,10 +321,8 @@ def run(out_dir: Path, quick: bool = False) -> str:
           "rounds": 3, "statistic": "best of the rounds"}
     same = True
     for threads in (1, 2):
-        quiet, busy, load = _quiet(threads)
-        if not quiet:
-            tp["skipped"][threads] = (f"other jobs kept {busy:.1f} CPUs busy (load average "
-                                      f"{load:.1f}) on this {os.cpu_count()}-CPU machine")
+        if (reason := _busy_reason(threads)) is not None:
+            tp["skipped"][threads] = reason
             continue
         torch.set_num_threads(threads)
         render(scene, "path_mis", spp=1, seed=3, workers=threads)          # warm-up
