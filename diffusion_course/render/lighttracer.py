@@ -23,7 +23,8 @@ from __future__ import annotations
 import torch
 
 from .geometry import offset_origin, shadow_ray
-from .sampling import coordinate_frame, dot, norm, to_local, to_world
+from .pathtracer import sample_direction
+from .sampling import coordinate_frame, dot, to_local
 
 __all__ = ["light_trace", "light_dimension"]
 
@@ -117,13 +118,9 @@ def light_trace(scene, u: torch.Tensor, max_depth: int | None = None, rr_depth: 
 
         # -- BSDF sampling ----------------------------------------------------------
         ub = u[idx, 5 + (depth - 1) * 4: 5 + depth * 4]
-        bs = mats.sample(mat, wo, ub[:, 0:3], "importance", active_kinds)
-        wi_w = to_world(bs.wi, fs, ft, ns)
-        wi_w = wi_w / norm(wi_w).clamp_min(1e-30)[:, None]   # keep |d| = 1 exactly
-        weight = bs.weight
-        if feats.normal_waves:
-            same = (dot(wi_w, ng) * dot(wo_w, ng) > 0) == (bs.wi[:, 2] * wo[:, 2] > 0)
-            weight = torch.where(same[:, None], weight * _shading_fix(wo_w, wi_w, ns, ng), torch.zeros_like(weight))
+        bs, wi_w, weight = sample_direction(
+            mats, mat, wo, ub[:, 0:3], "importance", active_kinds, (fs, ft, ns), wo_w, ng,
+            feats.normal_waves, adjoint=lambda a, b, ns=ns, ng=ng: _shading_fix(a, b, ns, ng))
         beta = beta * weight
         eta = eta * bs.eta
 

@@ -31,8 +31,31 @@ from .geometry import offset_origin, shadow_ray
 from .mis import balance_heuristic, power_heuristic
 from .sampling import coordinate_frame, dot, norm, take, to_local, to_world
 
-__all__ = ["path_trace", "path_dimension"]
+__all__ = ["path_trace", "path_dimension", "sample_direction"]
 
+
+
+def sample_direction(mats, mat, wo, u, mode, active_kinds, frame, wo_w, ng, normal_waves: bool,
+                     adjoint=None):
+    """Sample the BSDF at a vertex: ``(bs, wi_w, weight)``.
+
+    ``wo: (N, 3)`` local, ``u: (N, 3)``, ``frame = (s, t, n)`` the shading frame,
+    ``wo_w, ng: (N, 3)`` world direction and geometric normal. ``wi_w`` is the
+    sampled world direction (unit), ``weight: (N, 3)`` the sample's weight. With
+    perturbed shading normals a "reflected" ray can pass through the surface:
+    directions on the other geometric side than the BSDF meant get weight 0 (no
+    light leaks), and ``adjoint(wo_w, wi_w)``, when given, multiplies the rest
+    (light tracing's shading-normal correction).
+    """
+    bs = mats.sample(mat, wo, u, mode, active_kinds)
+    wi_w = to_world(bs.wi, *frame)
+    wi_w = wi_w / norm(wi_w).clamp_min(1e-30)[:, None]   # keep |d| = 1 exactly
+    weight = bs.weight
+    if normal_waves:
+        same = (dot(wi_w, ng) * dot(wo_w, ng) > 0) == (bs.wi[:, 2] * wo[:, 2] > 0)
+        kept = weight if adjoint is None else weight * adjoint(wo_w, wi_w)
+        weight = torch.where(same[:, None], kept, torch.zeros_like(weight))
+    return bs, wi_w, weight
 
 def _per_vertex(nee: bool) -> int:
     return 4 + (3 if nee else 0)
@@ -156,15 +179,8 @@ def path_trace(scene, u: torch.Tensor, nee: bool = True, max_depth: int | None =
                 value_t.index_add_(1, take(ii(idx), live), (take(contrib, live) * (~blocked)[:, None]).T)
 
         # -- BSDF sampling ---------------------------------------------------------
-        bs = mats.sample(mat, wo, ub[:, 0:3], "radiance", active_kinds)
-        wi_w = to_world(bs.wi, fs, ft, ns)
-        wi_w = wi_w / norm(wi_w).clamp_min(1e-30)[:, None]   # keep |d| = 1 exactly
-        weight = bs.weight
-        if feats.normal_waves:
-            # Shading normals can send a "reflected" ray through the surface:
-            # keep only directions on the side the BSDF meant (no light leaks).
-            same = (dot(wi_w, ng) * dot(wo_w, ng) > 0) == (bs.wi[:, 2] * wo[:, 2] > 0)
-            weight = torch.where(same[:, None], weight, torch.zeros_like(weight))
+        bs, wi_w, weight = sample_direction(mats, mat, wo, ub[:, 0:3], "radiance", active_kinds,
+                                            (fs, ft, ns), wo_w, ng, feats.normal_waves)
         beta = beta * weight
         eta = eta * bs.eta
         prev_pdf, prev_delta = bs.pdf, bs.delta
