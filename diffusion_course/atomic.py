@@ -18,8 +18,12 @@ __all__ = ["atomic_write", "atomic_write_bytes", "atomic_write_text", "atomic_wr
            "atomic_save_figure"]
 
 
-def atomic_write(path: str | Path, write: Callable) -> Path:
-    """Call ``write(binary_file)`` on a temporary file, then move it to ``path``."""
+def atomic_write(path: str | Path, write: Callable, before_replace: Callable | None = None) -> Path:
+    """Call ``write(binary_file)`` on a temporary file, then move it to ``path``.
+
+    ``before_replace()``, if given, runs once the new file is complete and just
+    before it takes ``path``'s place (checkpoint rotation moves the old one aside).
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
@@ -29,6 +33,8 @@ def atomic_write(path: str | Path, write: Callable) -> Path:
             fh.flush()
             os.fsync(fh.fileno())
         os.chmod(tmp, 0o644)  # mkstemp creates 0600; give the file ordinary permissions
+        if before_replace is not None:
+            before_replace()
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

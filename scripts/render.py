@@ -1,11 +1,15 @@
 """Render a scene file: ``python scripts/render.py --scene FILE --integrator NAME --spp N``.
 
-A thin entry point for :func:`diffusion_course.render.cli.main` (also ``dcourse render``).
+A thin entry point for ``dcourse render`` (:mod:`diffusion_course.render.cli`),
+with the command line's one error style and exit codes.
 """
 
 import sys
+from pathlib import Path
 
-from diffusion_course.render.cli import main
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from diffusion_course.cli import main  # noqa: E402
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(main(["render", *sys.argv[1:]]))

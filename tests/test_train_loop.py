@@ -121,7 +121,7 @@ def test_learning_rate_100x_too_high_stops_cleanly(tmp_path):
         "train": {"steps": 24, "batch_size": 32, "optimizer": "sgd", "lr": 1.0,
                   "progress": False, "eval_size": 64},
         "out_dir": str(tmp_path / "cli")}))))
-    assert train_main(["--config", str(path)]) == 1
+    assert train_main(["--config", str(path)]) == 3  # EXIT_DIVERGED
 
 
 def test_checkpoint_write_is_atomic(tmp_path, monkeypatch):

@@ -12,9 +12,16 @@ them inside a local ``torch.enable_grad()``, as the samplers do. Randomness
 inside ``loss`` may use the global generator: the loop seeds it per step.
 """
 
-from diffusion_course.train.checkpoint import load_checkpoint, save_checkpoint
+from diffusion_course.errors import CheckpointError, DivergenceError
+from diffusion_course.train.checkpoint import load_checkpoint, load_latest, save_checkpoint
 from diffusion_course.train.config import RunConfig, TrainConfig, build_config, load_config, to_dict
-from diffusion_course.train.loop import NonFiniteLossError, TrainResult, evaluate_model, train
+from diffusion_course.train.loop import (
+    LossOutOfBandError,
+    NonFiniteLossError,
+    TrainResult,
+    evaluate_model,
+    train,
+)
 
 __all__ = [
     "RunConfig",
@@ -24,8 +31,12 @@ __all__ = [
     "to_dict",
     "train",
     "TrainResult",
+    "DivergenceError",
     "NonFiniteLossError",
+    "LossOutOfBandError",
+    "CheckpointError",
     "evaluate_model",
     "load_checkpoint",
+    "load_latest",
     "save_checkpoint",
 ]

@@ -30,6 +30,7 @@ from typing import Any, Literal
 import yaml
 
 from diffusion_course.data import DataConfig
+from diffusion_course.errors import read_yaml, unknown_key
 from diffusion_course.models.registry import resolve_model
 
 __all__ = [
@@ -60,7 +61,20 @@ class TrainConfig:
     adds the Fréchet digits distance (``diffusion_course.fid``) of that many
     model samples to every evaluation (digits data only). ``ema_decay > 0``
     keeps an exponential moving average of the weights, used for evaluation,
-    sampling and saved in the checkpoint. ``grad_clip = 0`` disables clipping.
+    sampling and saved in the checkpoint (``torch.optim.swa_utils.AveragedModel``).
+    ``grad_clip = 0`` disables clipping.
+
+    Learning rate (``torch.optim.lr_scheduler``): a linear warm-up from
+    ``lr / warmup_steps`` to ``lr`` over ``warmup_steps`` steps, then
+    ``lr_schedule``: ``constant``, or ``cosine`` / ``linear`` decay to
+    ``lr * lr_final_ratio`` at ``steps``.
+
+    Divergence (``diffusion_course.train.divergence``): the run stops when the
+    training loss stays above ``divergence_sigmas`` running standard deviations
+    of its running mean for ``divergence_patience`` consecutive steps
+    (``divergence_sigmas = 0`` disables the check; NaN/inf always stop it).
+    ``keep_checkpoints`` is how many checkpoints are kept in ``out_dir``
+    (``checkpoint.pt`` the newest, ``checkpoint.1.pt`` the one before, ...).
     """
 
     steps: int = 1000
@@ -73,15 +87,21 @@ class TrainConfig:
     optimizer: Literal["adam", "adamw", "sgd"] = "adam"
     weight_decay: float = 0.0
     warmup_steps: int = 0
+    lr_schedule: Literal["constant", "cosine", "linear"] = "constant"
+    lr_final_ratio: float = 0.0
     grad_clip: float = 0.0
     ema_decay: float = 0.0
     eval_size: int = 0
     eval_batch_size: int = 512
     fid_samples: int = 0
     progress: bool = True
+    divergence_sigmas: float = 10.0
+    divergence_patience: int = 5
+    keep_checkpoints: int = 2
 
     def __post_init__(self) -> None:
-        for name in ("steps", "batch_size", "eval_every", "checkpoint_every", "eval_batch_size"):
+        for name in ("steps", "batch_size", "eval_every", "checkpoint_every", "eval_batch_size",
+                     "divergence_patience", "keep_checkpoints"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         for name in ("warmup_steps", "eval_size", "fid_samples"):
@@ -92,6 +112,10 @@ class TrainConfig:
         if self.weight_decay < 0 or self.grad_clip < 0:
             bad = "weight_decay" if self.weight_decay < 0 else "grad_clip"
             raise ValueError(f"{bad} must be >= 0, got {getattr(self, bad)}")
+        if self.divergence_sigmas < 0:
+            raise ValueError(f"divergence_sigmas must be >= 0 (0: off), got {self.divergence_sigmas}")
+        if not 0.0 <= self.lr_final_ratio <= 1.0:
+            raise ValueError(f"lr_final_ratio must be in [0, 1], got {self.lr_final_ratio}")
         if not 0.0 <= self.ema_decay < 1.0:
             raise ValueError(f"ema_decay must be in [0, 1), got {self.ema_decay}")
         if not _DEVICE.match(self.device):
@@ -182,7 +206,7 @@ def from_dict(cls: type, values: dict | None, prefix: str) -> Any:
     names = {f.name for f in dataclasses.fields(cls) if f.init}
     unknown = sorted(set(values) - names)
     if unknown:
-        raise ValueError(f"{prefix}.{unknown[0]}: unknown key (known: {sorted(names)})")
+        raise unknown_key(prefix, unknown[0], names)
     kwargs = {k: _coerce(v, hints[k], f"{prefix}.{k}") for k, v in values.items()}
     try:
         return cls(**kwargs)
@@ -249,7 +273,7 @@ def build_config(raw: dict) -> RunConfig:
         raise ValueError(f"config must be a mapping, got {type(raw).__name__}")
     unknown = sorted(set(raw) - {"model", "data", "train", "out_dir"})
     if unknown:
-        raise ValueError(f"{unknown[0]}: unknown top-level key (known: model, data, train, out_dir)")
+        raise unknown_key("", unknown[0], ["model", "data", "train", "out_dir"], "top-level key")
     model_raw = dict(raw.get("model") or {})
     if "name" not in model_raw:
         raise ValueError("model.name: missing (a registry key such as vae, or module:Class)")
@@ -279,9 +303,6 @@ def load_config(path: str | Path | None = None, overrides: list[str] | None = No
     ``overrides`` are strings ``"section.key=value"``.
     """
     if path is not None:
-        path = Path(path)
-        if not path.is_file():
-            raise ValueError(f"config file {str(path)!r} does not exist")
-        raw = yaml.safe_load(path.read_text()) or {}
+        raw = read_yaml(path, "config file")
     raw = apply_overrides(raw or {}, parse_overrides(overrides))
     return build_config(raw)

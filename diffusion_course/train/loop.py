@@ -5,7 +5,15 @@ fixed train split, minimizes ``model.loss(batch)``, evaluates
 ``model.evaluate(test_batch)`` (and optionally the Fréchet digits distance of
 its samples) every ``eval_every`` steps against training wall time, and writes
 an atomic checkpoint (with ``metrics.csv``/``metrics.json``) every
-``checkpoint_every`` steps; ``curve.png`` is drawn when the run ends or stops.
+``checkpoint_every`` steps (the last ``keep_checkpoints`` are kept, each with a
+digest checked on load); ``curve.png`` is drawn when the run ends or stops.
+
+A run stops with a ``DivergenceError`` (``NonFiniteLossError`` for NaN/inf,
+``LossOutOfBandError`` for a loss far above its running band, see
+``divergence.py``) and keeps the checkpoints written before the divergence.
+The learning-rate warm-up and decay are ``torch.optim.lr_scheduler``
+schedulers and the weight average is ``torch.optim.swa_utils.AveragedModel``;
+both are saved in the checkpoint.
 
 Determinism and exact resume come from making every random choice a function
 of ``(seed, step)`` rather than of a running stream:
@@ -28,7 +36,6 @@ averaged gradient equals the single-process gradient on the same batch.
 
 from __future__ import annotations
 
-import copy
 import math
 import time
 from dataclasses import dataclass
@@ -38,11 +45,20 @@ from typing import Callable
 import torch
 import yaml
 from torch import nn
+from torch.optim import lr_scheduler
+from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 from tqdm.auto import tqdm
 
 from diffusion_course.data import load_dataset
 from diffusion_course.models.registry import build_model
-from diffusion_course.train.checkpoint import atomic_write_text, load_checkpoint, save_checkpoint
+from diffusion_course.errors import DivergenceError
+from diffusion_course.train.checkpoint import (
+    atomic_write_text,
+    checkpoint_paths,
+    load_latest,
+    remove_stale_temporaries,
+    save_checkpoint,
+)
 from diffusion_course.train.config import RunConfig, to_dict
 from diffusion_course.train.distributed import (
     DistInfo,
@@ -51,19 +67,27 @@ from diffusion_course.train.distributed import (
     init_distributed,
     shutdown_distributed,
 )
+from diffusion_course.train.divergence import LossBand
 from diffusion_course.train.logbook import plot_curves, write_metrics
 
-__all__ = ["train", "TrainResult", "NonFiniteLossError", "evaluate_model", "batch_indices"]
+__all__ = ["train", "TrainResult", "DivergenceError", "NonFiniteLossError", "LossOutOfBandError",
+           "evaluate_model", "batch_indices"]
 
 # Keys that may change between a run and its resumption without changing the weights.
 _RESUMABLE = {"train.steps", "train.progress", "train.device", "train.eval_every",
               "train.checkpoint_every", "train.eval_size", "train.eval_batch_size",
-              "train.fid_samples", "out_dir"}
+              "train.fid_samples", "train.divergence_sigmas", "train.divergence_patience",
+              "train.keep_checkpoints", "out_dir"}
 
 
-class NonFiniteLossError(RuntimeError):
+class NonFiniteLossError(DivergenceError):
     """Raised when the loss or the gradient becomes NaN/inf; the last good
     checkpoint on disk is left untouched."""
+
+
+class LossOutOfBandError(DivergenceError):
+    """Raised when the training loss stays above its running band (``LossBand``);
+    the last checkpoint written before the loss left the band is kept."""
 
 
 @dataclass
@@ -146,6 +170,27 @@ def _optimizer(cfg, params) -> torch.optim.Optimizer:
     return torch.optim.SGD(params, lr=t.lr, weight_decay=t.weight_decay)
 
 
+def _scheduler(cfg, optimizer) -> lr_scheduler.LRScheduler | None:
+    """Linear warm-up over ``warmup_steps`` (lr (s+1)/W at step s), then the decay, or None."""
+    t = cfg.train
+    parts, milestones = [], []
+    if t.warmup_steps > 1:
+        parts.append(lr_scheduler.LinearLR(optimizer, start_factor=1.0 / t.warmup_steps,
+                                           end_factor=1.0, total_iters=t.warmup_steps - 1))
+    decay_steps = max(t.steps - t.warmup_steps, 1)
+    if t.lr_schedule == "cosine":
+        parts.append(lr_scheduler.CosineAnnealingLR(optimizer, T_max=decay_steps,
+                                                    eta_min=t.lr * t.lr_final_ratio))
+    elif t.lr_schedule == "linear":
+        parts.append(lr_scheduler.LinearLR(optimizer, start_factor=1.0,
+                                           end_factor=max(t.lr_final_ratio, 1e-12),
+                                           total_iters=decay_steps))
+    if len(parts) == 2:
+        milestones = [t.warmup_steps]
+        return lr_scheduler.SequentialLR(optimizer, parts, milestones=milestones)
+    return parts[0] if parts else None
+
+
 def _to_unit(x: torch.Tensor, pixel_range: str) -> torch.Tensor:
     return ((x + 1.0) / 2.0 if pixel_range == "signed" else x).clamp(0.0, 1.0)
 
@@ -195,6 +240,10 @@ def _config_diff(saved: dict, now: dict) -> str | None:
             a, b = saved.get(section, {}).get(key), now.get(section, {}).get(key)
             if a != b:
                 return f"{dotted} differs from the checkpoint ({a!r} there, {b!r} now)"
+    steps = (saved.get("train", {}).get("steps"), now.get("train", {}).get("steps"))
+    if now.get("train", {}).get("lr_schedule", "constant") != "constant" and steps[0] != steps[1]:
+        return (f"train.steps differs from the checkpoint ({steps[0]!r} there, {steps[1]!r} now) "
+                "and train.lr_schedule decays over train.steps")
     return None
 
 
@@ -205,13 +254,17 @@ def train(cfg: RunConfig, resume: bool = False,
           callback: Callable[[int, dict], None] | None = None) -> TrainResult:
     """Train ``cfg.model_name`` on ``cfg.data`` as ``cfg.train`` says; write the run folder.
 
-    ``resume=True`` continues from ``out_dir/checkpoint.pt`` when it exists
-    (its config must match, except steps, progress, device, intervals and
-    evaluation sizes, which do not change the weights).
+    ``resume=True`` continues from the newest readable checkpoint in
+    ``out_dir`` (``checkpoint.pt``, else ``checkpoint.1.pt`` with a warning, ...)
+    when one exists; its config must match, except steps, progress, device,
+    intervals, evaluation sizes and the divergence settings, which do not
+    change the weights. Without it a fresh run starts, replacing the folder's
+    checkpoints (the command line refuses that unless ``--overwrite``).
     ``callback(step, info)`` is called after every step with
     ``{"loss": float}`` and, at evaluation steps, the new record.
-    Raises ``NonFiniteLossError`` (keeping the last good checkpoint) when the
-    loss or gradient stops being finite.
+    Raises ``NonFiniteLossError`` or ``LossOutOfBandError`` (both
+    ``DivergenceError``, keeping the last good checkpoint) when training
+    diverges, ``CheckpointError`` when no checkpoint in ``out_dir`` can be read.
     """
     info = init_distributed(cfg.train.device)
     cuda = cfg.train.device.startswith("cuda") and torch.cuda.is_available()
@@ -220,6 +273,22 @@ def train(cfg: RunConfig, resume: bool = False,
             return _train(cfg, resume, callback, info)
     finally:
         shutdown_distributed(info)
+
+
+def _prepare_run_dir(run_dir: Path, fresh: bool) -> None:
+    """Create ``run_dir`` (a clear error if impossible), drop stale temporaries and,
+    for a fresh run, the checkpoints of an earlier one (so no fallback finds them)."""
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise ValueError(f"out_dir {str(run_dir)!r} cannot be created "
+                         f"({err.strerror or type(err).__name__})") from None
+    remove_stale_temporaries(run_dir)
+    if fresh:
+        ckpt = run_dir / "checkpoint.pt"
+        for old in [ckpt, *run_dir.glob(f"{ckpt.stem}.*{ckpt.suffix}")]:
+            if old.is_file() and (old == ckpt or old.name.split(".")[1].isdigit()):
+                old.unlink()
 
 
 def _train(cfg: RunConfig, resume: bool, callback, info: DistInfo) -> TrainResult:
@@ -234,40 +303,59 @@ def _train(cfg: RunConfig, resume: bool, callback, info: DistInfo) -> TrainResul
 
     torch.manual_seed(_mix(t.seed, 0))  # parameter initialization
     model = build_model(cfg.model_name, cfg.model, data_shape).to(device)
-    ema = copy.deepcopy(model).requires_grad_(False) if t.ema_decay > 0 else None
+    ema = None
+    if t.ema_decay > 0:
+        # Parameters only: a buffer (an EBM's replay buffer, a KL warm-up counter) is
+        # state to carry over, not something to average, so it is copied after each step.
+        ema = AveragedModel(model, multi_avg_fn=get_ema_multi_avg_fn(t.ema_decay),
+                            use_buffers=False).requires_grad_(False)
+        ema.update_parameters(model)  # the average starts at the initial weights
     optimizer = _optimizer(cfg, model.parameters())
+    scheduler = _scheduler(cfg, optimizer)
+    band = LossBand(t.divergence_sigmas, t.divergence_patience)
     run_dir = Path(cfg.out_dir)
     ckpt_path = run_dir / "checkpoint.pt"
     resolved = to_dict(cfg)
 
     step, wall, records, loss_acc = 0, 0.0, [], [0.0, 0]
-    if resume and ckpt_path.is_file():
-        ckpt = load_checkpoint(ckpt_path, map_location=device)
+    found = load_latest(ckpt_path, map_location=device) if resume else None
+    if found is not None:
+        ckpt, used = found
         diff = _config_diff(ckpt["config"], resolved)
         if diff:
-            raise ValueError(f"cannot resume {ckpt_path}: {diff}")
+            raise ValueError(f"cannot resume {used}: {diff}")
         model.load_state_dict(ckpt["model"])
         optimizer.load_state_dict(ckpt["optimizer"])
+        if scheduler is not None and ckpt.get("scheduler") is not None:
+            scheduler.load_state_dict(ckpt["scheduler"])
         if ema is not None:
-            ema.load_state_dict(ckpt["ema"])
+            ema.module.load_state_dict(ckpt["ema"])
+            ema.n_averaged.fill_(int(ckpt.get("ema_n", step + 1)))
+        if ckpt.get("band") is not None:
+            band.load_state_dict(ckpt["band"])
         step, wall, records = ckpt["step"], ckpt["wall_time"], list(ckpt["records"])
         loss_acc = list(ckpt["loss_acc"])
-    last_good = step if resume and ckpt_path.is_file() else None
+    last_good = step if found is not None else None
 
     if info.is_main:
-        run_dir.mkdir(parents=True, exist_ok=True)
+        _prepare_run_dir(run_dir, fresh=found is None)
         atomic_write_text(run_dir / "config.yaml", yaml.safe_dump(resolved, sort_keys=False))
+    averaged = model if ema is None else ema.module
 
     def save() -> None:
         nonlocal last_good
+        if band.streak:  # the loss is above its band: keep the checkpoint from before
+            return
         if info.is_main:
             save_checkpoint(ckpt_path, {
-                "format": 1, "config": resolved, "model_name": cfg.model_name,
+                "format": 2, "config": resolved, "model_name": cfg.model_name,
                 "data_shape": list(data_shape), "step": step, "wall_time": wall,
                 "model": model.state_dict(), "optimizer": optimizer.state_dict(),
-                "ema": None if ema is None else ema.state_dict(),
-                "records": records, "loss_acc": loss_acc,
-            })
+                "scheduler": None if scheduler is None else scheduler.state_dict(),
+                "ema": None if ema is None else ema.module.state_dict(),
+                "ema_n": None if ema is None else int(ema.n_averaged),
+                "band": band.state_dict(), "records": records, "loss_acc": loss_acc,
+            }, keep=t.keep_checkpoints)
             write_metrics(run_dir, records)
         last_good = step
 
@@ -279,10 +367,20 @@ def _train(cfg: RunConfig, resume: bool, callback, info: DistInfo) -> TrainResul
         rec = {"step": step, "wall_time": round(wall, 4),
                "train_loss": loss_acc[0] / loss_acc[1] if loss_acc[1] else None}
         if info.is_main:
-            rec.update(_evaluate(cfg, ema if ema is not None else model, test_x, device, step))
+            rec.update(_evaluate(cfg, averaged, test_x, device, step))
         loss_acc[:] = [0.0, 0]
         records.append(rec)
         return rec
+
+    def stop(error: type[DivergenceError], what: str) -> None:
+        bar.close()
+        if info.is_main and records:
+            write_metrics(run_dir, records)
+            plot()
+        where = (f"the last good checkpoint {ckpt_path} (step {last_good}) is kept"
+                 if last_good is not None else "no checkpoint had been written yet")
+        raise error(f"{what}; training stopped and {where}. Lower train.lr, or set "
+                    "train.grad_clip.")
 
     if step == 0:
         log_eval()
@@ -301,9 +399,6 @@ def _train(cfg: RunConfig, resume: bool, callback, info: DistInfo) -> TrainResul
         torch.manual_seed(_mix(t.seed, 4, step, info.rank))
         idx = batch_indices(step, t.batch_size, len(train_x), t.seed, cache)
         batch = train_x[idx[info.rank * local: (info.rank + 1) * local].to(device)]
-        if t.warmup_steps:
-            for group in optimizer.param_groups:
-                group["lr"] = t.lr * min(1.0, (step + 1) / t.warmup_steps)
         loss = wrapped(batch)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
@@ -315,22 +410,20 @@ def _train(cfg: RunConfig, resume: bool, callback, info: DistInfo) -> TrainResul
         bad_loss = not math.isfinite(mean_loss)
         bad = bad_loss or not bool(torch.isfinite(grad_norm))
         if broadcast_flag(bad, info, device):
-            bar.close()
-            if info.is_main and records:
-                write_metrics(run_dir, records)
-                plot()
-            where = (f"the last good checkpoint {ckpt_path} (step {last_good}) is kept"
-                     if last_good is not None else "no checkpoint had been written yet")
-            raise NonFiniteLossError(
-                f"non-finite {'loss' if bad_loss else 'gradient'} at step {step} (loss "
-                f"{mean_loss:.4g}, gradient norm {float(grad_norm):.4g}); training "
-                f"stopped and {where}. Lower train.lr, or set train.grad_clip.")
+            stop(NonFiniteLossError,
+                 f"non-finite {'loss' if bad_loss else 'gradient'} at step {step} (loss "
+                 f"{mean_loss:.4g}, gradient norm {float(grad_norm):.4g})")
+        # mean_loss is the same number on every process, so all of them stop together
+        if band.update(mean_loss):
+            stop(LossOutOfBandError,
+                 f"training loss diverged at step {step}: {mean_loss:.4g} is {band.describe()}")
         optimizer.step()
+        if scheduler is not None:
+            scheduler.step()
         if ema is not None:
+            ema.update_parameters(model)
             with torch.no_grad():
-                for pe, pm in zip(ema.parameters(), model.parameters()):
-                    pe.lerp_(pm, 1.0 - t.ema_decay)
-                for be, bm in zip(ema.buffers(), model.buffers()):
+                for be, bm in zip(ema.module.buffers(), model.buffers()):
                     be.copy_(bm)
         step += 1
         loss_acc[0] += mean_loss
@@ -353,5 +446,4 @@ def _train(cfg: RunConfig, resume: bool, callback, info: DistInfo) -> TrainResul
             callback(step, event)
     bar.close()
     plot()
-    return TrainResult(model=ema if ema is not None else model, records=records,
-                       run_dir=run_dir, step=step)
+    return TrainResult(model=averaged, records=records, run_dir=run_dir, step=step)

@@ -4,11 +4,13 @@
 
 ``--out`` ending in ``.png`` writes an image grid (image data) or a scatter plot
 (2-D data); ending in ``.pt`` writes the raw tensor ``(num, *data_shape)``.
+Diffusion models take ``--sampler`` (ddpm, ddim, heun, dpmpp_2m) and ``--nfe``
+(network evaluations) in place of their config's choice.
 """
 
 from __future__ import annotations
 
-import argparse
+import inspect
 import io
 import math
 import sys
@@ -17,6 +19,7 @@ from pathlib import Path
 import torch
 
 from diffusion_course.atomic import atomic_save_figure
+from diffusion_course.errors import did_you_mean
 from diffusion_course.train.checkpoint import atomic_write_bytes, load_checkpoint
 
 __all__ = ["main", "load_trained", "image_grid", "save_png"]
@@ -30,7 +33,7 @@ def load_trained(path: str | Path, device: str | torch.device = "cpu", use_ema: 
     from diffusion_course.models.registry import build_model
     from diffusion_course.train.config import build_config
 
-    ckpt = load_checkpoint(path, map_location=device)
+    ckpt = load_checkpoint(path, map_location=device, training=True)
     cfg = build_config(ckpt["config"])
     model = build_model(cfg.model_name, cfg.model, tuple(ckpt["data_shape"]))
     weights = ckpt["ema"] if use_ema and ckpt.get("ema") is not None else ckpt["model"]
@@ -85,36 +88,68 @@ def save_png(samples: torch.Tensor, path: str | Path, title: str = "",
     atomic_save_figure(fig, path, dpi=100)
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Load ``--checkpoint``, draw ``--num`` samples with ``--seed``, write ``--out``."""
-    parser = argparse.ArgumentParser(prog="dcourse sample", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+def _sample_kwargs(model, sampler: str | None, nfe: int | None) -> dict:
+    """``--sampler``/``--nfe`` as keyword arguments of ``model.sample``, checked against it."""
+    if sampler is None and nfe is None:
+        return {}
+    accepted = inspect.signature(model.sample).parameters
+    name = type(model).__name__
+    if "sampler" not in accepted or "nfe" not in accepted:
+        raise ValueError(f"--sampler/--nfe: {name} has no choice of sampler or number of "
+                         "steps (diffusion models only)")
+    kwargs: dict = {}
+    if sampler is not None:
+        from diffusion_course.models.diffusion import SAMPLERS
+
+        if sampler not in SAMPLERS:
+            raise ValueError(f"--sampler {sampler!r}: unknown diffusion sampler"
+                             f"{did_you_mean(sampler, SAMPLERS)} (known: {', '.join(SAMPLERS)})")
+        kwargs["sampler"] = sampler
+    if nfe is not None:
+        if nfe < 1:
+            raise ValueError(f"--nfe must be >= 1, got {nfe}")
+        kwargs["nfe"] = nfe
+    return kwargs
+
+
+def _sample(argv: list[str]) -> int:
+    from diffusion_course.cli import command_parser
+
+    parser = command_parser("dcourse sample", __doc__)
     parser.add_argument("--checkpoint", required=True)
     parser.add_argument("--num", type=int, default=64)
     parser.add_argument("--out", required=True, help="FILE.png (grid/scatter) or FILE.pt")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--device", default="cpu")
+    parser.add_argument("--sampler", default=None,
+                        help="diffusion models: ddpm, ddim, heun or dpmpp_2m (default: the config's)")
+    parser.add_argument("--nfe", type=int, default=None,
+                        help="diffusion models: number of network evaluations (default: the config's)")
     args = parser.parse_args(argv)
-    try:
-        if args.num < 1:
-            raise ValueError(f"--num must be >= 1, got {args.num}")
-        out = Path(args.out)
-        if out.suffix not in (".png", ".pt"):
-            raise ValueError(f"--out must end in .png or .pt, got {args.out!r}")
-        model, cfg = load_trained(args.checkpoint, args.device)
-        gen = torch.Generator(device=args.device).manual_seed(args.seed)
-        with torch.no_grad():
-            samples = model.sample(args.num, generator=gen)
-        if out.suffix == ".pt":
-            buf = io.BytesIO()
-            torch.save(samples.cpu(), buf)
-            atomic_write_bytes(out, buf.getvalue())
-        else:
-            if cfg["data"].get("pixel_range") == "signed":
-                samples = (samples + 1.0) / 2.0
-            save_png(samples, out, title=f"{cfg['model']['name']} samples")
-    except ValueError as err:
-        print(f"dcourse sample: error: {err}", file=sys.stderr)
-        return 2
+    if args.num < 1:
+        raise ValueError(f"--num must be >= 1, got {args.num}")
+    out = Path(args.out)
+    if out.suffix not in (".png", ".pt"):
+        raise ValueError(f"--out must end in .png or .pt, got {args.out!r}")
+    model, cfg = load_trained(args.checkpoint, args.device)
+    kwargs = _sample_kwargs(model, args.sampler, args.nfe)
+    gen = torch.Generator(device=args.device).manual_seed(args.seed)
+    with torch.no_grad():
+        samples = model.sample(args.num, generator=gen, **kwargs)
+    if out.suffix == ".pt":
+        buf = io.BytesIO()
+        torch.save(samples.cpu(), buf)
+        atomic_write_bytes(out, buf.getvalue())
+    else:
+        if cfg["data"].get("pixel_range") == "signed":
+            samples = (samples + 1.0) / 2.0
+        save_png(samples, out, title=f"{cfg['model']['name']} samples")
     print(f"wrote {args.num} samples to {out}")
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Load ``--checkpoint``, draw ``--num`` samples with ``--seed``, write ``--out``; the exit code."""
+    from diffusion_course.cli import run_command
+
+    return run_command("dcourse sample", _sample, sys.argv[1:] if argv is None else argv)
