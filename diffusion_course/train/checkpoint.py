@@ -110,11 +110,10 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu",
     try:
         ckpt = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as err:  # torch raises RuntimeError, EOFError, UnpicklingError, ...
-        first = (str(err).strip().splitlines() or [type(err).__name__])[0]
-        reason = ("truncated or not a torch file" if "zip archive" in first or
-                  isinstance(err, EOFError) else "unreadable")
-        raise CheckpointError(f"checkpoint {str(path)!r} is {reason} ({type(err).__name__}: "
-                              f"{first[:120]})") from None
+        first = (str(err).strip().splitlines() or [""])[0][:100]
+        raise CheckpointError(f"checkpoint {str(path)!r} cannot be read: truncated or not a "
+                              f"checkpoint ({type(err).__name__}{': ' + first if first else ''})"
+                              ) from None
     if training:
         _check_structure(path, ckpt)
     if isinstance(ckpt, dict) and "sha256" in ckpt and payload_digest(
