@@ -90,3 +90,52 @@ def test_two_processes_match_one(tmp_path):
     # and it trained: the held-out error fell
     recs = ddp["records"]
     assert recs[-1]["mse"] < 0.95 * recs[0]["mse"]  # a deterministic metric: no noise
+
+
+def _ebm_config(out_dir):
+    return {"model": {"name": "ebm", "net": "mlp", "hidden": [16], "sampler": "ula",
+                      "step_size": 0.02, "mcmc_steps": 2, "init": "buffer", "buffer_size": 64,
+                      "reinit_prob": 0.0, "sample_steps": 5, "grid_resolution": 16,
+                      "grid_reference": "eight_gaussians"},
+            "data": {"name": "eight_gaussians", "num_train": 256, "num_test": 64},
+            "train": {"steps": 3, "batch_size": 16, "lr": 1e-3, "eval_every": 3,
+                      "checkpoint_every": 3, "eval_size": 64, "progress": False},
+            "out_dir": str(out_dir)}
+
+
+@pytest.mark.skipif(shutil.which("torchrun", path=str(Path(sys.executable).parent)) is None
+                    and shutil.which("torchrun") is None, reason="torchrun not installed")
+def test_rank_1_replay_buffer_writes_survive(tmp_path):
+    """DDP broadcasts rank 0's module buffers at every forward; the EBM shares its replay
+    writes on purpose, so the checkpoint's buffer holds the rows rank 1 drew as well."""
+    from diffusion_course.models.registry import build_model
+    from diffusion_course.train.loop import _mix
+
+    raw = _ebm_config(tmp_path / "ddp")
+    cfg_path = tmp_path / "ebm.yaml"
+    cfg_path.write_text(yaml.safe_dump(raw))
+    torchrun = shutil.which("torchrun", path=str(Path(sys.executable).parent)) or "torchrun"
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}
+    proc = subprocess.run(
+        [torchrun, "--standalone", "--nnodes=1", "--nproc_per_node=2",
+         str(ROOT / "scripts" / "train.py"), "--config", str(cfg_path)],
+        env=env, capture_output=True, text=True, timeout=240)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    replay = load_checkpoint(tmp_path / "ddp" / "checkpoint.pt")["model"]["replay"]
+
+    # the rows each rank drew: the loop seeds the global generator with (seed, 4, step,
+    # rank) before each step, and the EBM's first draw in loss() is the buffer rows
+    cfg = build_config(raw)
+    seed, m = cfg.train.seed, cfg.train.batch_size // 2
+    drawn = {r: set() for r in (0, 1)}
+    for step in range(cfg.train.steps):
+        for r in (0, 1):
+            torch.manual_seed(_mix(seed, 4, step, r))
+            drawn[r] |= set(torch.randint(cfg.model.buffer_size, (m,)).tolist())
+    torch.manual_seed(_mix(seed, 0))  # the initial buffer, as the loop builds it
+    initial = build_model(cfg.model_name, cfg.model, (2,)).replay
+    moved = {i for i in range(cfg.model.buffer_size) if not torch.equal(replay[i], initial[i])}
+    only_rank_1 = drawn[1] - drawn[0]
+    assert only_rank_1, "the seeds should give rank 1 rows of its own"
+    assert only_rank_1 <= moved  # rank 1's chains survived (they were lost to rank 0's buffer)
+    assert moved == drawn[0] | drawn[1]  # and nothing else changed

@@ -42,6 +42,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 import torch
+import torch.distributed as dist
 from torch import nn
 
 from diffusion_course.metrics import density_grid
@@ -298,8 +299,32 @@ class EnergyModel(nn.Module):
         x, report = self._chains(x0.detach(), cfg.mcmc_steps, g)
         self._report(report, "negative sampling")
         if idx is not None:
-            self.replay[idx] = x.to(self.replay.dtype)
+            self._write_replay(idx, x.to(self.replay.dtype))
         return x
+
+    def _write_replay(self, idx: torch.Tensor, x: torch.Tensor) -> None:
+        """Write chains ``x: (m, dim)`` to rows ``idx: (m,)`` of the replay buffer.
+
+        Under data parallelism (an initialized ``torch.distributed`` group, in
+        training) every process draws its own rows and chains, and DDP would
+        overwrite the others' buffers with rank 0's at the next forward. So the
+        writes are shared on purpose: all processes gather every rank's
+        ``(idx, x)`` and apply them in rank order (a row two ranks drew takes the
+        higher rank's chain), which keeps one identical buffer everywhere -- the
+        buffer a single process drawing all the rows would hold -- and lets rank
+        0's checkpoint carry all of it.
+        """
+        if self.training and dist.is_available() and dist.is_initialized() \
+                and dist.get_world_size() > 1:
+            world = dist.get_world_size()
+            all_idx = [torch.empty_like(idx) for _ in range(world)]
+            all_x = [torch.empty_like(x) for _ in range(world)]
+            dist.all_gather(all_idx, idx.contiguous())
+            dist.all_gather(all_x, x.contiguous())
+            for rows, chains in zip(all_idx, all_x):
+                self.replay[rows] = chains
+        else:
+            self.replay[idx] = x
 
     def loss(self, batch: torch.Tensor, negatives: torch.Tensor | None = None,
              generator: torch.Generator | None = None) -> torch.Tensor:

@@ -344,7 +344,7 @@ def _train(cfg: RunConfig, resume: bool, callback, info: DistInfo) -> TrainResul
 
     def save() -> None:
         nonlocal last_good
-        if band.streak:  # the loss is above its band: keep the checkpoint from before
+        if band.streak and step < t.steps:  # above its band: keep the checkpoint from before
             return
         if info.is_main:
             save_checkpoint(ckpt_path, {
