@@ -172,7 +172,8 @@ def run_command(prog: str, main: Callable[[list[str]], int | None],
             code = EXIT_DIVERGED
         elif isinstance(err, CheckpointError):
             code = EXIT_CHECKPOINT
-        elif isinstance(err, (ValueError, OSError, KeyError)):
+        elif isinstance(err, (ValueError, OSError, KeyError)) or type(err).__module__.startswith(
+                "yaml"):  # a YAML syntax error in a file the sub-command read itself
             code = EXIT_BAD_INPUT
         else:
             code = EXIT_INTERNAL

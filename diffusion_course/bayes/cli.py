@@ -30,7 +30,7 @@ PROBLEMS = {
 
 def _sgld(argv: list[str]) -> int:
     from diffusion_course.bayes.config import from_dict, parse_overrides
-    from diffusion_course.cli import command_parser
+    from diffusion_course.cli import check_device, command_parser
 
     parser = command_parser("dcourse sgld", __doc__)
     parser.add_argument("--config", type=Path, required=True, help="configs/sgld_*.yaml")
@@ -38,9 +38,14 @@ def _sgld(argv: list[str]) -> int:
     parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
                         help="override config values, e.g. --set chains=20 num_steps=200")
     parser.add_argument("--no-progress", action="store_true")
+    parser.add_argument("--device", default=None, help="shortcut for --set device=...")
     args = parser.parse_args(argv)
     values = read_yaml(args.config, "config file")
     values.update(parse_overrides(args.set))
+    if args.device is not None:
+        values["device"] = args.device
+    if isinstance(values.get("device"), str):
+        check_device(values["device"], "device")
     problem = values.get("problem")
     if problem not in PROBLEMS:
         raise ValueError(f"problem: expected one of {', '.join(sorted(PROBLEMS))}, got {problem!r}"

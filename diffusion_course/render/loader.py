@@ -28,6 +28,8 @@ from pathlib import Path
 
 import torch
 
+from diffusion_course.errors import did_you_mean, read_yaml
+
 from .camera import PinholeCamera
 from .geometry import Geometry
 from .lights import Lights
@@ -49,7 +51,8 @@ def _keys(where, d, allowed, required=()):
         raise ValueError(f"{where}: expected a mapping, got {type(d).__name__}")
     unknown = set(d) - set(allowed) - set(required)
     if unknown:
-        raise ValueError(f"{where}: unknown key(s) {sorted(unknown)}")
+        hint = did_you_mean(sorted(unknown)[0], [*allowed, *required])
+        raise ValueError(f"{where}: unknown key(s) {sorted(unknown)}{hint}")
     missing = [k for k in required if k not in d]
     if missing:
         raise ValueError(f"{where}: missing key(s) {missing}")
@@ -363,8 +366,7 @@ def load_scene(path, device=None, dtype=torch.float32) -> Scene:
     if path.suffix.lower() == ".json":
         d = json.loads(text)
     elif path.suffix.lower() in (".yaml", ".yml"):
-        import yaml
-        d = yaml.safe_load(text)
+        d = read_yaml(path, "scene file")  # a syntax error names the file, line and column
     else:
         raise ValueError(f"scene file {path}: expected .yaml, .yml or .json")
     if not isinstance(d, dict):
