@@ -73,7 +73,10 @@ def test_run_folder_contents_and_determinism(tmp_path):
     assert ck["step"] == 24 and ck["config"]["train"]["steps"] == 24
 
 
-@pytest.mark.parametrize("model,extra", [("vae", {}), ("hvae", {"ema_decay": 0.9})])
+@pytest.mark.parametrize("model,extra", [
+    ("vae", {}), ("hvae", {"ema_decay": 0.9}),
+    ("vae", {"ema_decay": 0.5, "warmup_steps": 5, "lr_schedule": "cosine", "lr_final_ratio": 0.1}),
+])
 def test_interrupted_and_resumed_equals_uninterrupted(tmp_path, model, extra):
     full = train(tiny(tmp_path / "full", model, **extra))
 
@@ -191,3 +194,54 @@ def test_ema_weights_are_kept_and_loaded(tmp_path):
     assert_same(weights(model), ema)
     model, _ = load_trained(tmp_path / "checkpoint.pt", use_ema=False)
     assert_same(weights(model), raw)
+
+
+@pytest.mark.parametrize("schedule", ["constant", "cosine", "linear"])
+def test_learning_rate_schedules_follow_their_formulas(tmp_path, schedule):
+    """torch.optim.lr_scheduler gives lr (s+1)/W * lr0 in the warm-up, then the decay."""
+    from diffusion_course.train.loop import _optimizer, _scheduler
+
+    cfg = tiny(tmp_path, steps=20, warmup_steps=4, lr=0.1, lr_schedule=schedule,
+               lr_final_ratio=0.2)
+    opt = _optimizer(cfg, [torch.nn.Parameter(torch.zeros(1))])
+    sched = _scheduler(cfg, opt)
+    lo, decay = 0.1 * 0.2, 20 - 4
+    for s in range(20):
+        lr = opt.param_groups[0]["lr"]
+        k = s - 4
+        if s < 4:
+            want = 0.1 * (s + 1) / 4
+        elif schedule == "cosine":
+            want = lo + (0.1 - lo) * (1 + math.cos(math.pi * k / decay)) / 2
+        elif schedule == "linear":
+            want = 0.1 * (1 + (0.2 - 1) * k / decay)
+        else:
+            want = 0.1
+        assert lr == pytest.approx(want, rel=1e-9), (s, lr, want)
+        opt.step()
+        sched.step()
+
+
+def test_ema_is_the_average_of_the_weights_after_each_step(tmp_path):
+    """AveragedModel's EMA with decay d, seeded with the initial weights w0:
+    after 3 steps it is d^3 w0 + d^2 (1-d) w1 + d (1-d) w2 + (1-d) w3."""
+    from diffusion_course.models.registry import build_model
+    from diffusion_course.train.loop import _mix
+
+    cfg = tiny(tmp_path / "w", steps=3, eval_every=3)
+    torch.manual_seed(_mix(cfg.train.seed, 0))
+    w = [build_model(cfg.model_name, cfg.model, (1, 8, 8)).state_dict()]
+    for n in (1, 2, 3):  # the run is deterministic: the raw weights after n steps
+        train(tiny(tmp_path / f"w{n}", steps=n, eval_every=n))
+        w.append(load_checkpoint(tmp_path / f"w{n}" / "checkpoint.pt")["model"])
+    d = 0.5
+    train(tiny(tmp_path / "ema", steps=3, eval_every=3, ema_decay=d))
+    ck = load_checkpoint(tmp_path / "ema" / "checkpoint.pt")
+    assert ck["ema_n"] == 4  # the initial weights and one update per step
+    coef = [d ** 3, d ** 2 * (1 - d), d * (1 - d), 1 - d]
+    for key, value in ck["ema"].items():
+        if value.is_floating_point() and key in dict(build_model(
+                cfg.model_name, cfg.model, (1, 8, 8)).named_parameters()):
+            want = sum(c * wi[key] for c, wi in zip(coef, w))
+            torch.testing.assert_close(value, want, rtol=1e-5, atol=1e-6)
+        assert torch.equal(ck["model"][key], w[3][key]) or not value.is_floating_point()

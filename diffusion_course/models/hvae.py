@@ -39,14 +39,13 @@ from diffusion_course.models.vae import (
     EncoderDecoderConfig,
     GaussianLayer,
     check_unit_interval,
-    count_active_units,
     iwae_from_log_weights,
     kl_normal,
     linear_marginal,
     log_normal,
 )
 
-__all__ = ["HierarchicalVAE", "HVAEConfig"]
+__all__ = ["HierarchicalVAE", "HVAEConfig", "ACTIVE_THRESHOLD"]
 
 
 @dataclass
@@ -73,6 +72,10 @@ class HVAEConfig(EncoderDecoderConfig):
             raise ValueError(f"kl_warmup_steps must be >= 0, got {self.kl_warmup_steps}")
         if self.free_bits < 0:
             raise ValueError(f"free_bits must be >= 0, got {self.free_bits}")
+
+
+# Burda et al. (2016, Sec. 5.2): a unit is active when Cov_x(E_q[u|x]) exceeds 10^-2
+ACTIVE_THRESHOLD = 0.01
 
 
 class HierarchicalVAE(nn.Module):
@@ -192,6 +195,37 @@ class HierarchicalVAE(nn.Module):
         return out
 
     @torch.no_grad()
+    def unit_activity(self, x: torch.Tensor, num_draws: int = 100) -> list[torch.Tensor]:
+        """Burda et al. (2016, Sec. 5.2)'s activity A_u = Cov_x(E_q[z_u | x]) per layer, ``(d_t,)``.
+
+        For layer 1, E_q[z_1 | x] is the encoder mean mu_1(x). Above it the
+        posterior mean marginalizes the layers below, E_q[z_t | x] =
+        E_{z_{t-1} ~ q(z_{t-1}|x)}[mu_t(z_{t-1})]: estimated from ``num_draws``
+        ancestral draws, and its Monte Carlo noise (the within-x variance over
+        the draws, divided by ``num_draws``) subtracted from the variance over
+        x, so noise alone does not make a unit look active. Plugging the lower
+        means into mu_t (the "mean path") measures something else: a mu_t that
+        varies with z_{t-1}'s noise but not with x would count as active. Units
+        with A_u > 0.01 are active; for the top layer each one carries at least
+        A_u / 2 nats of KL (Jensen), so the count agrees with ``kl_T``.
+        ``x``: ``(batch, *data_shape)`` with batch >= 2.
+        """
+        flat = self._flat(x)
+        if len(flat) < 2:
+            return [torch.zeros(d, device=flat.device) for d in self.cfg.latent_dims]
+        h = flat.expand(num_draws, *flat.shape)
+        out = []
+        for t, enc in enumerate(self.encoders):
+            mu, logvar = enc(h)  # (K, batch, d_t)
+            if t == 0:  # no randomness below layer 1: every draw has the same mean
+                out.append(mu[0].var(0))
+            else:
+                noise = mu.var(0).mean(0) / num_draws if num_draws > 1 else 0.0
+                out.append((mu.mean(0).var(0) - noise).clamp(min=0.0))
+            h = mu + torch.exp(0.5 * logvar) * torch.randn_like(mu)
+        return out
+
+    @torch.no_grad()
     def evaluate(self, batch: torch.Tensor) -> dict[str, float]:
         """ELBO, IWAE-k (same ``iwae_k`` paths), per-layer KL and active units."""
         k = self.cfg.iwae_k
@@ -200,8 +234,8 @@ class HierarchicalVAE(nn.Module):
                f"iwae{k}": float(iwae_from_log_weights(log_w, k).mean())}
         for t, kl in enumerate(kls):
             out[f"kl_{t + 1}"] = float(kl.mean())
-        for t, mu in enumerate(self.mean_path(batch)):
-            out[f"active_{t + 1}"] = float(count_active_units(mu))
+        for t, activity in enumerate(self.unit_activity(batch, k)):
+            out[f"active_{t + 1}"] = float((activity > ACTIVE_THRESHOLD).sum())
         return out
 
     @torch.no_grad()
