@@ -121,9 +121,18 @@ class StochasticGradientMCMC(torch.optim.Optimizer, abc.ABC):
         check_common(group["lr"], group["temperature"], group["grad_clip"])
 
     def add_param_group(self, param_group: dict) -> None:
-        """torch's ``add_param_group``, plus validation of the group's hyper-parameters."""
+        """torch's ``add_param_group``, plus validation of the group's hyper-parameters.
+
+        A group that fails validation is removed again before the error is
+        raised, so the optimizer is left exactly as it was (a bad group kept in
+        ``param_groups`` would make every later ``step`` raise).
+        """
         super().add_param_group(param_group)
-        self._check_group(self.param_groups[-1])
+        try:
+            self._check_group(self.param_groups[-1])
+        except ValueError:
+            self.param_groups.pop()
+            raise
 
     # -- the torch.optim contract ------------------------------------------
 
@@ -189,12 +198,29 @@ class StochasticGradientMCMC(torch.optim.Optimizer, abc.ABC):
         return sd
 
     def load_state_dict(self, state_dict) -> None:
-        """Load torch's state dict; restore the noise generator's state when both have one."""
+        """Load torch's state dict and the noise generator's state.
+
+        When the state dict carries a generator state and this optimizer was
+        built without a generator, a CPU ``torch.Generator`` is created to hold
+        it, so the resumed noise continues the saved stream exactly instead of
+        silently switching to torch's global generator. A state that a CPU
+        generator cannot take (one saved from a CUDA generator) raises
+        ``ValueError``: pass a generator of that device to the constructor.
+        """
         state_dict = dict(state_dict)
         gen_state = state_dict.pop("generator_state", None)
+        generator = self.generator
+        if gen_state is not None:
+            if generator is None:
+                generator = torch.Generator()
+            try:
+                generator.set_state(gen_state)
+            except RuntimeError as err:
+                raise ValueError("state_dict['generator_state'] does not fit a CPU generator; "
+                                 "build the optimizer with a generator of the device it was "
+                                 "saved from") from err
         super().load_state_dict(state_dict)
-        if gen_state is not None and self.generator is not None:
-            self.generator.set_state(gen_state)
+        self.generator = generator
 
 
 __all__ = ["DivergenceError", "StochasticGradientMCMC", "check_number", "check_common"]
