@@ -17,7 +17,6 @@ The returned step size is the median over chains of the dual-averaging
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import torch
@@ -55,7 +54,8 @@ def find_reasonable_step_size(kernel, state, target, generator, target_accept: f
                               max_iters: int = 60) -> torch.Tensor:
     """Per chain, double or halve the step until acceptance crosses ``target_accept``.
 
-    Trials use a one-leapfrog HMC (cheap, as in Stan); the chains do not move.
+    Trials use a one-leapfrog HMC (cheap, as in Stan; the kernel's
+    ``trial_kernel()`` where it has one); the chains do not move.
 
     Args:
         base: the base step (``kernel.step_size`` when ``None``).
@@ -63,8 +63,8 @@ def find_reasonable_step_size(kernel, state, target, generator, target_accept: f
     Returns:
         ``(chains,)`` factors on ``base``.
     """
-    trial = dataclasses.replace(kernel, num_leapfrog=1, jitter=0.0) \
-        if hasattr(kernel, "num_leapfrog") else kernel
+    # Trajectory kernels (HMC, NUTS, ChEES) offer a one-leapfrog trial with their metric.
+    trial = kernel.trial_kernel() if hasattr(kernel, "trial_kernel") else kernel
     base = kernel.step_size if base is None else base
     x = state.x
     h = torch.ones(x.shape[0], dtype=x.dtype, device=x.device) if initial is None else initial.clone()

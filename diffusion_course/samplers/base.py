@@ -7,6 +7,7 @@ chain, and is never carried from step to step.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -35,7 +36,13 @@ class Info:
     divergent: bool, a non-finite or exploding proposal (rejected, counted);
     energy_error: the change in the Hamiltonian (HMC) or ``-log`` MH ratio
     (others; 0 for unadjusted kernels); grad_evals: gradient evaluations per
-    chain spent by this step (an int).
+    chain spent by this step (an int: batched kernels evaluate every chain at
+    every batched call, so this is the number of batched calls).
+    extra: optional kernel-specific ``(chains,)`` tensors (``"energy"``: the
+    Hamiltonian of the new state, for E-BFMI; ``"outside_support"``: a
+    rejection because the proposal's log-density is ``-inf``, counted apart
+    from divergences; ``"tree_depth"``, ``"num_steps"``: NUTS's tree;
+    ``"lipschitz"``: ULA's secant estimate of the score's Lipschitz constant).
     """
 
     accept_prob: torch.Tensor
@@ -43,27 +50,81 @@ class Info:
     divergent: torch.Tensor
     energy_error: torch.Tensor
     grad_evals: int
+    extra: dict | None = None
+
+
+class UnsupportedDtypeError(ValueError):
+    """Chains in a floating-point type too coarse for MCMC (bfloat16, float16).
+
+    With 8 or 11 bits of mantissa the Metropolis test and the leapfrog's energy
+    bookkeeping are lost in rounding (a bfloat16 run's mean came out 87 sd
+    wrong with R-hat 1.008): there is no safe way to run them, so they are refused.
+    """
+
+
+class NonFiniteStartError(ValueError):
+    """A start point where the target's log-density or its score is not finite."""
 
 
 def check_positions(x: torch.Tensor, name: str = "x") -> None:
-    """Raise ``ValueError`` naming ``name`` unless ``x`` is a finite float ``(chains, dim)`` tensor."""
+    """Raise ``ValueError`` naming ``name`` unless ``x`` is a finite float ``(chains, dim)`` tensor.
+
+    float16 and bfloat16 raise ``UnsupportedDtypeError`` (use float32 or float64).
+    """
     if not isinstance(x, torch.Tensor):
         raise ValueError(f"{name} must be a torch.Tensor of shape (chains, dim); got {type(x).__name__}")
     if x.dim() != 2 or x.shape[0] < 1 or x.shape[1] < 1:
         raise ValueError(f"{name} must have shape (chains, dim); got {tuple(x.shape)}")
     if not x.is_floating_point():
         raise ValueError(f"{name} must be a floating-point tensor; got {x.dtype}")
+    if x.dtype in (torch.float16, torch.bfloat16):
+        raise UnsupportedDtypeError(f"{name} has dtype {x.dtype}, too coarse for MCMC (the "
+                                    "Metropolis test and energy errors drown in rounding); use "
+                                    "torch.float32 or torch.float64")
     if not torch.isfinite(x).all():
         bad = (~torch.isfinite(x)).any(-1).nonzero().flatten()[:5].tolist()
         raise ValueError(f"{name} must be finite; non-finite values in chains {bad}")
 
 
 def check_initial_log_prob(log_prob: torch.Tensor | None, name: str = "x0") -> None:
-    """Chains must start where the target has finite log-density."""
+    """Chains must start where the target has finite log-density (else ``NonFiniteStartError``)."""
     if log_prob is not None and not torch.isfinite(log_prob).all():
         bad = (~torch.isfinite(log_prob)).nonzero().flatten()[:5].tolist()
-        raise ValueError(f"target.log_prob({name}) is not finite for chains {bad}: start the "
-                         "chains inside the target's support")
+        raise NonFiniteStartError(f"target.log_prob({name}) is not finite for chains {bad}: start "
+                                  "the chains inside the target's support")
+
+
+def check_initial_score(score: torch.Tensor | None, name: str = "x0") -> None:
+    """Chains must start where the score is finite (else ``NonFiniteStartError``).
+
+    A NaN gradient at the start would freeze the chain (every proposal
+    rejected) and drive the adapted step size to zero; it is caught here instead.
+    """
+    if score is not None and not torch.isfinite(score).all():
+        bad = (~torch.isfinite(score)).any(-1).nonzero().flatten()[:5].tolist()
+        raise NonFiniteStartError(f"the score (gradient of log p) at {name} is not finite for "
+                                  f"chains {bad}: start the chains where the target is smooth")
+
+
+def outside_support(log_prob_new: torch.Tensor | None, x_new: torch.Tensor,
+                    score_new: torch.Tensor | None = None) -> torch.Tensor:
+    """Proposals at finite positions whose log-density is ``-inf``: ``(chains,)`` bool.
+
+    Their rejection is the ordinary Metropolis answer at a support boundary
+    (a half-normal's 0), not a failure of the integrator, so they are
+    counted apart from divergences. With ``score_new`` given, a point whose
+    score is finite and non-zero is *not* counted: a log-density that is
+    ``-inf`` while its gradient is an ordinary number is an overflow (a chain
+    exploding to |x| ~ 1e153), whereas outside a support the gradient is 0
+    (a masked branch) or NaN.
+    """
+    if log_prob_new is None:
+        return torch.zeros(x_new.shape[0], dtype=torch.bool, device=x_new.device)
+    out = (log_prob_new == -math.inf) & torch.isfinite(x_new).all(-1)
+    if score_new is not None:
+        overflow = torch.isfinite(score_new).all(-1) & (score_new != 0).any(-1)
+        out = out & ~overflow
+    return out
 
 
 def check_step_size(value, name: str = "step_size") -> None:
@@ -95,5 +156,6 @@ def standard_normal(x: torch.Tensor, generator) -> torch.Tensor:
                        device=x.device).to(x.dtype)
 
 
-__all__ = ["State", "Info", "check_positions", "check_initial_log_prob", "check_step_size",
+__all__ = ["State", "Info", "UnsupportedDtypeError", "NonFiniteStartError", "check_positions",
+           "check_initial_log_prob", "check_initial_score", "check_step_size", "outside_support",
            "divergence_mask", "standard_normal"]

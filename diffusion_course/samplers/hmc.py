@@ -16,11 +16,32 @@ from typing import Any
 
 import torch
 
-from .base import (Info, State, check_initial_log_prob, check_positions, check_step_size,
-                   divergence_mask, standard_normal)
+from .base import (Info, State, check_initial_log_prob, check_initial_score, check_positions,
+                   check_step_size, divergence_mask, outside_support, standard_normal)
 from .integrators import leapfrog
 from .rules import metropolis_accept, metropolis_log_ratio, select
 from .targets import log_prob_and_score, require_log_prob, score
+from .trajectory import QuarterPeriodRule
+
+# A dense metric costs O(dim^2) per gradient and O(dim^3) per update: above this
+# size (minutes per update at dim 10,000) a diagonal metric is the only sane choice.
+DENSE_METRIC_MAX_DIM = 2048
+
+
+class MetricSizeError(ValueError):
+    """A dense metric asked for above ``DENSE_METRIC_MAX_DIM`` dimensions."""
+
+
+class MetricPrecisionError(ValueError):
+    """A dense metric whose condition number the chains' float type cannot represent."""
+
+
+def check_dense_size(dim: int) -> None:
+    """Raise ``MetricSizeError`` (suggesting the diagonal) above ``DENSE_METRIC_MAX_DIM``."""
+    if dim > DENSE_METRIC_MAX_DIM:
+        raise MetricSizeError(f"a dense metric in dim {dim} (> {DENSE_METRIC_MAX_DIM}) costs "
+                              f"O(dim^2) per gradient and O(dim^3) per update; use a diagonal "
+                              "metric (adapt={'mass': 'diag'})")
 
 # ---------------------------------------------------------------------------
 # The metric
@@ -45,14 +66,27 @@ class Metric:
                 raise ValueError("a diagonal inverse_mass must be positive")
             self.kind, self._inv, self._sqrt_mass = "diag", m, m.rsqrt()
         elif m.dim() == 2 and m.shape[0] == m.shape[1]:
+            check_dense_size(m.shape[0])
             self.kind, self._inv = "dense", 0.5 * (m + m.T)
+            inv64 = self._inv.to(torch.float64)
             try:
                 # p ~ N(0, M) as p = C z with M = C C^T, C cached once: a
-                # matrix product per draw instead of a triangular solve.
-                mass = torch.cholesky_inverse(torch.linalg.cholesky(self._inv))
-                self._chol_mass = torch.linalg.cholesky(0.5 * (mass + mass.T))
+                # matrix product per draw instead of a triangular solve. Factored
+                # in float64 whatever the chains' type, then stored in it.
+                mass = torch.cholesky_inverse(torch.linalg.cholesky(inv64))
+                self._chol_mass = torch.linalg.cholesky(0.5 * (mass + mass.T)).to(m.dtype)
             except RuntimeError as err:
                 raise ValueError("a dense inverse_mass must be symmetric positive definite") from err
+            if m.dtype != torch.float64:
+                # M^{-1} p mixes directions: its error relative to the narrowest one is
+                # ~ eps * cond, so beyond cond = 1/eps the narrow directions are noise.
+                eig = torch.linalg.eigvalsh(inv64)
+                cond, limit = (eig[-1] / eig[0]).item(), 1.0 / torch.finfo(m.dtype).eps
+                if not cond <= limit:
+                    raise MetricPrecisionError(
+                        f"a dense metric with condition number {cond:.3g} cannot be represented "
+                        f"in {m.dtype} (limit 1/eps = {limit:.3g}): run the chains in float64, "
+                        "or use a diagonal metric")
         else:
             raise ValueError(f"inverse_mass must be (dim,) or (dim, dim); got {tuple(m.shape)}")
 
@@ -110,35 +144,64 @@ class Metric:
 
 @dataclass(frozen=True)
 class HMC:
-    """Hamiltonian Monte Carlo with a fixed number of leapfrog steps.
+    """Hamiltonian Monte Carlo with a fixed (or warm-up adapted) number of leapfrog steps.
+
+    ``HMC()`` with no arguments is a complete sampler under ``sample``'s
+    default adaptation:
+
+    * ``step_size=0.1`` is only a start: warm-up finds and dual-averages it.
+    * ``num_leapfrog=None``: warm-up runs ``warmup_leapfrog`` (10) steps, then
+      sets ``num_leapfrog`` by the quarter-period rule
+      (``trajectory.QuarterPeriodRule``): a quarter period of the widest
+      direction in the adapted metric's units, from the last warm-up draws
+      (``result.extra["trajectory"]`` records it). Without warm-up it stays
+      at ``warmup_leapfrog``. A given ``num_leapfrog`` is kept as given.
+    * ``jitter=0.5``: each chain's step is ``h * (1 + jitter * (2u - 1))``,
+      ``u ~ U(0, 1)`` every iteration, so the trajectory length varies over
+      ``[0.5, 1.5] * h * L`` and never locks onto a periodic orbit (Neal
+      2011, Sec. 5.4.2): a fixed ``h L`` near a whitened period ``2 pi``
+      returns every proposal to its start (ESS ~100 of 128,000 draws).
+    * ``max_leapfrog=1024`` caps the adapted length (NUTS's 2^10).
 
     Args:
-        step_size: leapfrog step h (float).
-        num_leapfrog: leapfrog steps per proposal, >= 1.
+        step_size: leapfrog step h (float, or ``(chains, 1)`` during warm-up).
+        num_leapfrog: leapfrog steps per proposal, >= 1, or ``None`` (adapted).
         inverse_mass: ``None``, ``(dim,)`` or ``(dim, dim)``; set by adaptation.
-        jitter: each chain's step is ``h * (1 + jitter * (2u - 1))``, u ~ U(0, 1)
-            drawn every iteration, so trajectory lengths vary and no chain locks
-            into a periodic orbit (Neal 2011, Sec. 5.4.2); 0 turns it off.
+        jitter: in ``[0, 1)``; 0 turns it off.
         divergence_threshold: an energy error above this (or non-finite) is a
-            divergence (Stan's 1000).
+            divergence (Stan's 1000). A proposal whose log-density is ``-inf``
+            (outside the support) is rejected but not counted as one.
+        max_leapfrog, warmup_leapfrog: the adapted length's cap, and the
+            length used before it is known.
     """
 
     step_size: Any = 0.1
-    num_leapfrog: int = 10
+    num_leapfrog: int | None = None
     inverse_mass: Any = None
-    jitter: float = 0.0
+    jitter: float = 0.5
     divergence_threshold: float = 1000.0
+    max_leapfrog: int = 1024
+    warmup_leapfrog: int = 10
     metric: Metric = field(init=False, repr=False, compare=False)
     target_accept = 0.8  # Stan's and NumPyro's default
     adaptable = True
 
     def __post_init__(self):
         check_step_size(self.step_size)
-        if not (isinstance(self.num_leapfrog, int) and self.num_leapfrog >= 1):
-            raise ValueError(f"num_leapfrog must be an int >= 1; got {self.num_leapfrog!r}")
+        for name in ("num_leapfrog", "max_leapfrog", "warmup_leapfrog"):
+            v = getattr(self, name)
+            if name == "num_leapfrog" and v is None:
+                continue
+            if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
+                raise ValueError(f"{name} must be an int >= 1; got {v!r}")
         if not 0.0 <= self.jitter < 1.0:
             raise ValueError(f"jitter must be in [0, 1); got {self.jitter}")
         object.__setattr__(self, "metric", Metric(self.inverse_mass))
+
+    @property
+    def steps(self) -> int:
+        """The number of leapfrog steps a transition takes now."""
+        return self.warmup_leapfrog if self.num_leapfrog is None else self.num_leapfrog
 
     def with_step_size(self, step_size) -> "HMC":
         """A copy with another step (a float, or ``(chains, 1)`` during warm-up).
@@ -151,16 +214,33 @@ class HMC:
         object.__setattr__(new, "step_size", step_size)
         return new
 
+    def with_num_leapfrog(self, num_leapfrog: int) -> "HMC":
+        new = copy.copy(self)
+        object.__setattr__(new, "num_leapfrog", int(num_leapfrog))
+        return new
+
     def with_inverse_mass(self, inverse_mass) -> "HMC":
         return dataclasses.replace(self, inverse_mass=inverse_mass)
 
+    def trial_kernel(self) -> "HMC":
+        """One unjittered leapfrog with this step and metric: the step-size search's trial."""
+        new = copy.copy(self)
+        object.__setattr__(new, "num_leapfrog", 1)
+        object.__setattr__(new, "jitter", 0.0)
+        return new
+
+    def trajectory_adapter(self, num_warmup: int, windows):
+        """The warm-up adapter for ``num_leapfrog=None`` (else ``None``)."""
+        return QuarterPeriodRule(num_warmup, windows) if self.num_leapfrog is None else None
+
     def init(self, x: torch.Tensor, target) -> State:
         """Cache log p and its score at ``x: (chains, dim)``."""
-        require_log_prob(target, "HMC")
+        require_log_prob(target, type(self).__name__)
         check_positions(x, "x")
         self.metric.check_dim(x.shape[1])
         lp, s = log_prob_and_score(target, x)
         check_initial_log_prob(lp, "x")
+        check_initial_score(s, "x")
         return State(x=x, log_prob=lp, score=s)
 
     def _step_sizes(self, x, generator):
@@ -171,26 +251,39 @@ class HMC:
         u = torch.empty(x.shape[0], 1, dtype=x.dtype, device=x.device)
         return u.uniform_(1.0 - j, 1.0 + j, generator=generator) * self.step_size
 
-    def step(self, state: State, target, generator=None):
-        """One HMC transition for all chains; ``num_leapfrog`` gradients per chain."""
+    def transition(self, state: State, target, generator, num_leapfrog: int, h):
+        """An HMC transition of ``num_leapfrog`` steps of size ``h`` (float or ``(chains, 1)``).
+
+        Returns ``(State, Info, proposal)`` with ``proposal = (y, p_y)``, the
+        trajectory's end before the accept/reject (ChEES reads it).
+        """
         x = state.x
         p0, k0 = self.metric.sample_momentum(x, generator)
-        h = self._step_sizes(x, generator)
         # Only the trajectory's end needs log p: interior points ask for the score alone.
         y, p1, lp_y, s_y = leapfrog(x, p0, lambda z: log_prob_and_score(target, z), h,
-                                    self.num_leapfrog, self.metric.velocity,
+                                    num_leapfrog, self.metric.velocity,
                                     grad=(state.log_prob, state.score), drift=self.metric.drift(h, x),
                                     score_fn=lambda z: score(target, z))
         # The test on -H = log p - K; the flip p -> -p leaves K unchanged, so it is implicit.
         # A non-finite end has log ratio -inf, hence energy error +inf: rejected and divergent.
-        log_ratio = metropolis_log_ratio(lp_y - self.metric.kinetic(p1), state.log_prob - k0)
+        k1 = self.metric.kinetic(p1)
+        log_ratio = metropolis_log_ratio(lp_y - k1, state.log_prob - k0)
         energy_error = -log_ratio  # H(end) - H(start)
         log_u = torch.log(torch.rand(x.shape[0], generator=generator, dtype=x.dtype, device=x.device))
         accepted, accept_prob = metropolis_accept(log_ratio, log_u)
         new = State(x=select(accepted, y, x), log_prob=torch.where(accepted, lp_y, state.log_prob),
                     score=select(accepted, s_y, state.score), step=state.step + 1)
-        divergent = divergence_mask(energy_error, self.divergence_threshold)
-        return new, Info(accept_prob, accepted, divergent, energy_error, grad_evals=self.num_leapfrog)
+        outside = outside_support(lp_y, y, s_y)
+        divergent = divergence_mask(energy_error, self.divergence_threshold) & ~outside
+        energy = torch.where(accepted, k1 - lp_y, k0 - state.log_prob)
+        extra = {"energy": energy, "outside_support": outside}
+        return new, Info(accept_prob, accepted, divergent, energy_error, num_leapfrog, extra), (y, p1)
+
+    def step(self, state: State, target, generator=None):
+        """One HMC transition for all chains; ``steps`` gradients per chain."""
+        new, info, _ = self.transition(state, target, generator, self.steps,
+                                       self._step_sizes(state.x, generator))
+        return new, info
 
 
 def hmc_proposal(x, p, grad_fn, step_size, num_steps, velocity=lambda p: p):
@@ -203,4 +296,5 @@ def hmc_proposal(x, p, grad_fn, step_size, num_steps, velocity=lambda p: p):
     return y, -q
 
 
-__all__ = ["HMC", "Metric", "hmc_proposal"]
+__all__ = ["HMC", "Metric", "hmc_proposal", "MetricSizeError", "MetricPrecisionError",
+           "DENSE_METRIC_MAX_DIM", "check_dense_size"]

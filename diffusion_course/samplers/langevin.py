@@ -21,8 +21,8 @@ from typing import Any
 
 import torch
 
-from .base import (Info, State, check_initial_log_prob, check_positions, check_step_size,
-                   divergence_mask, standard_normal)
+from .base import (Info, State, check_initial_log_prob, check_initial_score, check_positions,
+                   check_step_size, divergence_mask, outside_support, standard_normal)
 from .rules import (
     langevin_log_density,
     langevin_update,
@@ -30,7 +30,7 @@ from .rules import (
     metropolis_log_ratio,
     select,
 )
-from .targets import log_prob_and_score, require_log_prob, score
+from .targets import has_log_prob, log_prob_and_score, require_log_prob, score
 
 # ---------------------------------------------------------------------------
 # Helpers
@@ -63,28 +63,55 @@ class ULA(_StepSized):
 
     Needs only the score, so score networks qualify. A step that leaves the
     finite numbers (h far too large) is not taken: the chain stays at its last
-    finite point and the step is counted as a divergence.
+    finite point and the step is counted as a divergence. With
+    ``check_support`` (the default) and a target that has ``log_prob``, the
+    start must have finite log-density and a step to where it is ``-inf`` is
+    not taken either (counted in ``extra["outside_support"]``); a score-only
+    target, or ``check_support=False``, skips those evaluations.
+
+    Every step also reports the secant estimate
+    ``||s(y) - s(x)|| / ||y - x||`` of the score's Lipschitz constant L
+    (``extra["lipschitz"]``): the scheme is stable only for h < 2 / L, and
+    ``sample`` warns when the step is beyond it.
     """
 
     step_size: Any = 0.1
+    check_support: bool = True
     target_accept = None  # no acceptance to tune against
 
     def __post_init__(self):
         check_step_size(self.step_size)
 
     def init(self, x: torch.Tensor, target) -> State:
-        """Cache the score at ``x: (chains, dim)``."""
+        """Cache the score at ``x: (chains, dim)`` (and check log p there when it exists)."""
         check_positions(x, "x")
-        return State(x=x, score=score(target, x))
+        if self.check_support and has_log_prob(target):
+            lp, s = log_prob_and_score(target, x)
+            check_initial_log_prob(lp, "x")
+        else:
+            s = score(target, x)
+        check_initial_score(s, "x")
+        return State(x=x, score=s)
 
     def step(self, state: State, target, generator=None):
         """One ULA step for all chains; one gradient per chain."""
-        y = langevin_update(state.x, state.score, self.step_size, _noise(state.x, generator))
-        s_y = score(target, y)
-        ok = _finite_rows(y) & _finite_rows(s_y)
-        new = State(x=select(ok, y, state.x), score=select(ok, s_y, state.score), step=state.step + 1)
+        x = state.x
+        y = langevin_update(x, state.score, self.step_size, _noise(x, generator))
+        if self.check_support and has_log_prob(target):
+            lp_y, s_y = log_prob_and_score(target, y)
+            outside = outside_support(lp_y, y, s_y)
+            ok = _finite_rows(y) & _finite_rows(s_y) & torch.isfinite(lp_y)
+        else:
+            s_y = score(target, y)
+            outside = torch.zeros_like(y[:, 0], dtype=torch.bool)
+            ok = _finite_rows(y) & _finite_rows(s_y)
+        new = State(x=select(ok, y, x), score=select(ok, s_y, state.score), step=state.step + 1)
         ones = torch.ones_like(y[:, 0])
-        return new, Info(ones, ok, ~ok, torch.zeros_like(ones), grad_evals=1)
+        step_norm = torch.linalg.vector_norm(y - x, dim=-1)
+        lip = torch.linalg.vector_norm(s_y - state.score, dim=-1) / step_norm.clamp_min(1e-300)
+        lip = torch.where(ok, lip, 0.0)
+        extra = {"outside_support": outside, "lipschitz": lip}
+        return new, Info(ones, ok, ~ok & ~outside, torch.zeros_like(ones), grad_evals=1, extra=extra)
 
 
 # ---------------------------------------------------------------------------
@@ -112,6 +139,7 @@ class MALA(_StepSized):
         check_positions(x, "x")
         lp, s = log_prob_and_score(target, x)
         check_initial_log_prob(lp, "x")
+        check_initial_score(s, "x")
         return State(x=x, log_prob=lp, score=s)
 
     def step(self, state: State, target, generator=None):
@@ -126,7 +154,10 @@ class MALA(_StepSized):
         new = State(x=select(accepted, y, x), log_prob=torch.where(accepted, lp_y, state.log_prob),
                     score=select(accepted, s_y, state.score), step=state.step + 1)
         energy_error = -log_ratio  # never NaN: metropolis_log_ratio maps NaN to -inf
-        return new, Info(accept_prob, accepted, divergence_mask(energy_error), energy_error, grad_evals=1)
+        outside = outside_support(lp_y, y, s_y)  # a support boundary, not a divergence
+        divergent = divergence_mask(energy_error) & ~outside
+        return new, Info(accept_prob, accepted, divergent, energy_error, grad_evals=1,
+                         extra={"outside_support": outside})
 
 
 # ---------------------------------------------------------------------------

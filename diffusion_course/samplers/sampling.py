@@ -25,6 +25,8 @@ from .adaptation import (
     stan_windows,
 )
 from .base import State, check_positions
+from .hmc import check_dense_size
+from .problems import diagnose, summary_line, warn
 
 # ---------------------------------------------------------------------------
 # Configuration and result records
@@ -65,6 +67,12 @@ class SampleResult:
     and chains; kernel: the kernel used for sampling, with ``step_size`` and
     ``inverse_mass`` as adapted; mean, var: running ``(chains, dim)`` moments
     of the draws (always kept, so huge runs can skip ``samples``).
+    extra: the kernel's per-draw records ``(num_samples, chains)`` (NUTS's
+    ``tree_depth`` and ``num_steps``, the ``energy`` used for E-BFMI,
+    ``outside_support``, ULA's ``lipschitz``) and what warm-up adapted beyond
+    the step and metric (``"trajectory"``: the chosen length and why).
+    problems: the ``SamplerWarning`` sentences of ``problems.diagnose``;
+    summary_line: the run in one line.
     """
 
     samples: torch.Tensor | None
@@ -82,6 +90,8 @@ class SampleResult:
     mean: torch.Tensor
     var: torch.Tensor
     extra: dict = field(default_factory=dict)
+    problems: list = field(default_factory=list)
+    summary_line: str = ""
 
     @property
     def accept_rate(self) -> float:
@@ -98,6 +108,11 @@ class SampleResult:
     @property
     def inverse_mass(self):
         return getattr(self.kernel, "inverse_mass", None)
+
+    @property
+    def num_leapfrog(self):
+        """HMC's number of leapfrog steps in the sampling phase (adapted or given)."""
+        return getattr(self.kernel, "steps", None)
 
 
 # ---------------------------------------------------------------------------
@@ -134,8 +149,8 @@ def _sync(x: torch.Tensor) -> None:
 
 
 def _warmup(kernel, target, state, num_warmup, adapt, generator, bar, callback):
-    """Run ``num_warmup`` adaptive steps; return the tuned kernel, state and counts."""
-    grads, divergences = 0, 0
+    """Run ``num_warmup`` adaptive steps; return the tuned kernel, state, counts and records."""
+    grads, divergences, records = 0, 0, {}
     da, base = None, getattr(kernel, "step_size", None)
     if adapt is not None and adapt.step_size and num_warmup > 0:
         h = find_reasonable_step_size(kernel, state, target, generator, adapt.target_accept)
@@ -145,10 +160,22 @@ def _warmup(kernel, target, state, num_warmup, adapt, generator, bar, callback):
     estimator = MassMatrixEstimator(adapt.mass) if windows else None
     window_ends = {end for _, end in windows}
     in_window = lambda i: any(a <= i < b for a, b in windows)
+    # Kernels that adapt their trajectory (HMC's quarter-period rule, ChEES) bring an adapter.
+    make_adapter = getattr(kernel, "trajectory_adapter", None)
+    adapter = make_adapter(num_warmup, windows) if make_adapter and adapt and num_warmup > 0 else None
+    lipschitz, unstable = 0.0, 0
     for i in range(num_warmup):
+        previous = state
         state, info = kernel.step(state, target, generator)
         grads += info.grad_evals * state.x.shape[0]
         divergences += int(info.divergent.sum().item())
+        if info.extra and "lipschitz" in info.extra:  # ULA's stability check
+            lip = info.extra["lipschitz"]
+            h_now = torch.as_tensor(kernel.step_size, dtype=lip.dtype).reshape(-1)
+            unstable += int((lip * h_now.max() >= 2.0).sum())
+            lipschitz = max(lipschitz, float(lip.max()))
+        if adapter is not None:
+            kernel = adapter.observe(i, kernel, previous, state, info)
         if da is not None:
             h = da.update(torch.nan_to_num(info.accept_prob, nan=0.0)).to(state.x)
             kernel = kernel.with_step_size(compose_step(base, h))
@@ -168,7 +195,31 @@ def _warmup(kernel, target, state, num_warmup, adapt, generator, bar, callback):
         bar.update(1)
     if da is not None:
         kernel = kernel.with_step_size(compose_step(base, da.pooled()))
-    return kernel, state, grads, divergences
+    if adapter is not None:
+        kernel = adapter.finish(kernel)
+        records["trajectory"] = adapter.record
+    if num_warmup and lipschitz:
+        records["warmup_lipschitz"], records["warmup_unstable"] = lipschitz, unstable
+    return kernel, state, grads, divergences, records
+
+
+class _ExtraRecorder:
+    """Per-draw storage of a kernel's ``Info.extra`` tensors, ``(num_samples, chains)`` each."""
+
+    def __init__(self, num_samples: int):
+        self.n, self.store = num_samples, {}
+
+    def add(self, i: int, extra, first_of_thin: bool) -> None:
+        if not extra:
+            return
+        for key, value in extra.items():
+            if key not in self.store:
+                self.store[key] = torch.zeros((self.n,) + tuple(value.shape), dtype=value.dtype,
+                                              device=value.device)
+            if value.dtype == torch.bool and not first_of_thin:
+                self.store[key][i] |= value  # any thinned step counts
+            else:
+                self.store[key][i] = value
 
 
 # ---------------------------------------------------------------------------
@@ -177,7 +228,8 @@ def _warmup(kernel, target, state, num_warmup, adapt, generator, bar, callback):
 
 def sample(kernel, target, x0: torch.Tensor, num_samples: int, warmup: int = 0, adapt="auto",
            seed: int | None = 0, generator: torch.Generator | None = None, progress: bool = False,
-           store: bool = True, thin: int = 1, callback: Callable | None = None) -> SampleResult:
+           store: bool = True, thin: int = 1, callback: Callable | None = None,
+           diagnose_run: bool = True) -> SampleResult:
     """Run ``kernel`` on ``target`` from ``x0: (chains, dim)``.
 
     Args:
@@ -193,8 +245,18 @@ def sample(kernel, target, x0: torch.Tensor, num_samples: int, warmup: int = 0, 
         store: keep all draws; ``False`` keeps only running moments.
         thin: keep every ``thin``-th iteration.
         callback: optional ``callback(dict)`` after every iteration.
+        diagnose_run: check the finished run (``problems.diagnose``), issue a
+            ``SamplerWarning`` per problem and fill ``problems`` and
+            ``summary_line``; ``False`` skips it (R-hat and ESS cost a sort of
+            the draws).
     Returns:
         A ``SampleResult``; ``result.kernel`` carries the adapted parameters.
+    Raises:
+        ValueError (``base.UnsupportedDtypeError`` for float16/bfloat16,
+        ``base.NonFiniteStartError`` for a start with non-finite log p or
+        score, ``hmc.MetricSizeError`` for a dense metric above
+        ``hmc.DENSE_METRIC_MAX_DIM``, ``hmc.MetricPrecisionError`` for a dense
+        metric float32 cannot hold), naming the input.
     """
     check_positions(x0, "x0")
     if not (isinstance(num_samples, int) and num_samples >= 1):
@@ -208,15 +270,17 @@ def sample(kernel, target, x0: torch.Tensor, num_samples: int, warmup: int = 0, 
         generator.manual_seed(0 if seed is None else seed)
     adapt = _resolve_adapt(adapt, kernel)
     chains, dim = x0.shape
+    if adapt is not None and adapt.mass == "dense" and warmup > 0:
+        check_dense_size(dim)
     bar = tqdm(total=warmup + num_samples * thin, disable=not progress, desc=type(kernel).__name__)
 
     start = time.perf_counter()
     try:
         state = kernel.init(x0, target)
     except ValueError as err:
-        raise ValueError(f"x0: {err}") from err
-    kernel, state, warm_grads, warm_div = _warmup(kernel, target, state, warmup, adapt, generator,
-                                                  bar, callback)
+        raise type(err)(f"x0: {err}") from err
+    kernel, state, warm_grads, warm_div, records = _warmup(kernel, target, state, warmup, adapt,
+                                                           generator, bar, callback)
     _sync(x0)
     warmup_time = time.perf_counter() - start
 
@@ -228,13 +292,14 @@ def sample(kernel, target, x0: torch.Tensor, num_samples: int, warmup: int = 0, 
     stamps, grads_at = np.empty(num_samples), np.empty(num_samples, dtype=np.int64)
     mean = torch.zeros(chains, dim, **opts)
     m2 = torch.zeros(chains, dim, **opts)
-    grads = 0
+    grads, extras = 0, _ExtraRecorder(num_samples)
     start = time.perf_counter()
     for i in range(num_samples):
-        for _ in range(thin):
+        for t in range(thin):
             state, info = kernel.step(state, target, generator)
             grads += info.grad_evals * chains
             divergent[i] |= info.divergent
+            extras.add(i, info.extra, t == 0)
             if callback is not None:
                 callback({"phase": "sampling", "iteration": i, "state": state, "info": info})
             bar.update(1)
@@ -248,11 +313,16 @@ def sample(kernel, target, x0: torch.Tensor, num_samples: int, warmup: int = 0, 
         stamps[i], grads_at[i] = time.perf_counter() - start, grads
     bar.close()
     var = m2 / max(num_samples - 1, 1)
-    return SampleResult(samples=draws, accept_prob=accept, divergent=divergent, energy_error=energy,
-                        timestamps=stamps, grad_evals_at=grads_at, grad_evals=grads,
-                        warmup_grad_evals=warm_grads, warmup_time=warmup_time,
-                        warmup_divergences=warm_div, kernel=kernel, final_state=state,
-                        mean=mean, var=var)
+    result = SampleResult(samples=draws, accept_prob=accept, divergent=divergent,
+                          energy_error=energy, timestamps=stamps, grad_evals_at=grads_at,
+                          grad_evals=grads, warmup_grad_evals=warm_grads, warmup_time=warmup_time,
+                          warmup_divergences=warm_div, kernel=kernel, final_state=state,
+                          mean=mean, var=var, extra={**extras.store, **records})
+    if diagnose_run:
+        result.problems, stats = diagnose(result, kernel)
+        result.summary_line = summary_line(result, kernel, stats)
+        warn(result.problems)
+    return result
 
 
 __all__ = ["sample", "SampleResult", "Adaptation"]
