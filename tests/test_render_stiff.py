@@ -51,8 +51,8 @@ def test_total_internal_reflection_inside_a_glass_sphere():
     d = {"camera": {"position": [0, 0, 0], "target": [0, 0, -1], "fov": 60, "resolution": [4, 4]},
          "materials": {"glass": {"type": "dielectric", "ior": 1.5},
                        "black": {"type": "diffuse", "reflectance": 0.0}},
-         "shapes": [{"type": "sphere", "radius": 0.5, "material": "glass"},
-                    {"type": "sphere", "radius": 3.0, "material": "black", "flip": True, "emission": 2.0}],
+         "shapes": [{"type": "sphere", "center": [0, 0, 0], "radius": 0.5, "material": "glass"},
+                    {"type": "sphere", "center": [0, 0, 0], "radius": 3.0, "material": "black", "flip": True, "emission": 2.0}],
          "render": {"max_depth": 200, "rr_depth": 200}}
     scene = scene_from_dict(d)
     totals = path_totals(scene, "path", 4000, seed=0)[0]
@@ -75,7 +75,8 @@ def test_extreme_emitters_scale_linearly(radiance, name):
 def test_pixels_that_see_nothing_are_black():
     d = {"camera": {"position": [0, 0, 5], "target": [0, 0, 0], "fov": 30, "resolution": [16, 16]},
          "materials": {"w": {"type": "diffuse", "reflectance": 0.5}},
-         "shapes": [{"type": "sphere", "radius": 0.5, "material": "w", "emission": 1.0}]}
+         "shapes": [{"type": "sphere", "center": [0, 0, 0], "radius": 0.5, "material": "w",
+                     "emission": 1.0}]}
     scene = scene_from_dict(d)
     for name in INTEGRATORS:
         img = render(scene, name, spp=8).image

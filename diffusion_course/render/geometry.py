@@ -19,7 +19,13 @@ innermost axis, so torch vectorizes along them and the reductions over
 primitives (nearest hit, any hit) are row-wise minima.
 
 Ray origins are offset off the surface by the caller (:func:`offset_origin`),
-so intersection keeps only ``t > 0``. Not about materials or lights.
+so intersection keeps only ``t > 0``. The offset is relative, in the spirit of
+Mitsuba's ``RayEpsilon * (1 + max|p|)`` but with the ``1`` replaced by the
+scene's extent (:attr:`Geometry.extent`, its largest coordinate in magnitude):
+the rounding error of a hit point grows with the magnitude of the coordinates
+that produced it, so an offset proportional to both is right at every scale,
+and a scene scaled by any factor renders the same image (tested from 1e-6 to
+1e6). Not about materials or lights.
 """
 
 from __future__ import annotations
@@ -33,38 +39,44 @@ from .sampling import dot, norm, square_to_triangle, square_to_uniform_sphere, t
 __all__ = ["Geometry", "offset_origin", "shadow_ray", "RAY_EPSILON"]
 
 # Relative offset of spawned ray origins along the geometric normal: large
-# enough to leave the float32 rounding shell of the surface (about 1e-7 * |p|),
-# small enough to stay invisible (no light leaks at the creases of the boxes).
+# enough to leave the float32 rounding shell of the surface (about 1e-7 times
+# the coordinates' magnitude), small enough to stay invisible (no light leaks
+# at the creases of the boxes).
 RAY_EPSILON = 1e-4
 
 
-def offset_origin(p: torch.Tensor, ng: torch.Tensor, d: torch.Tensor) -> torch.Tensor:
+def offset_origin(p: torch.Tensor, ng: torch.Tensor, d: torch.Tensor,
+                  extent: float = 1.0) -> torch.Tensor:
     """Move ``p`` (on a surface with normal ``ng``) off the surface, to ``d``'s side.
 
-    ``p, ng, d``: ``(N, 3)``. The offset scales with ``|p|`` so it beats float32
-    rounding anywhere in the scene (avoids self-intersection "acne").
+    ``p, ng, d``: ``(N, 3)``. The offset ``RAY_EPSILON * (extent + max|p|)``
+    scales with the point's and the scene's magnitude (``extent``: the scene's
+    :attr:`Geometry.extent`), so it beats float32 rounding anywhere in a scene
+    of any size (avoids self-intersection "acne"). ``extent = 1`` is Mitsuba's
+    absolute-plus-relative offset, right for scenes of unit size.
     """
     side = torch.where(dot(d, ng) >= 0, 1.0, -1.0).to(p.dtype)
-    scale = RAY_EPSILON * (1.0 + p.abs().amax(-1))
+    scale = RAY_EPSILON * (extent + p.abs().amax(-1))
     return p + (side * scale)[:, None] * ng
 
 
-def shadow_ray(p, ng, y, ny, wi, dist, unbounded: bool = True):
+def shadow_ray(p, ng, y, ny, wi, dist, unbounded: bool = True, extent: float = 1.0):
     """A visibility ray from ``p`` (normal ``ng``) to ``y`` (normal ``ny``, zero for points).
 
-    Both ends are offset off their surfaces, and the distance is measured
-    between the offset ends, so the target surface itself never counts as an
-    occluder. Rows with ``dist = inf`` (the sun) shoot along ``wi`` without
-    limit; ``unbounded=False`` says there are none (no sun in the scene).
+    Both ends are offset off their surfaces (:func:`offset_origin`, with the
+    scene's ``extent``), and the distance is measured between the offset ends,
+    so the target surface itself never counts as an occluder. Rows with
+    ``dist = inf`` (the sun) shoot along ``wi`` without limit;
+    ``unbounded=False`` says there are none (no sun in the scene).
     All ``(N, 3)`` / ``(N,)``; returns origin, unit direction, ``t_max``.
     """
-    o = offset_origin(p, ng, wi)
+    o = offset_origin(p, ng, wi, extent)
     if not unbounded:
-        v = offset_origin(y, ny, -wi) - o
+        v = offset_origin(y, ny, -wi, extent) - o
         length = norm(v)
         return o, v / length.clamp_min(1e-30)[:, None], length * (1.0 - 1e-5)
     finite = torch.isfinite(dist)
-    target = offset_origin(torch.where(finite[:, None], y, p), ny, -wi)
+    target = offset_origin(torch.where(finite[:, None], y, p), ny, -wi, extent)
     v = target - o
     length = norm(v)
     d = torch.where(finite[:, None], v / length.clamp_min(1e-30)[:, None], wi)
@@ -85,6 +97,9 @@ class Geometry:
             boxes (cubes) among the planar primitives, and box_faces: ``(B, 6)`` the ids of
             their faces at local ``x = -1, +1, y = -1, +1, z = -1, +1`` (or None: no boxes).
             A box's six faces are intersected together by one slab test.
+        extent: the scene's largest coordinate in magnitude (over every primitive's
+            bounding box), the length scale of ray offsets (:func:`offset_origin`);
+            computed from the primitives when not given.
     """
 
     origin: torch.Tensor
@@ -97,8 +112,11 @@ class Geometry:
     sphere_flip: torch.Tensor
     box_to_local: torch.Tensor | None = None
     box_faces: torch.Tensor | None = None
+    extent: float | None = None
 
     def __post_init__(self):
+        if self.extent is None:
+            self.extent = self._extent()
         n = torch.linalg.cross(self.e1, self.e2)
         self._unit_n = n / n.norm(dim=-1, keepdim=True).clamp_min(1e-30)
         # Dual vectors g1, g2: for p in the plane, p - q = a e1 + b e2 with
@@ -138,6 +156,17 @@ class Geometry:
             torch.linalg.cross(self.e1, self.e2).norm(dim=-1) * torch.where(
                 self.is_triangle, 0.5, 1.0).to(self.origin.dtype),
             4.0 * torch.pi * self.radius ** 2])
+
+    def _extent(self) -> float:
+        """Largest coordinate magnitude over the primitives' corners and spheres' boxes."""
+        parts = [torch.zeros(1, dtype=self.origin.dtype, device=self.origin.device)]
+        if self.num_planar:
+            q = self.origin
+            parts.append(torch.cat([q, q + self.e1, q + self.e2, q + self.e1 + self.e2]).abs().reshape(-1))
+        if self.num_spheres:
+            parts.append((self.center.abs() + self.radius[:, None]).reshape(-1))
+        m = float(torch.cat(parts).max())
+        return m if m > 0 else 1.0
 
     @property
     def num_planar(self) -> int:

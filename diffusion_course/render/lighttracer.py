@@ -63,7 +63,7 @@ def light_trace(scene, u: torch.Tensor, max_depth: int | None = None, rr_depth: 
         if live.numel() == 0:
             return
         o, sd, tmax = shadow_ray(p[live], ng[live], cam.position.expand(live.numel(), 3),
-                                 torch.zeros_like(w_cam[live]), w_cam[live], dist[live])
+                                 torch.zeros_like(w_cam[live]), w_cam[live], dist[live], extent=geom.extent)
         ok = (~geom.occluded(o, sd, tmax, spheres)).nonzero().squeeze(1)
         films.append(film[live][ok])
         values.append(val[live][ok])
@@ -82,7 +82,7 @@ def light_trace(scene, u: torch.Tensor, max_depth: int | None = None, rr_depth: 
         wc = -dcam[r]
         val = beta0[g] * (dot(ny[g], wc).clamp_min(0.0) * cam.importance(cos[r]) / dist[r] ** 2)[:, None]
         splat(idx[g], y[g], ny[g], film[r], wc, dist[r], val)
-    o = offset_origin(y, ny, w)
+    o = offset_origin(y, ny, w, geom.extent)
     d, beta = w, beta1
     eta = torch.ones_like(beta[:, 0])
 
@@ -134,7 +134,7 @@ def light_trace(scene, u: torch.Tensor, max_depth: int | None = None, rr_depth: 
             alive = alive & (ub[:, 3] < q)
             beta = beta / q.clamp_min(1e-30)[:, None]
         keep = alive.nonzero().squeeze(1)
-        o = offset_origin(p[keep], ng[keep], wi_w[keep])
+        o = offset_origin(p[keep], ng[keep], wi_w[keep], geom.extent)
         d, idx, beta, eta = wi_w[keep], idx[keep], beta[keep], eta[keep]
         if idx.numel() == 0:
             break

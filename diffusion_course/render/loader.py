@@ -9,7 +9,7 @@ The only place where names map to constructors. A scene file has the keys
 ``shapes``: list of ``{type: rectangle|cube|sphere|mesh, material, emission?, flip?, ...}``
     (rectangle: ``to_world`` applied to Mitsuba's ``[-1, 1]^2`` square with normal
     ``+z``, or ``origin, edge1, edge2``; cube: ``to_world`` of ``[-1, 1]^3``;
-    sphere: ``center, radius``; mesh: ``vertices, faces`` (+ ``to_world``));
+    sphere: ``center, radius`` (both required); mesh: ``vertices, faces`` (+ ``to_world``));
 ``lights`` (optional): ``{type: point, position, intensity}`` or
     ``{type: sun, direction (of travel), irradiance, angular_diameter (degrees)}``;
 ``render`` (optional): ``max_depth`` (path segments), ``rr_depth``.
@@ -86,7 +86,7 @@ def _transform(where, ops):
             t[:3, 3] = torch.tensor(_vec3(f"{w}.translate", val), dtype=torch.float64)
         elif kind == "scale":
             s = _vec3(f"{w}.scale", val)
-            if min(abs(x) for x in s) < 1e-12:
+            if min(abs(x) for x in s) == 0.0:     # (tiny is fine: scenes of any size)
                 raise ValueError(f"{w}.scale: zero scale makes the shape degenerate")
             t[:3, :3] = torch.diag(torch.tensor(s, dtype=torch.float64))
         elif kind == "rotate":
@@ -153,13 +153,38 @@ def _planar_faces(where, shape):
             faces.append((v[f[0]], v[f[1]] - v[f[0]], v[f[2]] - v[f[0]], True))
     out = []
     for j, (q, e1, e2, tri) in enumerate(faces):
-        if torch.linalg.cross(e1, e2).norm() < 1e-10 * max(1.0, float(e1.norm() * e2.norm())):
+        # Relative to the edges' own lengths (collinear or zero edges), so a tiny
+        # shape is fine; what float32 cannot resolve at the scene's size is
+        # caught once the scene's extent is known (scene_from_dict).
+        if torch.linalg.cross(e1, e2).norm() <= 1e-10 * float(e1.norm() * e2.norm()):
             raise ValueError(f"{where}" + (f".faces[{j}]" if kind == "mesh" else "")
                              + ": zero-area (degenerate) shape")
         if flipped_by_m and kind != "mesh":
             e1, e2 = e2, e1          # a mirroring transform must not turn the normal inside out
         out.append((q, e1, e2, tri))
     return out
+
+
+# A length below RESOLVABLE times the scene's extent (its largest coordinate) is
+# under float32's resolution there (2^-24 = 6e-8): such a shape cannot be hit
+# or sampled reliably. Relative, so a scene of any size loads the same.
+RESOLVABLE = 1e-7
+
+
+def _check_resolvable(planar, spheres):
+    """Named error for a primitive too small for float32 at the scene's extent."""
+    corners = [c for q, e1, e2, *_ in planar for c in (q, q + e1, q + e2, q + e1 + e2)]
+    mags = [float(torch.stack(corners).abs().max())] if corners else []
+    mags += [max(abs(x) for x in c) + r for c, r, *_ in spheres]
+    extent = max(mags + [0.0])
+    for q, e1, e2, tri, *_, i in planar:
+        if torch.linalg.cross(e1, e2).norm() <= (RESOLVABLE * extent) ** 2:
+            raise ValueError(f"shapes[{i}]: zero-area (degenerate) shape at the scene's extent "
+                             f"{extent:g} (float32 cannot resolve it)")
+    for c, r, *_, i in spheres:
+        if r <= RESOLVABLE * extent:
+            raise ValueError(f"shapes[{i}].radius: zero-area (degenerate) sphere at the scene's "
+                             f"extent {extent:g} (float32 cannot resolve it)")
 
 
 def _material(where, d):
@@ -253,10 +278,14 @@ def scene_from_dict(d: dict, device=None, dtype=torch.float32, name: str = "scen
         if not isinstance(flip, bool):
             raise ValueError(f"{where}.flip: expected true or false")
         if kind == "sphere":
-            c = _vec3(f"{where}.center", s.get("center", [0, 0, 0]))
-            r = _num(f"{where}.radius", s.get("radius", 1.0), 0.0, math.inf)
-            if r < 1e-9:
-                raise ValueError(f"{where}.radius: zero-area (degenerate) sphere")
+            for key in ("radius", "center"):      # no silent unit sphere at the origin
+                if key not in s:
+                    raise ValueError(f"{where}.{key}: missing (a sphere needs a center and a radius)")
+                if key == "radius":
+                    r = _num(f"{where}.radius", s["radius"], 0.0, math.inf)
+                    if r == 0.0:
+                        raise ValueError(f"{where}.radius: zero-area (degenerate) sphere")
+            c = _vec3(f"{where}.center", s["center"])
             spheres.append((c, r, flip, mat, emission, i))
         else:
             if kind == "rectangle" and "origin" in s and not {"edge1", "edge2"} <= set(s):
@@ -269,6 +298,7 @@ def scene_from_dict(d: dict, device=None, dtype=torch.float32, name: str = "scen
                 if flip:
                     e1, e2 = e2, e1
                 planar.append((q, e1, e2, tri, mat, emission, i))
+    _check_resolvable(planar, spheres)
     t = lambda rows, shape: torch.tensor(rows, **kw).reshape((len(rows),) + shape)  # noqa: E731
     e1 = t([p[1].tolist() for p in planar], (3,))
     e2 = t([p[2].tolist() for p in planar], (3,))
@@ -300,7 +330,7 @@ def scene_from_dict(d: dict, device=None, dtype=torch.float32, name: str = "scen
         hi.append(torch.tensor(c, dtype=torch.float64) + r)
     lo, hi = torch.stack(lo).min(0).values, torch.stack(hi).max(0).values
     center = (lo + hi) / 2
-    bounds = (center.to(**kw), float((hi - lo).norm() / 2) * 1.01 + 1e-6)
+    bounds = (center.to(**kw), float((hi - lo).norm() / 2) * 1.01)   # relative: any scale
     # -- lights ----------------------------------------------------------------
     pts_pos, pts_int, sun_dir, sun_rad, sun_cos = [], [], [], [], []
     for i, light in enumerate(d.get("lights", []) or []):

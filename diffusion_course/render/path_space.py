@@ -75,7 +75,7 @@ def _bsdf(scene, mat, ng, w_a, w_b, what):
 
 def _visible(scene, a, na, b, nb):
     w, d = _unit(b - a)
-    o, sd, tmax = shadow_ray(a, na, b, nb, w, d)
+    o, sd, tmax = shadow_ray(a, na, b, nb, w, d, extent=scene.geometry.extent)
     return ~scene.geometry.occluded(o, sd, tmax)
 
 

@@ -174,7 +174,7 @@ def path_trace(scene, u: torch.Tensor, nee: bool = True, max_depth: int | None =
             live = (contrib.amax(-1) > 0).nonzero().squeeze(1)
             if live.numel():
                 origin, sd, tmax = shadow_ray(*(take(x, live) for x in (
-                    pp, ngg, ls.point, ls.normal, ls.wi, ls.dist)), unbounded=sun)
+                    pp, ngg, ls.point, ls.normal, ls.wi, ls.dist)), unbounded=sun, extent=geom.extent)
                 blocked = geom.occluded(origin, sd, tmax, spheres)
                 value_t.index_add_(1, take(ii(idx), live), (take(contrib, live) * (~blocked)[:, None]).T)
 
@@ -197,5 +197,5 @@ def path_trace(scene, u: torch.Tensor, nee: bool = True, max_depth: int | None =
             break
         p, ng, d, idx, beta, eta, prev_pdf, prev_delta = (
             take(x, keep) for x in (p, ng, wi_w, idx, beta, eta, prev_pdf, prev_delta))
-        o = offset_origin(p, ng, d)
+        o = offset_origin(p, ng, d, geom.extent)
     return film, value_t.T
