@@ -340,16 +340,18 @@ class Geometry:
             n = torch.where((prim >= self.num_planar)[:, None], ns, n)
         return n
 
-    def sample_point(self, prim: torch.Tensor, u: torch.Tensor, spheres: bool = True):
+    def sample_point(self, prim: torch.Tensor, u: torch.Tensor, spheres: bool = True,
+                     planar: bool = True):
         """Uniform-by-area point on each primitive. ``prim (N,)``, ``u (N, 2)``.
 
         Returns the point ``(N, 3)`` and its normal ``(N, 3)``; the density is
-        ``1 / self.areas[prim]``.
+        ``1 / self.areas[prim]``. ``spheres=False`` / ``planar=False`` say that no
+        ``prim`` is a sphere / a planar primitive (that code is skipped).
         """
         pl = prim.clamp(max=max(self.num_planar - 1, 0))
         p = torch.zeros(u.shape[0], 3, dtype=u.dtype, device=u.device)
         n = torch.zeros_like(p)
-        if self.num_planar:
+        if planar and self.num_planar:
             ab = u
             if self._has_tri:     # (the square root warp only where a scene has triangles)
                 ab = torch.where(take(self.is_triangle, pl)[:, None], square_to_triangle(u), u)

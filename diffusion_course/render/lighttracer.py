@@ -15,10 +15,14 @@ sum of the splats in each pixel (``N`` light paths). Transport runs in
 importance mode (no ``eta^2`` scaling at refraction) and, with perturbed shading
 normals, with Veach's correction ``|wo.ns| |wi.ng| / (|wo.ng| |wi.ns|)``
 (Veach 1997, Eq. 5.19). Delta-position lights (points) and the sun cannot be
-seen directly by the pinhole, in light tracing as in path tracing.
+seen directly by the pinhole, in light tracing as in path tracing. Where no
+pixel sees anything but delta surfaces the image must stay black, and
+:func:`light_trace` warns so (``Scene.pixels_see_only_delta``).
 """
 
 from __future__ import annotations
+
+import warnings
 
 import torch
 
@@ -53,6 +57,10 @@ def light_trace(scene, u: torch.Tensor, max_depth: int | None = None, rr_depth: 
     if u.dim() != 2 or u.shape[1] < light_dimension(max_depth):
         raise ValueError(f"u: expected shape (N, {light_dimension(max_depth)}), got {tuple(u.shape)}")
     geom, lights, mats, cam = scene.geometry, scene.lights, scene.materials, scene.camera
+    if scene.pixels_see_only_delta():
+        warnings.warn(f"scene {scene.name!r}: every pixel sees only delta (specular) surfaces, "
+                      "which light paths cannot connect to the pinhole through: the light "
+                      "tracer's image stays black; use path or path_mis", stacklevel=2)
     spheres = feats.spheres
     active_kinds = list(feats.materials) if feats.forced else None
     films, values, paths = [], [], []

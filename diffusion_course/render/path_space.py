@@ -128,7 +128,8 @@ def technique_pdfs(scene, path: Path) -> dict[str, torch.Tensor]:
     p_cam = _camera_chain(scene, path, ng, mat, k)
     p_area = scene.lights.prim_pdf_area[path.prims[:, -1]]
     if k >= 2:
-        p_nee = _camera_chain(scene, path, ng, mat, k - 1) * p_area
+        p_nee = _camera_chain(scene, path, ng, mat, k - 1) * scene.lights.pdf_nee_area(
+            pts[:, -2], pts[:, -1], ng[:, -1], path.prims[:, -1])
     else:
         p_nee = torch.zeros(n, dtype=pts.dtype, device=pts.device)
     # Light tracing: x_k by area, cosine-weighted emission towards x_{k-1}, then BSDF sampling.

@@ -97,6 +97,26 @@ class Scene:
         has_waves = bool((waves.amplitude[prim_material.unique()] != 0).any())
         self.features = Features(tuple(materials.used), emitters, geometry.num_spheres > 0, has_waves)
 
+    def pixels_see_only_delta(self) -> bool:
+        """Whether no pixel centre sees a non-delta surface or an emitter directly.
+
+        Then light tracing can reach no pixel (a pinhole is reached from a light
+        path only through a connection at a non-delta vertex, or from an emitter
+        seen directly): its image is black, however many paths it traces. One
+        camera ray per pixel, traced once and remembered.
+        """
+        if getattr(self, "_only_delta", None) is None:
+            cam = self.camera
+            i = torch.arange(cam.num_pixels, device=self.device)
+            film = torch.stack([((i % cam.width).to(self.dtype) + 0.5) / cam.width,
+                                ((i // cam.width).to(self.dtype) + 0.5) / cam.height], -1)
+            o, d = cam.generate_ray(film)
+            _, prim = self.geometry.intersect(o, d, self.features.spheres)
+            hit = prim[prim >= 0]
+            seen = (~self.materials.delta[self.prim_material[hit]]) | self.lights.emits[hit]
+            self._only_delta = not bool(seen.any())
+        return self._only_delta
+
     @property
     def device(self):
         return self.geometry.origin.device
