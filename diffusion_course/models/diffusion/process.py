@@ -11,7 +11,9 @@ is fixed. This file holds that encoder's closed forms, for any schedule of
   + sqrt(alpha_bar_{t|s}) (1 - alpha_bar_s) / (1 - alpha_bar_t) x_t`` and
   ``var = (1 - alpha_bar_s) / (1 - alpha_bar_t) beta_{t|s}``;
 * the three network outputs ``eps``, ``x0``, ``v = alpha eps - sigma x_0``
-  (Salimans & Ho 2022) and the score ``-eps / sigma``, with conversions.
+  (Salimans & Ho 2022) and the score ``-eps / sigma``: their conversions live in
+  ``diffusion_course.models.parameterisation`` (shared with the score models)
+  and are re-exported here.
 
 Coefficients are computed from ``log alpha_bar`` (float64 for discrete
 schedules) and cast to the data's dtype at the end. Times ``t`` are tensors of
@@ -22,27 +24,8 @@ from __future__ import annotations
 
 import torch
 
-PREDICTIONS = ("eps", "x0", "v", "score")
-
-# ---------------------------------------------------------------------------
-# Helpers
-
-
-def expand(coef: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
-    """Reshape a per-example ``(batch,)`` (or scalar) coefficient to broadcast over ``x``."""
-    if not isinstance(coef, torch.Tensor):
-        # A Python float: build it in x's dtype (as_tensor would round it to float32 first).
-        return torch.tensor(coef, dtype=x.dtype, device=x.device)
-    coef = coef.to(x.device)
-    if coef.dim() == 0:
-        return coef.to(x.dtype)
-    return coef.to(x.dtype).reshape(coef.shape + (1,) * (x.dim() - coef.dim()))
-
-
-def _check_prediction(prediction: str) -> None:
-    if prediction not in PREDICTIONS:
-        raise ValueError(f"prediction: must be one of {PREDICTIONS}, got {prediction!r}")
-
+from diffusion_course.models.parameterisation import (PREDICTIONS, convert, expand,
+                                                     from_x0_eps, to_x0_eps)
 
 # ---------------------------------------------------------------------------
 # Forward process and posterior
@@ -92,55 +75,6 @@ def q_posterior(schedule, x0: torch.Tensor, x_t: torch.Tensor, t: torch.Tensor,
                                                   schedule.log_alpha_bar(s))
     mean = expand(c_x0, x0) * x0 + expand(c_xt, x_t) * x_t
     return mean, variance.to(x0.dtype)
-
-
-# ---------------------------------------------------------------------------
-# Parameterisations
-
-
-def to_x0_eps(output: torch.Tensor, x_t: torch.Tensor, alpha, sigma, prediction: str = "eps"):
-    """Turn a model output into ``(x0_hat, eps_hat)``.
-
-    ``eps``: ``x0 = (x_t - sigma eps) / alpha``; ``x0``: ``eps = (x_t - alpha x0) / sigma``;
-    ``v``: ``x0 = alpha x_t - sigma v``, ``eps = sigma x_t + alpha v`` (uses
-    ``alpha^2 + sigma^2 = 1``); ``score``: ``eps = -sigma score``.
-
-    Args:
-        output, x_t: ``(batch, ...)``; alpha, sigma: ``(batch,)`` or scalars.
-    """
-    _check_prediction(prediction)
-    a, s = expand(alpha, x_t), expand(sigma, x_t)
-    if prediction == "eps":
-        return (x_t - s * output) / a, output
-    if prediction == "x0":
-        return output, (x_t - a * output) / s
-    if prediction == "v":
-        return a * x_t - s * output, s * x_t + a * output
-    eps = -s * output
-    return (x_t - s * eps) / a, eps
-
-
-def from_x0_eps(x0: torch.Tensor, eps: torch.Tensor, alpha, sigma, prediction: str = "eps"):
-    """The model output in ``prediction``'s parameterisation, given ``x0`` and ``eps``.
-
-    Args:
-        x0, eps: ``(batch, ...)``; alpha, sigma: ``(batch,)`` or scalars.
-    """
-    _check_prediction(prediction)
-    a, s = expand(alpha, x0), expand(sigma, x0)
-    if prediction == "eps":
-        return eps
-    if prediction == "x0":
-        return x0
-    if prediction == "v":
-        return a * eps - s * x0
-    return -eps / s
-
-
-def convert(output: torch.Tensor, x_t: torch.Tensor, alpha, sigma, source: str, target: str):
-    """Re-express a model output from ``source`` to ``target`` parameterisation."""
-    x0, eps = to_x0_eps(output, x_t, alpha, sigma, source)
-    return from_x0_eps(x0, eps, alpha, sigma, target)
 
 
 __all__ = [
