@@ -155,3 +155,28 @@ def leapfrog(x: torch.Tensor, p: torch.Tensor, grad_fn: Callable, step_size, num
 
 
 __all__ = ["euler_maruyama_step", "euler_maruyama", "brownian_motion", "leapfrog"]
+
+
+# ---------------------------------------------------------------------------
+# ODE steps (the probability-flow ODE of score models)
+
+
+def euler_step(x: torch.Tensor, velocity: torch.Tensor, dt):
+    """One explicit Euler step of dx/dt = v: ``x + dt * v``.
+
+    Args:
+        x, velocity: ``(chains, ...)``; dt: float or broadcastable tensor (may be negative).
+    """
+    return x + dt * velocity
+
+
+def heun_step(x: torch.Tensor, velocity: torch.Tensor, velocity_next: torch.Tensor, dt):
+    """Heun's (trapezoidal) correction: ``x + dt/2 * (v(x) + v(x + dt v(x)))``.
+
+    ``velocity_next`` is the velocity at the Euler point ``euler_step(x, velocity, dt)``
+    at the end of the interval; second order.
+    """
+    return x + (0.5 * dt) * (velocity + velocity_next)
+
+
+__all__ += ["euler_step", "heun_step"]

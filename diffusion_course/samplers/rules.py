@@ -141,3 +141,35 @@ __all__ = [
     "metropolis_accept",
     "select",
 ]
+
+
+# ---------------------------------------------------------------------------
+# The predictor-corrector's Langevin step size
+
+
+def snr_step_size(score: torch.Tensor, noise: torch.Tensor, snr, alpha=1.0) -> torch.Tensor:
+    """Langevin corrector step from a signal-to-noise ratio (Song et al. 2021, Alg. 4-5).
+
+    ``h = 2 alpha (snr ||z|| / ||score||)^2``, chosen so that the drift and the
+    noise of the step keep a fixed ratio, ``||h score|| / ||sqrt(2h) z|| = snr
+    sqrt(alpha)``, whatever the score's scale. Used as
+    ``langevin_update(x, score, h, z)``. The norms are per-chain norms averaged
+    over the chains (as in the paper's released code, not per chain as Alg. 4
+    reads): a chain sitting where its score nearly vanishes (between modes)
+    would otherwise get an unbounded step. Where every score is zero the step is 0.
+
+    Args:
+        score, noise: ``(chains, ...)``; snr: float >= 0; alpha: float.
+    Returns:
+        a 0-dim tensor ``h``.
+    """
+    if snr < 0:
+        raise ValueError(f"snr: must be >= 0, got {snr}")
+    g = score.reshape(score.shape[0], -1).norm(dim=1).mean()
+    z = noise.reshape(noise.shape[0], -1).norm(dim=1).mean()
+    if not g > 0:
+        return torch.zeros((), dtype=score.dtype, device=score.device)
+    return 2.0 * alpha * (snr * z / g) ** 2
+
+
+__all__ += ["snr_step_size"]

@@ -154,6 +154,10 @@ class SDE(abc.ABC):
         dt = _t64(t) - _t64(s)
         return self.drift(x, t) * expand(dt, x), self.diffusion(t) * torch.sqrt(dt)
 
+    def ancestral_times(self, n: int) -> torch.Tensor:
+        """``(n,)`` float64 times of the ancestral predictor: ``linspace(1, t_min, n)``."""
+        return torch.linspace(1.0, self.t_min, n, dtype=torch.float64)
+
     def ancestral_step(self, x, score, t, s, noise):
         """One ancestral step from ``t`` to ``s < t`` (``s = None``: to the data)."""
         raise ValueError(f"sde: the ancestral predictor is defined for the VP and VE SDEs "
@@ -227,16 +231,16 @@ class VPSDE(SDE):
                               dtype=torch.float64)
 
     def ddpm_schedule(self):
-        """The ``DiscreteSchedule`` of ``discrete_betas``; step ``k`` sits at ``t = k / (N - 1)``."""
+        """The ``DiscreteSchedule`` of ``discrete_betas``; its step ``k`` sits at ``t = (k + 1) / N``."""
         from diffusion_course.models.diffusion.schedules import DiscreteSchedule
 
         return DiscreteSchedule(self.discrete_betas)
 
     def _table_log_alpha_bar(self, t) -> torch.Tensor:
-        """``log alpha_bar`` of the DDPM table at step ``k = round(t (N - 1))`` (0 for ``None``)."""
+        """``log alpha_bar`` of the DDPM table at step ``k = round(t N) - 1`` (0 for ``None``)."""
         if t is None:
             return torch.zeros((), dtype=torch.float64)
-        k = torch.round(_t64(t) * (self.N - 1)).long()
+        k = (torch.round(_t64(t) * self.N).long() - 1).clamp(0, self.N - 1)
         table = torch.cumsum(torch.log1p(-self.discrete_betas), 0)
         return table.to(k.device)[k]
 
@@ -245,6 +249,12 @@ class VPSDE(SDE):
         # b = 1 - alpha_t^2 / alpha_s^2 (Song et al. Eq. 46 with the kernel's exact b).
         b = -torch.expm1(2.0 * (self.log_alpha(t) - self.log_alpha(s)))
         return expand(torch.sqrt(1.0 - b) - 1.0, x) * x, torch.sqrt(b)
+
+    def ancestral_times(self, n: int) -> torch.Tensor:
+        """DDPM's trailing grid of ``n`` table steps ``k``, as times ``(k + 1) / N`` (float64)."""
+        from diffusion_course.models.diffusion.grids import time_grid
+
+        return (time_grid(self.ddpm_schedule(), n, "trailing").double() + 1.0) / self.N
 
     def ancestral_step(self, x, score, t, s, noise):
         """DDPM's ancestral step on its table (Song et al. Eq. 47; Ho et al. Alg. 2, var = beta).
@@ -279,6 +289,9 @@ class SubVPSDE(VPSDE):
 
     def discretize(self, x, t, s):
         return SDE.discretize(self, x, t, s)
+
+    def ancestral_times(self, n):
+        return SDE.ancestral_times(self, n)
 
     def ancestral_step(self, x, score, t, s, noise):
         return SDE.ancestral_step(self, x, score, t, s, noise)
