@@ -21,11 +21,32 @@ Three techniques sample such a path, each with its density in area measure:
 * ``"light"``: ``x_k`` on the light, a cosine-weighted direction to ``x_{k-1}``,
   BSDF sampling down to ``x_1``, connected to the pinhole (light tracing).
 
-Densities leave out Russian roulette (a constant factor per technique at a
-given depth) and are zero where a technique cannot make the path (delta
-vertices, NEE on a length-1 path). ``mis_weights`` (``mis.py``) turns them into
-balance or power weights that sum to one. This module is for teaching and
-testing: it evaluates given paths, it does not trace them.
+All three are members of one family (Veach 1997, Sec. 10.2): the technique
+``(s, t)`` samples the ``t`` vertices ``x_0 .. x_{t-1}`` from the camera and the
+``s = k + 1 - t`` vertices ``x_k .. x_t`` from a light, and joins ``x_{t-1}`` to
+``x_t``. Its density is a product of *vertex densities*,
+
+    p_s(x) = prod_{i < t} p_cam(x_i) * prod_{i >= t} p_light(x_i),
+
+``p_cam(x_i)`` the area density of ``x_i`` sampled from ``x_{i-1}`` (coming from
+``x_{i-2}``), ``p_light(x_i)`` that of ``x_i`` sampled from ``x_{i+1}`` (coming from
+``x_{i+2}``). ``"camera"`` is ``s = 0``, ``"nee"`` ``s = 1``, ``"light"`` ``s = k``.
+:func:`vertex_pdfs` evaluates both densities of every vertex of a given path,
+:func:`strategy_pdfs` multiplies them into the ``k + 1`` technique densities and
+:func:`strategy_weights` into their MIS weights; bidirectional path tracing
+(``bdpt.py``) takes its weights from the same two functions.
+
+Delta vertices (mirror, glass). A direction sampled at a delta vertex has a
+delta density; it appears once in every technique that can make the path, so
+it cancels from the weights and is written as the marker 1 (as pbrt does). A
+technique that would join a delta vertex to anything has density zero: a delta
+BSDF cannot be evaluated at a given pair of directions. Densities leave out
+Russian roulette (a constant factor per technique at a given depth) and are zero
+where a technique cannot make the path (NEE on a length-1 path has the
+light-tracing technique's density: it is the same technique). ``mis_weights``
+(``mis.py``) turns them into balance or power weights that sum to one. This
+module evaluates given paths, it does not trace them; ``measurement_contribution``
+is zero on paths with delta vertices (their ``f`` is a distribution).
 """
 
 from __future__ import annotations
@@ -39,7 +60,8 @@ from .geometry import shadow_ray
 from .mis import mis_weights
 from .sampling import coordinate_frame, dot, norm, to_local
 
-__all__ = ["Path", "measurement_contribution", "technique_pdfs", "path_mis_weights"]
+__all__ = ["Path", "measurement_contribution", "technique_pdfs", "path_mis_weights",
+           "area_density", "bsdf_pdf", "bsdf_area_pdf", "vertex_pdfs", "strategy_pdfs", "strategy_weights"]
 
 
 @dataclass
@@ -103,49 +125,102 @@ def measurement_contribution(scene, path: Path) -> torch.Tensor:
     return f * scene.lights.emitted(path.prims[:, -1], ng[:, -1], w_back)
 
 
-def _camera_chain(scene, path, ng, mat, upto):
-    """Area density of ``x_1 .. x_upto`` by camera + BSDF sampling, ``(N,)``."""
-    pts = path.points
-    n = pts.shape[0]
-    cam = scene.camera
-    _, visible, dcam, dist0, cos_cam = cam.project(pts[:, 0])
-    p = visible.to(pts.dtype) * cam.importance(cos_cam.clamp_min(1e-30)) * dot(ng[:, 0], -dcam).abs() / dist0 ** 2
-    prev = cam.position.expand(n, 3)
-    for i in range(upto - 1):
-        w_prev, _ = _unit(prev - pts[:, i])
-        w_next, d = _unit(pts[:, i + 1] - pts[:, i])
-        pw = _bsdf(scene, mat[:, i], ng[:, i], w_prev, w_next, "pdf")
-        p = p * pw * dot(ng[:, i + 1], -w_next).abs() / d ** 2
-        prev = pts[:, i]
-    return p
+def area_density(pdf_w, x_from, x_to, n_to):
+    """A solid-angle density at ``x_from`` of the direction to ``x_to`` as an area density
+    at ``x_to`` (normal ``n_to``): ``p_w |cos_to| / |x_to - x_from|^2``. All ``(N,)`` / ``(N, 3)``."""
+    w, d = _unit(x_to - x_from)
+    return pdf_w * dot(n_to, w).abs() / (d * d).clamp_min(1e-30)
 
 
-def technique_pdfs(scene, path: Path) -> dict[str, torch.Tensor]:
-    """Area-measure densities ``{"camera", "nee", "light"}: (N,)`` of sampling each path."""
+def bsdf_pdf(scene, mat, n, x, x_prev, x_next, delta):
+    """Solid-angle density at ``x`` (material ``mat``, frame normal ``n``) of the direction to
+    ``x_next`` for a path arriving from ``x_prev``: the marker 1 where ``delta`` (see the module
+    docstring). ``(N,)``."""
+    w_prev, _ = _unit(x_prev - x)
+    w_next, _ = _unit(x_next - x)
+    p = _bsdf(scene, mat, n, w_prev, w_next, "pdf")
+    return torch.where(delta, torch.ones_like(p), p)
+
+
+def bsdf_area_pdf(scene, mat, n, x, x_prev, x_next, n_next, delta):
+    """:func:`bsdf_pdf` as an area density at ``x_next`` (normal ``n_next``). ``(N,)``."""
+    p = bsdf_pdf(scene, mat, n, x, x_prev, x_next, delta)
+    return torch.where(delta, p, area_density(p, x, x_next, n_next))
+
+
+def vertex_pdfs(scene, path: Path):
+    """Both densities of every vertex ``x_0 .. x_k`` of paths ending on an area light.
+
+    Returns ``p_cam, p_light, connectible``, each ``(N, k + 1)``: ``p_cam[:, i]`` the area
+    density of ``x_i`` sampled from the camera side (``x_0``, the pinhole, has 1),
+    ``p_light[:, i]`` from the light side (``x_k`` by area on the emitters, ``x_{k-1}`` by
+    cosine-weighted emission; ``x_0`` has 0: a pinhole cannot be hit), ``connectible``
+    false at delta vertices (the pinhole and the light vertex are connectible).
+    """
     pts = path.points
     n, k, _ = pts.shape
     ng, mat = _frames(scene, path)
-    p_cam = _camera_chain(scene, path, ng, mat, k)
-    p_area = scene.lights.prim_pdf_area[path.prims[:, -1]]
+    delta = scene.materials.delta[mat]                                     # (N, k)
+    cam = scene.camera
+    x0 = cam.position.expand(n, 3)
+    one, zero = torch.ones(n, dtype=pts.dtype, device=pts.device), torch.zeros(n, dtype=pts.dtype, device=pts.device)
+    xs = [x0] + [pts[:, i] for i in range(k)]                              # x_0 .. x_k
+    ns = [torch.zeros_like(x0)] + [ng[:, i] for i in range(k)]
+    dl = [torch.zeros_like(one, dtype=torch.bool)] + [delta[:, i] for i in range(k)]
+    _, visible, _, _, cos_cam = cam.project(pts[:, 0])
+    p_cam = [one, visible.to(pts.dtype) * area_density(cam.importance(cos_cam.clamp_min(1e-30)),
+                                                     x0, xs[1], ns[1])]
+    for i in range(2, k + 1):          # x_i by BSDF sampling at x_{i-1}, arrived from x_{i-2}
+        p_cam.append(bsdf_area_pdf(scene, mat[:, i - 2], ns[i - 1], xs[i - 1], xs[i - 2], xs[i],
+                                   ns[i], dl[i - 1]))
+    p_light = [None] * (k + 1)
+    p_light[k] = scene.lights.prim_pdf_area[path.prims[:, -1]]
+    p_light[0] = zero
     if k >= 2:
-        p_nee = _camera_chain(scene, path, ng, mat, k - 1) * p_area
-    else:
-        p_nee = torch.zeros(n, dtype=pts.dtype, device=pts.device)
-    # Light tracing: x_k by area, cosine-weighted emission towards x_{k-1}, then BSDF sampling.
-    p_lt = p_area.clone()
-    if k >= 2:
-        w, d = _unit(pts[:, -2] - pts[:, -1])
-        p_lt = p_lt * dot(ng[:, -1], w).clamp_min(0) / math.pi * dot(ng[:, -2], -w).abs() / d ** 2
-        for i in range(k - 2, 0, -1):         # at x_{i+1} (index i), sample towards x_i (index i - 1)
-            w_light, _ = _unit(pts[:, i + 1] - pts[:, i])
-            w_next, d = _unit(pts[:, i - 1] - pts[:, i])
-            pw = _bsdf(scene, mat[:, i], ng[:, i], w_light, w_next, "pdf")
-            p_lt = p_lt * pw * dot(ng[:, i - 1], -w_next).abs() / d ** 2
-    # The camera connection from x_1 needs x_1 non-delta (a delta BSDF cannot be evaluated).
-    p_lt = torch.where(scene.materials.delta[mat[:, 0]], torch.zeros_like(p_lt), p_lt)
-    if k >= 2:
-        p_nee = torch.where(scene.materials.delta[mat[:, -2]], torch.zeros_like(p_nee), p_nee)
-    return {"camera": p_cam, "nee": p_nee, "light": p_lt}
+        w, _ = _unit(xs[k - 1] - xs[k])
+        p_light[k - 1] = area_density(dot(ns[k], w).clamp_min(0) / math.pi, xs[k], xs[k - 1], ns[k - 1])
+    for i in range(k - 2, 0, -1):      # x_i by BSDF sampling at x_{i+1}, arrived from x_{i+2}
+        p_light[i] = bsdf_area_pdf(scene, mat[:, i], ns[i + 1], xs[i + 1], xs[i + 2], xs[i],
+                                   ns[i], dl[i + 1])
+    conn = torch.stack([~d for d in dl], 1)
+    conn[:, k] = True
+    return torch.stack(p_cam, 1), torch.stack(p_light, 1), conn
+
+
+def strategy_pdfs(p_cam, p_light, connectible):
+    """Densities ``(N, k + 1)`` of the techniques ``s = 0 .. k`` (``s`` light vertices,
+    ``t = k + 1 - s`` camera vertices) from :func:`vertex_pdfs`-style ``(N, k + 1)`` inputs:
+    ``prod_{i < t} p_cam[i] prod_{i >= t} p_light[i]``, zero where ``s >= 1`` would join a
+    vertex that is not connectible. Computed in float64 (products of ``k`` densities)."""
+    pc, pl = p_cam.double(), p_light.double()
+    k = pc.shape[1] - 1
+    pre = torch.cumprod(pc, 1)                                        # pre[:, j] = prod_{i <= j}
+    suf = torch.cumprod(pl.flip(1), 1).flip(1)                        # suf[:, j] = prod_{i >= j}
+    suf = torch.cat([suf, torch.ones_like(suf[:, :1])], 1)            # suf[:, k + 1] = 1
+    t = torch.arange(k + 1, 0, -1, device=pc.device)                  # t for s = 0 .. k
+    p = pre[:, t - 1] * suf[:, t]
+    # s >= 1 joins x_{t-1} to x_t: both must be connectible.
+    joins = connectible[:, t[1:] - 1] & connectible[:, t[1:]]
+    p[:, 1:] = torch.where(joins, p[:, 1:], torch.zeros_like(p[:, 1:]))
+    return p
+
+
+def strategy_weights(p_cam, p_light, connectible, heuristic: str = "power"):
+    """MIS weights ``(N, k + 1)`` of the techniques ``s = 0 .. k`` (Eq. 16, one sample of
+    each technique per path), in the dtype of ``p_cam``; rows sum to one wherever some
+    technique can make the path."""
+    p = strategy_pdfs(p_cam, p_light, connectible)
+    p = p / p.amax(1, keepdim=True).clamp_min(1e-300)       # scale-free: no overflow in mis_weights
+    return mis_weights(p.T, None, heuristic).T.to(p_cam.dtype)
+
+
+def technique_pdfs(scene, path: Path) -> dict[str, torch.Tensor]:
+    """Area-measure densities ``{"camera", "nee", "light"}: (N,)`` of sampling each path
+    (the techniques ``s = 0``, ``1`` and ``k`` of :func:`strategy_pdfs`)."""
+    k = path.points.shape[1]
+    p = strategy_pdfs(*vertex_pdfs(scene, path)).to(path.points.dtype)
+    p_nee = p[:, 1] if k >= 2 else torch.zeros_like(p[:, 0])
+    return {"camera": p[:, 0], "nee": p_nee, "light": p[:, k]}
 
 
 def path_mis_weights(pdfs: dict, counts: dict | None = None, heuristic: str = "balance"):
