@@ -50,7 +50,7 @@ from .path_space import area_density, bsdf_area_pdf, bsdf_pdf, strategy_weights
 from .pathtracer import path_dimension, sample_direction
 from .sampling import coordinate_frame, dot, norm, to_local
 
-__all__ = ["bdpt_trace", "bdpt_dimension", "HEURISTICS"]
+__all__ = ["bdpt_trace", "bdpt_dimension", "bdpt_options", "HEURISTICS"]
 
 HEURISTICS = ("balance", "power")
 
@@ -60,24 +60,40 @@ def bdpt_dimension(max_depth: int) -> int:
     return path_dimension(max_depth, False) + light_dimension(max_depth)
 
 
+def bdpt_options(heuristic: str = "power") -> dict:
+    """Validated keyword arguments of :func:`bdpt_trace` for the integrator registry."""
+    if heuristic not in HEURISTICS:
+        raise ValueError(f"heuristic: expected one of {HEURISTICS}, got {heuristic!r}")
+    return {"heuristic": heuristic}
+
+
 # -- subpaths as padded tensors ------------------------------------------------------
 
 class _Subpath:
-    """Vertices of ``n`` subpaths in ``slots`` padded slots: position ``p``, geometric and
-    shading normals ``ng, ns``, direction to the predecessor ``wo`` (all ``(n, L, 3)``),
-    throughput ``alpha (n, L, 3)`` (the prefix's f / p, without the vertex's own BSDF),
-    material and primitive ``(n, L)``, ``delta (n, L)``, forward and reverse area
-    densities ``pfwd, prev (n, L)``, and ``length (n,)`` (slots filled)."""
+    """Vertices of ``n`` subpaths in ``L`` padded slots, stored slot-major (slot ``j`` of every
+    subpath is one contiguous ``(n, ...)`` tensor): position ``p``, geometric and shading
+    normals ``ng, ns``, direction to the predecessor ``wo`` (``(L, n, 3)``), throughput
+    ``alpha (L, n, 3)`` (the prefix's f / p, without the vertex's own BSDF), material and
+    primitive ``(L, n)``, ``delta (L, n)``, forward and reverse area densities
+    ``pfwd, prev (L, n)``, and ``length (n,)`` (slots filled)."""
 
     def __init__(self, n, slots, like):
-        z3 = like.new_zeros(n, slots, 3)
+        z3 = like.new_zeros(slots, n, 3)
         self.p, self.ng, self.ns, self.wo, self.alpha = (z3.clone() for _ in range(5))
         self.le = None
-        self.mat = torch.zeros(n, slots, dtype=torch.long, device=like.device)
+        self.mat = torch.zeros(slots, n, dtype=torch.long, device=like.device)
         self.prim = torch.zeros_like(self.mat)
-        self.delta = torch.zeros(n, slots, dtype=torch.bool, device=like.device)
-        self.pfwd, self.prev = like.new_zeros(n, slots), like.new_zeros(n, slots)
+        self.delta = torch.zeros(slots, n, dtype=torch.bool, device=like.device)
+        self.pfwd, self.prev = like.new_zeros(slots, n), like.new_zeros(slots, n)
         self.length = torch.zeros(n, dtype=torch.long, device=like.device)
+
+    def at(self, name, j, rows):
+        """Field ``name`` of slot ``j`` for ``rows``: ``(m,)`` or ``(m, 3)``."""
+        return getattr(self, name)[j].index_select(0, rows)
+
+    def span(self, name, a, b, rows):
+        """Field ``name`` of slots ``a .. b-1`` for ``rows``, subpath-major: ``(m, b - a[, 3])``."""
+        return getattr(self, name)[a:max(a, b)].index_select(1, rows).transpose(0, 1)
 
 
 def _bsdf_pdf(scene, active, mat, ns, a_w, b_w):
@@ -99,7 +115,7 @@ def _walk(scene, feats, sub, idx, o, d, beta, u, offset, mode, rr_norm, esc=None
     spheres = feats.spheres
     active = list(feats.materials) if feats.forced else None
     area_em = "area" in feats.emitters and sub.le is not None
-    slots = sub.p.shape[1]
+    slots = sub.p.shape[0]
     eta = torch.ones_like(rr_norm)
     pdf_w = torch.ones_like(rr_norm)
     for j in range(1, slots):
@@ -123,13 +139,13 @@ def _walk(scene, feats, sub, idx, o, d, beta, u, offset, mode, rr_norm, esc=None
         mat = scene.prim_material[prim]
         ns = scene.waves.shading_normal(mat, p, ng) if feats.normal_waves else ng
         wo_w = -d
-        sub.p[idx, j], sub.ng[idx, j], sub.ns[idx, j], sub.wo[idx, j] = p, ng, ns, wo_w
-        sub.alpha[idx, j], sub.mat[idx, j], sub.prim[idx, j] = beta, mat, prim
+        sub.p[j][idx], sub.ng[j][idx], sub.ns[j][idx], sub.wo[j][idx] = p, ng, ns, wo_w
+        sub.alpha[j][idx], sub.mat[j][idx], sub.prim[j][idx] = beta, mat, prim
         delta = mats.delta[mat]
-        sub.delta[idx, j] = delta
+        sub.delta[j][idx] = delta
         sub.length[idx] = j + 1
         if area_em:
-            sub.le[idx, j] = lights.emitted(prim, ng, wo_w)
+            sub.le[j][idx] = lights.emitted(prim, ng, wo_w)
         if j == slots - 1:
             break
 
@@ -189,16 +205,16 @@ def _camera_subpaths(scene, feats, u, max_depth):
     n = u.shape[0]
     sub = _Subpath(n, max_depth + 1, u)
     if "area" in feats.emitters:
-        sub.le = u.new_zeros(n, max_depth + 1, 3)
+        sub.le = u.new_zeros(max_depth + 1, n, 3)
     esc = None
     if "sun" in feats.emitters:
         esc = {"slot": torch.full((n,), -1, dtype=torch.long, device=u.device),
                "w": u.new_zeros(n, 3), "pdf_w": u.new_zeros(n), "alpha": u.new_zeros(n, 3),
                "le": u.new_zeros(n, 3), "pdf_sun": u.new_zeros(n)}
     o, d = cam.generate_ray(u[:, :2])
-    sub.p[:, 0] = cam.position
-    sub.alpha[:, 0] = 1.0
-    sub.pfwd[:, 0] = 1.0
+    sub.p[0] = cam.position
+    sub.alpha[0] = 1.0
+    sub.pfwd[0] = 1.0
     sub.length[:] = 1
     idx = torch.arange(n, device=u.device)
     _walk(scene, feats, sub, idx, o, d, torch.ones_like(d), u, 2, "radiance",
@@ -215,11 +231,11 @@ def _light_subpaths(scene, feats, u, max_depth):
     kind = lights.kind[e]
     p0_table, le_table = _emitter_tables(lights, u.dtype, u.device)
     p0, le0 = p0_table[e], le_table[e]
-    sub.p[:, 0], sub.ng[:, 0], sub.ns[:, 0], sub.wo[:, 0] = y, ny, ny, w   # wo: where light goes
-    sub.alpha[:, 0] = (1.0 / p0)[:, None]
-    sub.pfwd[:, 0] = p0
+    sub.p[0], sub.ng[0], sub.ns[0], sub.wo[0] = y, ny, ny, w   # wo: where light goes
+    sub.alpha[0] = (1.0 / p0)[:, None]
+    sub.pfwd[0] = p0
     sub.length[:] = 1
-    if sub.p.shape[1] > 1:
+    if sub.p.shape[0] > 1:
         idx = torch.arange(n, device=u.device)
         _walk(scene, feats, sub, idx, offset_origin(y, ny, w), w, beta1, u, 5, "importance",
               beta1.amax(-1).clamp_min(1e-30))
@@ -239,23 +255,23 @@ def _densities(scene, sub, first, last_to_light=None):
     """Fill ``pfwd[:, 1:]`` and ``prev`` from the stored vertices, with ``path_space``'s
     densities: ``first(rows)`` gives ``pfwd[:, 1]``, ``last_to_light(pdf_w, rows)`` converts the
     BSDF density of ``y_0`` seen from ``y_1`` (light subpaths; ``None``: the pinhole, 0)."""
-    slots = sub.p.shape[1]
+    slots = sub.p.shape[0]
     if slots > 1:
         rows = (sub.length > 1).nonzero().squeeze(1)
-        sub.pfwd[rows, 1] = first(rows)
+        sub.pfwd[1][rows] = first(rows)
     for j in range(1, slots):
         # x_{j+1} sampled at x_j (forward) and x_{j-1} sampled at x_j (reverse).
         rows = (sub.length > j + 1).nonzero().squeeze(1)
         if rows.numel() == 0:
             break
-        m, nj, pj, dj = sub.mat[rows, j], sub.ns[rows, j], sub.p[rows, j], sub.delta[rows, j]
-        pa, pb = sub.p[rows, j - 1], sub.p[rows, j + 1]
-        sub.pfwd[rows, j + 1] = bsdf_area_pdf(scene, m, nj, pj, pa, pb, sub.ng[rows, j + 1], dj)
+        m, nj, pj, dj = sub.at("mat", j, rows), sub.at("ns", j, rows), sub.at("p", j, rows), sub.at("delta", j, rows)
+        pa, pb = sub.at("p", j - 1, rows), sub.at("p", j + 1, rows)
+        sub.pfwd[j + 1][rows] = bsdf_area_pdf(scene, m, nj, pj, pa, pb, sub.at("ng", j + 1, rows), dj)
         if j > 1:
-            sub.prev[rows, j - 1] = bsdf_area_pdf(scene, m, nj, pj, pb, pa, sub.ng[rows, j - 1], dj)
+            sub.prev[j - 1][rows] = bsdf_area_pdf(scene, m, nj, pj, pb, pa, sub.at("ng", j - 1, rows), dj)
         elif last_to_light is not None:
             pw = bsdf_pdf(scene, m, nj, pj, pb, pa, dj)
-            sub.prev[rows, 0] = torch.where(dj, pw, last_to_light(pw, pj, rows))
+            sub.prev[0][rows] = torch.where(dj, pw, last_to_light(pw, pj, rows))
 
 
 # -- joins ------------------------------------------------------------------------------------
@@ -324,8 +340,7 @@ def bdpt_trace(scene, u: torch.Tensor, heuristic: str = "power", max_depth: int 
     Returns:
         ``film (S, 2)``, ``value (S, 3)``, ``path (S,)`` (the row of ``u`` of each splat).
     """
-    if heuristic not in HEURISTICS:
-        raise ValueError(f"heuristic: expected one of {HEURISTICS}, got {heuristic!r}")
+    bdpt_options(heuristic)
     max_depth = scene.max_depth if max_depth is None else max_depth
     if not isinstance(max_depth, int) or max_depth < 1:
         raise ValueError(f"max_depth: expected a positive integer, got {max_depth!r}")
@@ -342,19 +357,19 @@ def bdpt_trace(scene, u: torch.Tensor, heuristic: str = "power", max_depth: int 
     join = _Join(scene, feats, kind)
     camera = scene.camera
     _densities(scene, cam, lambda r: area_density(
-        camera.importance(dot(_unit(cam.p[r, 1] - camera.position)[0], camera.forward).clamp_min(1e-30)),
-        camera.position, cam.p[r, 1], cam.ng[r, 1]))
-    _densities(scene, lgt, lambda r: join.from_light_vertex(lgt.p[r, 0], lgt.ng[r, 0], lgt.wo[r, 0],
-                                                           lgt.p[r, 1], lgt.ng[r, 1], r),
-               lambda pw, y1, r: join.to_light_vertex(pw, y1, lgt.p[r, 0], lgt.ng[r, 0], r))
+        camera.importance(dot(_unit(cam.at("p", 1, r) - camera.position)[0], camera.forward).clamp_min(1e-30)),
+        camera.position, cam.at("p", 1, r), cam.at("ng", 1, r)))
+    _densities(scene, lgt, lambda r: join.from_light_vertex(lgt.at("p", 0, r), lgt.at("ng", 0, r), lgt.at("wo", 0, r),
+                                                           lgt.at("p", 1, r), lgt.at("ng", 1, r), r),
+               lambda pw, y1, r: join.to_light_vertex(pw, y1, lgt.at("p", 0, r), lgt.at("ng", 0, r), r))
     if record is not None:
-        lgt.prim[:, 0] = _light_prims(scene, feats, u[:, dc:])
+        lgt.prim[0] = _light_prims(scene, feats, u[:, dc:])
     films, values, paths = [], [], []
 
     def emit(rows, film, val, s, t, w, rec=True):
         if record is not None and rec:
-            pts = torch.cat([cam.p[rows, 1:t], lgt.p[rows, :s].flip(1)], 1)
-            prm = torch.cat([cam.prim[rows, 1:t], lgt.prim[rows, :s].flip(1)], 1)
+            pts = torch.cat([cam.span("p", 1, t, rows), lgt.span("p", 0, s, rows).flip(1)], 1)
+            prm = torch.cat([cam.span("prim", 1, t, rows), lgt.span("prim", 0, s, rows).flip(1)], 1)
             record.append({"s": s, "t": t, "rows": rows, "weight": w, "value": val,
                            "points": pts, "prims": prm})
         v = val if only is not None else val * w[:, None]
@@ -376,9 +391,9 @@ def bdpt_trace(scene, u: torch.Tensor, heuristic: str = "power", max_depth: int 
                 continue
             ok = (cam.length >= t) & (lgt.length >= s)
             if t >= 2:
-                ok = ok & ~cam.delta[:, t - 1]
+                ok = ok & ~cam.delta[t - 1]
             if s >= 2:
-                ok = ok & ~lgt.delta[:, s - 1]
+                ok = ok & ~lgt.delta[s - 1]
             elif t == 1:
                 ok = ok & (kind == AREA)          # a point or the sun is never seen directly
             rows = ok.nonzero().squeeze(1)
@@ -393,17 +408,17 @@ def bdpt_trace(scene, u: torch.Tensor, heuristic: str = "power", max_depth: int 
 
 def _emission(cam, lights, u, k, heuristic, emit):
     """Technique ``s = 0``: camera subpaths whose vertex ``x_k`` is on an area light."""
-    rows = ((cam.length > k) & (cam.le[:, k].amax(-1) > 0)).nonzero().squeeze(1)
+    rows = ((cam.length > k) & (cam.le[k].amax(-1) > 0)).nonzero().squeeze(1)
     if rows.numel() == 0:
         return
-    xk, nk, xp, np_ = cam.p[rows, k], cam.ng[rows, k], cam.p[rows, k - 1], cam.ng[rows, k - 1]
+    xk, nk, xp, np_ = cam.at("p", k, rows), cam.at("ng", k, rows), cam.at("p", k - 1, rows), cam.at("ng", k - 1, rows)
     w_back, _ = _unit(xp - xk)
     emit_pdf = area_density(dot(nk, w_back).clamp_min(0) / math.pi, xk, xp, np_)
     one = torch.ones_like(rows, dtype=torch.bool)[:, None]
-    w = _mis([cam.pfwd[rows, :k + 1]],
-             [cam.prev[rows, :k - 1], _col(emit_pdf), _col(lights.prim_pdf_area[cam.prim[rows, k]])],
-             [one, ~cam.delta[rows, 1:k + 1]], 0, heuristic)
-    emit(rows, u[rows, :2], cam.alpha[rows, k] * cam.le[rows, k], 0, k + 1, w)
+    w = _mis([cam.span("pfwd", 0, k + 1, rows)],
+             [cam.span("prev", 0, k - 1, rows), _col(emit_pdf), _col(lights.prim_pdf_area[cam.at("prim", k, rows)])],
+             [one, ~cam.span("delta", 1, k + 1, rows)], 0, heuristic)
+    emit(rows, u[rows, :2], cam.at("alpha", k, rows) * cam.at("le", k, rows), 0, k + 1, w)
 
 
 def _sun_escape(cam, esc, u, k, heuristic, emit, radius2):
@@ -418,10 +433,10 @@ def _sun_escape(cam, esc, u, k, heuristic, emit, radius2):
         return
     w_sun = esc["w"][rows]
     one = torch.ones_like(rows, dtype=torch.bool)[:, None]
-    disk = dot(cam.ng[rows, k - 1], w_sun).abs() / (math.pi * radius2)
-    w = _mis([cam.pfwd[rows, :k], _col(esc["pdf_w"][rows])],
-             [cam.prev[rows, :k - 1], _col(disk), _col(esc["pdf_sun"][rows])],
-             [one, ~cam.delta[rows, 1:k], one], 0, heuristic)
+    disk = dot(cam.at("ng", k - 1, rows), w_sun).abs() / (math.pi * radius2)
+    w = _mis([cam.span("pfwd", 0, k, rows), _col(esc["pdf_w"][rows])],
+             [cam.span("prev", 0, k - 1, rows), _col(disk), _col(esc["pdf_sun"][rows])],
+             [one, ~cam.span("delta", 1, k, rows), one], 0, heuristic)
     emit(rows, u[rows, :2], val, 0, k, w, rec=False)
 
 
@@ -430,7 +445,7 @@ def _connect(scene, feats, active, cam, lgt, join, le0, u, rows, s, t, heuristic
     mats, camera = scene.materials, scene.camera
     n = rows.numel()
     kind = join.kind[rows]
-    y, ny, yns, ywo = lgt.p[rows, s - 1], lgt.ng[rows, s - 1], lgt.ns[rows, s - 1], lgt.wo[rows, s - 1]
+    y, ny, yns, ywo = lgt.at("p", s - 1, rows), lgt.at("ng", s - 1, rows), lgt.at("ns", s - 1, rows), lgt.at("wo", s - 1, rows)
     new = {}
     if t == 1:
         # -- the pinhole: splat where y lands on the film ------------------------------------
@@ -442,10 +457,10 @@ def _connect(scene, feats, active, cam, lgt, join, le0, u, rows, s, t, heuristic
         new["light_t1"] = torch.zeros_like(d)
         alpha_e = torch.ones_like(y)
     else:
-        z, nz, zns = cam.p[rows, t - 1], cam.ng[rows, t - 1], cam.ns[rows, t - 1]
+        z, nz, zns = cam.at("p", t - 1, rows), cam.at("ng", t - 1, rows), cam.at("ns", t - 1, rows)
         # Directions to the neighbours from the vertices (not the offset rays), as path_space.py.
-        zwo, mz = _unit(cam.p[rows, t - 2] - z)[0], cam.mat[rows, t - 1]
-        alpha_e = cam.alpha[rows, t - 1]
+        zwo, mz = _unit(cam.at("p", t - 2, rows) - z)[0], cam.at("mat", t - 1, rows)
+        alpha_e = cam.at("alpha", t - 1, rows)
         film = u[rows, :2]
         if s == 1 and sun:
             is_sun = kind == SUN
@@ -464,11 +479,11 @@ def _connect(scene, feats, active, cam, lgt, join, le0, u, rows, s, t, heuristic
             new["cam_t"] = area_density(pz, z, y, ny)
         # x_{t-2} as sampled from x_{t-1} arriving from y.
         pr = mats.pdf(mz, wi_l, wo_l, active)
-        new["light_t2"] = area_density(pr, z, cam.p[rows, t - 2], cam.ng[rows, t - 2])
+        new["light_t2"] = area_density(pr, z, cam.at("p", t - 2, rows), cam.at("ng", t - 2, rows))
     if s == 1:
         # -- y_0 on the light: its emission towards z -------------------------------------
         w_yz = -w_zy
-        f_l = le0[rows] * lgt.alpha[rows, 0]
+        f_l = le0[rows] * lgt.at("alpha", 0, rows)
         cos_y = dot(ny, w_yz).clamp_min(0)
         geo = cos_y / (d * d).clamp_min(1e-30)
         if "point" in feats.emitters:
@@ -481,11 +496,11 @@ def _connect(scene, feats, active, cam, lgt, join, le0, u, rows, s, t, heuristic
     else:
         # -- y_{s-1} on a surface: its BSDF from y_{s-2} towards z --------------------------
         w_yz = -w_zy
-        my = lgt.mat[rows, s - 1]
-        ywo = _unit(lgt.p[rows, s - 2] - y)[0]
+        my = lgt.at("mat", s - 1, rows)
+        ywo = _unit(lgt.at("p", s - 2, rows) - y)[0]
         fs, ft = coordinate_frame(yns)
         wo_l, wi_l = to_local(ywo, fs, ft, yns), to_local(w_yz, fs, ft, yns)
-        f_l = mats.eval(my, wo_l, wi_l, "importance", active) * lgt.alpha[rows, s - 1]
+        f_l = mats.eval(my, wo_l, wi_l, "importance", active) * lgt.at("alpha", s - 1, rows)
         if feats.normal_waves:
             f_l = f_l * _shading_fix(ywo, w_yz, yns, ny)
         f_l = f_l / (d * d).clamp_min(1e-30)[:, None]
@@ -493,7 +508,7 @@ def _connect(scene, feats, active, cam, lgt, join, le0, u, rows, s, t, heuristic
             new["light_t1"] = area_density(mats.pdf(my, wo_l, wi_l, active), y, z, nz)
         # y_{s-2} as sampled from y_{s-1} arriving from z.
         pr = mats.pdf(my, wi_l, wo_l, active)
-        y2, n2 = lgt.p[rows, s - 2], lgt.ng[rows, s - 2]
+        y2, n2 = lgt.at("p", s - 2, rows), lgt.at("ng", s - 2, rows)
         new["cam_t1"] = join.to_light_vertex(pr, y, y2, n2, rows) if s == 2 else area_density(pr, y, y2, n2)
     val = alpha_e * f_e * f_l
     # -- visibility -------------------------------------------------------------------------
@@ -504,10 +519,10 @@ def _connect(scene, feats, active, cam, lgt, join, le0, u, rows, s, t, heuristic
         blocked = scene.geometry.occluded(o, sd, tmax, spheres)
         val[live] = val[live] * (~blocked)[:, None]
     one = torch.ones_like(rows, dtype=torch.bool)[:, None]
-    p_cam = [cam.pfwd[rows, :t], _col(new["cam_t"])]
-    p_light = [cam.prev[rows, :max(t - 2, 0)]] + ([_col(new["light_t2"])] if t >= 2 else [])
-    p_light += [_col(new.get("light_t1", torch.zeros_like(d))), lgt.pfwd[rows, :s].flip(1)]
+    p_cam = [cam.span("pfwd", 0, t, rows), _col(new["cam_t"])]
+    p_light = [cam.span("prev", 0, max(t - 2, 0), rows)] + ([_col(new["light_t2"])] if t >= 2 else [])
+    p_light += [_col(new.get("light_t1", torch.zeros_like(d))), lgt.span("pfwd", 0, s, rows).flip(1)]
     if s >= 2:
-        p_cam += [_col(new["cam_t1"]), lgt.prev[rows, :s - 2].flip(1)]
-    w = _mis(p_cam, p_light, [one, ~cam.delta[rows, 1:t], (~lgt.delta[rows, :s]).flip(1)], s, heuristic)
+        p_cam += [_col(new["cam_t1"]), lgt.span("prev", 0, s - 2, rows).flip(1)]
+    w = _mis(p_cam, p_light, [one, ~cam.span("delta", 1, t, rows), (~lgt.span("delta", 0, s, rows)).flip(1)], s, heuristic)
     emit(rows, film, val, s, t, w)

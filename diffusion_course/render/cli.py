@@ -17,7 +17,8 @@ from pathlib import Path
 
 import torch
 
-from .film import INTEGRATORS
+from .bdpt import HEURISTICS
+from .film import INTEGRATORS, bdpt_integrator
 from diffusion_course.atomic import atomic_save_figure
 
 from .imageio import atomic_write_bytes, read_pfm, write_pfm, write_png
@@ -60,6 +61,7 @@ def main(argv: list[str] | None = None) -> int:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--scene", required=True, type=Path)
     ap.add_argument("--integrator", default="path_mis", choices=sorted(INTEGRATORS))
+    ap.add_argument("--heuristic", choices=HEURISTICS, help="bdpt's MIS heuristic (default power)")
     budget = ap.add_mutually_exclusive_group(required=True)
     budget.add_argument("--spp", type=int, help="samples (paths) per pixel")
     budget.add_argument("--time", type=float, help="wall-clock budget in seconds")
@@ -92,7 +94,12 @@ def main(argv: list[str] | None = None) -> int:
                                          torch.tensor(cam.tan_x))).item(), args.resolution,
                                      device=scene.device)
     ref = read_pfm(args.reference) if args.reference else None
-    res = render(scene, args.integrator, spp=args.spp, seconds=args.time, seed=args.seed,
+    integ = args.integrator
+    if args.heuristic is not None:
+        if integ != "bdpt":
+            ap.error(f"--heuristic: only bdpt takes it, not {integ}")
+        integ = bdpt_integrator(args.heuristic)
+    res = render(scene, integ, spp=args.spp, seconds=args.time, seed=args.seed,
                  reference=ref, interval=args.interval, progress=True, workers=args.threads)
     stem = args.out / f"{scene.name}_{args.integrator}"
     write_pfm(stem.with_suffix(".pfm"), res.image)

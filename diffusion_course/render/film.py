@@ -15,11 +15,12 @@ from typing import Callable
 
 import torch
 
+from .bdpt import bdpt_dimension, bdpt_options, bdpt_trace
 from .lighttracer import light_dimension, light_trace
 from .pathtracer import path_dimension, path_trace
 
-__all__ = ["Integrator", "INTEGRATORS", "get_integrator", "splat", "relative_mse",
-           "stratified_film"]
+__all__ = ["Integrator", "INTEGRATORS", "get_integrator", "bdpt_integrator", "splat",
+           "relative_mse", "stratified_film"]
 
 
 @dataclass(frozen=True)
@@ -40,16 +41,29 @@ def _pt(nee):
     return trace
 
 
+def bdpt_integrator(heuristic: str = "power") -> Integrator:
+    """Bidirectional path tracing (``bdpt.py``) with the ``"power"`` or ``"balance"`` heuristic."""
+    opts = bdpt_options(heuristic)
+
+    def trace(scene, u, features=None):
+        return bdpt_trace(scene, u, features=features, **opts)
+    return Integrator("bdpt", trace, lambda s: bdpt_dimension(s.max_depth), True)
+
+
 INTEGRATORS = {
     "path": Integrator("path", _pt(False), lambda s: path_dimension(s.max_depth, False), True),
     "path_mis": Integrator("path_mis", _pt(True), lambda s: path_dimension(s.max_depth, True), True),
     "light": Integrator("light", lambda s, u, features=None: light_trace(s, u, features=features),
                         lambda s: light_dimension(s.max_depth), False),
+    "bdpt": bdpt_integrator(),
 }
 
 
-def get_integrator(name: str) -> Integrator:
-    """The integrator called ``name`` (``path``, ``path_mis`` or ``light``)."""
+def get_integrator(name) -> Integrator:
+    """The integrator called ``name`` (``path``, ``path_mis``, ``light`` or ``bdpt``); an
+    :class:`Integrator` (e.g. ``bdpt_integrator(heuristic="balance")``) is returned as it is."""
+    if isinstance(name, Integrator):
+        return name
     if name not in INTEGRATORS:
         raise ValueError(f"integrator: expected one of {sorted(INTEGRATORS)}, got {name!r}")
     return INTEGRATORS[name]

@@ -108,7 +108,7 @@ def render(scene, integrator: str = "path_mis", spp: int | None = None,
     bar = None
     if progress:
         from tqdm import tqdm
-        bar = tqdm(total=spp if spp else None, unit="spp", desc=f"{scene.name}/{integrator}")
+        bar = tqdm(total=spp if spp else None, unit="spp", desc=f"{scene.name}/{integ.name}")
 
     def passes(wave):
         """Passes in wave ``wave``: full waves, the last one cut at ``spp``; 0 after it."""
