@@ -2,10 +2,12 @@
 the combination matches path tracing, the furnace, depth and stiff extremes."""
 
 import math
+import os
 
 import pytest
 import torch
-from test_render_helpers import furnace_scene, path_totals
+from test_render_helpers import furnace_scene
+from test_render_helpers import path_totals as _path_totals
 
 from diffusion_course.render import render
 from diffusion_course.render.bdpt import bdpt_dimension, bdpt_trace
@@ -36,8 +38,16 @@ def _scene(name, res=12, **render_opts):
     return scene
 
 
+# DC_SEED_OFFSET (tests/conftest.py) shifts every seed of this module.
+SEED_OFFSET = int(os.environ.get("DC_SEED_OFFSET", "0"))
+
+
 def _u(n, dim, seed):
-    return torch.rand(n, dim, generator=torch.Generator().manual_seed(seed))
+    return torch.rand(n, dim, generator=torch.Generator().manual_seed(seed + SEED_OFFSET))
+
+
+def path_totals(scene, name, n, seed):
+    return _path_totals(scene, name, n, seed=seed + SEED_OFFSET)
 
 
 def _luminance(x):
@@ -237,6 +247,13 @@ def test_heuristic_and_inputs_are_validated():
     with pytest.raises(ValueError, match="u"):
         bdpt_trace(scene, _u(4, 3, 0))
     assert get_integrator(bdpt_integrator("balance")).name == "bdpt"
+
+
+def test_cli_renders_bdpt_with_a_heuristic(tmp_path):
+    from diffusion_course.render.cli import main
+    assert main(["--scene", "configs/scenes/cornell_box.yaml", "--integrator", "bdpt", "--heuristic",
+                 "balance", "--spp", "1", "--resolution", "8", "8", "--out", str(tmp_path)]) == 0
+    assert (tmp_path / "cornell_box_bdpt.pfm").exists()
 
 
 @pytest.mark.parametrize("name", ["cornell_box", "cornell_spheres", "pool"])

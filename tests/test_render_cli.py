@@ -41,6 +41,11 @@ def test_cli_rejects_bad_arguments(tmp_path):
     with pytest.raises(SystemExit):
         main(["--scene", "configs/scenes/cornell_box.yaml", "--spp", "1", "--time", "1"])
     with pytest.raises(SystemExit):
-        main(["--scene", "configs/scenes/cornell_box.yaml", "--spp", "1", "--integrator", "bdpt"])
+        main(["--scene", "configs/scenes/cornell_box.yaml", "--spp", "1", "--integrator", "nope"])
+    with pytest.raises(SystemExit):     # a heuristic for an integrator that has none
+        main(["--scene", "configs/scenes/cornell_box.yaml", "--spp", "1", "--heuristic", "power"])
+    with pytest.raises(SystemExit):
+        main(["--scene", "configs/scenes/cornell_box.yaml", "--spp", "1", "--integrator", "bdpt",
+              "--heuristic", "cubic"])
     with pytest.raises(SystemExit):
         main(["--scene", "configs/scenes/cornell_box.yaml", "--spp", "1", "--threads", "0"])

@@ -34,7 +34,8 @@ __all__ = ["RenderResult", "render"]
 class RenderResult:
     """``image (H, W, 3)`` float32, samples per pixel (paths per pixel), paths traced,
     wall-clock and process CPU seconds, the error curve as a list of
-    ``{"seconds", "spp", "rel_mse"}``, and the number of workers used."""
+    ``{"seconds", "spp", "rel_mse"}``, the number of workers used, and an integrator's
+    own statistics (``stats``; Markov-chain integrators: normalization, acceptance)."""
 
     image: torch.Tensor
     spp: int
@@ -43,6 +44,7 @@ class RenderResult:
     curve: list = field(default_factory=list)
     cpu_seconds: float = float("nan")
     workers: int = 1
+    stats: dict = field(default_factory=dict)
 
     @property
     def paths_per_second(self) -> float:
@@ -73,7 +75,8 @@ def _point(accum, done, cam, reference, elapsed) -> dict:
 def render(scene, integrator: str = "path_mis", spp: int | None = None,
            seconds: float | None = None, seed: int = 0, reference: torch.Tensor | None = None,
            interval: float = 1.0, batch_paths: int = 1 << 16, features=None,
-           progress: bool = False, workers: int | None = None) -> RenderResult:
+           progress: bool = False, workers: int | None = None,
+           mlt_config=None) -> RenderResult:
     """Render ``scene`` with ``integrator`` for ``spp`` passes or ``seconds`` of wall time.
 
     ``reference (H, W, 3)``: if given, the relative MSE is recorded every
@@ -84,7 +87,13 @@ def render(scene, integrator: str = "path_mis", spp: int | None = None,
     CPU, 1 elsewhere); torch's intra-op thread count is 1 while rendering and
     restored afterwards. CPU seconds include the forked workers'.
     Deterministic for a given ``seed`` and ``spp``, whatever ``workers`` is.
+    ``integrator="mlt"`` runs path-space Metropolis light transport (``mlt.py``) with
+    ``mlt_config`` (an ``MLTConfig`` or a dict of its settings), ``spp`` mutations per pixel.
     """
+    if integrator == "mlt":             # Markov chains: their own loop (mlt.py)
+        from .mlt import mlt_render
+        return mlt_render(scene, spp=spp, seconds=seconds, seed=seed, config=mlt_config,
+                          reference=reference, interval=interval, progress=progress)
     if (spp is None) == (seconds is None):
         raise ValueError("render: give exactly one of spp or seconds")
     if spp is not None and (not isinstance(spp, int) or spp < 1):

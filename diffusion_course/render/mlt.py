@@ -1,0 +1,319 @@
+"""Path-space Metropolis light transport: the integrator ``mlt`` (Veach & Guibas 1997).
+
+Chains walk in path space with the target ``pi(x) = lum(f(x)) / b``, ``f`` the
+measurement contribution of ``path_space.py`` and ``b = int lum(f) d mu``. The
+image is ``b`` times the chains' histogram of ``f / lum(f)`` on the film:
+pixel ``j`` gets ``num_pixels * b / M * sum f(x) / lum(f(x))`` over the ``M``
+states that land in it. Phases, as in Veach's Fig. 11.3:
+
+* **bootstrap** -- ``bootstrap`` paths of bidirectional path tracing
+  (``bdpt.py``); every technique's weighted value ``w_s C_s`` is an importance
+  weight for its path, so ``b`` is their mean (reported with its standard error)
+  and the chains start from paths resampled in proportion to ``lum(w_s C_s)``;
+* **mutate** -- each chain picks a mutation with the probabilities of
+  :class:`MLTConfig` (``mlt_mutations.py``: bidirectional mutation, lens
+  perturbation), the Metropolis test and the per-chain select are the core's
+  (``samplers.rules``);
+* **splat** -- expected values: the current path with weight ``1 - a`` and the
+  proposal with ``a`` (Veach 1997, Sec. 11.5).
+
+Chains are a tensor dimension; the only Python loops run over mutation kinds
+and path lengths. Paths must be free of delta vertices (mirrors, glass, point
+lights, the sun): :func:`check_scene` says so by name.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, fields
+
+import torch
+
+from ..samplers.rules import metropolis_accept, metropolis_log_ratio, select
+from .bdpt import bdpt_dimension, bdpt_trace
+from .mlt_mutations import (
+    bidirectional_log_t,
+    bidirectional_mutation,
+    by_length,
+    lens_perturbation,
+    path_pdfs,
+)
+from .path_space import Path, measurement_contribution
+
+__all__ = ["MLTConfig", "check_scene", "mlt_bootstrap", "mlt_step", "mlt_render", "luminance"]
+
+_LUM = (0.2126, 0.7152, 0.0722)
+
+
+def luminance(rgb: torch.Tensor) -> torch.Tensor:
+    """Rec. 709 luminance ``(...)`` of ``(..., 3)``."""
+    return rgb @ torch.tensor(_LUM, dtype=rgb.dtype, device=rgb.device)
+
+
+@dataclass
+class MLTConfig:
+    """Settings of ``mlt``: ``chains``; ``bootstrap`` BDPT paths for the start and ``b``;
+    mutation probabilities (normalized; a zero leaves the mutation out); ``max_delete``
+    the most vertices a bidirectional mutation deletes or inserts; ``lens_sigma`` the lens
+    perturbation's step in pixels."""
+
+    chains: int = 512
+    bootstrap: int = 1 << 14
+    p_bidirectional: float = 0.5
+    p_lens: float = 0.5
+    max_delete: int = 2
+    lens_sigma: float = 2.0
+
+    def __post_init__(self):
+        for name in ("chains", "bootstrap", "max_delete"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+                raise ValueError(f"{name}: expected a positive integer, got {v!r}")
+        for name in ("p_bidirectional", "p_lens"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, float)) or not 0 <= v < math.inf:
+                raise ValueError(f"{name}: expected a probability >= 0, got {v!r}")
+        if self.p_bidirectional + self.p_lens <= 0:
+            raise ValueError("p_bidirectional, p_lens: at least one mutation needs a positive probability")
+        if not self.lens_sigma > 0:
+            raise ValueError(f"lens_sigma: expected a positive number of pixels, got {self.lens_sigma!r}")
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "MLTConfig":
+        """Build from a mapping; unknown keys are errors that name the key."""
+        known = {f.name for f in fields(cls)}
+        for key in d:
+            if key not in known:
+                raise ValueError(f"mlt: unknown setting {key!r} (expected one of {sorted(known)})")
+        return cls(**d)
+
+    def mutations(self) -> list[tuple[str, float]]:
+        total = self.p_bidirectional + self.p_lens
+        return [(n, p / total) for n, p in (("bidirectional", self.p_bidirectional),
+                                            ("lens", self.p_lens)) if p > 0]
+
+
+def check_scene(scene):
+    """Refuse what path-space MLT here cannot mutate: delta BSDFs and delta or distant lights."""
+    feats = scene.features
+    for kind in ("mirror", "dielectric"):
+        if kind in feats.materials:
+            raise ValueError(f"mlt: the scene {scene.name!r} has {kind} materials (delta vertices); "
+                             "path-space mutations here need paths without them")
+    for kind in ("point", "sun"):
+        if kind in feats.emitters:
+            raise ValueError(f"mlt: the scene {scene.name!r} has a {kind} light; only area lights")
+    if feats.normal_waves:
+        raise ValueError(f"mlt: the scene {scene.name!r} perturbs shading normals")
+
+
+def _contribution(scene, points, prims, length):
+    """``f (C, 3)`` of padded paths (zero where ``length`` is 0)."""
+    def fn(rows, k):
+        return (measurement_contribution(scene, Path(points[rows, :k], prims[rows, :k])),)
+    return by_length(length, fn, [(points.shape[0], 3)], points.dtype)[0]
+
+
+@dataclass
+class ChainState:
+    """Padded paths ``points (C, K, 3)``, ``prims (C, K)``, ``length (C,)`` and their cached
+    ``f (C, 3)``, ``log_lum (C,)`` (the target's log density up to ``log b``) and vertex
+    densities ``pc, pl (C, K + 1)`` (``path_space.vertex_pdfs``, for the transition densities)."""
+
+    points: torch.Tensor
+    prims: torch.Tensor
+    length: torch.Tensor
+    f: torch.Tensor
+    log_lum: torch.Tensor
+    pc: torch.Tensor
+    pl: torch.Tensor
+
+
+def _log_lum(f):
+    lum = luminance(f.double())
+    return torch.where(lum > 0, torch.log(lum.clamp_min(1e-300)), -math.inf)
+
+
+def mlt_bootstrap(scene, config: MLTConfig, gen: torch.Generator):
+    """Start states and ``b``: returns ``(state, b, b_se)``; ``state`` is ``None`` when no
+    bootstrap path carries light (``b = 0``)."""
+    kmax = scene.max_depth
+    n = config.bootstrap
+    u = torch.rand(n, bdpt_dimension(kmax), generator=gen, device=scene.device, dtype=scene.dtype)
+    rec = []
+    bdpt_trace(scene, u, record=rec)
+    pts, prm, lens, wts = [], [], [], []
+    per_path = torch.zeros(n, dtype=torch.float64, device=scene.device)
+    for r in rec:
+        k = r["s"] + r["t"] - 1
+        w = luminance((r["value"] * r["weight"][:, None]).double())
+        keep = (w > 0).nonzero().squeeze(1)
+        per_path.index_add_(0, r["rows"][keep], w[keep])
+        p = r["points"].new_zeros(len(keep), kmax, 3)
+        p[:, :k] = r["points"][keep]
+        q = r["prims"].new_zeros(len(keep), kmax)
+        q[:, :k] = r["prims"][keep]
+        pts.append(p)
+        prm.append(q)
+        lens.append(torch.full((len(keep),), k, dtype=torch.long, device=scene.device))
+        wts.append(w[keep])
+    b = per_path.mean().item()
+    b_se = per_path.std().item() / math.sqrt(n)
+    weights = torch.cat(wts) if wts else torch.zeros(0, dtype=torch.float64)
+    if weights.numel() == 0 or not weights.sum() > 0:
+        return None, 0.0, 0.0
+    pick = torch.multinomial(weights, config.chains, replacement=True, generator=gen)
+    points, prims, length = torch.cat(pts)[pick], torch.cat(prm)[pick], torch.cat(lens)[pick]
+    f = _contribution(scene, points, prims, length)
+    log_lum = _log_lum(f)
+    pc, pl = path_pdfs(scene, points, prims, length)
+    # A resampled path whose f re-evaluates to zero (an edge grazed differently): redraw it
+    # from the candidates that do re-evaluate positive.
+    bad = ~torch.isfinite(log_lum)
+    if bad.any():
+        good = (~bad).nonzero().squeeze(1)
+        if good.numel() == 0:
+            return None, 0.0, 0.0
+        fill = good[torch.randint(len(good), (int(bad.sum()),), generator=gen, device=good.device)]
+        for x in (points, prims, length, f, log_lum, pc, pl):
+            x[bad] = x[fill]
+    return ChainState(points, prims, length, f, log_lum, pc, pl), b, b_se
+
+
+def mlt_step(scene, state: ChainState, config: MLTConfig, gen: torch.Generator):
+    """One Metropolis–Hastings step of every chain. Returns ``(state, proposal, info)``:
+    ``proposal`` the proposed :class:`ChainState` (for the expected-value splat), ``info``
+    per chain ``accept_prob``, ``accepted`` and ``kind`` (index into ``config.mutations()``)."""
+    c = state.length.shape[0]
+    dev = state.points.device
+    kinds = config.mutations()
+    probs = torch.tensor([p for _, p in kinds], dtype=torch.float64, device=dev)
+    kind = torch.multinomial(probs, c, replacement=True, generator=gen) if len(kinds) > 1 \
+        else torch.zeros(c, dtype=torch.long, device=dev)
+    pts, prm, length = state.points.clone(), state.prims.clone(), state.length.clone()
+    valid = torch.zeros(c, dtype=torch.bool, device=dev)
+    moves = []
+    for i, (name, _) in enumerate(kinds):
+        rows = (kind == i).nonzero().squeeze(1)
+        if rows.numel() == 0:
+            continue
+        xp, xq, xk = state.points[rows], state.prims[rows], state.length[rows]
+        if name == "bidirectional":
+            yp, yq, yk, ok, choice, _ = bidirectional_mutation(
+                scene, xp, xq, xk, gen, config.max_delete, scene.max_depth)
+        else:
+            (yp, yq, ok), yk, choice = lens_perturbation(scene, xp, xq, xk, gen, config.lens_sigma), xk, None
+        pts[rows], prm[rows], length[rows], valid[rows] = yp, yq, yk, ok
+        moves.append((name, rows, choice))
+    # -- f and the vertex densities of all proposals at once --------------------------------
+    v = valid.nonzero().squeeze(1)
+    f = torch.zeros_like(state.f)
+    f[v] = _contribution(scene, pts[v], prm[v], length[v])
+    pc, pl = torch.ones_like(state.pc), torch.ones_like(state.pl)
+    pc[v], pl[v] = path_pdfs(scene, pts[v], prm[v], length[v])
+    log_lum = torch.where(valid, _log_lum(f), -math.inf)
+    log_t = torch.zeros(c, dtype=torch.float64, device=dev)         # log T(y -> x) - log T(x -> y)
+    for name, rows, choice in moves:
+        if name == "bidirectional":
+            l, d, n, _ = choice
+            xk, yk = state.length[rows], length[rows]
+            fwd = bidirectional_log_t(pc[rows], pl[rows], xk, l, d, n, config.max_delete, scene.max_depth)
+            bwd = bidirectional_log_t(state.pc[rows], state.pl[rows], yk, l, n, d, config.max_delete,
+                                      scene.max_depth)
+            log_t[rows] = bwd - fwd
+        else:
+            log_t[rows] = torch.log(state.pc[rows, 1]) - torch.log(pc[rows, 1])
+    proposal = ChainState(pts, prm, length, f, log_lum, pc, pl)
+    # The core's Metropolis test: a non-finite ratio (an invalid proposal) is a rejection.
+    log_ratio = metropolis_log_ratio(log_lum, state.log_lum, log_t, torch.zeros_like(log_t))
+    log_u = torch.log(torch.rand(c, generator=gen, device=dev, dtype=torch.float64))
+    accepted, accept_prob = metropolis_accept(log_ratio, log_u)
+    new = ChainState(*(select(accepted, a, b) for a, b in zip(
+        (pts, prm, length, f, log_lum, pc, pl),
+        (state.points, state.prims, state.length, state.f, state.log_lum, state.pc, state.pl))))
+    return new, proposal, {"accept_prob": accept_prob, "accepted": accepted, "kind": kind}
+
+
+def _splat(accum, scene, state, weight):
+    """Add ``weight * f / lum(f)`` at each path's film point (``weight (C,)``)."""
+    film, vis, _, _, _ = scene.camera.project(state.points[:, 0])
+    lum = luminance(state.f.double())
+    w = torch.where((lum > 0) & vis, weight / lum.clamp_min(1e-300), 0.0)
+    accum.index_add_(0, scene.camera.pixel_index(film), state.f.double() * w[:, None])
+
+
+def mlt_render(scene, spp: int | None = None, seconds: float | None = None, seed: int = 0,
+               config: MLTConfig | dict | None = None, reference: torch.Tensor | None = None,
+               interval: float = 1.0, progress: bool = False):
+    """Render with path-space MLT: ``spp`` mutations per pixel, or ``seconds`` of wall time.
+
+    Returns a :class:`~.render.RenderResult` (``spp``: mutations per pixel; ``paths``:
+    mutations) whose ``stats`` hold ``b``, its standard error, the acceptance per
+    mutation and the fraction of chains that never moved. ``b = 0`` (no light path
+    found by the bootstrap) gives a black image and says so in ``stats["message"]``.
+    """
+    from .film import relative_mse
+    from .render import RenderResult
+    if (spp is None) == (seconds is None):
+        raise ValueError("render: give exactly one of spp or seconds")
+    if spp is not None and (not isinstance(spp, int) or spp < 1):
+        raise ValueError(f"spp: expected a positive integer, got {spp!r}")
+    if seconds is not None and not seconds > 0:
+        raise ValueError(f"seconds: expected a positive number, got {seconds!r}")
+    cfg = MLTConfig.from_dict(config) if isinstance(config, dict) else (config or MLTConfig())
+    check_scene(scene)
+    cam = scene.camera
+    npix = cam.num_pixels
+    start, cpu0 = time.perf_counter(), time.process_time()
+    gen = torch.Generator(device=scene.device).manual_seed(seed)
+    accum = torch.zeros(npix, 3, dtype=torch.float64, device=scene.device)
+    with torch.no_grad():
+        state, b, b_se = mlt_bootstrap(scene, cfg, gen)
+        stats = {"b": b, "b_se": b_se, "chains": cfg.chains}
+        if state is None:
+            stats["message"] = "mlt: the bootstrap found no path carrying light (b = 0): black image"
+            img = accum.reshape(cam.height, cam.width, 3).float()
+            return RenderResult(img, 0, 0, time.perf_counter() - start, [], time.process_time() - cpu0,
+                                1, stats)
+        rounds = None if spp is None else max(1, math.ceil(spp * npix / cfg.chains))
+        moved = torch.zeros(cfg.chains, dtype=torch.bool, device=scene.device)
+        acc = {name: [0.0, 0] for name, _ in cfg.mutations()}
+        curve, done, next_eval = [], 0, interval
+        bar = None
+        if progress:
+            from tqdm import tqdm
+            bar = tqdm(total=rounds, unit="round", desc=f"{scene.name}/mlt")
+        while (rounds is not None and done < rounds) or (
+                rounds is None and (done == 0 or time.perf_counter() - start < seconds)):
+            state_old = state
+            state, prop, info = mlt_step(scene, state, cfg, gen)
+            a = info["accept_prob"]
+            _splat(accum, scene, state_old, 1.0 - a)
+            _splat(accum, scene, prop, a)
+            moved |= info["accepted"]
+            for i, (name, _) in enumerate(cfg.mutations()):
+                m = info["kind"] == i
+                acc[name][0] += float(a[m].sum())
+                acc[name][1] += int(m.sum())
+            done += 1
+            if bar is not None:
+                bar.update(1)
+            elapsed = time.perf_counter() - start
+            if reference is not None and elapsed >= next_eval:
+                img = (accum * (npix * b / (done * cfg.chains))).reshape(cam.height, cam.width, 3)
+                curve.append({"seconds": elapsed, "spp": done * cfg.chains // npix,
+                              "rel_mse": relative_mse(img.float(), reference)})
+                next_eval = elapsed + interval
+        if bar is not None:
+            bar.close()
+    img = (accum * (npix * b / (done * cfg.chains))).reshape(cam.height, cam.width, 3).float()
+    seconds_used = time.perf_counter() - start
+    if reference is not None:
+        curve.append({"seconds": seconds_used, "spp": done * cfg.chains // npix,
+                      "rel_mse": relative_mse(img, reference)})
+    stats["acceptance"] = {k: (s / max(c, 1)) for k, (s, c) in acc.items()}
+    stats["never_moved"] = float((~moved).float().mean())
+    stats["rounds"] = done
+    return RenderResult(img, done * cfg.chains // npix, done * cfg.chains, seconds_used, curve,
+                        time.process_time() - cpu0, 1, stats)

@@ -1,0 +1,281 @@
+"""Path-space mutations of Metropolis light transport, with their transition densities.
+
+Veach & Guibas 1997 (the course's Fig. 7). A chain's state is a path
+``x_1 .. x_k`` (``x_0`` the pinhole, ``x_k`` on an area light) stored padded:
+``points (C, K, 3)``, ``prims (C, K)``, ``length (C,)``. Each mutation returns
+the proposed paths and ``log T(y -> x) - log T(x -> y)``, so that the
+Metropolis ratio ``f(y) T(y -> x) / (f(x) T(x -> y))`` is exact; all
+densities are in the area-product measure and come from
+``path_space.vertex_pdfs`` (the densities BDPT weights with).
+
+* **Bidirectional mutation.** Keep ``x_0 .. x_l``, delete the ``d`` vertices after
+  ``x_l``, insert ``n`` new ones: ``t'`` traced from ``x_l`` by BSDF sampling (from
+  the camera when ``l = 0``), ``s' = n - t'`` traced back from the kept suffix (from
+  a new light vertex when the suffix is empty), then joined. ``l`` is uniform in
+  ``0 .. k``, ``d`` uniform in ``0 .. min(D, k - l)``, ``n`` uniform over
+  ``{d - 1, d, d + 1}`` within the depth limits (never ``d = n = 0``, never above
+  ``D``) and ``t'`` uniform in ``0 .. n``. ``T(x -> y)`` sums the densities of
+  every split ``t'`` that makes ``y`` (Veach 1997, Sec. 11.4.2).
+* **Lens perturbation.** Move ``x_1``'s film point by a Gaussian step of
+  ``sigma`` pixels and re-trace the camera ray; the rest is kept. The step is
+  symmetric on the film, so ``T(y -> x) / T(x -> y) = p_1(x_1) / p_1(y_1)`` with
+  ``p_1`` the camera ray's area density.
+
+Scope: paths without delta vertices (the measurement contribution of
+``path_space.py`` is a function there); scenes with mirrors, glass, point
+lights or the sun are refused by the integrator (``mlt.py``), so the caustic
+and multi-chain perturbations, which move specular chains, have no paths to
+act on and are not part of this module. Shapes: ``C`` chains, ``K = max_depth``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from .bdpt import _light_prims
+from .geometry import offset_origin
+from .path_space import Path, vertex_pdfs
+from .sampling import coordinate_frame, dot, norm, square_to_cosine_hemisphere, to_local, to_world
+
+__all__ = ["by_length", "path_pdfs", "bidirectional_mutation", "bidirectional_log_t",
+           "lens_perturbation"]
+
+
+def _unit(v):
+    d = norm(v)
+    return v / d.clamp_min(1e-30)[:, None], d
+
+
+def by_length(length, fn, out_shapes, dtype):
+    """Apply ``fn(rows, k)`` to the rows of each path length ``k`` and scatter the results
+    into zero tensors of shapes ``out_shapes`` (a loop over lengths, not chains)."""
+    outs = [torch.zeros(s, dtype=dtype, device=length.device) for s in out_shapes]
+    for k in torch.unique(length).tolist():
+        if k < 1:
+            continue
+        rows = (length == k).nonzero().squeeze(1)
+        for o, v in zip(outs, fn(rows, k)):
+            o[rows, :v.shape[1]] = v.to(dtype) if v.dim() == 2 else v.to(dtype)[:, None]
+    return outs
+
+
+def path_pdfs(scene, points, prims, length):
+    """``p_cam, p_light (C, K + 1)`` of ``vertex_pdfs`` for padded paths (ones past the end)."""
+    c, kmax = prims.shape
+
+    def fn(rows, k):
+        pc, pl, _ = vertex_pdfs(scene, Path(points[rows, :k], prims[rows, :k]))
+        pad = torch.ones(len(rows), kmax - k, dtype=pc.dtype, device=pc.device)
+        return torch.cat([pc, pad], 1), torch.cat([pl, pad], 1)
+    return by_length(length, fn, [(c, kmax + 1), (c, kmax + 1)], torch.float64)
+
+
+# -- bidirectional mutation --------------------------------------------------------------------
+
+def _insert_counts(d, k, max_delete, max_depth):
+    """Candidates ``n = d - 1, d, d + 1`` as ``(C, 3)`` and which are allowed."""
+    n = d[:, None] + torch.tensor([-1, 0, 1], device=d.device)
+    k_new = k[:, None] - d[:, None] + n
+    ok = (n >= 0) & (n <= max_delete) & (k_new >= 1) & (k_new <= max_depth) & ~((d[:, None] == 0) & (n == 0))
+    return n, ok
+
+
+def bidirectional_log_t(pc_to, pl_to, k_from, l, d, n, max_delete, max_depth):
+    """``log T(x -> y)`` ``(C,)`` of the move deleting ``d`` vertices after ``x_l`` of ``x``
+    (length ``k_from``) and inserting ``n``; ``pc_to, pl_to (C, K + 1)`` are ``y``'s vertex
+    densities (the new vertices are ``y_{l+1} .. y_{l+n}``)."""
+    dt = pc_to.dtype
+    log_pd = -torch.log((k_from + 1).to(dt)) - torch.log((torch.minimum(
+        torch.full_like(k_from, max_delete), k_from - l) + 1).to(dt))
+    _, ok = _insert_counts(d, k_from, max_delete, max_depth)
+    log_pn = -torch.log(ok.sum(1).clamp_min(1).to(dt))
+    width = max_delete + 2
+    j = torch.arange(1, width, device=l.device)                                  # new vertex j
+    idx = (l[:, None] + j).clamp(max=pc_to.shape[1] - 1)
+    new = j[None, :] <= n[:, None]
+    pc = torch.where(new, pc_to.gather(1, idx), torch.ones_like(idx, dtype=dt))
+    pl = torch.where(new, pl_to.gather(1, idx), torch.ones_like(idx, dtype=dt))
+    one = torch.ones_like(pc[:, :1])
+    cam = torch.cumprod(torch.cat([one, pc], 1), 1)                      # cam[:, t] = prod_{j <= t}
+    light = torch.cumprod(torch.cat([one, pl.flip(1)], 1), 1).flip(1)    # light[:, t] = prod_{j > t}
+    t = torch.arange(width, device=l.device)
+    split = torch.where(t[None, :] <= n[:, None], cam * light, torch.zeros_like(cam)).sum(1)
+    return log_pd + log_pn + torch.log(split / (n + 1).to(dt))
+
+
+def _trace(scene, o, d):
+    """Nearest hits ``(point, prim, ok)`` of rays ``o, d`` ``(m, 3)``."""
+    t, prim = scene.geometry.intersect(o, d, scene.features.spheres)
+    ok = prim >= 0
+    t = torch.where(ok, t, 0.0)
+    return o + t[:, None] * d, prim.clamp(min=0), ok
+
+
+def _bsdf_step(scene, p, prim, w_from, u):
+    """Sample a direction at surface points ``p`` (arrived along ``-w_from``) and trace it."""
+    ng = scene.geometry.normal(p, prim, scene.features.spheres)
+    s, t = coordinate_frame(ng)
+    mat = scene.prim_material[prim]
+    bs = scene.materials.sample(mat, to_local(w_from, s, t, ng), u, "radiance")
+    wi = to_world(bs.wi, s, t, ng)
+    wi = wi / norm(wi).clamp_min(1e-30)[:, None]
+    q, qprim, ok = _trace(scene, offset_origin(p, ng, wi), wi)
+    return q, qprim, ok & (bs.pdf > 0), bs.pdf, wi
+
+
+def _area(pdf_w, p, q, qprim, scene):
+    nq = scene.geometry.normal(q, qprim, scene.features.spheres)
+    w, dist = _unit(q - p)
+    return pdf_w * dot(nq, w).abs() / (dist * dist).clamp_min(1e-30)
+
+
+def bidirectional_mutation(scene, points, prims, length, gen, max_delete: int, max_depth: int):
+    """Propose ``y`` from ``x`` by the bidirectional mutation.
+
+    Returns ``points, prims, length`` of ``y`` (``(C, K, 3)``, ``(C, K)``, ``(C,)``), ``valid
+    (C,)`` (false where a traced ray left the scene), the choices ``(l, d, n, t')`` and
+    the log area density of the generated vertices as sampled along the split ``t'`` (for
+    tests: it is the ``t'`` term of :func:`bidirectional_log_t`).
+    """
+    c, kmax, _ = points.shape
+    dev, dt = points.device, points.dtype
+    cam, lights = scene.camera, scene.lights
+    k = length
+    r = torch.rand(c, 4, generator=gen, device=dev, dtype=torch.float64)
+    l = (r[:, 0] * (k + 1)).long().clamp(max=k)
+    dmax = torch.minimum(torch.full_like(k, max_delete), k - l)
+    d = (r[:, 1] * (dmax + 1)).long().clamp(max=dmax)
+    cand, ok = _insert_counts(d, k, max_delete, max_depth)
+    pick = (r[:, 2] * ok.sum(1)).long().clamp(max=ok.sum(1) - 1)
+    order = torch.cumsum(ok.long(), 1) - 1
+    n = torch.where(ok & (order == pick[:, None]), cand, 0).sum(1)
+    tc = (r[:, 3] * (n + 1)).long().clamp(max=n)                      # t': camera-side count
+    sc = n - tc
+    m = l + d + 1                                                     # suffix starts at x_m
+    k_new = k - d + n
+    width = max_delete + 1
+    u = torch.rand(c, 2 * width, 5, generator=gen, device=dev, dtype=dt)
+    new_p = points.new_zeros(c, width + 1, 3)                         # new vertex j at slot j
+    new_prim = prims.new_zeros(c, width + 1)
+    valid = torch.ones(c, dtype=torch.bool, device=dev)
+    log_gen = torch.zeros(c, dtype=torch.float64, device=dev)
+    x0 = cam.position.expand(c, 3)
+
+    def vertex(i):          # x_i of the current paths (x_0 the pinhole), (C, 3) and prims
+        ii = (i - 1).clamp(0, kmax - 1)
+        p = points.gather(1, ii[:, None, None].expand(c, 1, 3)).squeeze(1)
+        return torch.where((i == 0)[:, None], x0, p), prims.gather(1, ii[:, None]).squeeze(1)
+
+    # -- camera side: t' vertices after x_l -------------------------------------------
+    cur, cur_prim = vertex(l)
+    prev, _ = vertex(l - 1)
+    at_pinhole = l == 0
+    for j in range(1, width + 1):
+        rows = (tc >= j).nonzero().squeeze(1)
+        if rows.numel() == 0:
+            break
+        uj = u[rows, j - 1]
+        pin = at_pinhole[rows]
+        q = torch.zeros(len(rows), 3, dtype=dt, device=dev)
+        qprim = torch.zeros(len(rows), dtype=torch.long, device=dev)
+        okj = torch.zeros(len(rows), dtype=torch.bool, device=dev)
+        pa = torch.zeros(len(rows), dtype=torch.float64, device=dev)
+        a = pin.nonzero().squeeze(1)
+        if a.numel():                                     # a camera ray through a uniform film point
+            o, dirs = cam.generate_ray(uj[a, :2])
+            qa, pra, oka = _trace(scene, o, dirs)
+            imp = cam.importance(dot(dirs, cam.forward).clamp_min(1e-30))
+            q[a], qprim[a], okj[a], pa[a] = qa, pra, oka, _area(imp, o, qa, pra, scene).double()
+        b = (~pin).nonzero().squeeze(1)
+        if b.numel():
+            w_from, _ = _unit(prev[rows[b]] - cur[rows[b]])
+            qb, prb, okb, pdf_w, _ = _bsdf_step(scene, cur[rows[b]], cur_prim[rows[b]], w_from, uj[b, 2:5])
+            q[b], qprim[b], okj[b] = qb, prb, okb
+            pa[b] = _area(pdf_w, cur[rows[b]], qb, prb, scene).double()
+        new_p[rows, j], new_prim[rows, j] = q, qprim
+        valid[rows] &= okj
+        log_gen[rows] += torch.log(pa)
+        prev[rows], cur[rows], cur_prim[rows] = cur[rows], q, qprim
+        at_pinhole[rows] = False
+
+    # -- light side: s' vertices before x_m, traced backwards ---------------------------
+    cur, cur_prim = vertex(m.clamp(max=kmax))
+    nxt, _ = vertex((m + 1).clamp(max=kmax))
+    empty = m > k                                     # no suffix: start on a new light vertex
+    on_light = (m == k) & ~empty                      # x_m is the light vertex: emit from it
+    for j in range(1, width + 1):
+        rows = (sc >= j).nonzero().squeeze(1)
+        if rows.numel() == 0:
+            break
+        slot = (l + n + 1 - j)[rows] - l[rows]            # y_{l+n+1-j} is new vertex number slot
+        uj = u[rows, width + j - 1]
+        q = torch.zeros(len(rows), 3, dtype=dt, device=dev)
+        qprim = torch.zeros(len(rows), dtype=torch.long, device=dev)
+        okj = torch.ones(len(rows), dtype=torch.bool, device=dev)
+        pa = torch.zeros(len(rows), dtype=torch.float64, device=dev)
+        e = empty[rows]
+        a = e.nonzero().squeeze(1)
+        if a.numel():                                     # a point on the lights, by area
+            y, ny, _, _, _, _ = lights.sample_emission(uj[a], scene.features.emitters, scene.features.spheres)
+            pr = _light_prims(scene, scene.features, uj[a])
+            q[a], qprim[a], pa[a] = y, pr, lights.prim_pdf_area[pr].double()
+        em = on_light[rows] & ~e
+        b = em.nonzero().squeeze(1)
+        if b.numel():                                     # cosine-weighted emission from x_m
+            pb, prb = cur[rows[b]], cur_prim[rows[b]]
+            nb = scene.geometry.normal(pb, prb, scene.features.spheres)
+            s_, t_ = coordinate_frame(nb)
+            wl = square_to_cosine_hemisphere(uj[b, 3:5])
+            w = to_world(wl, s_, t_, nb)
+            qb, qpb, okb = _trace(scene, offset_origin(pb, nb, w), w)
+            q[b], qprim[b], okj[b] = qb, qpb, okb
+            pa[b] = _area(wl[:, 2].clamp_min(0) / math.pi, pb, qb, qpb, scene).double()
+        g = (~em & ~e).nonzero().squeeze(1)
+        if g.numel():                                     # BSDF sampling at x_m, arrived from x_{m+1}
+            w_from, _ = _unit(nxt[rows[g]] - cur[rows[g]])
+            qg, prg, okg, pdf_w, _ = _bsdf_step(scene, cur[rows[g]], cur_prim[rows[g]], w_from, uj[g, 2:5])
+            q[g], qprim[g], okj[g] = qg, prg, okg
+            pa[g] = _area(pdf_w, cur[rows[g]], qg, prg, scene).double()
+        new_p[rows, slot], new_prim[rows, slot] = q, qprim
+        valid[rows] &= okj
+        log_gen[rows] += torch.log(pa)
+        nxt[rows], cur[rows], cur_prim[rows] = cur[rows], q, qprim
+        on_light[rows] = e                  # after a new light vertex: emission from it
+        empty[rows] = False
+
+    # -- assemble y: x_1 .. x_l, the n new vertices, x_m .. x_k --------------------------
+    i = torch.arange(1, kmax + 1, device=dev)[None, :].expand(c, kmax)   # y_i at slot i - 1
+    from_new = (i > l[:, None]) & (i <= (l + n)[:, None])
+    src_old = torch.where(i <= l[:, None], i, i - n[:, None] + d[:, None]).clamp(1, kmax) - 1
+    src_new = (i - l[:, None]).clamp(0, width)
+    out_p = torch.where(from_new[..., None], new_p.gather(1, src_new[..., None].expand(c, kmax, 3)),
+                        points.gather(1, src_old[..., None].expand(c, kmax, 3)))
+    out_prim = torch.where(from_new, new_prim.gather(1, src_new), prims.gather(1, src_old))
+    live = i <= k_new[:, None]
+    out_p = torch.where(live[..., None], out_p, 0.0)
+    out_prim = torch.where(live, out_prim, 0)
+    return out_p, out_prim, k_new, valid, (l, d, n, tc), log_gen
+
+
+# -- lens perturbation ---------------------------------------------------------------------------
+
+def lens_perturbation(scene, points, prims, length, gen, sigma_pixels: float):
+    """Propose ``y`` by moving ``x_1``'s film point ``N(0, sigma^2)`` pixels and re-tracing it.
+
+    Returns ``points, prims, valid (C,)`` (``length`` is unchanged). ``log T(y -> x) -
+    log T(x -> y)`` is ``log p_cam(x_1) - log p_cam(y_1)`` (see the module docstring).
+    """
+    cam = scene.camera
+    c = points.shape[0]
+    film, vis, _, _, _ = cam.project(points[:, 0])
+    step = torch.randn(c, 2, generator=gen, device=points.device, dtype=points.dtype)
+    step = step * sigma_pixels / torch.tensor([cam.width, cam.height], dtype=points.dtype)
+    f2 = film + step
+    inside = vis & (f2 >= 0).all(1) & (f2 < 1).all(1)
+    o, d = cam.generate_ray(f2.clamp(0.0, 1.0 - 1e-7))
+    q, qprim, ok = _trace(scene, o, d)
+    out_p, out_prim = points.clone(), prims.clone()
+    out_p[:, 0], out_prim[:, 0] = q, qprim
+    return out_p, out_prim, inside & ok & (length >= 1)
