@@ -190,3 +190,16 @@ def test_image_matches_path_tracing_within_half_a_percent():
     assert abs(lum.mean() / ref_lum.mean() - 1) < max(0.005, 3 * b_rel)
     blocks = lum.reshape(2, 4, 2, 4).sum((1, 3)) / ref_lum.reshape(2, 4, 2, 4).sum((1, 3))
     assert ((blocks - 1).abs() < 0.02).all(), blocks
+
+
+def test_cli_runs_mlt_with_settings(tmp_path, capsys):
+    from diffusion_course.render.cli import main
+    assert main(["--scene", "configs/scenes/cornell_box.yaml", "--integrator", "mlt", "--spp", "1",
+                 "--resolution", "8", "8", "--out", str(tmp_path),
+                 "--mlt", "chains=32", "bootstrap=512", "p_lens=0.25"]) == 0
+    assert (tmp_path / "cornell_box_mlt.pfm").exists() and '"b":' in capsys.readouterr().out
+    with pytest.raises(ValueError, match="chainz"):
+        main(["--scene", "configs/scenes/cornell_box.yaml", "--integrator", "mlt", "--spp", "1",
+              "--out", str(tmp_path), "--mlt", "chainz=3"])
+    with pytest.raises(SystemExit):
+        main(["--scene", "configs/scenes/cornell_box.yaml", "--spp", "1", "--mlt", "chains=3"])

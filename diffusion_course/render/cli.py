@@ -3,6 +3,8 @@
     dcourse render --scene configs/scenes/cornell_box.yaml --integrator path_mis --spp 64
     dcourse render --scene ... --time 30 --reference benchmarks/render_ref_cornell_box.pfm
     dcourse render --scene ... --spp 64 --threads 2      # two waves at a time (two cores)
+    dcourse render --scene ... --integrator bdpt --heuristic balance --spp 16
+    dcourse render --scene ... --integrator mlt --mlt chains=1024 p_lens=0.3 --time 60
 
 Writes ``<out>/<scene>_<integrator>.pfm`` (float32 HDR), ``.png`` (tonemapped)
 and, with ``--reference``, ``_error.json`` and ``_error.png`` (relative MSE
@@ -16,6 +18,7 @@ import json
 from pathlib import Path
 
 import torch
+import yaml
 
 from .bdpt import HEURISTICS
 from .film import INTEGRATORS, bdpt_integrator
@@ -60,8 +63,10 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="dcourse render", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--scene", required=True, type=Path)
-    ap.add_argument("--integrator", default="path_mis", choices=sorted(INTEGRATORS))
+    ap.add_argument("--integrator", default="path_mis", choices=sorted(INTEGRATORS) + ["mlt"])
     ap.add_argument("--heuristic", choices=HEURISTICS, help="bdpt's MIS heuristic (default power)")
+    ap.add_argument("--mlt", nargs="+", metavar="KEY=VALUE", default=[],
+                    help="mlt settings (MLTConfig), e.g. chains=1024 p_lens=0.3")
     budget = ap.add_mutually_exclusive_group(required=True)
     budget.add_argument("--spp", type=int, help="samples (paths) per pixel")
     budget.add_argument("--time", type=float, help="wall-clock budget in seconds")
@@ -99,14 +104,27 @@ def main(argv: list[str] | None = None) -> int:
         if integ != "bdpt":
             ap.error(f"--heuristic: only bdpt takes it, not {integ}")
         integ = bdpt_integrator(args.heuristic)
+    mlt_config = None
+    if args.mlt:
+        if integ != "mlt":
+            ap.error(f"--mlt: only mlt takes it, not {integ}")
+        mlt_config = {}
+        for item in args.mlt:
+            key, sep, value = item.partition("=")
+            if not sep:
+                ap.error(f"--mlt: expected KEY=VALUE, got {item!r}")
+            mlt_config[key] = yaml.safe_load(value)
     res = render(scene, integ, spp=args.spp, seconds=args.time, seed=args.seed,
-                 reference=ref, interval=args.interval, progress=True, workers=args.threads)
+                 reference=ref, interval=args.interval, progress=True, workers=args.threads,
+                 mlt_config=mlt_config)
     stem = args.out / f"{scene.name}_{args.integrator}"
     write_pfm(stem.with_suffix(".pfm"), res.image)
     write_png(stem.with_suffix(".png"), res.image)
     print(f"{scene.name}/{args.integrator}: {res.spp} spp, {res.paths} paths in {res.seconds:.2f} s "
           f"({res.paths_per_second:.3g} paths/s, {res.workers} workers)")
     print(f"wrote {stem.with_suffix('.pfm')}, {stem.with_suffix('.png')}")
+    if res.stats:
+        print("stats: " + json.dumps(res.stats))
     if ref is not None:
         data = {"scene": scene.name, "integrator": args.integrator, "spp": res.spp,
                 "paths": res.paths, "seconds": res.seconds, "curve": res.curve}
