@@ -14,14 +14,14 @@ from .hmc import HMC, Metric, hmc_proposal
 from .integrators import brownian_motion, euler_maruyama, leapfrog
 from .langevin import (MALA, ULA, AnnealedLangevin, AnnealingSchedule, geometric_temperatures,
                        noise_levels)
-from .mh import RandomWalkMH
+from .mh import GaussianRandomWalk, MetropolisHastings, RandomWalkMH
 from .posteriordb import load_posterior
 from .rules import langevin_update, metropolis_accept, metropolis_log_ratio, select
 from .sampling import Adaptation, SampleResult, sample
 
 __all__ = [
     "sample", "SampleResult", "Adaptation",
-    "RandomWalkMH", "ULA", "MALA", "AnnealedLangevin", "HMC",
+    "RandomWalkMH", "MetropolisHastings", "GaussianRandomWalk", "ULA", "MALA", "AnnealedLangevin", "HMC",
     "AnnealingSchedule", "geometric_temperatures", "noise_levels",
     "State", "Info", "Metric", "hmc_proposal",
     "DualAveraging", "MassMatrixEstimator", "find_reasonable_step_size", "compose_step",
