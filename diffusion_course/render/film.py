@@ -5,7 +5,8 @@ with ``u (N, D)`` uniform in ``[0, 1)^D`` and ``D = dimension(scene)``: the
 image is ``num_pixels / N`` times the sum of the values splatted into each
 pixel (box filter). Camera integrators make one splat per path; light tracing
 makes up to ``max_depth`` per path. This is the contract the Markov-chain
-integrators build on: they choose ``u`` differently and keep the rest.
+integrators (``pssmlt``, ``mala_pss``, ``hmc_pss``) build on: they choose ``u``
+differently, by chains of the core's kernels (``pssmlt.py``), and keep the rest.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import torch
 
 from .lighttracer import light_dimension, light_trace
 from .pathtracer import path_dimension, path_trace
+from .pss_kernels import hmc_schedule, mala_schedule, pssmlt_schedule
 
 __all__ = ["Integrator", "INTEGRATORS", "get_integrator", "splat", "relative_mse",
            "stratified_film"]
@@ -25,12 +27,16 @@ __all__ = ["Integrator", "INTEGRATORS", "get_integrator", "splat", "relative_mse
 @dataclass(frozen=True)
 class Integrator:
     """A named estimator: ``trace(scene, u, features)`` and ``dimension(scene)``; ``camera``
-    says whether its paths start at the camera (one splat each, film from ``u[:, :2]``)."""
+    says whether its paths start at the camera (one splat each, film from ``u[:, :2]``).
+    ``markov``, for the Markov-chain integrators, maps ``pss_kernels.MCMCOptions`` to the
+    schedule of core kernels that chooses ``u`` (``pssmlt.py`` runs it; they splat where
+    their chains land instead of filling passes of independent ``u``)."""
 
     name: str
     trace: Callable
     dimension: Callable
     camera: bool
+    markov: Callable | None = None
 
 
 def _pt(nee):
@@ -45,11 +51,15 @@ INTEGRATORS = {
     "path_mis": Integrator("path_mis", _pt(True), lambda s: path_dimension(s.max_depth, True), True),
     "light": Integrator("light", lambda s, u, features=None: light_trace(s, u, features=features),
                         lambda s: light_dimension(s.max_depth), False),
+    **{name: Integrator(name, _pt(True), lambda s: path_dimension(s.max_depth, True), True, build)
+       for name, build in (("pssmlt", pssmlt_schedule), ("mala_pss", mala_schedule),
+                           ("hmc_pss", hmc_schedule))},
 }
 
 
 def get_integrator(name: str) -> Integrator:
-    """The integrator called ``name`` (``path``, ``path_mis`` or ``light``)."""
+    """The integrator called ``name`` (``path``, ``path_mis``, ``light``; Markov chains in primary
+    sample space: ``pssmlt``, ``mala_pss``, ``hmc_pss``)."""
     if name not in INTEGRATORS:
         raise ValueError(f"integrator: expected one of {sorted(INTEGRATORS)}, got {name!r}")
     return INTEGRATORS[name]

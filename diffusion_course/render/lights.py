@@ -131,7 +131,9 @@ class Lights:
         cos_l = -dot(ny, w)
         facing = cos_l > 0
         # Area density 1 / (count * area) turned into solid angle: * d^2 / cos (clamped: finite).
-        pdf_w = d2 / (self.count * take(self.emitter_area, li) * cos_l.clamp_min(1e-30))
+        # Rows facing away divide by 1, not 1e-30: a finite gradient for autograd (0 weight anyway).
+        pdf_w = d2 / (self.count * take(self.emitter_area, li)
+                      * torch.where(facing, cos_l, 1.0).clamp_min(1e-30))
         weight = take(self.area_radiance, li) * (facing / pdf_w)[:, None]
         pdf = pdf_w * facing
         return LightSample(w, d, y, ny, weight, pdf, torch.zeros_like(facing))

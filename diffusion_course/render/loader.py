@@ -12,7 +12,8 @@ The only place where names map to constructors. A scene file has the keys
     sphere: ``center, radius``; mesh: ``vertices, faces`` (+ ``to_world``));
 ``lights`` (optional): ``{type: point, position, intensity}`` or
     ``{type: sun, direction (of travel), irradiance, angular_diameter (degrees)}``;
-``render`` (optional): ``max_depth`` (path segments), ``rr_depth``.
+``render`` (optional): ``max_depth`` (path segments), ``rr_depth``, ``mcmc`` (settings of
+    the Markov-chain integrators, ``pss_kernels.MCMCOptions``).
 
 ``to_world`` is a list of ``{translate: [x, y, z]}``, ``{rotate: {axis, angle}}``,
 ``{scale: s or [sx, sy, sz]}`` composed left to right as matrices (so the last
@@ -32,6 +33,7 @@ from .camera import PinholeCamera
 from .geometry import Geometry
 from .lights import Lights
 from .materials import KINDS, MaterialTable
+from .pss_kernels import MCMCOptions
 from .scene import NormalWaves, Scene
 
 __all__ = ["load_scene", "scene_from_dict"]
@@ -347,13 +349,15 @@ def scene_from_dict(d: dict, device=None, dtype=torch.float32, name: str = "scen
         raise ValueError(f"camera.resolution: expected [width, height] positive integers, got {res!r}")
     camera = PinholeCamera(pos, tgt, up, fov, res, **kw)
     rend = d.get("render", {}) or {}
-    _keys("render", rend, ("max_depth", "rr_depth"))
+    _keys("render", rend, ("max_depth", "rr_depth", "mcmc"))
     max_depth = rend.get("max_depth", 8)
     rr_depth = rend.get("rr_depth", 5)
     for key, v in (("max_depth", max_depth), ("rr_depth", rr_depth)):
         if not isinstance(v, int) or isinstance(v, bool) or v < 1:
             raise ValueError(f"render.{key}: expected a positive integer, got {v!r}")
-    return Scene(geom, table, prim_material, lights, camera, waves, max_depth, rr_depth, name)
+    scene = Scene(geom, table, prim_material, lights, camera, waves, max_depth, rr_depth, name)
+    scene.mcmc_options = MCMCOptions.from_dict(rend.get("mcmc"), "render.mcmc")
+    return scene
 
 
 def load_scene(path, device=None, dtype=torch.float32) -> Scene:

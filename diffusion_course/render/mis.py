@@ -44,11 +44,12 @@ def power_heuristic(pdf_a: torch.Tensor, pdf_b: torch.Tensor) -> torch.Tensor:
     overflow; zero where ``a = 0`` (also where both are zero, as in :func:`mis_weights`).
     """
     a, b = pdf_a.clamp(0.0, 1e30), pdf_b.clamp(0.0, 1e30)
-    r = b / a
+    # Divide by 1 where a = 0: the discarded branch's inf would make autograd's gradient NaN.
+    r = b / torch.where(a > 0, a, 1.0)
     return torch.where(a > 0, 1.0 / (1.0 + r * r), 0.0)
 
 
 def balance_heuristic(pdf_a: torch.Tensor, pdf_b: torch.Tensor) -> torch.Tensor:
     """Balance-heuristic weight ``a / (a + b)`` of technique ``a`` against ``b``, ``(N,)``."""
     a, b = pdf_a.clamp(0.0, 1e30), pdf_b.clamp(0.0, 1e30)
-    return torch.where(a > 0, 1.0 / (1.0 + b / a), 0.0)
+    return torch.where(a > 0, 1.0 / (1.0 + b / torch.where(a > 0, a, 1.0)), 0.0)

@@ -73,7 +73,7 @@ def _point(accum, done, cam, reference, elapsed) -> dict:
 def render(scene, integrator: str = "path_mis", spp: int | None = None,
            seconds: float | None = None, seed: int = 0, reference: torch.Tensor | None = None,
            interval: float = 1.0, batch_paths: int = 1 << 16, features=None,
-           progress: bool = False, workers: int | None = None) -> RenderResult:
+           progress: bool = False, workers: int | None = None, options=None) -> RenderResult:
     """Render ``scene`` with ``integrator`` for ``spp`` passes or ``seconds`` of wall time.
 
     ``reference (H, W, 3)``: if given, the relative MSE is recorded every
@@ -84,6 +84,10 @@ def render(scene, integrator: str = "path_mis", spp: int | None = None,
     CPU, 1 elsewhere); torch's intra-op thread count is 1 while rendering and
     restored afterwards. CPU seconds include the forked workers'.
     Deterministic for a given ``seed`` and ``spp``, whatever ``workers`` is.
+
+    Markov-chain integrators (``pssmlt``, ``mala_pss``, ``hmc_pss``) run in
+    ``pssmlt.render_markov`` (one process, ``workers`` ignored) with
+    ``options`` (``pss_kernels.MCMCOptions``; default the scene's ``render.mcmc``).
     """
     if (spp is None) == (seconds is None):
         raise ValueError("render: give exactly one of spp or seconds")
@@ -99,6 +103,10 @@ def render(scene, integrator: str = "path_mis", spp: int | None = None,
     if not isinstance(workers, int) or isinstance(workers, bool) or workers < 1:
         raise ValueError(f"workers: expected a positive integer, got {workers!r}")
     integ = get_integrator(integrator)
+    if integ.markov is not None:                 # chains splat where they land: their own loop
+        from .pssmlt import render_markov
+        return render_markov(scene, integ, spp, seconds, seed, reference, interval, batch_paths,
+                             features, progress, options)
     cam = scene.camera
     npix = cam.num_pixels
     accum = torch.zeros(npix, 3, dtype=torch.float64, device=scene.device)

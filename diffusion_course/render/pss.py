@@ -1,0 +1,152 @@
+"""Primary sample space: the target density of Metropolis light transport, and Kelemen's mutation.
+
+A camera path is a deterministic function of its primary samples
+``u in [0, 1)^D`` (``pathtracer.path_trace``). Its value ``f / p`` has
+luminance ``c(u)``; Kelemen et al. (2002) run a Markov chain on ``u`` whose
+stationary density is ``c(u) / b`` with ``b = integral of c over [0, 1)^D``,
+so that each chain sample, splatted where it lands with weight
+``b * value(u) / c(u)``, is an unbiased (ergodic) estimate of the image.
+
+* :class:`PSSTarget` is that density for the core's kernels: ``log_prob(u)``
+  is ``log c(u)`` (``-inf`` where the path carries nothing), for ``u`` of
+  shape ``(chains, D)``, differentiable through ``path_trace`` where the path
+  is (its score comes from torch autograd, for MALA and HMC). ``u`` outside
+  ``[0, 1)`` is wrapped (``u - floor(u)``): the target is periodic, which is how
+  the gradient kernels handle the boundary. It remembers its last evaluation
+  (film point, value, luminance), so that an integrator splats a proposal
+  without tracing it twice: every core kernel evaluates its proposal last.
+* :class:`KelemenMutation` is the PSSMLT proposal: with probability
+  ``p_large`` a *large step* (a fresh uniform ``u``), otherwise a *small step*
+  moving every coordinate by Kelemen's exponential perturbation
+  (``s2 * exp(-log(s2 / s1) * xi)`` with a random sign) or by a Gaussian, wrapped
+  to ``[0, 1)``. Both steps are symmetric on the torus, and so is their mixture,
+  so the proposal has no ``log_density``: the Hastings term cancels.
+
+Every coordinate is mutated at every small step. Kelemen mutates lazily (a
+coordinate is perturbed only when a path reads it, by the steps it missed);
+that saves work in a scalar renderer and has the same distribution, while a
+batch of chains reads all ``D`` coordinates of a row anyway.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+from .pathtracer import path_dimension, path_trace
+
+__all__ = ["LUMINANCE", "luminance", "wrap_unit", "PSSTarget", "KelemenMutation"]
+
+# Rec. 709 luminance weights: the scalar c(u) the chains target.
+LUMINANCE = (0.2126, 0.7152, 0.0722)
+
+
+def luminance(rgb: torch.Tensor) -> torch.Tensor:
+    """``(N, 3) -> (N,)``: Rec. 709 luminance, the scalar contribution c of a path value."""
+    w = torch.tensor(LUMINANCE, dtype=rgb.dtype, device=rgb.device)
+    return rgb @ w
+
+
+def wrap_unit(u: torch.Tensor) -> torch.Tensor:
+    """``u - floor(u)`` in ``[0, 1)``, elementwise (any shape), with gradient 1.
+
+    In floating point ``u - floor(u)`` is exactly 1 for tiny negative ``u``;
+    that value is mapped to 0 (the same point of the torus).
+    """
+    w = u - torch.floor(u)
+    return torch.where(w >= 1.0, w - 1.0, w)
+
+
+class PSSTarget:
+    """The primary-sample-space density ``c(u) / b`` of camera paths (up to ``b``).
+
+    Args:
+        scene: a :class:`~.scene.Scene`.
+        nee: next-event estimation with MIS in the path (the ``path_mis`` estimator).
+        max_depth: path segments (default: the scene's).
+        features: override the scene's features.
+
+    Attributes after each ``log_prob`` call (detached): ``last_u (chains, D)``
+    (wrapped), ``last_film (chains, 2)``, ``last_value (chains, 3)``,
+    ``last_luminance (chains,)``.
+    """
+
+    def __init__(self, scene, nee: bool = True, max_depth: int | None = None, features=None):
+        self.scene, self.nee, self.features = scene, nee, features
+        self.max_depth = scene.max_depth if max_depth is None else max_depth
+        self.dim = path_dimension(self.max_depth, nee)
+        self.last_u = self.last_film = self.last_value = self.last_luminance = None
+
+    def trace(self, u: torch.Tensor):
+        """``u (N, D)`` (wrapped first) -> ``film (N, 2)``, ``value (N, 3)``, ``c (N,)``."""
+        if u.dim() != 2 or u.shape[1] != self.dim:
+            raise ValueError(f"u: expected shape (chains, {self.dim}), got {tuple(u.shape)}")
+        u = wrap_unit(u)
+        film, value = path_trace(self.scene, u, nee=self.nee, max_depth=self.max_depth,
+                                 features=self.features)
+        return u, film, value, luminance(value)
+
+    def log_prob(self, u: torch.Tensor) -> torch.Tensor:
+        """``log c(u)``, ``(chains, D) -> (chains,)``; ``-inf`` where ``c = 0``.
+
+        Where ``c = 0`` the gradient is 0 (never NaN): the log is taken of a
+        clamped value, and the discarded branch carries no ``inf``.
+        """
+        u, film, value, c = self.trace(u)
+        positive = c > 0
+        lp = torch.where(positive, torch.log(torch.where(positive, c, 1.0)), -math.inf)
+        self.last_u, self.last_film = u.detach(), film.detach()
+        self.last_value, self.last_luminance = value.detach(), c.detach()
+        return lp
+
+
+@dataclass(frozen=True)
+class KelemenMutation:
+    """Kelemen et al. (2002)'s mutation of primary samples, a symmetric proposal object.
+
+    Args:
+        p_large: probability of a large step (a fresh uniform ``u``), per chain, in [0, 1].
+        kind: ``"exponential"`` (Kelemen's perturbation, offsets between ``s1``
+            and ``s2`` with density ~ 1/offset) or ``"gaussian"`` (standard
+            deviation ``sigma``).
+        s1, s2: smallest and largest exponential offsets, ``0 < s1 < s2 <= 0.5``
+            (Kelemen's 1/1024 and 1/64).
+        sigma: the Gaussian's standard deviation, ``0 < sigma <= 1``.
+    """
+
+    p_large: float = 0.3
+    kind: str = "exponential"
+    s1: float = 1.0 / 1024.0
+    s2: float = 1.0 / 64.0
+    sigma: float = 0.01
+
+    def __post_init__(self):
+        if not 0.0 <= self.p_large <= 1.0:
+            raise ValueError(f"p_large: expected a probability in [0, 1], got {self.p_large!r}")
+        if self.kind not in ("exponential", "gaussian"):
+            raise ValueError(f"mutation: expected 'exponential' or 'gaussian', got {self.kind!r}")
+        if not 0.0 < self.s1 < self.s2 <= 0.5:
+            raise ValueError(f"s1, s2: expected 0 < s1 < s2 <= 0.5, got {self.s1!r}, {self.s2!r}")
+        if not 0.0 < self.sigma <= 1.0:
+            raise ValueError(f"sigma: expected 0 < sigma <= 1, got {self.sigma!r}")
+
+    def small_step(self, u: torch.Tensor, generator=None) -> torch.Tensor:
+        """Every coordinate perturbed and wrapped: ``(chains, D) -> (chains, D)``."""
+        if self.kind == "gaussian":
+            xi = torch.randn(u.shape, generator=generator, dtype=torch.float32, device=u.device)
+            return wrap_unit(u + self.sigma * xi.to(u.dtype))
+        # Kelemen's Eq. (11): offset s2 * exp(-log(s2/s1) * xi), xi ~ U(0, 1), random sign.
+        r = torch.rand((2,) + tuple(u.shape), generator=generator, dtype=u.dtype, device=u.device)
+        offset = self.s2 * torch.exp(-math.log(self.s2 / self.s1) * r[0])
+        return wrap_unit(u + torch.where(r[1] < 0.5, offset, -offset))
+
+    def sample(self, u: torch.Tensor, generator=None) -> torch.Tensor:
+        """A proposal for every chain: ``(chains, D) -> (chains, D)`` in ``[0, 1)^D``."""
+        small = self.small_step(u, generator)
+        if self.p_large == 0.0:
+            return small
+        large = torch.rand(u.shape[0], generator=generator, dtype=u.dtype, device=u.device) < self.p_large
+        fresh = torch.rand(u.shape, generator=generator, dtype=u.dtype, device=u.device)
+        return torch.where(large[:, None], fresh, small)

@@ -1,0 +1,150 @@
+"""The core's kernels on the primary-sample-space target: the MCMC integrators' settings and schedules.
+
+Three integrators choose primary samples with Markov chains (``pssmlt.py``
+runs them); each is a *schedule*, a cycle of core kernels applied in turn:
+
+* ``pssmlt`` (Kelemen et al. 2002): ``samplers.MetropolisHastings`` with the
+  :class:`~.pss.KelemenMutation` proposal, every iteration. No gradients.
+* ``mala_pss``: ``gradient_steps`` steps of ``samplers.MALA`` on log c(u), its
+  score from torch autograd through ``path_trace`` (Langevin Monte Carlo
+  rendering, Luan et al. 2020; H2MC, Li et al. 2015, for the Hamiltonian
+  version), then one Kelemen MH step.
+* ``hmc_pss``: the same with ``samplers.HMC`` (``num_leapfrog`` leapfrog steps).
+
+Why the Kelemen step in the gradient schedules. Coordinates that make
+discrete choices (Russian roulette, BSDF lobe, which emitter) have zero
+gradient, and log c(u) is discontinuous at visibility edges: a Langevin step
+explores them only by its noise. The Kelemen step's large steps (fresh
+uniform ``u``) make the chain ergodic across disconnected regions of path
+space, and its small steps move every coordinate. Each kernel leaves c(u) / b
+invariant, hence so does the cycle (a composition of invariant kernels).
+
+Boundary: the target is periodic in ``u`` (``pss.wrap_unit``), so MALA and
+HMC move on the torus ``[0, 1)^D``; the integrator wraps the chain's
+position after each gradient step. The Langevin and leapfrog maps commute
+with integer shifts of ``u``, so their Metropolis corrections are exact on the
+torus as on the plane.
+
+:class:`MCMCOptions` are the integrators' settings, from a scene file's
+``render.mcmc`` mapping or the command line, validated with errors naming the
+key.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, fields
+
+from diffusion_course.samplers import HMC, MALA, MetropolisHastings
+
+from .pss import KelemenMutation
+
+__all__ = ["MCMCOptions", "Schedule", "pssmlt_schedule", "mala_schedule", "hmc_schedule"]
+
+
+def _positive_int(where, v, lo=1):
+    if not isinstance(v, int) or isinstance(v, bool) or v < lo:
+        raise ValueError(f"{where}: expected an integer >= {lo}, got {v!r}")
+
+
+def _number(where, v, lo, hi, lo_open=True):
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not (
+            (lo < v if lo_open else lo <= v) and v <= hi):
+        raise ValueError(f"{where}: expected a number in {'(' if lo_open else '['}{lo}, {hi}], "
+                         f"got {v!r}")
+
+
+@dataclass(frozen=True)
+class MCMCOptions:
+    """Settings of the primary-sample-space MCMC integrators (defaults work on any scene).
+
+    chains: Markov chains run together (a tensor dimension); bootstrap: paths
+    traced to estimate b and to start the chains (rounded up to whole passes
+    over the film); p_large: large-step probability; mutation, s1, s2, sigma:
+    the small step (:class:`~.pss.KelemenMutation`); step_size: the MALA / HMC
+    step h in primary sample space; num_leapfrog: HMC's leapfrog steps;
+    gradient_steps: gradient steps per Kelemen step (``mala_pss``, ``hmc_pss``);
+    stuck_iterations: K, a chain that has not moved for K iterations counts as
+    stuck; max_iterations: a cap on iterations (0: none; the budget decides).
+    """
+
+    chains: int = 1024
+    bootstrap: int = 1 << 16
+    p_large: float = 0.3
+    mutation: str = "exponential"
+    s1: float = 1.0 / 1024.0
+    s2: float = 1.0 / 64.0
+    sigma: float = 0.01
+    step_size: float = 1e-4
+    num_leapfrog: int = 4
+    gradient_steps: int = 4
+    stuck_iterations: int = 64
+    max_iterations: int = 0
+
+    def __post_init__(self):
+        w = "render.mcmc"
+        _positive_int(f"{w}.chains", self.chains)
+        _positive_int(f"{w}.bootstrap", self.bootstrap)
+        _number(f"{w}.p_large", self.p_large, 0.0, 1.0, lo_open=False)
+        if self.mutation not in ("exponential", "gaussian"):
+            raise ValueError(f"{w}.mutation: expected 'exponential' or 'gaussian', got {self.mutation!r}")
+        _number(f"{w}.s1", self.s1, 0.0, 0.5)
+        _number(f"{w}.s2", self.s2, 0.0, 0.5)
+        if not self.s1 < self.s2:
+            raise ValueError(f"{w}.s1: expected s1 < s2, got s1={self.s1!r}, s2={self.s2!r}")
+        _number(f"{w}.sigma", self.sigma, 0.0, 1.0)
+        _number(f"{w}.step_size", self.step_size, 0.0, 1.0)
+        _positive_int(f"{w}.num_leapfrog", self.num_leapfrog)
+        _positive_int(f"{w}.gradient_steps", self.gradient_steps)
+        _positive_int(f"{w}.stuck_iterations", self.stuck_iterations)
+        _positive_int(f"{w}.max_iterations", self.max_iterations, lo=0)
+
+    @classmethod
+    def from_dict(cls, d, where: str = "render.mcmc") -> "MCMCOptions":
+        """Options from a mapping; unknown keys are errors naming ``where.key``."""
+        if d is None:
+            return cls()
+        if not isinstance(d, dict):
+            raise ValueError(f"{where}: expected a mapping of settings, got {type(d).__name__}")
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ValueError(f"{where}.{unknown[0]}: unknown setting; expected one of {sorted(names)}")
+        return cls(**d)
+
+    def replace(self, **changes) -> "MCMCOptions":
+        """A copy with ``changes`` (validated), e.g. command-line overrides."""
+        return self.from_dict({**dataclasses.asdict(self), **changes})
+
+    def mutation_proposal(self) -> KelemenMutation:
+        return KelemenMutation(self.p_large, self.mutation, self.s1, self.s2, self.sigma)
+
+
+@dataclass(frozen=True)
+class Schedule:
+    """A cycle of ``(kernel, steps)`` pairs; ``gradient`` says whether any kernel needs a score
+    (only then does the integrator pay for autograd, and wrap positions after each step)."""
+
+    steps: tuple
+    gradient: bool
+
+    def kernels(self):
+        """The kernel of every iteration of one cycle, in order."""
+        return [k for k, n in self.steps for _ in range(n)]
+
+
+def pssmlt_schedule(opts: MCMCOptions) -> Schedule:
+    """Kelemen's PSSMLT: MH with the large/small-step mutation at every iteration."""
+    return Schedule(((MetropolisHastings(opts.mutation_proposal()), 1),), gradient=False)
+
+
+def mala_schedule(opts: MCMCOptions) -> Schedule:
+    """``gradient_steps`` MALA steps, then one Kelemen MH step (large steps for ergodicity)."""
+    return Schedule(((MALA(opts.step_size), opts.gradient_steps),
+                     (MetropolisHastings(opts.mutation_proposal()), 1)), gradient=True)
+
+
+def hmc_schedule(opts: MCMCOptions) -> Schedule:
+    """``gradient_steps`` HMC transitions, then one Kelemen MH step."""
+    return Schedule(((HMC(opts.step_size, opts.num_leapfrog), opts.gradient_steps),
+                     (MetropolisHastings(opts.mutation_proposal()), 1)), gradient=True)

@@ -1,0 +1,281 @@
+"""Markov-chain rendering in primary sample space: bootstrap, chains, expected-value splats.
+
+The loop behind the ``pssmlt``, ``mala_pss`` and ``hmc_pss`` integrators
+(their kernels: ``pss_kernels.py``; the target and mutation: ``pss.py``).
+Like PBRT's MLT it sits beside the pixel loop: chains splat wherever their
+paths land on the film.
+
+1. *Bootstrap.* ``N`` independent camera paths (whole stratified passes over
+   the film) estimate the normalisation ``b = integral of c(u) du``, the mean
+   luminance of a path value, with its standard error from the spread of the
+   per-pass means (or, with fewer than 8 passes, the conservative i.i.d.
+   error). The chains start at bootstrap paths resampled in proportion to
+   ``c`` (sampling-importance resampling), so they start close to the
+   stationary density ``c / b`` and start-up bias is small (Veach 1997, 11.3.1).
+2. *Chains.* All chains step together, a tensor dimension; every iteration
+   runs the schedule's next core kernel (``samplers.MetropolisHastings``,
+   ``MALA`` or ``HMC``).
+3. *Splats.* Each iteration splats both the current state ``x`` and the
+   proposal ``y``, weighted by the kernel's per-chain acceptance probability
+   ``a`` (Kelemen et al. 2002, Sec. 4; Veach 1997, Sec. 11.5 "expected values"):
+   ``(1 - a) h(x) + a h(y)`` with ``h(u) = value(u) / c(u)`` at its pixel. The
+   image is ``b * num_pixels / M`` times the sum over the ``M = chains *
+   iterations`` steps, so its luminance sums to ``b * num_pixels`` exactly and the
+   chains only distribute it over the film.
+4. *Diagnostics.* Per-chain acceptance, the fraction of chains that did not
+   move for ``K`` consecutive iterations (``stuck_iterations``; the failure
+   PSSMLT users meet on hard scenes), and start-up bias: the shift of the
+   chains' mean ``log c`` over their first ``K`` iterations against the rest,
+   with its z-score over chains.
+
+A scene with no light path at all has ``b = 0``: the result is a black
+image, with a message saying so, and no chain runs.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import warnings
+from dataclasses import dataclass, replace
+
+import torch
+
+from .film import relative_mse, splat, stratified_film
+from .pss import PSSTarget, wrap_unit
+from .pss_kernels import MCMCOptions, Schedule
+from .render import RenderResult, _cpu_seconds
+
+__all__ = ["Bootstrap", "ChainStats", "MarkovRenderResult", "bootstrap", "run_chains",
+           "render_markov"]
+
+
+# -- bootstrap ----------------------------------------------------------------------
+
+@dataclass
+class Bootstrap:
+    """``b`` and its standard error ``b_se`` from ``paths`` independent paths; ``u (chains, D)``
+    the chains' starting points (``None`` when ``b = 0``); ``zero_fraction`` of paths with c = 0."""
+
+    b: float
+    b_se: float
+    paths: int
+    zero_fraction: float
+    u: torch.Tensor | None
+
+
+def bootstrap(target: PSSTarget, num_paths: int, chains: int, generator: torch.Generator,
+              batch_paths: int = 1 << 16) -> Bootstrap:
+    """Trace whole stratified passes of at least ``num_paths`` paths; estimate b; pick the starts.
+
+    Every pass puts one jittered film sample in each pixel (as ``render`` does),
+    which removes the variance of where on the film a path lands from ``b``.
+    """
+    scene = target.scene
+    cam, dev, dt = scene.camera, scene.device, scene.dtype
+    passes = max(1, math.ceil(num_paths / cam.num_pixels))
+    us, cs = [], []
+    with torch.no_grad():
+        for _ in range(passes):
+            u = torch.rand(cam.num_pixels, target.dim, generator=generator, device=dev, dtype=dt)
+            u[:, :2] = stratified_film(cam, 1, generator, dev, dt)
+            c = torch.cat([target.trace(chunk)[3] for chunk in u.split(batch_paths)])
+            us.append(u)
+            cs.append(c.double())
+    c = torch.cat(cs)
+    n = c.numel()
+    b = float(c.mean())
+    if passes >= 8:     # the per-pass means are i.i.d.: their spread is the stratified error
+        per_pass = torch.stack([x.mean() for x in cs])
+        b_se = float(per_pass.std() / math.sqrt(passes))
+    else:               # i.i.d. error: an upper bound on the stratified one
+        b_se = float(c.std() / math.sqrt(n)) if n > 1 else math.inf
+    zero = float((c == 0).double().mean())
+    if not b > 0:
+        return Bootstrap(0.0, b_se, n, zero, None)
+    # Sampling-importance resampling: starts drawn in proportion to c (Veach 1997, 11.3.1).
+    idx = torch.multinomial(c, chains, replacement=True, generator=generator)
+    return Bootstrap(b, b_se, n, zero, torch.cat(us)[idx.to(dev)])
+
+
+# -- chains -------------------------------------------------------------------------
+
+@dataclass
+class ChainStats:
+    """What the chains did: ``acceptance (chains,)`` mean acceptance probability per chain;
+    ``stuck_fraction`` of chains that once stayed put ``stuck_iterations`` iterations in a row,
+    ``stuck_at_end`` of those stuck at the end; ``startup_shift`` and ``startup_z``: mean
+    ``log c`` over the first ``stuck_iterations`` iterations minus over the rest, and its
+    z-score over chains (NaN when the run is too short to tell)."""
+
+    iterations: int
+    chains: int
+    acceptance: torch.Tensor
+    stuck_iterations: int
+    stuck_fraction: float
+    stuck_at_end: float
+    startup_shift: float = math.nan
+    startup_z: float = math.nan
+
+    def summary(self) -> str:
+        a = self.acceptance
+        return (f"{self.chains} chains x {self.iterations} iterations; acceptance mean "
+                f"{float(a.mean()):.3f} (chain min {float(a.min()):.3f}); "
+                f"{100 * self.stuck_fraction:.1f}% of chains stuck >= {self.stuck_iterations} "
+                f"iterations ({100 * self.stuck_at_end:.1f}% at the end); start-up shift of "
+                f"mean log c {self.startup_shift:.3g} (z = {self.startup_z:.2f})")
+
+
+def run_chains(target: PSSTarget, schedule: Schedule, u0: torch.Tensor, generator: torch.Generator,
+               iterations: int | None = None, deadline: float | None = None,
+               stuck_iterations: int = 64, callback=None):
+    """Run all chains from ``u0 (chains, D)``; return ``(accum (H * W, 3) float64, ChainStats)``.
+
+    ``accum`` holds the expected-value splats of ``h = value / c`` (not yet
+    scaled by ``b * num_pixels / M``). Stops after ``iterations`` or at
+    ``deadline`` (``time.perf_counter()``), whichever comes first (at least one
+    iteration). ``callback(accum, iteration)`` runs after every iteration.
+    """
+    if iterations is None and deadline is None:
+        raise ValueError("run_chains: give iterations or a deadline")
+    cam = target.scene.camera
+    chains = u0.shape[0]
+    accum = torch.zeros(cam.num_pixels, 3, dtype=torch.float64, device=u0.device)
+    cycle = schedule.kernels()
+    with torch.no_grad():       # gradient kernels take their score in a local enable_grad
+        state, current = None, None
+        acc_sum = torch.zeros(chains, dtype=torch.float64, device=u0.device)
+        run = torch.zeros(chains, dtype=torch.long, device=u0.device)
+        longest = torch.zeros_like(run)
+        first = torch.zeros(chains, dtype=torch.float64, device=u0.device)
+        rest = torch.zeros_like(first)
+        it, prev = 0, None
+        x = u0
+        while (iterations is None or it < iterations) and (
+                it == 0 or deadline is None or time.perf_counter() < deadline):
+            kernel = cycle[it % len(cycle)]
+            if kernel is not prev:  # another kernel: its own cached values at the current x
+                state = kernel.init(x, target)
+                if current is None:
+                    current = (target.last_film, target.last_value, target.last_luminance)
+                prev = kernel
+            state, info = kernel.step(state, target, generator)
+            y_film, y_value, y_c = target.last_film, target.last_value, target.last_luminance
+            accepted, a = info.accepted, info.accept_prob.to(torch.float64)
+            if schedule.gradient:   # MALA / HMC move on the plane: back onto the torus
+                state = replace(state, x=wrap_unit(state.x))
+            if accepted.any() and not torch.equal(target.last_u[accepted], state.x[accepted]):
+                raise RuntimeError("run_chains: the kernel's last target evaluation was not its "
+                                   "proposal; the splats would be wrong")
+            x = state.x
+            c_film, c_value, c_c = current
+            # Expected values: (1 - a) h(x) + a h(y), h = value / c (0 where c = 0, a = 0 there).
+            h_x = c_value.double() * ((1.0 - a) / c_c.double())[:, None]
+            h_y = y_value.double() * torch.where(y_c > 0, a / y_c.double().clamp_min(1e-300), 0.0)[:, None]
+            splat(accum, cam, torch.cat([c_film, y_film]), torch.cat([h_x, h_y]))
+            sel = accepted[:, None]
+            current = (torch.where(sel, y_film, c_film), torch.where(sel, y_value, c_value),
+                       torch.where(accepted, y_c, c_c))
+            acc_sum += a
+            run = torch.where(accepted, 0, run + 1)
+            longest = torch.maximum(longest, run)
+            log_c = torch.log(current[2].double())
+            if it < stuck_iterations:
+                first += log_c
+            else:
+                rest += log_c
+            it += 1
+            if callback is not None:
+                callback(accum, it)
+    stats = ChainStats(it, chains, acc_sum / it, stuck_iterations,
+                       float((longest >= stuck_iterations).double().mean()),
+                       float((run >= stuck_iterations).double().mean()))
+    if it > 2 * stuck_iterations and chains > 1:
+        d = first / stuck_iterations - rest / (it - stuck_iterations)
+        se = float(d.std() / math.sqrt(chains))
+        stats.startup_shift = float(d.mean())
+        stats.startup_z = stats.startup_shift / se if se > 0 else math.nan
+    return accum, stats
+
+
+# -- the integrator -------------------------------------------------------------------
+
+@dataclass
+class MarkovRenderResult(RenderResult):
+    """A :class:`~.render.RenderResult` with the bootstrap's ``b`` (and its error), the chain
+    diagnostics and a ``message`` (set when something needs saying, e.g. ``b = 0``)."""
+
+    bootstrap: Bootstrap | None = None
+    stats: ChainStats | None = None
+    options: MCMCOptions | None = None
+    message: str = ""
+    evaluations: int = 0
+
+
+def render_markov(scene, integ, spp: int | None = None, seconds: float | None = None, seed: int = 0,
+                  reference=None, interval: float = 1.0, batch_paths: int = 1 << 16, features=None,
+                  progress: bool = False, options: MCMCOptions | None = None) -> MarkovRenderResult:
+    """Render with a Markov-chain integrator ``integ`` (its ``markov`` builds the schedule).
+
+    ``spp``: chain steps per pixel (``spp * num_pixels`` steps in all, rounded
+    up to whole iterations of all chains); ``seconds``: a wall-clock budget,
+    bootstrap included. ``options``: default the scene's ``render.mcmc``
+    settings, else :class:`MCMCOptions` defaults. Runs in this process (the
+    chains are one batch); ``workers`` of ``render`` does not apply.
+    """
+    opts = options if options is not None else getattr(scene, "mcmc_options", None) or MCMCOptions()
+    cam, npix = scene.camera, scene.camera.num_pixels
+    start, cpu0 = time.perf_counter(), _cpu_seconds()
+    deadline = None if seconds is None else start + seconds
+    gen = torch.Generator(device=scene.device).manual_seed(seed & 0xFFFFFFFFFFFF)
+    target = PSSTarget(scene, nee=True, features=features)
+    boot = bootstrap(target, opts.bootstrap, opts.chains, gen, batch_paths)
+    if boot.u is None:
+        msg = (f"{scene.name}/{integ.name}: no light path found in {boot.paths} bootstrap paths "
+               "(b = 0): the image is black")
+        warnings.warn(msg, stacklevel=2)
+        image = torch.zeros(cam.height, cam.width, 3)
+        curve = [] if reference is None else [{"seconds": time.perf_counter() - start, "spp": 0,
+                                               "rel_mse": relative_mse(image, reference)}]
+        return MarkovRenderResult(image, 0, boot.paths, time.perf_counter() - start, curve,
+                                  _cpu_seconds() - cpu0, 1, boot, None, opts, msg, 0)
+    iterations = None if spp is None else math.ceil(spp * npix / opts.chains)
+    if opts.max_iterations:
+        iterations = min(iterations or opts.max_iterations, opts.max_iterations)
+    scale_per_step = boot.b * npix / opts.chains
+    curve, next_eval, bar = [], interval, None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=iterations, unit="it", desc=f"{scene.name}/{integ.name}")
+
+    def image_of(accum, it):
+        return (accum * (scale_per_step / it)).reshape(cam.height, cam.width, 3).float()
+
+    def callback(accum, it):
+        nonlocal next_eval
+        if bar is not None:
+            bar.update(1)
+        elapsed = time.perf_counter() - start
+        if reference is not None and elapsed >= next_eval:
+            curve.append({"seconds": elapsed, "spp": it * opts.chains / npix,
+                          "rel_mse": relative_mse(image_of(accum, it), reference)})
+            next_eval = elapsed + interval
+
+    try:
+        accum, stats = run_chains(target, integ.markov(opts), boot.u, gen, iterations, deadline,
+                                  opts.stuck_iterations, callback)
+    finally:
+        if bar is not None:
+            bar.close()
+    image = image_of(accum, stats.iterations)
+    used = time.perf_counter() - start
+    steps = stats.iterations * opts.chains
+    if reference is not None and (not curve or curve[-1]["spp"] != steps / npix):
+        curve.append({"seconds": used, "spp": steps / npix, "rel_mse": relative_mse(image, reference)})
+    msg = ""
+    if stats.stuck_fraction > 0.5:
+        msg = (f"{scene.name}/{integ.name}: {100 * stats.stuck_fraction:.0f}% of the chains stayed "
+               f"put for {stats.stuck_iterations} iterations or more; try a larger p_large")
+        warnings.warn(msg, stacklevel=2)
+    return MarkovRenderResult(image, steps // npix, boot.paths + steps, used, curve,
+                              _cpu_seconds() - cpu0, 1, boot, stats, opts, msg, steps)
