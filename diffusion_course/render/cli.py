@@ -3,6 +3,7 @@
     dcourse render --scene configs/scenes/cornell_box.yaml --integrator path_mis --spp 64
     dcourse render --scene ... --time 30 --reference benchmarks/render_ref_cornell_box.pfm
     dcourse render --scene ... --spp 64 --threads 2      # two waves at a time (two cores)
+    dcourse render --scene ... --integrator pssmlt --time 30 --mcmc p_large=0.5 --mcmc chains=4096
 
 Writes ``<out>/<scene>_<integrator>.pfm`` (float32 HDR), ``.png`` (tonemapped)
 and, with ``--reference``, ``_error.json`` and ``_error.png`` (relative MSE
@@ -54,6 +55,16 @@ def plot_error_curves(path, curves: dict, title: str = "") -> None:
     atomic_save_figure(fig, path, dpi=110)
 
 
+def _setting(text: str):
+    """A ``--mcmc`` value: an int, else a float (``1e-4`` too), else the string."""
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            pass
+    return text
+
+
 def main(argv: list[str] | None = None) -> int:
     """Parse arguments, render, write the files; returns the exit status."""
     ap = argparse.ArgumentParser(prog="dcourse render", description=__doc__,
@@ -72,6 +83,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--threads", type=int,
                     help="workers rendering waves at a time (default: torch's thread count)")
+    ap.add_argument("--mcmc", action="append", default=[], metavar="KEY=VALUE",
+                    help="a setting of the Markov-chain integrators (pssmlt, mala_pss, hmc_pss), "
+                         "over the scene's render.mcmc: chains, bootstrap, p_large, mutation, s1, "
+                         "s2, sigma, step_size, num_leapfrog, gradient_steps, stuck_iterations")
     args = ap.parse_args(argv)
     if args.spp is not None and args.spp < 1:
         ap.error("--spp: expected a positive integer")
@@ -91,14 +106,29 @@ def main(argv: list[str] | None = None) -> int:
                                      cam.up.tolist(), 2 * torch.rad2deg(torch.atan(
                                          torch.tensor(cam.tan_x))).item(), args.resolution,
                                      device=scene.device)
+    overrides = {}
+    for item in args.mcmc:
+        key, sep, value = item.partition("=")
+        if not sep:
+            ap.error(f"--mcmc: expected KEY=VALUE, got {item!r}")
+        overrides[key.strip()] = _setting(value.strip())
+    try:
+        options = scene.mcmc_options.replace(**overrides)
+    except (TypeError, ValueError) as err:
+        ap.error(f"--mcmc: {err}")
     ref = read_pfm(args.reference) if args.reference else None
     res = render(scene, args.integrator, spp=args.spp, seconds=args.time, seed=args.seed,
-                 reference=ref, interval=args.interval, progress=True, workers=args.threads)
+                 reference=ref, interval=args.interval, progress=True, workers=args.threads,
+                 options=options)
     stem = args.out / f"{scene.name}_{args.integrator}"
     write_pfm(stem.with_suffix(".pfm"), res.image)
     write_png(stem.with_suffix(".png"), res.image)
     print(f"{scene.name}/{args.integrator}: {res.spp} spp, {res.paths} paths in {res.seconds:.2f} s "
           f"({res.paths_per_second:.3g} paths/s, {res.workers} workers)")
+    if getattr(res, "bootstrap", None) is not None:      # a Markov-chain integrator
+        print(f"b = {res.bootstrap.b:.6g} +- {res.bootstrap.b_se:.2g} from {res.bootstrap.paths} "
+              "bootstrap paths")
+        print(res.message or res.stats.summary())
     print(f"wrote {stem.with_suffix('.pfm')}, {stem.with_suffix('.png')}")
     if ref is not None:
         data = {"scene": scene.name, "integrator": args.integrator, "spp": res.spp,

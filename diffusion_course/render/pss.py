@@ -80,12 +80,18 @@ class PSSTarget:
         self.last_u = self.last_film = self.last_value = self.last_luminance = None
 
     def trace(self, u: torch.Tensor):
-        """``u (N, D)`` (wrapped first) -> ``film (N, 2)``, ``value (N, 3)``, ``c (N,)``."""
+        """``u (N, D)`` (wrapped first) -> ``u``, ``film (N, 2)``, ``value (N, 3)``, ``c (N,)``.
+
+        Rows with a non-finite entry (a diverged proposal) carry nothing: value 0
+        (they are traced at ``u = 0`` so that no NaN reaches an index).
+        """
         if u.dim() != 2 or u.shape[1] != self.dim:
             raise ValueError(f"u: expected shape (chains, {self.dim}), got {tuple(u.shape)}")
-        u = wrap_unit(u)
+        finite = torch.isfinite(u).all(-1)
+        u = wrap_unit(torch.where(finite[:, None], u, 0.0))
         film, value = path_trace(self.scene, u, nee=self.nee, max_depth=self.max_depth,
                                  features=self.features)
+        value = torch.where(finite[:, None], value, 0.0)
         return u, film, value, luminance(value)
 
     def log_prob(self, u: torch.Tensor) -> torch.Tensor:

@@ -68,8 +68,8 @@ class MCMCOptions:
     stuck; max_iterations: a cap on iterations (0: none; the budget decides).
     """
 
-    chains: int = 1024
-    bootstrap: int = 1 << 16
+    chains: int = 8192
+    bootstrap: int = 1 << 17
     p_large: float = 0.3
     mutation: str = "exponential"
     s1: float = 1.0 / 1024.0

@@ -25,8 +25,10 @@ paths land on the film.
 4. *Diagnostics.* Per-chain acceptance, the fraction of chains that did not
    move for ``K`` consecutive iterations (``stuck_iterations``; the failure
    PSSMLT users meet on hard scenes), and start-up bias: the shift of the
-   chains' mean ``log c`` over their first ``K`` iterations against the rest,
-   with its z-score over chains.
+   chains' mean ``log c`` over about their first quarter of iterations against
+   the rest, with its z-score over chains (per-chain sums are kept in blocks of
+   doubling length, iterations ``[2^k - 1, 2^(k+1) - 1)``, so the split needs no
+   advance knowledge of the run's length and no per-iteration storage).
 
 A scene with no light path at all has ``b = 0``: the result is a black
 image, with a message saying so, and no chain runs.
@@ -74,19 +76,14 @@ def bootstrap(target: PSSTarget, num_paths: int, chains: int, generator: torch.G
     scene = target.scene
     cam, dev, dt = scene.camera, scene.device, scene.dtype
     passes = max(1, math.ceil(num_paths / cam.num_pixels))
-    us, cs = [], []
     with torch.no_grad():
-        for _ in range(passes):
-            u = torch.rand(cam.num_pixels, target.dim, generator=generator, device=dev, dtype=dt)
-            u[:, :2] = stratified_film(cam, 1, generator, dev, dt)
-            c = torch.cat([target.trace(chunk)[3] for chunk in u.split(batch_paths)])
-            us.append(u)
-            cs.append(c.double())
-    c = torch.cat(cs)
+        u = torch.rand(passes * cam.num_pixels, target.dim, generator=generator, device=dev, dtype=dt)
+        u[:, :2] = stratified_film(cam, passes, generator, dev, dt)   # pass k: rows k*npix ...
+        c = torch.cat([target.trace(chunk)[3] for chunk in u.split(batch_paths)]).double()
     n = c.numel()
     b = float(c.mean())
     if passes >= 8:     # the per-pass means are i.i.d.: their spread is the stratified error
-        per_pass = torch.stack([x.mean() for x in cs])
+        per_pass = c.reshape(passes, cam.num_pixels).mean(1)
         b_se = float(per_pass.std() / math.sqrt(passes))
     else:               # i.i.d. error: an upper bound on the stratified one
         b_se = float(c.std() / math.sqrt(n)) if n > 1 else math.inf
@@ -95,7 +92,7 @@ def bootstrap(target: PSSTarget, num_paths: int, chains: int, generator: torch.G
         return Bootstrap(0.0, b_se, n, zero, None)
     # Sampling-importance resampling: starts drawn in proportion to c (Veach 1997, 11.3.1).
     idx = torch.multinomial(c, chains, replacement=True, generator=generator)
-    return Bootstrap(b, b_se, n, zero, torch.cat(us)[idx.to(dev)])
+    return Bootstrap(b, b_se, n, zero, u[idx.to(dev)])
 
 
 # -- chains -------------------------------------------------------------------------
@@ -105,8 +102,9 @@ class ChainStats:
     """What the chains did: ``acceptance (chains,)`` mean acceptance probability per chain;
     ``stuck_fraction`` of chains that once stayed put ``stuck_iterations`` iterations in a row,
     ``stuck_at_end`` of those stuck at the end; ``startup_shift`` and ``startup_z``: mean
-    ``log c`` over the first ``stuck_iterations`` iterations minus over the rest, and its
-    z-score over chains (NaN when the run is too short to tell)."""
+    ``log c`` over about the first quarter of the iterations minus over the rest, and its
+    z-score over chains (NaN below 4 iterations); ``h_mean (chains, 3)`` each
+    chain's mean splat ``value / c`` (its mean over chains times ``b`` is the image's mean)."""
 
     iterations: int
     chains: int
@@ -114,8 +112,19 @@ class ChainStats:
     stuck_iterations: int
     stuck_fraction: float
     stuck_at_end: float
+    h_mean: torch.Tensor
     startup_shift: float = math.nan
     startup_z: float = math.nan
+
+    def ratio(self):
+        """``(mean, standard error)`` of ``E_pi[value / c]``, each ``(3,)``: the image mean over b.
+
+        The error treats the chains as independent (they share only the bootstrap they
+        were resampled from), so it is the spread of the chain means over sqrt(chains).
+        """
+        m = self.h_mean.mean(0)
+        se = self.h_mean.std(0) / math.sqrt(self.chains) if self.chains > 1 else torch.full_like(m, math.inf)
+        return m, se
 
     def summary(self) -> str:
         a = self.acceptance
@@ -134,7 +143,8 @@ def run_chains(target: PSSTarget, schedule: Schedule, u0: torch.Tensor, generato
     ``accum`` holds the expected-value splats of ``h = value / c`` (not yet
     scaled by ``b * num_pixels / M``). Stops after ``iterations`` or at
     ``deadline`` (``time.perf_counter()``), whichever comes first (at least one
-    iteration). ``callback(accum, iteration)`` runs after every iteration.
+    iteration). ``callback(accum, iteration, u)`` runs after every iteration
+    (``u (chains, D)``: the chains' positions, in ``[0, 1)^D``).
     """
     if iterations is None and deadline is None:
         raise ValueError("run_chains: give iterations or a deadline")
@@ -147,8 +157,8 @@ def run_chains(target: PSSTarget, schedule: Schedule, u0: torch.Tensor, generato
         acc_sum = torch.zeros(chains, dtype=torch.float64, device=u0.device)
         run = torch.zeros(chains, dtype=torch.long, device=u0.device)
         longest = torch.zeros_like(run)
-        first = torch.zeros(chains, dtype=torch.float64, device=u0.device)
-        rest = torch.zeros_like(first)
+        h_sum = torch.zeros(chains, 3, dtype=torch.float64, device=u0.device)
+        blocks = []             # per-chain sums of log c over iterations [2^k - 1, 2^(k+1) - 1)
         it, prev = 0, None
         x = u0
         while (iterations is None or it < iterations) and (
@@ -173,6 +183,7 @@ def run_chains(target: PSSTarget, schedule: Schedule, u0: torch.Tensor, generato
             h_x = c_value.double() * ((1.0 - a) / c_c.double())[:, None]
             h_y = y_value.double() * torch.where(y_c > 0, a / y_c.double().clamp_min(1e-300), 0.0)[:, None]
             splat(accum, cam, torch.cat([c_film, y_film]), torch.cat([h_x, h_y]))
+            h_sum += h_x + h_y
             sel = accepted[:, None]
             current = (torch.where(sel, y_film, c_film), torch.where(sel, y_value, c_value),
                        torch.where(accepted, y_c, c_c))
@@ -180,18 +191,19 @@ def run_chains(target: PSSTarget, schedule: Schedule, u0: torch.Tensor, generato
             run = torch.where(accepted, 0, run + 1)
             longest = torch.maximum(longest, run)
             log_c = torch.log(current[2].double())
-            if it < stuck_iterations:
-                first += log_c
-            else:
-                rest += log_c
+            if (it + 1) & it == 0:                  # it + 1 a power of two: a new block
+                blocks.append(torch.zeros_like(log_c))
+            blocks[-1] += log_c
             it += 1
             if callback is not None:
-                callback(accum, it)
+                callback(accum, it, x)
     stats = ChainStats(it, chains, acc_sum / it, stuck_iterations,
                        float((longest >= stuck_iterations).double().mean()),
-                       float((run >= stuck_iterations).double().mean()))
-    if it > 2 * stuck_iterations and chains > 1:
-        d = first / stuck_iterations - rest / (it - stuck_iterations)
+                       float((run >= stuck_iterations).double().mean()), h_sum / it)
+    j = int(math.log2(it / 4 + 1)) if it >= 4 else 0   # blocks 0 .. j-1: 2^j - 1 <= it / 4
+    if j >= 1 and chains > 1:
+        n_first = 2 ** j - 1
+        d = sum(blocks[:j]) / n_first - sum(blocks[j:]) / (it - n_first)
         se = float(d.std() / math.sqrt(chains))
         stats.startup_shift = float(d.mean())
         stats.startup_z = stats.startup_shift / se if se > 0 else math.nan
@@ -203,13 +215,24 @@ def run_chains(target: PSSTarget, schedule: Schedule, u0: torch.Tensor, generato
 @dataclass
 class MarkovRenderResult(RenderResult):
     """A :class:`~.render.RenderResult` with the bootstrap's ``b`` (and its error), the chain
-    diagnostics and a ``message`` (set when something needs saying, e.g. ``b = 0``)."""
+    diagnostics, a ``message`` (set when something needs saying, e.g. ``b = 0``) and the
+    number of chain steps ``evaluations``."""
 
     bootstrap: Bootstrap | None = None
     stats: ChainStats | None = None
     options: MCMCOptions | None = None
     message: str = ""
     evaluations: int = 0
+
+    def image_mean(self):
+        """``(mean, standard error)`` of the image's mean over pixels, each ``(3,)`` float64:
+        ``b * E_pi[value / c]``, its error from b's and the chains' (independent) errors."""
+        if self.stats is None:
+            z = torch.zeros(3, dtype=torch.float64)
+            return z, z + self.bootstrap.b_se
+        r, se_r = self.stats.ratio()
+        b, se_b = self.bootstrap.b, self.bootstrap.b_se
+        return b * r, torch.sqrt((se_b * r) ** 2 + (b * se_r) ** 2)
 
 
 def render_markov(scene, integ, spp: int | None = None, seconds: float | None = None, seed: int = 0,
@@ -251,7 +274,7 @@ def render_markov(scene, integ, spp: int | None = None, seconds: float | None = 
     def image_of(accum, it):
         return (accum * (scale_per_step / it)).reshape(cam.height, cam.width, 3).float()
 
-    def callback(accum, it):
+    def callback(accum, it, u):
         nonlocal next_eval
         if bar is not None:
             bar.update(1)

@@ -1,0 +1,290 @@
+"""Primary-sample-space MCMC rendering: the target, Kelemen's mutation, PSSMLT, MALA/HMC in PSS.
+
+Statistical tolerances are k standard errors of the run (k = 4 unless said),
+from b's error (the spread of the bootstrap's stratified passes) and the spread
+of the chains' means; the committed reference (16.8M path_mis paths, 1024
+stratified passes) has an image-mean error near 0.05 %, small beside them.
+``DC_SEED_OFFSET`` shifts every seed here.
+"""
+
+import copy
+import math
+import warnings
+
+import pytest
+import torch
+import yaml
+from conftest import SEED_OFFSET
+
+from diffusion_course.render import render
+from diffusion_course.render.film import Integrator, get_integrator
+from diffusion_course.render.imageio import read_pfm
+from diffusion_course.render.loader import scene_from_dict
+from diffusion_course.render.pathtracer import path_dimension
+from diffusion_course.render.pss import KelemenMutation, PSSTarget, luminance, wrap_unit
+from diffusion_course.render.pss_kernels import MCMCOptions, Schedule, mala_schedule
+from diffusion_course.render.pssmlt import bootstrap, run_chains
+from diffusion_course.samplers import MetropolisHastings
+
+CORNELL = yaml.safe_load(open("configs/scenes/cornell_box.yaml"))
+REF_MEAN = read_pfm("benchmarks/render_ref_cornell_box.pfm").double().mean((0, 1))
+
+
+def cornell(res=16, max_depth=8, radiance_scale=1.0, dtype=torch.float32, mcmc=None):
+    d = copy.deepcopy(CORNELL)
+    d["camera"]["resolution"] = [res, res]
+    d["render"]["max_depth"] = max_depth
+    for shape in d["shapes"]:
+        if "emission" in shape:
+            shape["emission"] = [e * radiance_scale for e in shape["emission"]]
+    if mcmc is not None:
+        d["render"]["mcmc"] = mcmc
+    return scene_from_dict(d, dtype=dtype, name="cornell_box")
+
+
+def dark_scene():
+    """A floor under a light facing up, the camera below the light's plane: b = 0."""
+    return scene_from_dict({
+        "camera": {"position": [0, 0.5, 3], "target": [0, 0, 0], "fov": 40, "resolution": [8, 8]},
+        "materials": {"white": {"type": "diffuse", "reflectance": 0.8}},
+        "shapes": [
+            {"type": "rectangle", "material": "white",
+             "to_world": [{"rotate": {"axis": [1, 0, 0], "angle": -90}}, {"scale": 4}]},
+            {"type": "rectangle", "material": "white", "emission": 5.0,          # faces up (+y)
+             "origin": [-0.3, 1.0, 0.3], "edge1": [0.6, 0, 0], "edge2": [0, 0, -0.6]}],
+        "render": {"max_depth": 4}})
+
+
+def seed(k):
+    return k + SEED_OFFSET
+
+
+# -- the target and the mutation ------------------------------------------------------
+
+def test_wrap_unit_stays_in_the_unit_interval_with_gradient_one():
+    u = torch.tensor([-1e-9, -0.25, 0.0, 0.999999, 1.0, 3.5], requires_grad=True)
+    w = wrap_unit(u)
+    assert ((w >= 0) & (w < 1)).all()
+    assert torch.allclose(w[1:], torch.tensor([0.75, 0.0, 0.999999, 0.0, 0.5]))
+    (g,) = torch.autograd.grad(w.sum(), u)
+    assert torch.equal(g, torch.ones_like(u))
+
+
+def test_kelemen_small_step_offsets_have_the_exponential_law():
+    """log |offset| is uniform on [log s1, log s2] and the sign is fair (Kelemen's Eq. 11)."""
+    m = KelemenMutation(p_large=0.0)
+    x = torch.full((4000, 8), 0.5, dtype=torch.float64)
+    y = m.sample(x, torch.Generator().manual_seed(seed(1)))
+    off = y - x
+    t = ((off.abs().log() - math.log(m.s1)) / math.log(m.s2 / m.s1)).flatten().sort().values
+    n = t.numel()
+    ks = (t - torch.arange(1, n + 1, dtype=t.dtype) / n).abs().max()
+    assert ks < 1.63 / math.sqrt(n)  # Kolmogorov-Smirnov at the 1 % level
+    frac = (off > 0).double().mean()
+    assert abs(frac - 0.5) < 4 * 0.5 / math.sqrt(n)
+
+
+def test_kelemen_large_steps_and_wrapping():
+    m = KelemenMutation(p_large=0.25)
+    x = torch.tensor([[0.0, 1.0 - 1e-7]]).repeat(20000, 1)
+    y = m.sample(x, torch.Generator().manual_seed(seed(2)))
+    assert ((y >= 0) & (y < 1)).all()
+    large = ((y - x).abs() > m.s2 + 1e-6) & ((y - x).abs() < 1 - m.s2 - 1e-6)
+    frac = large[:, 0].double().mean()  # a large step lands beyond the small-step range w.p. 1 - 2 s2
+    p = 0.25 * (1 - 2 * m.s2)
+    assert abs(frac - p) < 4 * math.sqrt(p * (1 - p) / len(y))
+    g = KelemenMutation(p_large=0.0, kind="gaussian", sigma=0.02)
+    yg = g.sample(torch.full((20000, 1), 0.5), torch.Generator().manual_seed(seed(3)))
+    assert abs(float((yg - 0.5).std()) - 0.02) < 4 * 0.02 / math.sqrt(2 * 20000)
+
+
+def test_settings_are_validated_with_named_errors():
+    for kwargs, name in ((dict(p_large=1.5), "p_large"), (dict(kind="uniform"), "mutation"),
+                         (dict(s1=0.1, s2=0.01), "s1"), (dict(sigma=0.0), "sigma")):
+        with pytest.raises(ValueError, match=name):
+            KelemenMutation(**kwargs)
+    for d, name in (({"p_large": -0.1}, "render.mcmc.p_large"), ({"chains": 0}, "render.mcmc.chains"),
+                    ({"chain": 8}, "render.mcmc.chain"), ({"mutation": "x"}, "render.mcmc.mutation"),
+                    ({"step_size": 2.0}, "render.mcmc.step_size"), ({"bootstrap": 1.5}, "bootstrap")):
+        with pytest.raises(ValueError, match=name):
+            cornell(8, mcmc=d)
+    assert cornell(8, mcmc={"p_large": 0.5}).mcmc_options.p_large == 0.5
+    with pytest.raises(ValueError, match="integrator"):
+        get_integrator("pss")
+
+
+def test_log_prob_is_log_luminance_and_minus_inf_without_light():
+    scene = cornell(8)
+    target = PSSTarget(scene)
+    u = torch.rand(512, target.dim, generator=torch.Generator().manual_seed(seed(4)))
+    lp = target.log_prob(u)
+    c = luminance(target.last_value)
+    assert torch.equal(lp == -math.inf, c == 0) and (c == 0).any() and (c > 0).any()
+    assert torch.allclose(lp[c > 0], c[c > 0].log())
+    ur = u.clone().requires_grad_(True)
+    (g,) = torch.autograd.grad(target.log_prob(ur)[c > 0].sum(), ur)  # zero-c rows masked out
+    assert torch.isfinite(g).all()
+
+
+def test_score_matches_finite_differences():
+    """Autograd through path_trace against central differences (float64, h = 1e-6).
+
+    A difference that straddles a discontinuity (an edge, a roulette or lobe
+    choice) is wrong by construction; with h = 1e-6 that is rare, so at least
+    97 % of the (path, coordinate) pairs must agree to 1e-4 relative.
+    """
+    scene = cornell(8, max_depth=4, dtype=torch.float64)
+    target = PSSTarget(scene)
+    g = torch.Generator().manual_seed(seed(5))
+    u = torch.rand(256, target.dim, generator=g, dtype=torch.float64) * 0.98 + 0.01
+    lp = target.log_prob(u)
+    u = u[torch.isfinite(lp)][:64]
+    ur = u.clone().requires_grad_(True)
+    (score,) = torch.autograd.grad(target.log_prob(ur).sum(), ur)
+    h = 1e-6
+    eye = torch.eye(target.dim, dtype=torch.float64)
+    up = (u[:, None, :] + h * eye).reshape(-1, target.dim)
+    dn = (u[:, None, :] - h * eye).reshape(-1, target.dim)
+    fd = ((target.log_prob(up) - target.log_prob(dn)) / (2 * h)).reshape(u.shape)
+    ok = (fd - score).abs() <= 1e-4 * (score.abs() + 1.0)
+    assert ok.double().mean() > 0.97
+    assert (score != 0).double().mean() > 0.3  # the gradient is informative, not all zero
+
+
+# -- PSSMLT -----------------------------------------------------------------------------
+
+def _check_mean(res, k=4.0, max_rel_se=None):
+    m, se = res.image_mean()
+    assert torch.isfinite(res.image).all()
+    if max_rel_se is not None:
+        assert (se / m).max() < max_rel_se  # the run resolves what it claims to
+    assert ((m - REF_MEAN).abs() < k * se).all(), (m, REF_MEAN, se)
+
+
+def test_b_against_the_long_reference():
+    """b is the mean luminance of a path value: the reference image's mean luminance."""
+    target = PSSTarget(cornell(16))
+    boot = bootstrap(target, 1 << 17, 64, torch.Generator().manual_seed(seed(6)))
+    ref_b = float(luminance(REF_MEAN[None])[0])
+    assert boot.b_se / boot.b < 0.02
+    assert abs(boot.b - ref_b) < 4 * boot.b_se
+    c = target.trace(boot.u)[3]
+    assert (c > 0).all()  # chains never start on a zero-contribution path
+
+
+def test_pssmlt_image_mean_matches_path_tracing_fast():
+    opts = MCMCOptions(chains=2048, bootstrap=1 << 17)
+    res = render(cornell(16), "pssmlt", spp=256, seed=seed(7), options=opts)
+    _check_mean(res, max_rel_se=0.02)
+    assert 0.2 < float(res.stats.acceptance.mean()) < 0.95
+    assert res.stats.stuck_fraction < 0.05
+    assert abs(res.stats.startup_z) < 5  # bootstrap starts: no visible start-up drift
+
+
+@pytest.mark.parametrize("name", ["mala_pss", "hmc_pss"])
+def test_gradient_pss_image_mean_and_chains_on_the_torus(name):
+    opts = MCMCOptions(chains=1024, bootstrap=1 << 15, step_size=3e-4, gradient_steps=2)
+    res = render(cornell(16, max_depth=4), name, spp=64, seed=seed(8), options=opts)
+    m, se = res.image_mean()
+    ref = render(cornell(16, max_depth=4), "path_mis", spp=512, seed=seed(9)).image.double().mean((0, 1))
+    # The path-traced mean's own error (512 stratified passes) is a fraction of se; 5 se.
+    assert (se / m).max() < 0.04 and ((m - ref).abs() < 5 * se).all(), (m, ref, se)
+    assert float(res.stats.acceptance.mean()) > 0.2
+    # Steps far too large still keep every chain inside [0, 1)^D (wrapped).
+    target = PSSTarget(cornell(8, max_depth=3))
+    seen = []
+    boot = bootstrap(target, 2048, 64, torch.Generator().manual_seed(seed(10)))
+    big = MCMCOptions(step_size=0.05, gradient_steps=3)
+    sched = get_integrator(name).markov(big)
+    run_chains(target, sched, boot.u, torch.Generator().manual_seed(seed(11)), iterations=8,
+               callback=lambda a, it, u: seen.append(bool(((u >= 0) & (u < 1)).all())))
+    assert all(seen) and len(seen) == 8
+
+
+def test_only_gradient_integrators_pay_for_autograd():
+    assert not get_integrator("pssmlt").markov(MCMCOptions()).gradient
+    assert get_integrator("mala_pss").markov(MCMCOptions()).gradient
+    assert get_integrator("hmc_pss").markov(MCMCOptions()).gradient
+
+
+# -- stiff and extreme ---------------------------------------------------------------------
+
+def test_no_light_path_gives_a_black_image_and_a_message():
+    for name in ("pssmlt", "mala_pss"):
+        with pytest.warns(UserWarning, match="b = 0"):
+            res = render(dark_scene(), name, spp=4, options=MCMCOptions(chains=16, bootstrap=4096))
+        assert res.bootstrap.b == 0 and "b = 0" in res.message
+        assert torch.equal(res.image, torch.zeros_like(res.image))
+
+
+def test_a_chain_on_a_zero_contribution_path_is_refused_by_name():
+    target = PSSTarget(cornell(8))
+    u = torch.rand(256, target.dim, generator=torch.Generator().manual_seed(seed(12)))
+    zero = u[target.log_prob(u) == -math.inf][:3]
+    with pytest.raises(ValueError, match="not finite for chains"):
+        MetropolisHastings(KelemenMutation()).init(zero, target)
+
+
+def test_all_chains_stuck_is_reported_and_the_image_stays_finite():
+    class Nowhere:               # every proposal is NaN: rejected, counted, never taken
+        def sample(self, x, generator):
+            return torch.full_like(x, math.nan)
+
+    stuck = Integrator("stuck", None, None, True,
+                       lambda opts: Schedule(((MetropolisHastings(Nowhere()), 1),), gradient=False))
+    from diffusion_course.render.pssmlt import render_markov
+    opts = MCMCOptions(chains=64, bootstrap=2048, stuck_iterations=8)
+    with pytest.warns(UserWarning, match="stayed put"):
+        res = render_markov(cornell(8), stuck, spp=16, options=opts)
+    assert res.stats.stuck_fraction == 1.0 and res.stats.stuck_at_end == 1.0
+    assert float(res.stats.acceptance.max()) == 0.0
+    assert torch.isfinite(res.image).all() and res.image.sum() > 0
+
+
+@pytest.mark.parametrize("depth", [1, 16])
+def test_depth_one_and_sixteen(depth):
+    scene = cornell(8, max_depth=depth)
+    assert PSSTarget(scene).dim == path_dimension(depth, True)
+    opts = MCMCOptions(chains=1024, bootstrap=1 << 14)
+    res = render(scene, "pssmlt", spp=128, seed=seed(13), options=opts)
+    ref = render(cornell(8, max_depth=depth), "path_mis", spp=1024, seed=seed(14)).image.double().mean((0, 1))
+    m, se = res.image_mean()
+    assert torch.isfinite(res.image).all() and ((m - ref).abs() < 5 * se + 1e-9).all(), (m, ref, se)
+
+
+@pytest.mark.parametrize("scale", [1e-6, 1e6])
+def test_extreme_radiance_scales_the_image_and_nothing_else(scale):
+    """c -> s c leaves every Metropolis ratio unchanged: the same chains, the image times s."""
+    opts = MCMCOptions(chains=256, bootstrap=4096)
+    base = render(cornell(8), "pssmlt", spp=16, seed=seed(15), options=opts)
+    res = render(cornell(8, radiance_scale=scale), "pssmlt", spp=16, seed=seed(15), options=opts)
+    assert torch.isfinite(res.image).all()
+    assert abs(res.bootstrap.b / (scale * base.bootstrap.b) - 1) < 1e-4
+    rel = (res.image.double().mean() / (scale * base.image.double().mean()) - 1).abs()
+    assert rel < 1e-3
+    assert res.stats.acceptance.mean() == pytest.approx(float(base.stats.acceptance.mean()), abs=0.02)
+
+
+def test_cli_renders_pssmlt_with_settings(tmp_path):
+    from diffusion_course.render.cli import main
+    scene = "configs/scenes/cornell_box.yaml"
+    assert main(["--scene", scene, "--integrator", "pssmlt", "--spp", "1", "--resolution", "8", "8",
+                 "--mcmc", "chains=64", "--mcmc", "bootstrap=512", "--mcmc", "s1=1e-3",
+                 "--out", str(tmp_path)]) == 0
+    img = read_pfm(tmp_path / "cornell_box_pssmlt.pfm")
+    assert img.shape == (8, 8, 3) and torch.isfinite(img).all()
+    with pytest.raises(SystemExit):
+        main(["--scene", scene, "--integrator", "pssmlt", "--spp", "1", "--mcmc", "p_large=2"])
+    with pytest.raises(SystemExit):
+        main(["--scene", scene, "--integrator", "pssmlt", "--spp", "1", "--mcmc", "p_larg=0.2"])
+
+
+# -- slow: the 0.5 % claim ---------------------------------------------------------------------
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["pssmlt", "mala_pss", "hmc_pss"])
+def test_image_mean_within_half_a_percent(name):
+    """At 64x64 (b's stratified passes) and ~3M chain steps, 4 se of the image mean is < 0.5 %."""
+    opts = MCMCOptions(chains=16384, bootstrap=1 << 22, step_size=3e-4, gradient_steps=2)
+    res = render(cornell(64), name, spp=768 if name == "pssmlt" else 384, seed=seed(16), options=opts)
+    _check_mean(res, max_rel_se=0.005 / 4)
