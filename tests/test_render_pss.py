@@ -27,7 +27,9 @@ from diffusion_course.render.pssmlt import bootstrap, run_chains
 from diffusion_course.samplers import MetropolisHastings
 
 CORNELL = yaml.safe_load(open("configs/scenes/cornell_box.yaml"))
-REF_MEAN = read_pfm("benchmarks/render_ref_cornell_box.pfm").double().mean((0, 1))
+REF = read_pfm("benchmarks/render_ref_cornell_box.pfm").double()
+REF_MEAN = REF.mean((0, 1))
+REF_CELLS = REF.reshape(4, 32, 4, 32, 3).mean((1, 3)).reshape(16, 3)   # the 4 x 4 film cells
 
 
 def cornell(res=16, max_depth=8, radiance_scale=1.0, dtype=torch.float32, mcmc=None):
@@ -153,12 +155,17 @@ def test_score_matches_finite_differences():
 
 # -- PSSMLT -----------------------------------------------------------------------------
 
-def _check_mean(res, k=4.0, max_rel_se=None):
+def _check_mean(res, k=4.0, max_rel_se=None, k_cells=4.5):
     m, se = res.image_mean()
     assert torch.isfinite(res.image).all()
     if max_rel_se is not None:
         assert (se / m).max() < max_rel_se  # the run resolves what it claims to
     assert ((m - REF_MEAN).abs() < k * se).all(), (m, REF_MEAN, se)
+    # Where on the film the light goes: each of the 4 x 4 cells' means (48 comparisons,
+    # so 4.5 se: a false alarm below 1 in 2000 runs when the errors are right).
+    mc, sec = res.image_mean(cells=True)
+    z = (mc - REF_CELLS) / sec
+    assert z.abs().max() < k_cells, z
 
 
 def test_b_against_the_long_reference():
@@ -175,7 +182,9 @@ def test_b_against_the_long_reference():
 def test_pssmlt_image_mean_matches_path_tracing_fast():
     opts = MCMCOptions(chains=2048, bootstrap=1 << 17)
     res = render(cornell(16), "pssmlt", spp=256, seed=seed(7), options=opts)
-    _check_mean(res, max_rel_se=0.02)
+    # Cells at 6 se: in 32 iterations chains on the light (c ~ 100 b) rarely leave it, so the
+    # cells' errors still carry the bootstrap's, shared with b (seen: max |z| up to 4.6).
+    _check_mean(res, max_rel_se=0.02, k_cells=6.0)
     assert 0.2 < float(res.stats.acceptance.mean()) < 0.95
     assert res.stats.stuck_fraction < 0.05
     assert abs(res.stats.startup_z) < 5  # bootstrap starts: no visible start-up drift

@@ -103,8 +103,9 @@ class ChainStats:
     ``stuck_fraction`` of chains that once stayed put ``stuck_iterations`` iterations in a row,
     ``stuck_at_end`` of those stuck at the end; ``startup_shift`` and ``startup_z``: mean
     ``log c`` over about the first quarter of the iterations minus over the rest, and its
-    z-score over chains (NaN below 4 iterations); ``h_mean (chains, 3)`` each
-    chain's mean splat ``value / c`` (its mean over chains times ``b`` is the image's mean)."""
+    z-score over chains (NaN below 4 iterations); ``h_mean (chains, G * G, 3)`` each chain's
+    mean splat ``value / c`` in each cell of a ``G x G`` grid over the film (``grid``), from
+    which the image's mean over each cell, and its error, follow."""
 
     iterations: int
     chains: int
@@ -113,17 +114,20 @@ class ChainStats:
     stuck_fraction: float
     stuck_at_end: float
     h_mean: torch.Tensor
+    grid: int = 1
     startup_shift: float = math.nan
     startup_z: float = math.nan
 
-    def ratio(self):
-        """``(mean, standard error)`` of ``E_pi[value / c]``, each ``(3,)``: the image mean over b.
+    def ratio(self, cells: bool = False):
+        """``(mean, standard error)`` of ``E_pi[value / c]``, ``(3,)``: the image mean over b;
+        with ``cells``, of ``E_pi[value / c; cell]``, ``(G * G, 3)``.
 
         The error treats the chains as independent (they share only the bootstrap they
         were resampled from), so it is the spread of the chain means over sqrt(chains).
         """
-        m = self.h_mean.mean(0)
-        se = self.h_mean.std(0) / math.sqrt(self.chains) if self.chains > 1 else torch.full_like(m, math.inf)
+        h = self.h_mean if cells else self.h_mean.sum(1)
+        m = h.mean(0)
+        se = h.std(0) / math.sqrt(self.chains) if self.chains > 1 else torch.full_like(m, math.inf)
         return m, se
 
     def summary(self) -> str:
@@ -137,13 +141,14 @@ class ChainStats:
 
 def run_chains(target: PSSTarget, schedule: Schedule, u0: torch.Tensor, generator: torch.Generator,
                iterations: int | None = None, deadline: float | None = None,
-               stuck_iterations: int = 64, callback=None):
+               stuck_iterations: int = 64, callback=None, grid: int = 4):
     """Run all chains from ``u0 (chains, D)``; return ``(accum (H * W, 3) float64, ChainStats)``.
 
     ``accum`` holds the expected-value splats of ``h = value / c`` (not yet
     scaled by ``b * num_pixels / M``). Stops after ``iterations`` or at
     ``deadline`` (``time.perf_counter()``), whichever comes first (at least one
-    iteration). ``callback(accum, iteration, u)`` runs after every iteration
+    iteration). ``grid``: the cells of ``ChainStats.h_mean``.
+    ``callback(accum, iteration, u)`` runs after every iteration
     (``u (chains, D)``: the chains' positions, in ``[0, 1)^D``).
     """
     if iterations is None and deadline is None:
@@ -157,7 +162,8 @@ def run_chains(target: PSSTarget, schedule: Schedule, u0: torch.Tensor, generato
         acc_sum = torch.zeros(chains, dtype=torch.float64, device=u0.device)
         run = torch.zeros(chains, dtype=torch.long, device=u0.device)
         longest = torch.zeros_like(run)
-        h_sum = torch.zeros(chains, 3, dtype=torch.float64, device=u0.device)
+        h_sum = torch.zeros(chains * grid * grid, 3, dtype=torch.float64, device=u0.device)
+        base = torch.arange(chains, device=u0.device).repeat(2) * grid * grid
         blocks = []             # per-chain sums of log c over iterations [2^k - 1, 2^(k+1) - 1)
         it, prev = 0, None
         x = u0
@@ -182,8 +188,10 @@ def run_chains(target: PSSTarget, schedule: Schedule, u0: torch.Tensor, generato
             # Expected values: (1 - a) h(x) + a h(y), h = value / c (0 where c = 0, a = 0 there).
             h_x = c_value.double() * ((1.0 - a) / c_c.double())[:, None]
             h_y = y_value.double() * torch.where(y_c > 0, a / y_c.double().clamp_min(1e-300), 0.0)[:, None]
-            splat(accum, cam, torch.cat([c_film, y_film]), torch.cat([h_x, h_y]))
-            h_sum += h_x + h_y
+            films, hs = torch.cat([c_film, y_film]), torch.cat([h_x, h_y])
+            splat(accum, cam, films, hs)
+            cell = (films * grid).long().clamp(0, grid - 1)
+            h_sum.index_add_(0, base + cell[:, 1] * grid + cell[:, 0], hs)
             sel = accepted[:, None]
             current = (torch.where(sel, y_film, c_film), torch.where(sel, y_value, c_value),
                        torch.where(accepted, y_c, c_c))
@@ -199,7 +207,8 @@ def run_chains(target: PSSTarget, schedule: Schedule, u0: torch.Tensor, generato
                 callback(accum, it, x)
     stats = ChainStats(it, chains, acc_sum / it, stuck_iterations,
                        float((longest >= stuck_iterations).double().mean()),
-                       float((run >= stuck_iterations).double().mean()), h_sum / it)
+                       float((run >= stuck_iterations).double().mean()),
+                       h_sum.reshape(chains, grid * grid, 3) / it, grid)
     j = int(math.log2(it / 4 + 1)) if it >= 4 else 0   # blocks 0 .. j-1: 2^j - 1 <= it / 4
     if j >= 1 and chains > 1:
         n_first = 2 ** j - 1
@@ -224,13 +233,16 @@ class MarkovRenderResult(RenderResult):
     message: str = ""
     evaluations: int = 0
 
-    def image_mean(self):
+    def image_mean(self, cells: bool = False):
         """``(mean, standard error)`` of the image's mean over pixels, each ``(3,)`` float64:
-        ``b * E_pi[value / c]``, its error from b's and the chains' (independent) errors."""
+        ``b * E_pi[value / c]``, its error from b's and the chains' (independent) errors.
+        With ``cells``: the means over the ``G x G`` film cells, ``(G * G, 3)`` (row-major)."""
         if self.stats is None:
             z = torch.zeros(3, dtype=torch.float64)
             return z, z + self.bootstrap.b_se
-        r, se_r = self.stats.ratio()
+        r, se_r = self.stats.ratio(cells)
+        if cells:               # a cell covers 1 / G^2 of the film
+            r, se_r = r * self.stats.grid ** 2, se_r * self.stats.grid ** 2
         b, se_b = self.bootstrap.b, self.bootstrap.b_se
         return b * r, torch.sqrt((se_b * r) ** 2 + (b * se_r) ** 2)
 

@@ -1,0 +1,123 @@
+"""Benchmark section ``render_mcmc``: Markov chains in primary sample space against path tracing.
+
+On the Cornell box, relative MSE against the committed reference
+(``benchmarks/render_ref_cornell_box.pfm``: 1024 spp of ``path_mis``, its
+relMSE about 2.6e-4, the floor of every curve here) at regular wall-clock
+intervals, for ``path_mis`` and the Markov-chain integrators ``pssmlt``,
+``mala_pss`` and ``hmc_pss``, all in the same run, several seeds each, one
+thread. Reported: the median final relMSE over seeds with its range, its
+ratio to ``path_mis``'s at equal time, and the chains' diagnostics (b and its
+error, acceptance, stuck chains, start-up z).
+
+    python scripts/benchmark.py render_mcmc                 # the committed section
+    python scripts/bench/render_mcmc.py --quick --out runs/bench-quick   # a smoke run
+
+The quick run renders at 32 x 32 against the reference averaged over 4 x 4
+pixel blocks (a box-filtered pixel is the mean over its film area), a few
+seconds per run, into a scratch folder.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+import torch
+
+from diffusion_course.render.camera import PinholeCamera
+from diffusion_course.render.cli import plot_error_curves
+from diffusion_course.render.imageio import atomic_write_bytes, read_pfm
+from diffusion_course.render.loader import load_scene
+from diffusion_course.render.render import render
+
+ROOT = Path(__file__).resolve().parents[2]
+INTEGRATORS = ["path_mis", "pssmlt", "mala_pss", "hmc_pss"]
+
+
+def _median(xs):
+    xs = sorted(xs)
+    return 0.5 * (xs[(len(xs) - 1) // 2] + xs[len(xs) // 2])
+
+
+def _scene_and_reference(res: int):
+    scene = load_scene(ROOT / "configs/scenes/cornell_box.yaml")
+    ref = read_pfm(ROOT / "benchmarks/render_ref_cornell_box.pfm")
+    cam = scene.camera
+    if res != cam.width:
+        f = cam.width // res
+        ref = ref.reshape(res, f, res, f, 3).mean((1, 3))
+        scene.camera = PinholeCamera(cam.position.tolist(), (cam.position + cam.forward).tolist(),
+                                     cam.up.tolist(), 2 * torch.rad2deg(torch.atan(
+                                         torch.tensor(cam.tan_x))).item(), [res, res])
+    return scene, ref
+
+
+def run(out_dir: Path, quick: bool = False) -> str:
+    """Render every integrator for every seed; write ``render_mcmc.json`` / ``.png``; return Markdown."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(1)
+    res, seconds, seeds = (32, 4.0, 2) if quick else (128, 30.0, 5)
+    scene, ref = _scene_and_reference(res)
+    load_before = os.getloadavg()[0]
+    runs = {name: [] for name in INTEGRATORS}
+    curves = {}
+    for seed in range(seeds):               # integrators in turns: load bursts hit all alike
+        for name in INTEGRATORS:
+            r = render(scene, name, seconds=seconds, seed=seed, reference=ref,
+                       interval=seconds / 8, workers=1)
+            entry = {"seed": seed, "seconds": r.seconds, "rel_mse": r.curve[-1]["rel_mse"],
+                     "curve": r.curve}
+            if getattr(r, "stats", None) is not None:
+                entry.update(b=r.bootstrap.b, b_se=r.bootstrap.b_se,
+                             acceptance=float(r.stats.acceptance.mean()),
+                             stuck_fraction=r.stats.stuck_fraction, startup_z=r.stats.startup_z,
+                             chain_steps=r.evaluations)
+            runs[name].append(entry)
+            if seed == 0:
+                curves[name] = r.curve
+            print(f"[render_mcmc] {name} seed {seed}: relMSE {entry['rel_mse']:.4g}", flush=True)
+    load_after = os.getloadavg()[0]
+    summary = {}
+    for name, rs in runs.items():
+        e = [x["rel_mse"] for x in rs]
+        summary[name] = {"median_rel_mse": _median(e), "min": min(e), "max": max(e)}
+    base = summary["path_mis"]["median_rel_mse"]
+    results = {"resolution": res, "seconds": seconds, "seeds": seeds, "threads": 1,
+               "load_average": [load_before, load_after], "runs": runs, "summary": summary}
+    atomic_write_bytes(out_dir / "render_mcmc.json", json.dumps(results, indent=1).encode())
+    plot_error_curves(out_dir / "render_mcmc_cornell_box.png", curves,
+                      f"cornell_box {res}x{res}, seed 0")
+    md = ["## Rendering: Markov chains in primary sample space", "",
+          f"Cornell box at {res} x {res}, depth 8, {seconds:g} s per run on 1 thread, {seeds} seeds, "
+          "integrators in turns; relMSE against the committed 1024-spp `path_mis` reference "
+          f"(its own relMSE about 2.6e-4). Load average {load_before:.1f} before, "
+          f"{load_after:.1f} after, on this {os.cpu_count()}-CPU machine (this benchmark counts 1)."
+          + (" A quick run: small, few seeds, not a result." if quick else ""), "",
+          "| integrator | median relMSE (range) | vs `path_mis` | acceptance | stuck | start-up z |",
+          "|---|---|---|---|---|---|"]
+    for name in INTEGRATORS:
+        s, rs = summary[name], runs[name]
+        diag = ["—", "—", "—"]
+        if "acceptance" in rs[0]:
+            diag = [f"{_median([x['acceptance'] for x in rs]):.2f}",
+                    f"{100 * _median([x['stuck_fraction'] for x in rs]):.1f} %",
+                    f"{_median([x['startup_z'] for x in rs]):.2f}"]
+        md.append(f"| `{name}` | {s['median_rel_mse']:.3g} ({s['min']:.3g}-{s['max']:.3g}) | "
+                  f"{s['median_rel_mse'] / base:.2f}x | " + " | ".join(diag) + " |")
+    md += ["", "![relMSE against time](render_mcmc_cornell_box.png)", ""]
+    return "\n".join(md)
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--out", type=Path, default=ROOT / "runs/bench-quick")
+    args = ap.parse_args()
+    text = run(args.out, quick=args.quick)
+    (args.out / "render_mcmc.md").write_text(text + "\n")
+    print(text)
+    sys.exit(0)
