@@ -218,7 +218,8 @@ class Lights:
         cos_l = -dot(ny, w)
         facing = cos_l > 0
         # Area density P(emitter) / area turned into solid angle: * d^2 / cos (clamped: finite).
-        pdf_w = d2 / (take(self.area_over_select, li) * cos_l.clamp_min(1e-30))
+        # Rows facing away divide by 1, not 1e-30: a finite gradient for autograd (0 weight anyway).
+        pdf_w = d2 / (take(self.area_over_select, li) * torch.where(facing, cos_l, 1.0).clamp_min(1e-30))
         if cone is not None:
             pdf_w = torch.where(cone, take(self.area_select, li) / (2.0 * math.pi * h.clamp_min(1e-30)),
                                 pdf_w)
