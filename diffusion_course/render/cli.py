@@ -152,7 +152,7 @@ def main(argv: list[str] | None = None) -> int:
               "bootstrap paths")
         print(res.message or res.stats.summary())
     print(f"wrote {stem.with_suffix('.pfm')}, {stem.with_suffix('.png')}")
-    if res.stats:
+    if isinstance(res.stats, dict) and res.stats:
         print("stats: " + json.dumps(res.stats))
     if ref is not None:
         data = {"scene": scene.name, "integrator": args.integrator, "spp": res.spp,

@@ -107,6 +107,22 @@ class PSSTarget:
         self.last_value, self.last_luminance = value.detach(), c.detach()
         return lp
 
+    def log_prob_and_grad(self, u: torch.Tensor, need_log_prob: bool = True):
+        """``(log c(u) (chains,), score (chains, D))``, the score by autograd through the tracer.
+
+        A row whose autograd score is not finite (a path grazing an edge, where
+        ``c`` jumps) gets the score 0 there. MALA's and HMC's Metropolis tests stay
+        exact with any deterministic drift: MALA's proposal density is evaluated
+        with the same drift at both ends, and a leapfrog with any position-only force
+        is still a volume-preserving involution (with the momentum flip).
+        """
+        with torch.enable_grad():
+            ur = u.detach().requires_grad_(True)
+            lp = self.log_prob(ur)
+            (score,) = torch.autograd.grad(lp.sum(), ur)
+        score = torch.where(torch.isfinite(score).all(-1, keepdim=True), score, 0.0)
+        return lp.detach(), score
+
 
 @dataclass(frozen=True)
 class KelemenMutation:

@@ -273,7 +273,8 @@ def render_markov(scene, integ, spp: int | None = None, seconds: float | None = 
         curve = [] if reference is None else [{"seconds": time.perf_counter() - start, "spp": 0,
                                                "rel_mse": relative_mse(image, reference)}]
         return MarkovRenderResult(image, 0, boot.paths, time.perf_counter() - start, curve,
-                                  _cpu_seconds() - cpu0, 1, boot, None, opts, msg, 0)
+                                  _cpu_seconds() - cpu0, 1, stats=None, bootstrap=boot,
+                                  options=opts, message=msg, evaluations=0)
     iterations = None if spp is None else math.ceil(spp * npix / opts.chains)
     if opts.max_iterations:
         iterations = min(iterations or opts.max_iterations, opts.max_iterations)
@@ -313,4 +314,5 @@ def render_markov(scene, integ, spp: int | None = None, seconds: float | None = 
                f"put for {stats.stuck_iterations} iterations or more; try a larger p_large")
         warnings.warn(msg, stacklevel=2)
     return MarkovRenderResult(image, steps // npix, boot.paths + steps, used, curve,
-                              _cpu_seconds() - cpu0, 1, boot, stats, opts, msg, steps)
+                              _cpu_seconds() - cpu0, 1, stats=stats, bootstrap=boot,
+                              options=opts, message=msg, evaluations=steps)
