@@ -92,7 +92,7 @@ def test_invalid_render_requests():
     with pytest.raises(ValueError, match="exactly one"):
         render(scene, "path")
     with pytest.raises(ValueError, match="integrator"):
-        render(scene, "bdpt", spp=1)
+        render(scene, "no_such_integrator", spp=1)
     integ = get_integrator("path_mis")
     with pytest.raises(ValueError, match="u: expected shape"):
         integ.trace(scene, torch.rand(4, 3))
