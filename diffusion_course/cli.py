@@ -16,6 +16,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "train": ("diffusion_course.train.cli", "train a model from a YAML config"),
     "sample": ("diffusion_course.train.sample", "sample from a trained checkpoint"),
     "render": ("diffusion_course.render.cli", "render a scene file"),
+    "exercise": ("diffusion_course.exercises.cli", "step-by-step exercises: list, start, check"),
 }
 
 

@@ -161,9 +161,13 @@ def cd_loss(f_data: torch.Tensor, f_neg: torch.Tensor, energy_reg: float = 0.0) 
     must carry no autograd history through x'). Its gradient is the negated
     CD estimate of grad_theta log p_theta, plus the regularizer's.
     """
+    ### BEGIN SOLUTION ebm.1
     loss = f_neg.mean() - f_data.mean()
     if energy_reg > 0:
         loss = loss + energy_reg * ((f_data * f_data).mean() + (f_neg * f_neg).mean())
+    ### END SOLUTION
+    #: # TODO(ebm.1): mean f at the negatives minus mean f at the data, plus the regularizer.
+    #: raise NotImplementedError("ebm.1")
     return loss
 
 
@@ -314,7 +318,11 @@ class EnergyModel(nn.Module):
         if negatives is None:
             neg = self.negatives(x, generator)
         else:
+            ### BEGIN SOLUTION ebm.2
             neg = self.flatten(negatives, "negatives").detach()
+            ### END SOLUTION
+            #: # TODO(ebm.2): the given negatives, flattened, with no autograd history.
+            #: raise NotImplementedError("ebm.2")
         # One forward pass over both sets: one spectral-norm power iteration, the same weights for both.
         f = self.log_prob_unnormalized(torch.cat([x, neg.to(x.dtype)]))
         f_data, f_neg = f[: x.shape[0]], f[x.shape[0]:]

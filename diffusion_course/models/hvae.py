@@ -137,9 +137,13 @@ class HierarchicalVAE(nn.Module):
         kls, log_w = [], log_px
         for t in range(self.num_layers - 1):  # layers 1 .. T-1 (0-based t)
             mu_p, logvar_p = self.priors[t](zs[t + 1])
+            ### BEGIN SOLUTION vae.4
             log_q = log_normal(zs[t], *qs[t])
             log_p = log_normal(zs[t], mu_p, logvar_p)
             kls.append(log_q - log_p)
+            ### END SOLUTION
+            #: # TODO(vae.4): this level's one-draw KL estimate, log q(z_t | z_{t-1}) - log p(z_t | z_{t+1}).
+            #: raise NotImplementedError("vae.4")
             log_w = log_w + log_p - log_q
         mu_T, logvar_T = qs[-1]
         kls.append(kl_normal(mu_T, logvar_T))  # closed form given z_{T-1}

@@ -40,6 +40,7 @@ __all__ = [
     "EncoderDecoderConfig",
     "soft_clamp",
     "log_normal",
+    "reparameterize",
     "kl_normal",
     "GaussianLayer",
     "Decoder",
@@ -71,6 +72,18 @@ def log_normal(x: torch.Tensor, mu: torch.Tensor, logvar: torch.Tensor) -> torch
     return -0.5 * (_LOG_2PI + logvar + (x - mu) ** 2 * torch.exp(-logvar)).sum(-1)
 
 
+def reparameterize(mu: torch.Tensor, logvar: torch.Tensor, eps: torch.Tensor) -> torch.Tensor:
+    """The reparameterization trick: ``z = mu + exp(logvar / 2) * eps``, ``eps ~ N(0, I)``.
+
+    ``mu, logvar: (..., d)``; ``eps`` broadcasts against them (e.g. ``(K, batch, d)``).
+    """
+    ### BEGIN SOLUTION vae.1
+    return mu + torch.exp(0.5 * logvar) * eps
+    ### END SOLUTION
+    #: # TODO(vae.1): a draw of N(mu, diag exp(logvar)) as a differentiable function of eps.
+    #: raise NotImplementedError("vae.1")
+
+
 def kl_normal(mu_q: torch.Tensor, logvar_q: torch.Tensor, mu_p: torch.Tensor | None = None,
               logvar_p: torch.Tensor | None = None) -> torch.Tensor:
     """KL(N(mu_q, diag var_q) || N(mu_p, diag var_p)) in closed form, ``(..., d) -> (...)``.
@@ -82,8 +95,12 @@ def kl_normal(mu_q: torch.Tensor, logvar_q: torch.Tensor, mu_p: torch.Tensor | N
         mu_p = torch.zeros_like(mu_q)
     if logvar_p is None:
         logvar_p = torch.zeros_like(logvar_q)
+    ### BEGIN SOLUTION vae.2
     return 0.5 * (logvar_p - logvar_q + (logvar_q.exp() + (mu_q - mu_p) ** 2)
                   * torch.exp(-logvar_p) - 1.0).sum(-1)
+    ### END SOLUTION
+    #: # TODO(vae.2): the closed-form KL between two diagonal Gaussians, summed over d.
+    #: raise NotImplementedError("vae.2")
 
 
 def iwae_from_log_weights(log_w: torch.Tensor, k: int) -> torch.Tensor:
@@ -273,7 +290,7 @@ class VAE(nn.Module):
         flat = self._flat(x)
         mu, logvar = self.encoder(flat)
         eps = torch.randn((num_draws, *mu.shape), device=mu.device, dtype=mu.dtype)
-        z = mu + torch.exp(0.5 * logvar) * eps  # the reparameterization trick
+        z = reparameterize(mu, logvar, eps)
         log_px = self.decoder.log_prob(flat, z)
         log_pz = log_normal(z, torch.zeros_like(z), torch.zeros_like(z))
         log_qz = log_normal(z, mu, logvar)
@@ -283,7 +300,11 @@ class VAE(nn.Module):
     def elbo(self, x: torch.Tensor, num_draws: int = 1) -> torch.Tensor:
         """ELBO per data point, ``(batch,)``: MC reconstruction minus analytic KL."""
         log_px, _, _, kl = self._terms(x, num_draws)
+        ### BEGIN SOLUTION vae.3
         return log_px.mean(0) - kl
+        ### END SOLUTION
+        #: # TODO(vae.3): the ELBO: expected reconstruction log-likelihood minus the KL.
+        #: raise NotImplementedError("vae.3")
 
     def log_weights(self, x: torch.Tensor, k: int) -> torch.Tensor:
         """log p(x, z_j) - log q(z_j|x) for k draws, ``(k, batch)``."""

@@ -32,7 +32,11 @@ def minibatch_loss(log_likelihood: torch.Tensor, log_prior: torch.Tensor,
         raise ValueError("log_likelihood must have a last dimension of n >= 1 examples, got "
                          f"shape {tuple(log_likelihood.shape)}")
     n = log_likelihood.shape[-1]
+    ### BEGIN SOLUTION sgld.1
     return -log_prior - (float(num_data) / n) * log_likelihood.sum(-1)
+    ### END SOLUTION
+    #: # TODO(sgld.1): minus the log prior minus the minibatch log-likelihood scaled up to N points.
+    #: raise NotImplementedError("sgld.1")
 
 
 __all__ = ["minibatch_loss"]

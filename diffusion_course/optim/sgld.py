@@ -70,7 +70,11 @@ class SGLD(StochasticGradientMCMC):
 
     def _propose(self, p, grad, group, state):
         noise = self._noise(p, group["temperature"])
+        ### BEGIN SOLUTION sgld.2
         return langevin_update(p, -grad, 0.5 * group["lr"], noise), {}
+        ### END SOLUTION
+        #: # TODO(sgld.2): theta - (lr/2) grad + sqrt(lr) noise, through the one Langevin rule.
+        #: raise NotImplementedError("sgld.2")
 
 
 __all__ = ["SGLD"]

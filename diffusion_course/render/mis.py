@@ -44,8 +44,12 @@ def power_heuristic(pdf_a: torch.Tensor, pdf_b: torch.Tensor) -> torch.Tensor:
     overflow; zero where ``a = 0`` (also where both are zero, as in :func:`mis_weights`).
     """
     a, b = pdf_a.clamp(0.0, 1e30), pdf_b.clamp(0.0, 1e30)
+    ### BEGIN SOLUTION pathtrace.2
     r = b / a
     return torch.where(a > 0, 1.0 / (1.0 + r * r), 0.0)
+    ### END SOLUTION
+    #: # TODO(pathtrace.2): a^2 / (a^2 + b^2) without overflow; 0 where a = 0.
+    #: raise NotImplementedError("pathtrace.2")
 
 
 def balance_heuristic(pdf_a: torch.Tensor, pdf_b: torch.Tensor) -> torch.Tensor:

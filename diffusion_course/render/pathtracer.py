@@ -31,7 +31,7 @@ from .geometry import offset_origin, shadow_ray
 from .mis import balance_heuristic, power_heuristic
 from .sampling import coordinate_frame, dot, norm, take, to_local, to_world
 
-__all__ = ["path_trace", "path_dimension", "sample_direction"]
+__all__ = ["path_trace", "path_dimension", "sample_direction", "russian_roulette"]
 
 
 
@@ -56,6 +56,20 @@ def sample_direction(mats, mat, wo, u, mode, active_kinds, frame, wo_w, ng, norm
         kept = weight if adjoint is None else weight * adjoint(wo_w, wi_w)
         weight = torch.where(same[:, None], kept, torch.zeros_like(weight))
     return bs, wi_w, weight
+
+def russian_roulette(beta: torch.Tensor, eta: torch.Tensor, u: torch.Tensor):
+    """Survival ``u < q`` and reweighted throughput ``beta / q``, ``q = min(max(beta) eta^2, 0.95)``.
+
+    ``beta: (N, 3)``, ``eta, u: (N,)``. Dividing by ``q`` keeps the estimator
+    unbiased: E[survive * beta / q] = beta.
+    """
+    ### BEGIN SOLUTION pathtrace.3
+    q = torch.clamp(beta.amax(-1) * eta * eta, max=0.95)
+    return u < q, beta / q.clamp_min(1e-30)[:, None]
+    ### END SOLUTION
+    #: # TODO(pathtrace.3): survive with probability q, and divide the survivors' throughput by q.
+    #: raise NotImplementedError("pathtrace.3")
+
 
 def _per_vertex(nee: bool) -> int:
     return 4 + (3 if nee else 0)
@@ -189,9 +203,8 @@ def path_trace(scene, u: torch.Tensor, nee: bool = True, max_depth: int | None =
         bmax = beta.amax(-1)
         alive = bmax > 0
         if depth >= rr_depth:
-            q = torch.clamp(bmax * eta * eta, max=0.95)
-            alive = alive & (ub[:, 3] < q)
-            beta = beta / q.clamp_min(1e-30)[:, None]
+            survive, beta = russian_roulette(beta, eta, ub[:, 3])
+            alive = alive & survive
         keep = alive.nonzero().squeeze(1)
         if keep.numel() == 0:
             break

@@ -96,10 +96,14 @@ def square_to_cosine_hemisphere(u: torch.Tensor) -> torch.Tensor:
     ``u``: ``(..., 2)`` -> ``(..., 3)``. The radius ``sqrt(u_0)`` on the unit disk
     is lifted to the hemisphere, so the map is smooth inside the square.
     """
+    ### BEGIN SOLUTION pathtrace.1
     r = torch.sqrt(u[..., 0])
     phi = 2.0 * math.pi * u[..., 1]
     z = torch.sqrt(torch.clamp(1.0 - u[..., 0], min=0.0))
     return vec3(r * torch.cos(phi), r * torch.sin(phi), z)
+    ### END SOLUTION
+    #: # TODO(pathtrace.1): a uniform point on the unit disk (radius sqrt(u0)), lifted to the hemisphere.
+    #: raise NotImplementedError("pathtrace.1")
 
 
 def cosine_hemisphere_pdf(w: torch.Tensor) -> torch.Tensor:

@@ -183,7 +183,11 @@ class HMC:
                                     score_fn=lambda z: score(target, z))
         # The test on -H = log p - K; the flip p -> -p leaves K unchanged, so it is implicit.
         # A non-finite end has log ratio -inf, hence energy error +inf: rejected and divergent.
+        ### BEGIN SOLUTION hmc.3
         log_ratio = metropolis_log_ratio(lp_y - self.metric.kinetic(p1), state.log_prob - k0)
+        ### END SOLUTION
+        #: # TODO(hmc.3): the Metropolis log ratio on -H = log p(x) - K(p), end against start.
+        #: raise NotImplementedError("hmc.3")
         energy_error = -log_ratio  # H(end) - H(start)
         log_u = torch.log(torch.rand(x.shape[0], generator=generator, dtype=x.dtype, device=x.device))
         accepted, accept_prob = metropolis_accept(log_ratio, log_u)
@@ -200,7 +204,11 @@ def hmc_proposal(x, p, grad_fn, step_size, num_steps, velocity=lambda p: p):
     tests and exercises; ``HMC.step`` uses the same leapfrog.
     """
     y, q, _, _ = leapfrog(x, p, grad_fn, step_size, num_steps, velocity)
+    ### BEGIN SOLUTION hmc.2
     return y, -q
+    ### END SOLUTION
+    #: # TODO(hmc.2): return the end point and the momentum that makes the map its own inverse.
+    #: raise NotImplementedError("hmc.2")
 
 
 __all__ = ["HMC", "Metric", "hmc_proposal"]

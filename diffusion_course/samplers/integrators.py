@@ -53,7 +53,11 @@ def euler_maruyama_step(x, drift, diffusion, dt, noise):
         x, drift, noise: ``(chains, dim)``; diffusion: a float, ``(chains, 1)`` or
         ``(chains, dim)`` (diagonal); dt: float or ``(chains, 1)``.
     """
+    ### BEGIN SOLUTION brownian.1
     return x + drift * dt + diffusion * dt ** 0.5 * noise
+    ### END SOLUTION
+    #: # TODO(brownian.1): drift times dt, plus g times a Gaussian increment of variance dt.
+    #: raise NotImplementedError("brownian.1")
 
 
 def euler_maruyama(x0: torch.Tensor, drift: Callable, diffusion, times, generator=None,
@@ -99,8 +103,12 @@ def brownian_motion(x0: torch.Tensor, times, generator=None, scale: float = 1.0,
     Exact at the grid points (Brownian increments are Gaussian), so this is
     Euler–Maruyama with zero drift, written through the same function.
     """
+    ### BEGIN SOLUTION brownian.2
     zero = lambda x, s: torch.zeros_like(x)
     return euler_maruyama(x0, zero, scale, times, generator=generator, noise=noise)
+    ### END SOLUTION
+    #: # TODO(brownian.2): Brownian motion is euler_maruyama with which drift and diffusion?
+    #: raise NotImplementedError("brownian.2")
 
 
 # ---------------------------------------------------------------------------
@@ -137,7 +145,7 @@ def leapfrog(x: torch.Tensor, p: torch.Tensor, grad_fn: Callable, step_size, num
     lp, s = grad_fn(x) if grad is None else grad
     if score_fn is None:
         score_fn = lambda x: grad_fn(x)[1]
-    ### BEGIN SOLUTION leapfrog.1
+    ### BEGIN SOLUTION hmc.1
     half = 0.5 * step_size
     p = _axpy(p, half, s)  # p + (h/2) * score
     if drift is None:
@@ -149,8 +157,8 @@ def leapfrog(x: torch.Tensor, p: torch.Tensor, grad_fn: Callable, step_size, num
     lp, s = grad_fn(x)
     p = _axpy(p, half, s)
     ### END SOLUTION
-    #: # TODO(leapfrog.1): half kick, alternate drifts and kicks, end with a half kick.
-    #: raise NotImplementedError("leapfrog.1")
+    #: # TODO(hmc.1): half kick, alternate drifts and kicks, end with a half kick.
+    #: raise NotImplementedError("hmc.1")
     return x, p, lp, s
 
 

@@ -119,8 +119,12 @@ class MALA(_StepSized):
         x, h = state.x, self.step_size
         y = langevin_update(x, state.score, h, _noise(x, generator))
         lp_y, s_y = log_prob_and_score(target, y)
+        ### BEGIN SOLUTION langevin.3
         log_ratio = metropolis_log_ratio(lp_y, state.log_prob, langevin_log_density(x, y, s_y, h),
                                          langevin_log_density(y, x, state.score, h))
+        ### END SOLUTION
+        #: # TODO(langevin.3): the MH log ratio with the Langevin proposal's Hastings term.
+        #: raise NotImplementedError("langevin.3")
         log_u = torch.log(torch.rand(x.shape[0], generator=generator, dtype=x.dtype, device=x.device))
         accepted, accept_prob = metropolis_accept(log_ratio, log_u)
         new = State(x=select(accepted, y, x), log_prob=torch.where(accepted, lp_y, state.log_prob),
@@ -178,7 +182,12 @@ def noise_levels(sigmas, steps_per_level: int) -> AnnealingSchedule:
     if steps_per_level < 1 or s.numel() == 0 or not (s > 0).all():
         raise ValueError("need positive sigmas and steps_per_level >= 1")
     levels = s.repeat_interleave(steps_per_level)
-    return AnnealingSchedule(levels, (levels / s.min()) ** 2, "noise")
+    ### BEGIN SOLUTION annealed.2
+    step_scales = (levels / s.min()) ** 2
+    ### END SOLUTION
+    #: # TODO(annealed.2): the step-size factor alpha_i / h of each level (Song & Ermon).
+    #: raise NotImplementedError("annealed.2")
+    return AnnealingSchedule(levels, step_scales, "noise")
 
 
 @dataclass(frozen=True)

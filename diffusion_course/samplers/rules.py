@@ -49,12 +49,12 @@ def langevin_log_density(x_to: torch.Tensor, x_from: torch.Tensor, score_from: t
     Returns:
         ``(chains,)``.
     """
-    ### BEGIN SOLUTION mala.1
+    ### BEGIN SOLUTION langevin.2
     diff = x_to - x_from - step_size * score_from
     return (diff * diff / (-4.0 * step_size)).sum(-1)
     ### END SOLUTION
-    #: # TODO(mala.1): the Gaussian log-density of the Langevin proposal, without its constant.
-    #: raise NotImplementedError("mala.1")
+    #: # TODO(langevin.2): the Gaussian log-density of the Langevin proposal, without its constant.
+    #: raise NotImplementedError("langevin.2")
 
 
 def tempered_langevin_update(x: torch.Tensor, score: torch.Tensor, tau, temperature,
@@ -69,7 +69,11 @@ def tempered_langevin_update(x: torch.Tensor, score: torch.Tensor, tau, temperat
     Returns:
         ``(chains, dim)``.
     """
+    ### BEGIN SOLUTION annealed.1
     return langevin_update(x, score / temperature, 0.5 * tau * tau, noise)
+    ### END SOLUTION
+    #: # TODO(annealed.1): langevin_update on the score of p^(1/T), with step h = tau^2 / 2.
+    #: raise NotImplementedError("annealed.1")
 
 
 # ---------------------------------------------------------------------------

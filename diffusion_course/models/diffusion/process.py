@@ -56,7 +56,11 @@ def q_sample(schedule, x0: torch.Tensor, t: torch.Tensor, noise: torch.Tensor) -
     Returns:
         ``(batch, ...)``.
     """
+    ### BEGIN SOLUTION ddpm.1
     return expand(schedule.alpha(t), x0) * x0 + expand(schedule.sigma(t), x0) * noise
+    ### END SOLUTION
+    #: # TODO(ddpm.1): x_t = alpha_t x_0 + sigma_t eps, with alpha_t = sqrt(alpha_bar_t).
+    #: raise NotImplementedError("ddpm.1")
 
 
 def posterior_coefficients(log_alpha_bar_t: torch.Tensor, log_alpha_bar_s: torch.Tensor):
@@ -69,9 +73,13 @@ def posterior_coefficients(log_alpha_bar_t: torch.Tensor, log_alpha_bar_s: torch
     sigma2_t = -torch.expm1(log_alpha_bar_t)
     sigma2_s = -torch.expm1(log_alpha_bar_s)
     beta_ts = -torch.expm1(log_alpha_bar_t - log_alpha_bar_s)      # 1 - alpha_bar_{t|s}
+    ### BEGIN SOLUTION ddpm.2
     c_x0 = torch.exp(0.5 * log_alpha_bar_s) * beta_ts / sigma2_t
     c_xt = torch.exp(0.5 * (log_alpha_bar_t - log_alpha_bar_s)) * sigma2_s / sigma2_t
     variance = sigma2_s / sigma2_t * beta_ts
+    ### END SOLUTION
+    #: # TODO(ddpm.2): c_x0, c_xt and the variance of q(x_s | x_t, x_0) (Ho et al. Eq. 7).
+    #: raise NotImplementedError("ddpm.2")
     return c_x0, c_xt, variance
 
 

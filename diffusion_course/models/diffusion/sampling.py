@@ -119,12 +119,16 @@ def ddpm_step(x_t: torch.Tensor, x0: torch.Tensor, log_alpha_bar_t, log_alpha_ba
     lab_t = torch.as_tensor(log_alpha_bar_t, dtype=torch.float64)
     lab_s = torch.as_tensor(log_alpha_bar_s, dtype=torch.float64)
     c_x0, c_xt, var = posterior_coefficients(lab_t, lab_s)
+    ### BEGIN SOLUTION ddpm.3
     x = float(c_x0) * x0 + float(c_xt) * x_t
     if noise is not None:
         if variance == "beta":
             var = -torch.expm1(lab_t - lab_s)
         x = x + math.sqrt(float(var)) * noise
     return x
+    ### END SOLUTION
+    #: # TODO(ddpm.3): the posterior mean, plus sqrt(variance) times the noise when noise is given.
+    #: raise NotImplementedError("ddpm.3")
 
 
 def ddim_step(x0: torch.Tensor, eps: torch.Tensor, log_alpha_bar_t, log_alpha_bar_s,
