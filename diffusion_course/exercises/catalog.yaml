@@ -1,0 +1,214 @@
+# The exercises in course order (section numbers of the course notes).
+# Step k of exercise E is the library region "### BEGIN SOLUTION E.k"; the
+# module holding it is found from the regions. New sections (score matching and
+# the predictor-corrector step, PSSMLT) add an entry here and regions in their code.
+exercises:
+  - id: brownian
+    title: Brownian motion and Euler-Maruyama
+    section: "2.1.1 Brownian motion"
+    summary: >
+      Simulate dx = f(x, t) dt + g dW one small step at a time, then see
+      Brownian motion as the driftless case and the Ornstein-Uhlenbeck process
+      reach its stationary N(0, sigma^2 / (2 theta)).
+    steps:
+      - title: one Euler-Maruyama step
+        equation: "x_{k+1} = x_k + f(x_k, t_k) dt + g sqrt(dt) xi_k,  xi_k ~ N(0, I)"
+        hint: >
+          A Brownian increment over dt has variance dt, so its standard
+          deviation is sqrt(dt), not dt. The drift is multiplied by dt.
+      - title: Brownian motion through euler_maruyama
+        equation: "W(t_{k+1}) = W(t_k) + sqrt(t_{k+1} - t_k) xi_k"
+        hint: >
+          Brownian motion is dx = 0 dt + scale dW: call euler_maruyama with a drift
+          returning zeros and diffusion `scale`, passing generator and noise on.
+  - id: mh
+    title: Metropolis-Hastings with an asymmetric proposal
+    section: "2.3.1 Metropolis-Hastings algorithm"
+    summary: >
+      The acceptance ratio a = p(x') q(x | x') / (p(x) q(x' | x)) in log space,
+      and the accept test; an independence sampler stays exact only with the
+      Hastings term.
+    steps:
+      - title: the log acceptance ratio with the Hastings term
+        equation: "log a = log p(x') - log p(x) + log q(x | x') - log q(x' | x)"
+        hint: >
+          log_q_backward is log q(x | x') (proposing the old point from the new
+          one) and enters with a plus sign; log_q_forward = log q(x' | x) with a
+          minus sign. Leave them out when they are None (symmetric proposal).
+      - title: the accept test and the acceptance probability
+        equation: "accept iff log u < log a;   alpha = min(1, exp(log a))"
+        hint: >
+          Compare log u with log a (not with a). The probability is capped at 1:
+          clamp the log ratio at 0 before exponentiating.
+  - id: langevin
+    title: ULA and MALA
+    section: "2.3.2 Langevin Monte Carlo sampling"
+    summary: >
+      The unadjusted Langevin step, its stationary variance 1/(1 - h/2) on
+      N(0, 1), and the Metropolis correction that removes that bias.
+    steps:
+      - title: the Langevin update
+        equation: "x' = x + h grad log p(x) + sqrt(2h) xi"
+        hint: >
+          The noise scale is sqrt(2h), not sqrt(h) and not 2h; the drift is h
+          times the score (no factor 1/2 in this convention).
+      - title: the Langevin proposal's log-density
+        equation: "log q(x' | x) = -|x' - x - h grad log p(x)|^2 / (4h) + const"
+        hint: >
+          The proposal is N(x + h s(x), 2h I): the squared residual is divided by
+          2 * variance = 4h, and summed over the last dimension.
+      - title: MALA's Metropolis-Hastings ratio
+        equation: "log a = log p(y) - log p(x) + log q(x | y) - log q(y | x)"
+        hint: >
+          langevin_log_density(x_to, x_from, score_from, h). The backward term
+          proposes x from y with y's score s_y; the forward term y from x with x's
+          score.
+  - id: annealed
+    title: Annealed Langevin
+    section: "2.3.3 Annealed Langevin Monte Carlo sampling"
+    summary: >
+      Langevin steps along temperatures T (the target p^(1/T)) or noise levels
+      sigma_i with step alpha_i = h sigma_i^2 / sigma_min^2 (Song and Ermon).
+    steps:
+      - title: the tempered Langevin step
+        equation: "x' = x + (tau^2 / 2T) grad log p(x) + tau xi"
+        hint: >
+          The score of p^(1/T) is grad log p / T. With h = tau^2 / 2 this is
+          langevin_update: reuse it rather than writing the step again.
+      - title: the step size of each noise level
+        equation: "alpha_i = h sigma_i^2 / sigma_L^2   (sigma_L the smallest level)"
+        hint: >
+          The factor is (sigma_i / sigma_min)^2: squared, and relative to the
+          smallest sigma, so the last level takes the base step h.
+  - id: hmc
+    title: Leapfrog and Hamiltonian Monte Carlo
+    section: "2.3.4 Hamiltonian Monte Carlo sampling"
+    summary: >
+      The leapfrog integrator (half kicks at both ends), the momentum flip that
+      makes the proposal an involution, and the Metropolis test on the energy
+      H = -log p(x) + K(p).
+    steps:
+      - title: the leapfrog trajectory
+        equation: "p += (h/2) grad log p(x);  L times: x += h M^-1 p, p += h grad log p(x);  last kick h/2"
+        hint: >
+          Start and end with a half kick (h/2); in between, merged full kicks.
+          Full kicks at the ends are still accepted by the Metropolis test but lose
+          second-order accuracy and reversibility.
+      - title: the momentum flip
+        equation: "(x, p) -> (x_L, -p_L)"
+        hint: >
+          Negate the final momentum, so that applying the map twice returns to
+          the start.
+      - title: the energy in the Metropolis test
+        equation: "log a = [log p(x_L) - K(p_L)] - [log p(x_0) - K(p_0)]"
+        hint: >
+          Compare -H at the end with -H at the start: log p minus the kinetic
+          energy K(p) = p^T M^-1 p / 2 on both sides (self.metric.kinetic).
+  - id: pathtrace
+    title: "Path tracing: cosine sampling, MIS, Russian roulette"
+    section: "3.1 Path-space and 3.2 Multiple Importance Sampling"
+    summary: >
+      The pieces of the path tracer's estimator: directions with density
+      cos(theta)/pi, the power heuristic that weights BSDF against light
+      sampling, and Russian roulette that ends paths without bias.
+    steps:
+      - title: cosine-weighted hemisphere sampling
+        equation: "r = sqrt(u0), phi = 2 pi u1, w = (r cos phi, r sin phi, sqrt(1 - u0));  p(w) = cos(theta) / pi"
+        hint: >
+          Malley's method: a uniform point on the unit disk has radius sqrt(u0),
+          not u0; lift it to the hemisphere with z = sqrt(1 - r^2).
+      - title: the power heuristic
+        equation: "w_a = p_a^2 / (p_a^2 + p_b^2)"
+        hint: >
+          Squares, not first powers; write it as 1 / (1 + (b/a)^2) so nothing
+          overflows, and return 0 where p_a = 0.
+      - title: Russian roulette
+        equation: "q = min(max(beta) eta^2, 0.95);  survive iff u < q;  beta <- beta / q"
+        hint: >
+          The survivors' throughput is divided by q (the survival probability),
+          not multiplied, and not by 1 - q: then E[estimate] is unchanged.
+  - id: sgld
+    title: SGD and SGLD
+    section: "4.3 Stochastic Gradient Langevin Dynamics (SGLD)"
+    summary: >
+      The minibatch loss that is unbiased for the full-data posterior (the N/n
+      factor), and the SGLD step: half an SGD step of size eta plus noise of
+      variance eta.
+    steps:
+      - title: the minibatch loss with the N/n factor
+        equation: "L~(theta) = -log p(theta) - (N / n) sum_{i in batch} log p(x_i | theta)"
+        hint: >
+          n is the batch size (the last dimension of log_likelihood); scale the
+          batch sum by N / n, and do not scale the prior.
+      - title: the SGLD step
+        equation: "theta' = theta - (eta / 2) grad L~(theta) + sqrt(eta) xi"
+        hint: >
+          This is langevin_update with score -grad and h = eta / 2: then the
+          noise sqrt(2h) = sqrt(eta) comes out right by itself.
+  - id: vae
+    title: "VAE: reparameterisation and ELBO; HVAE: the per-level KL"
+    section: "5.1.1-5.1.3 ELBO, VAEs and hierarchical VAEs"
+    summary: >
+      Draws of q(z | x) as differentiable functions of noise, the Gaussian KL
+      in closed form, the ELBO, and the KL term of each level of a hierarchical VAE.
+    steps:
+      - title: the reparameterisation trick
+        equation: "z = mu + exp(logvar / 2) eps,  eps ~ N(0, I)"
+        hint: >
+          The standard deviation is exp(logvar / 2), not exp(logvar) (that is
+          the variance).
+      - title: the Gaussian KL in closed form
+        equation: "KL = 1/2 sum( logvar_p - logvar_q + (var_q + (mu_q - mu_p)^2) / var_p - 1 )"
+        hint: >
+          Check it against torch.distributions.kl_divergence on two Normals. The
+          squared mean difference is divided by the prior's variance, and the -1
+          is per dimension.
+      - title: the ELBO
+        equation: "ELBO(x) = E_q[log p(x | z)] - KL(q(z | x) || p(z))"
+        hint: >
+          Average the reconstruction term over the draws (dimension 0), then
+          subtract the KL, once.
+      - title: the per-level KL of a hierarchical VAE
+        equation: "KL_t ~ log q(z_t | z_{t-1}) - log p(z_t | z_{t+1}),  z_t ~ q"
+        hint: >
+          The prior of level t is the learned p(z_t | z_{t+1}) (mu_p, logvar_p),
+          not N(0, I); the estimate is log q minus log p at the same draw zs[t].
+  - id: ddpm
+    title: "DDPM: forward process, posterior, ancestral step"
+    section: "5.1.4 Variational diffusion models"
+    summary: >
+      Noising x_0 in one jump, the Gaussian posterior q(x_s | x_t, x_0) that
+      the reverse process imitates, and one ancestral sampling step.
+    steps:
+      - title: the forward process in one jump
+        equation: "x_t = sqrt(alpha_bar_t) x_0 + sqrt(1 - alpha_bar_t) eps"
+        hint: >
+          schedule.alpha(t) is sqrt(alpha_bar_t) and schedule.sigma(t) is
+          sqrt(1 - alpha_bar_t); expand(coef, x0) broadcasts a (batch,) coefficient.
+      - title: the posterior coefficients
+        equation: "c_x0 = sqrt(ab_s) b_ts / (1 - ab_t),  c_xt = sqrt(ab_t / ab_s) (1 - ab_s) / (1 - ab_t),  var = (1 - ab_s) b_ts / (1 - ab_t)"
+        hint: >
+          With ab = alpha_bar and b_ts = 1 - ab_t / ab_s: sigma2_t, sigma2_s
+          and beta_ts are already computed above the region. Mind the square roots.
+      - title: the ancestral step
+        equation: "x_s = c_x0 x0_hat + c_xt x_t + sqrt(var) z"
+        hint: >
+          The noise is scaled by the standard deviation sqrt(var), not by the
+          variance; variance="beta" swaps in beta_{t|s} = 1 - ab_t / ab_s.
+  - id: ebm
+    title: "EBM: the contrastive-divergence loss"
+    section: "5.2 Energy-based models (EBM)"
+    summary: >
+      The loss whose gradient is the CD estimate of grad log p_theta: up at the
+      data, down at the negatives, with the negatives held fixed.
+    steps:
+      - title: the contrastive-divergence loss
+        equation: "L = mean f(x') - mean f(x) + alpha (mean f(x)^2 + mean f(x')^2)"
+        hint: >
+          f is the log-density up to a constant (not an energy): minimising L
+          raises f at the data and lowers it at the negatives.
+      - title: negatives without autograd history
+        equation: "grad_theta L = E_neg[grad_theta f(x')] - E_data[grad_theta f(x)],  x' held fixed"
+        hint: >
+          The negatives came out of an MCMC run; the gradient must not flow
+          back through them: detach them.

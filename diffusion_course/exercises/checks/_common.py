@@ -1,0 +1,44 @@
+"""Small fixtures the checkers share: seeded float64 tensors and a Gaussian target."""
+
+from __future__ import annotations
+
+import torch
+
+F64 = torch.float64
+EXACT = "float64 round-off of an independent formula"
+
+
+def randn(*shape, seed: int = 0, dtype=F64) -> torch.Tensor:
+    g = torch.Generator().manual_seed(seed)
+    return torch.randn(*shape, generator=g, dtype=dtype)
+
+
+def rand(*shape, seed: int = 0, dtype=F64) -> torch.Tensor:
+    g = torch.Generator().manual_seed(seed)
+    return torch.rand(*shape, generator=g, dtype=dtype)
+
+
+class DiagGaussian:
+    """N(mean, diag(var)) with ``log_prob`` and ``grad_log_prob`` on ``(chains, dim)``."""
+
+    def __init__(self, mean: torch.Tensor, var: torch.Tensor):
+        self.mean, self.var = mean, var
+
+    def log_prob(self, x):
+        return -0.5 * (((x - self.mean) ** 2) / self.var).sum(-1)
+
+    def grad_log_prob(self, x):
+        return -(x - self.mean) / self.var
+
+    def both(self, x):
+        return self.log_prob(x), self.grad_log_prob(x)
+
+
+def leapfrog_reference(x, p, target: DiagGaussian, h: float, n: int, inv_mass=None):
+    """Kick(h/2)-drift(h)-kick(h/2) repeated ``n`` times, written out step by step."""
+    m = torch.ones_like(x) if inv_mass is None else inv_mass
+    for _ in range(n):
+        p = p + 0.5 * h * target.grad_log_prob(x)
+        x = x + h * m * p
+        p = p + 0.5 * h * target.grad_log_prob(x)
+    return x, p
