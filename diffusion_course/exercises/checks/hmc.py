@@ -40,7 +40,7 @@ def leapfrog_exact(ctx):
     out = lf(x, p, t.both, h, n)
     ctx.require(isinstance(out, tuple) and len(out) == 4, "leapfrog must return (x, p, log_prob, score)")
     ex, ep = leapfrog_reference(x, p, t, h, n)
-    half_missing = _full_kicks(x, p, t, h, n)[1] - 0.5 * h * t.grad_log_prob(ex)
+    half_missing = ep - 0.5 * h * t.grad_log_prob(ex)
     for what, obs, exp, k in (("position", out[0], ex, 0), ("momentum", out[1], ep, 1)):
         ctx.close(f"leapfrog {what} after 5 steps", obs, exp, atol=1e-10, source=EXACT, mistakes={
             "full kicks at both ends instead of half kicks": _full_kicks(x, p, t, h, n)[k],
