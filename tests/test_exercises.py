@@ -167,3 +167,33 @@ def test_library_is_not_modified_by_checking():
     before = {p: p.read_text() for p in PACKAGE_ROOT.rglob("*.py")}
     check_sources("mh", _student("mh", "mh.1", ["    log_ratio = log_prob_old"]))
     assert before == {p: p.read_text() for p in PACKAGE_ROOT.rglob("*.py")}
+
+
+# -- the integration tier (fresh interpreters with the overlay; slow) --------------
+
+INTEGRATION_MUTANTS = {  # step -> a mutant that its integration checker alone must catch
+    "mh.1": "Hastings term left out",
+    "langevin.1": "noise sqrt(h) instead of sqrt(2h)",
+    "langevin.3": "forward and backward proposal terms swapped",
+    "hmc.3": "kinetic energy left out of the test",
+    "sgld.2": "noise left out (plain SGD)",
+    "pathtrace.3": "throughput multiplied by q instead of divided",
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("step", sorted(INTEGRATION_MUTANTS))
+def test_integration_checker_passes_reference_and_catches_a_mistake(step):
+    from diffusion_course.exercises.checks import checks_for
+    from diffusion_course.exercises.runner import Context, run_step
+
+    (check,) = [c for c in checks_for(step, ("integration",))]
+    ex = step.split(".")[0]
+    ref = run_step(step, [check], Context(sources=_library(ex)), time_limit=240)
+    assert ref.status == PASS, ref.message
+    (m,) = [m for m in MUTANTS if m.step == step and m.name == INTEGRATION_MUTANTS[step]]
+    module, text = mutants.mutated_source(m)
+    src = _library(ex)
+    src[module] = (text, f"<mutant>/{module}")
+    bad = run_step(step, [check], Context(sources=src), time_limit=240)
+    assert bad.status == FAIL, f"the integration checker of {step} passes {m.name!r}"

@@ -6,7 +6,8 @@ from pathlib import Path
 
 from . import catalog, workspace
 from .checks import checks_for
-from .runner import DEFAULT_TIERS, FAIL, NOT_STARTED, PASS, TIERS, Context, StepResult, run_step
+from .runner import (DEFAULT_TIERS, FAIL, NOT_STARTED, PASS, THOROUGH_TIME_LIMIT, TIERS, Context,
+                     StepResult, run_step)
 
 
 def check_sources(name: str, sources: dict[str, tuple[str, str]], steps=None, thorough=False,
@@ -28,6 +29,8 @@ def check_sources(name: str, sources: dict[str, tuple[str, str]], steps=None, th
                                       f"no workspace copy of {s.module}: run "
                                       f"`dcourse exercise start {name}`", hint=s.hint))
             continue
+        if time_limit is None and thorough:
+            time_limit = THOROUGH_TIME_LIMIT
         kw = {} if time_limit is None else {"time_limit": time_limit}
         results.append(run_step(s.id, checks_for(s.id, tiers), ctx, s.title, s.hint, **kw))
     return results

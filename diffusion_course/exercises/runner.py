@@ -34,6 +34,7 @@ PASS, FAIL, NOT_STARTED = "PASS", "FAIL", "not started"
 TIERS = ("exact", "property", "statistical", "integration")
 DEFAULT_TIERS = ("exact", "property", "statistical")
 STEP_TIME_LIMIT = 20.0  # seconds per step; the reference needs well under one
+THOROUGH_TIME_LIMIT = 240.0  # with the integration tier (fresh interpreters)
 OUTPUT_LIMIT = 2000     # characters of a step's printed output that are kept
 
 _counter = itertools.count()
@@ -129,6 +130,38 @@ class Context:
                 text = Path(filename).read_text(encoding="utf-8")
             self._cache[name] = load_module(name, text, filename)
         return self._cache[name]
+
+    def overlaid(self, code: str, timeout: float = 90.0) -> dict:
+        """Run ``code`` in a fresh interpreter with the student's modules overlaid; its JSON.
+
+        The integration tier: the student's copies shadow the library (the import
+        overlay), so the real kernels, models and renderer call them. ``code``
+        prints one JSON object on its last line of output.
+        """
+        import json
+        import os
+        import subprocess
+        import tempfile
+
+        with tempfile.TemporaryDirectory(prefix="dcourse-check-") as tmp:
+            for name, (text, _) in self.sources.items():
+                dest = module_path(name, Path(tmp))
+                dest.parent.mkdir(parents=True, exist_ok=True)
+                dest.write_text(text, encoding="utf-8")
+            env = dict(os.environ, DCOURSE_EXERCISES=tmp, OMP_NUM_THREADS="1",
+                       PYTHONPATH=os.pathsep.join([str(PACKAGE_ROOT.parent),
+                                                   os.environ.get("PYTHONPATH", "")]))
+            try:
+                out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                                     text=True, timeout=timeout)
+            except subprocess.TimeoutExpired:
+                raise Failure(f"the integration run took longer than {timeout:g} s") from None
+        if out.returncode != 0:
+            tail = out.stderr.strip().splitlines()[-1:] or ["(no message)"]
+            if tail[0].startswith("NotImplementedError"):
+                raise NotImplementedError(tail[0].split(":", 1)[-1].strip().strip("'\""))
+            raise Failure(f"the real library failed with your code: {tail[0]}")
+        return json.loads(out.stdout.strip().splitlines()[-1])
 
     # -- comparisons ---------------------------------------------------------
 

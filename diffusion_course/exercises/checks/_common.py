@@ -42,3 +42,19 @@ def leapfrog_reference(x, p, target: DiagGaussian, h: float, n: int, inv_mass=No
         x = x + h * m * p
         p = p + 0.5 * h * target.grad_log_prob(x)
     return x, p
+
+
+# The integration tier's runs print one JSON line: each is a short script for a
+# fresh interpreter in which the student's copies shadow the library.
+GAUSS_1D = '''
+import json, math, torch
+from diffusion_course.samplers import sample
+class Std:
+    def log_prob(self, x): return -0.5 * (x * x).sum(-1)
+    def grad_log_prob(self, x): return -x
+def last_draw_moments(kernel, chains=2000, steps=300, seed=0):
+    x0 = torch.zeros(chains, 1, dtype=torch.float64)
+    r = sample(kernel, Std(), x0, num_samples=1, warmup=steps, adapt=None, seed=seed)
+    z = r.samples[-1, :, 0]
+    return {"mean": z.mean().item(), "var": z.var().item(), "n": chains}
+'''

@@ -116,3 +116,16 @@ def energy_in_test(ctx):
                   "kinetic energy added to log p instead of subtracted": (lx + k0) - (ly + k1),
                   "end and start swapped": (k0 - lx) - (k1 - ly),
               })
+
+
+@check("hmc.3", "integration")
+def hmc_kernel_moments(ctx):
+    """The real HMC kernel (the student's leapfrog, flip and test) on N(0, 1)."""
+    from ._common import GAUSS_1D
+    r = ctx.overlaid(GAUSS_1D + "from diffusion_course.samplers import HMC\n"
+                     "print(json.dumps(last_draw_moments(HMC(step_size=0.6, num_leapfrog=3), "
+                     "steps=100)))")
+    ctx.within("HMC mean on N(0,1)", r["mean"], 0.0, math.sqrt(1 / r["n"]), k=4.0,
+               source="4 standard errors of the mean of 2000 independent chains")
+    ctx.within("HMC variance on N(0,1)", r["var"], 1.0, math.sqrt(2 / r["n"]), k=4.0,
+               source="4 standard errors of the variance of 2000 independent chains")

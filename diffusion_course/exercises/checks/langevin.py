@@ -81,3 +81,25 @@ def mala_ratio_exact(ctx):
                   "Hastings term left out (as if the proposal were symmetric)": -dlp,
                   "backward term with the old point's score": -(dlp + lq(x, y, sx) - lq(y, x, sx)),
               })
+
+
+@check("langevin.1", "integration")
+def ula_kernel_bias(ctx):
+    """The real ULA kernel with the student's update: stationary variance 1/(1 - h/2) on N(0, 1)."""
+    from ._common import GAUSS_1D
+    r = ctx.overlaid(GAUSS_1D + "from diffusion_course.samplers import ULA\n"
+                     "print(json.dumps(last_draw_moments(ULA(step_size=0.5))))")
+    var = 1.0 / (1.0 - 0.25)
+    ctx.within("ULA kernel variance on N(0,1), h = 0.5", r["var"], var, var * math.sqrt(2 / r["n"]),
+               k=4.0, source="4 standard errors of the variance of 2000 independent chains",
+               mistakes={"noise sqrt(h) instead of sqrt(2h)": 1.0 / 1.5})
+
+
+@check("langevin.3", "integration")
+def mala_kernel_exact(ctx):
+    """The real MALA kernel with the student's ratio: N(0, 1) exactly, even at h = 0.9."""
+    from ._common import GAUSS_1D
+    r = ctx.overlaid(GAUSS_1D + "from diffusion_course.samplers import MALA\n"
+                     "print(json.dumps(last_draw_moments(MALA(step_size=0.9))))")
+    ctx.within("MALA kernel variance on N(0,1), h = 0.9", r["var"], 1.0, math.sqrt(2 / r["n"]),
+               k=4.0, source="4 standard errors of the variance of 2000 independent chains")

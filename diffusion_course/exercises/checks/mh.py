@@ -60,3 +60,22 @@ def accept_exact(ctx):
     ctx.close("accept_prob", prob, lr.clamp(max=0.0).exp(), atol=1e-12, source=EXACT, mistakes={
         "acceptance probability not capped at 1": lr.exp(),
     })
+
+
+@check("mh.1", "integration")
+def independence_sampler(ctx):
+    """RandomWalkMH with an independence proposal N(1, 1.5^2) on N(0, 1): exact only with Hastings."""
+    from ._common import GAUSS_1D
+    r = ctx.overlaid(GAUSS_1D + '''
+from diffusion_course.samplers import RandomWalkMH
+class Indep:
+    def sample(self, x, generator):
+        return 1.0 + 1.5 * torch.randn(x.shape, generator=generator, dtype=x.dtype)
+    def log_prob(self, y, x):
+        return -0.5 * (((y - 1.0) / 1.5) ** 2).sum(-1)
+print(json.dumps(last_draw_moments(RandomWalkMH(proposal=Indep()), steps=200)))
+''')
+    ctx.within("independence sampler mean on N(0,1)", r["mean"], 0.0, math.sqrt(1 / r["n"]), k=4.0,
+               source="4 standard errors of the mean of 2000 independent chains")
+    ctx.within("independence sampler variance on N(0,1)", r["var"], 1.0, math.sqrt(2 / r["n"]),
+               k=4.0, source="4 standard errors of the variance of 2000 independent chains")

@@ -99,3 +99,28 @@ def roulette_unbiased(ctx):
     est = (alive.double()[:, None] * b).mean(0)
     ctx.close("E[survive * beta / q]", est, beta[0], atol=1e-3,
               source="Russian roulette is unbiased; 1/4000 grid quadrature error")
+
+
+@check("pathtrace.3", "integration")
+def white_furnace(ctx):
+    """The real path tracer with NEE + MIS (all three steps) in a white furnace: Le / (1 - rho)."""
+    r = ctx.overlaid('''
+import json, torch
+from diffusion_course.render.film import get_integrator
+from diffusion_course.render.loader import scene_from_dict
+scene = scene_from_dict({
+    "camera": {"position": [0.1, -0.2, 0.05], "target": [1, 0.3, 0.2], "fov": 70, "resolution": [8, 8]},
+    "materials": {"m": {"type": "diffuse", "reflectance": 0.5}},
+    "shapes": [{"type": "sphere", "center": [0, 0, 0], "radius": 1.0, "material": "m",
+                "flip": True, "emission": 1.0}],
+    "render": {"max_depth": 40, "rr_depth": 3}})
+integ = get_integrator("path_mis")
+n = 20000
+u = torch.rand(n, integ.dimension(scene), generator=torch.Generator().manual_seed(7))
+film, value, path = integ.trace(scene, u)
+tot = torch.zeros(n, 3, dtype=torch.float64).index_add_(0, path, value.double())[:, 0]
+print(json.dumps({"mean": tot.mean().item(), "se": (tot.std() / n ** 0.5).item()}))
+''')
+    exact = (1 - 0.5 ** 40) / 0.5
+    ctx.within("white furnace radiance, albedo 0.5", r["mean"], exact, r["se"], k=4.0,
+               floor=1e-4 * exact, source="4 standard errors of 20000 paths")

@@ -51,3 +51,28 @@ def sgld_step_exact(ctx):
                   "gradient ascent: score +grad instead of -grad": theta0 + lr / 2 * g + math.sqrt(lr) * xi,
                   "noise left out (plain SGD)": theta0 - lr / 2 * g,
               })
+
+
+@check("sgld.2", "integration")
+def sgld_stationary(ctx):
+    """The real SGLD optimizer on L(theta) = theta^2 / (2 s^2), 2000 parallel chains.
+
+    theta' = (1 - eta / (2 s^2)) theta + sqrt(eta) xi has stationary variance
+    s^2 / (1 - eta / (4 s^2)) exactly (the constant-step inflation).
+    """
+    r = ctx.overlaid('''
+import json, torch
+from diffusion_course.optim import SGLD
+theta = torch.nn.Parameter(torch.zeros(2000, dtype=torch.float64))
+opt = SGLD([theta], lr=0.1, generator=torch.Generator().manual_seed(0))
+for _ in range(300):
+    opt.zero_grad()
+    (0.5 * (theta * theta).sum() / 0.25).backward()
+    opt.step()
+print(json.dumps({"var": theta.detach().var().item(), "n": 2000}))
+''')
+    s2, eta = 0.25, 0.1
+    var = s2 / (1 - eta / (4 * s2))
+    ctx.within("SGLD stationary variance", r["var"], var, var * math.sqrt(2 / r["n"]), k=4.0,
+               source="4 standard errors of the variance of 2000 independent chains",
+               mistakes={"noise left out (plain SGD)": 0.0})
