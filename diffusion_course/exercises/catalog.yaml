@@ -21,6 +21,29 @@ exercises:
         hint: >
           Brownian motion is dx = 0 dt + scale dW: call euler_maruyama with a drift
           returning zeros and diffusion `scale`, passing generator and noise on.
+  - id: mc
+    title: Monte Carlo integration and importance sampling
+    section: "2.2 Monte Carlo integration"
+    summary: >
+      The sample mean and its standard error std / sqrt(N) (the N^-1/2 rate in
+      any dimension), importance sampling with weights p / q, and the
+      self-normalised estimator for a target known up to a constant.
+    steps:
+      - title: the Monte Carlo estimate and its standard error
+        equation: "I_N = (1/N) sum f(x_i),  stderr = std(f) / sqrt(N)"
+        hint: >
+          Mean and standard deviation over dimension 0 (the draws); the error of
+          the mean falls as 1/sqrt(N), not 1/N.
+      - title: importance weights
+        equation: "I_N = (1/N) sum f(x_i) p(x_i) / q(x_i),  x_i ~ q"
+        hint: >
+          w = exp(log p - log q): the target over the proposal. Reshape w so it
+          broadcasts over f's trailing dimensions.
+      - title: self-normalised importance sampling
+        equation: "I_N = sum w_i f(x_i) / sum w_i"
+        hint: >
+          torch.softmax(log_w, dim=0) gives w_i / sum w_i without overflow, even
+          for log weights near 800; then sum (not average) over the draws.
   - id: mh
     title: Metropolis-Hastings with an asymmetric proposal
     section: "2.3.1 Metropolis-Hastings algorithm"

@@ -102,6 +102,12 @@ def report(outcomes: list[Outcome], seconds: float) -> str:
     n = len(outcomes)
     k, nm = sum(o.killed for o in outcomes), sum(o.named for o in outcomes)
     lines.append(f"| **all** | {n} | {k} | {nm} | {k / n:.0%} | {nm / n:.0%} |")
+    lines += ["", "The mutants, step by step:", "", "| step | mistake | verdict | named as |",
+              "|---|---|---|---|"]
+    for o in outcomes:
+        verdict = "stale" if o.stale else ("killed" if o.killed else "survived")
+        lines.append(f"| `{o.mutant.step}` | {o.mutant.name} | {verdict} | "
+                     f"{'yes' if o.named else repr(o.looks_like)} |")
     missed = [o for o in outcomes if not o.named]
     if missed:
         lines += ["", "Not killed or not named:", ""]

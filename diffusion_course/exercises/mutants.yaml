@@ -78,3 +78,12 @@ mutants:
   - {step: ebm.1, name: "regularizer left out", find: "loss = loss + energy_reg", replace: "loss = loss + 0.0 * energy_reg"}
   - {step: ebm.1, name: "regularizer on the data energies only", find: "(f_data * f_data).mean() + (f_neg * f_neg).mean()", replace: "(f_data * f_data).mean()"}
   - {step: ebm.2, name: "negatives not detached: the gradient flows through the MCMC samples", find: "self.flatten(negatives, \"negatives\").detach()", replace: "self.flatten(negatives, \"negatives\")"}
+
+  - {step: mc.1, name: "the standard deviation itself, not divided by sqrt(N)", find: "values.std(0) / n ** 0.5", replace: "values.std(0)"}
+  - {step: mc.1, name: "divided by N instead of sqrt(N)", find: "n ** 0.5", replace: "n"}
+  - {step: mc.1, name: "the variance over N (no square root)", find: "values.std(0) / n ** 0.5", replace: "values.var(0) / n"}
+  - {step: mc.2, name: "weights q / p instead of p / q", find: "log_p - log_q", replace: "log_q - log_p"}
+  - {step: mc.2, name: "weights left out", find: "values * w.reshape", replace: "values + 0 * w.reshape"}
+  - {step: mc.2, name: "weights not exponentiated (log p - log q used as w)", find: "torch.exp(log_p - log_q)", replace: "(log_p - log_q)"}
+  - {step: mc.3, name: "plain mean, weights ignored", find: "return (weights.reshape(weights.shape + (1,) * (values.dim() - 1)) * values).sum(0)", replace: "return values.mean(0)"}
+  - {step: mc.3, name: "normalised over the wrong axis or by N", find: "* values).sum(0)", replace: "* values).mean(0)"}
