@@ -119,3 +119,31 @@ def test_cli_commands(ws, capsys):
     rules.write_text(rules.read_text().replace('    raise NotImplementedError("mh.2")', ref))
     assert cli.main(["check", "mh", "--step", "2", "--dir", str(ws)]) == 0
     assert "[PASS] mh.2" in capsys.readouterr().out
+
+
+def test_notebook_runs_top_to_bottom_with_the_reference_filled_in(ws):
+    nbformat = pytest.importorskip("nbformat", reason="nbformat is not installed (dev extra)")
+    nbclient = pytest.importorskip("nbclient", reason="nbclient is not installed (dev extra)")
+    from diffusion_course.exercises.notebook import write_notebook
+    from diffusion_course.exercises.regions import render
+
+    ex = catalog.exercise("mh")
+    workspace.start("mh", ws)
+    path = write_notebook(ex, ws)
+    for module in ex.modules:  # the student's answer: the reference itself
+        f = module_path(module, ws)
+        f.write_text(render(f.read_text(), replace={s.id: list(s.region.body) for s in ex.steps}))
+    nb = nbformat.read(str(path), as_version=4)
+    try:
+        client = nbclient.NotebookClient(nb, timeout=120, kernel_name="python3",
+                                         resources={"metadata": {"path": str(ws)}})
+        client.execute()
+    except Exception as e:  # no kernel can start here (e.g. no ipykernel): skip, saying why
+        started = isinstance(e, nbclient.exceptions.CellExecutionError)
+        if not started and "kernel" in f"{type(e).__name__} {e}".lower():
+            pytest.skip(f"a Jupyter kernel could not start: {e!r}")
+        raise
+    text = "".join(o.get("text", "") for c in nb.cells if c.cell_type == "code"
+                   for o in c.get("outputs", []))
+    assert "2/2 steps pass" in text, text
+    assert str(module_path("diffusion_course.samplers.rules", ws)) in text  # the overlay's copy

@@ -97,7 +97,7 @@ def report(outcomes: list[Outcome], seconds: float) -> str:
     for ex in catalog.load():
         os_ = by_ex.get(ex, [])
         n, k, nm = len(os_), sum(o.killed for o in os_), sum(o.named for o in os_)
-        rate = lambda a: f"{a / n:.0%}" if n else "-"
+        rate = (lambda a, n=n: f"{a / n:.0%}" if n else "-")
         lines.append(f"| {ex} | {n} | {k} | {nm} | {rate(k)} | {rate(nm)} |")
     n = len(outcomes)
     k, nm = sum(o.killed for o in outcomes), sum(o.named for o in outcomes)

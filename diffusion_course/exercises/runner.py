@@ -28,7 +28,7 @@ from pathlib import Path
 
 import torch
 
-from .regions import PACKAGE_ROOT, module_path, parse
+from .regions import PACKAGE_ROOT, module_path
 
 PASS, FAIL, NOT_STARTED = "PASS", "FAIL", "not started"
 TIERS = ("exact", "property", "statistical", "integration")
@@ -303,8 +303,10 @@ def run_step(step_id: str, checks: list[Check], ctx: Context, title: str = "", h
                     raise
                 except Exception as e:
                     if isinstance(e, (RecursionError, MemoryError)):
-                        raise Failure(f"your code raised {type(e).__name__}{_student_frame(e, files)}")
-                    raise Failure(f"your code raised {type(e).__name__}: {e}{_student_frame(e, files)}")
+                        raise Failure(f"your code raised {type(e).__name__}"
+                                      f"{_student_frame(e, files)}") from None
+                    raise Failure(f"your code raised {type(e).__name__}: {e}"
+                                  f"{_student_frame(e, files)}") from None
     except NotStarted as e:
         status, message = NOT_STARTED, e.message
     except Failure as f:
@@ -318,16 +320,6 @@ def run_step(step_id: str, checks: list[Check], ctx: Context, title: str = "", h
     seconds = time.perf_counter() - start
     return StepResult(step_id, title, status, message, looks_like, hint,
                       tuple(dict.fromkeys(c.tier for c in checks)), seconds, out.text())
-
-
-def load_error(ctx: Context) -> str | None:
-    """A message if one of the student's files cannot even be parsed for its regions."""
-    for name, (text, filename) in ctx.sources.items():
-        try:
-            parse(text, filename)
-        except ValueError as e:
-            return str(e)
-    return None
 
 
 __all__ = ["Failure", "NotStarted", "StepResult", "Check", "Context", "load_module", "run_step",
