@@ -92,10 +92,16 @@ def test_overlay_runs_the_students_code_inside_the_real_kernel(ws):
     path, ratio = out.stdout.split()
     assert Path(path) == rules
     assert abs(float(ratio) - 0.5 ** 0.5) < 1e-6  # the student's sqrt(h), not the reference's 1.0
-    st = _run(["-m", "diffusion_course.cli", "exercise", "status"], ws)
-    assert "diffusion_course.samplers.rules" in st.stdout and "overlay:   on" in st.stdout
-    off = _run(["-c", "import diffusion_course.samplers.rules as r; print(r.__file__)"], "off")
-    assert Path(off.stdout.strip()).parent.parent == ROOT / "diffusion_course"
+
+
+def test_status_lists_shadowed_modules_and_off_disables(ws, monkeypatch, capsys):
+    workspace.start("sgld", ws)
+    assert cli.main(["status"]) == 0
+    out = capsys.readouterr().out
+    assert "overlay:   on" in out
+    assert "diffusion_course.optim.loss" in out and "diffusion_course.optim.sgld" in out
+    monkeypatch.setenv(overlay.ENV, "off")
+    assert overlay.active_workspace() is None and overlay.install() is None
 
 
 def test_cli_commands(ws, capsys):

@@ -301,6 +301,8 @@ def run_step(step_id: str, checks: list[Check], ctx: Context, title: str = "", h
                     raise
                 except (Failure, NotStarted, _Timeout):
                     raise
+                except SystemExit as e:
+                    raise Failure(f"your code called sys.exit({e.code!r}){_student_frame(e, files)}") from None
                 except Exception as e:
                     if isinstance(e, (RecursionError, MemoryError)):
                         raise Failure(f"your code raised {type(e).__name__}"
