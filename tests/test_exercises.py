@@ -8,11 +8,17 @@ from __future__ import annotations
 
 import pytest
 
-from diffusion_course.exercises import catalog, mutants
+from diffusion_course.exercises import catalog, mutants, overlay
 from diffusion_course.exercises.check import check_sources, format_report
 from diffusion_course.exercises.regions import (PACKAGE_ROOT, RegionError, library_regions,
                                                 module_path, parse, render)
 from diffusion_course.exercises.runner import FAIL, NOT_STARTED, PASS
+
+# With a student's workspace active, library modules are the student's: these tests
+# judge the reference, so they need the overlay off (DCOURSE_EXERCISES=off).
+pytestmark = pytest.mark.skipif(overlay.install() is not None,
+                                reason="an exercise workspace shadows library modules; "
+                                "run with DCOURSE_EXERCISES=off to test the reference")
 
 EXERCISES = list(catalog.load())
 
@@ -174,6 +180,7 @@ def test_library_is_not_modified_by_checking():
 
 INTEGRATION_MUTANTS = {  # step -> a mutant that its integration checker alone must catch
     "mh.1": "Hastings term left out",
+    "annealed.2": "relative to the largest sigma instead of the smallest",
     "langevin.1": "noise sqrt(h) instead of sqrt(2h)",
     "langevin.3": "forward and backward proposal terms swapped",
     "hmc.3": "kinetic energy left out of the test",

@@ -12,6 +12,12 @@ import pytest
 from diffusion_course.exercises import catalog, cli, overlay, workspace
 from diffusion_course.exercises.regions import module_path, parse
 
+# With a student's workspace active, library modules are the student's: these tests
+# judge the reference, so they need the overlay off (DCOURSE_EXERCISES=off).
+pytestmark = pytest.mark.skipif(overlay.install() is not None,
+                                reason="an exercise workspace shadows library modules; "
+                                "run with DCOURSE_EXERCISES=off to test the reference")
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
