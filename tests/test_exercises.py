@@ -155,6 +155,8 @@ def _student(ex, step, body_lines):
     (["    return 'x'"], "expected a torch.Tensor"),
     (["    return x +"], "SyntaxError"),
     (["    import sys", "    sys.exit(3)"], "sys.exit(3)"),
+    (["    raise NotImplementedError"], "raised NotImplementedError"),
+    (["    raise ValueError('v' * 10000)"], "v ..."),
 ])
 def test_bad_student_code_gets_a_clear_message(body, expect):
     (r,) = check_sources("langevin", _student("langevin", "langevin.1", body), steps={1})

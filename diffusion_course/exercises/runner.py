@@ -268,6 +268,11 @@ def _time_limit(seconds: float):
         signal.signal(signal.SIGALRM, old)
 
 
+def _short(e: BaseException, limit: int = 300) -> str:
+    text = str(e)
+    return text if len(text) <= limit else text[:limit] + " ..."
+
+
 def _student_frame(exc: BaseException, files: set[str]) -> str:
     """``file:line: code`` of the deepest traceback frame in the student's files."""
     where = ""
@@ -298,7 +303,8 @@ def run_step(step_id: str, checks: list[Check], ctx: Context, title: str = "", h
                     if rid and "." in rid:
                         raise NotStarted(f"waits for step {rid}, which still raises "
                                          "NotImplementedError: finish it first") from None
-                    raise
+                    raise Failure(f"your code raised NotImplementedError: {_short(e)}"
+                                  f"{_student_frame(e, files)}") from None
                 except (Failure, NotStarted, _Timeout):
                     raise
                 except SystemExit as e:
@@ -307,7 +313,7 @@ def run_step(step_id: str, checks: list[Check], ctx: Context, title: str = "", h
                     if isinstance(e, (RecursionError, MemoryError)):
                         raise Failure(f"your code raised {type(e).__name__}"
                                       f"{_student_frame(e, files)}") from None
-                    raise Failure(f"your code raised {type(e).__name__}: {e}"
+                    raise Failure(f"your code raised {type(e).__name__}: {_short(e)}"
                                   f"{_student_frame(e, files)}") from None
     except NotStarted as e:
         status, message = NOT_STARTED, e.message
@@ -318,7 +324,7 @@ def run_step(step_id: str, checks: list[Check], ctx: Context, title: str = "", h
                                  "(an endless loop?)")
     except Exception as e:  # raised while loading the student's module
         status = FAIL
-        message = f"your module could not run: {type(e).__name__}: {e}{_student_frame(e, files)}"
+        message = f"the checker could not run: {type(e).__name__}: {_short(e)}{_student_frame(e, files)}"
     seconds = time.perf_counter() - start
     return StepResult(step_id, title, status, message, looks_like, hint,
                       tuple(dict.fromkeys(c.tier for c in checks)), seconds, out.text())
