@@ -44,6 +44,7 @@ from diffusion_course.models.vae import (
     kl_normal,
     linear_marginal,
     log_normal,
+    reparameterize,
 )
 
 __all__ = ["HierarchicalVAE", "HVAEConfig"]
@@ -130,7 +131,7 @@ class HierarchicalVAE(nn.Module):
         zs, qs = [], []
         for enc in self.encoders:
             mu, logvar = enc(h)
-            h = mu + torch.exp(0.5 * logvar) * torch.randn_like(mu)  # reparameterization
+            h = reparameterize(mu, logvar, torch.randn_like(mu))
             zs.append(h)
             qs.append((mu, logvar))
         log_px = self.decoder.log_prob(flat, zs[0])
@@ -218,7 +219,7 @@ class HierarchicalVAE(nn.Module):
         for prior in reversed(self.priors):
             mu, logvar = prior(z)
             eps = torch.randn(mu.shape, generator=generator, device=p.device, dtype=p.dtype)
-            z = mu + torch.exp(0.5 * logvar) * eps
+            z = reparameterize(mu, logvar, eps)
         return self.decoder.mean(z).reshape(n, *self.data_shape)
 
     @torch.no_grad()
