@@ -19,7 +19,10 @@ import sys
 from pathlib import Path
 
 ENV = "DCOURSE_EXERCISES"
-CHECKOUT = Path(__file__).resolve().parents[2]
+_ROOT = Path(__file__).resolve().parents[2]
+# A source checkout keeps its workspace and config file at its root; an installed
+# package (no pyproject.toml beside it) uses the current directory instead.
+CHECKOUT = _ROOT if (_ROOT / "pyproject.toml").is_file() else Path.cwd()
 CONFIG = CHECKOUT / ".dcourse-exercises"
 
 
