@@ -182,6 +182,7 @@ def test_library_is_not_modified_by_checking():
 
 INTEGRATION_MUTANTS = {  # step -> a mutant that its integration checker alone must catch
     "mh.1": "Hastings term left out",
+    "ddpm.3": "noise scaled by the variance, not its square root",
     "annealed.2": "relative to the largest sigma instead of the smallest",
     "langevin.1": "noise sqrt(h) instead of sqrt(2h)",
     "langevin.3": "forward and backward proposal terms swapped",

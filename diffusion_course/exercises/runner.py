@@ -274,11 +274,14 @@ def _short(e: BaseException, limit: int = 300) -> str:
 
 
 def _student_frame(exc: BaseException, files: set[str]) -> str:
-    """``file:line: code`` of the deepest traceback frame in the student's files."""
-    where = ""
-    for fs in traceback.extract_tb(exc.__traceback__):
+    """``file:line: code`` of the deepest traceback frame in the student's files, else the last frame."""
+    where, frames = "", traceback.extract_tb(exc.__traceback__)
+    for fs in frames:
         if fs.filename in files:
             where = f" (at {fs.filename}:{fs.lineno}: {(fs.line or '').strip()})"
+    if not where and frames:  # raised outside the student's files: say where
+        fs = frames[-1]
+        where = f" (raised in {Path(fs.filename).name}:{fs.lineno}, called with your code's results)"
     return where
 
 

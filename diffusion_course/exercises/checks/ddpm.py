@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import torch
 
 from . import check
@@ -82,3 +84,43 @@ def ddpm_step_exact(ctx):
     beta = 1 - ab_t / ab_s
     ctx.close("ddpm_step(..., variance='beta')", f(xt, x0, ab_t.log(), ab_s.log(), z, variance="beta"),
               mean + beta.sqrt() * z, atol=1e-12, source=EXACT)
+
+
+@check("ddpm.3", "integration")
+def ancestral_sampler_gaussian(ctx):
+    """The real ``ddpm_sample`` on data N(0, s^2 I) with the exact denoiser E[x0 | x_t].
+
+    With that denoiser every step is linear, x_s = (c_x0 k_t + c_xt) x_t + sqrt(var) z
+    (k_t = sqrt(ab_t) s^2 / (ab_t s^2 + 1 - ab_t)), so the variance of the samples
+    follows a recursion over the sampler's own time grid: exact, no step-count bias.
+    """
+    r = ctx.overlaid('''
+import json, math, torch
+from diffusion_course.models.diffusion.schedules import linear_schedule
+from diffusion_course.models.diffusion.sampling import ddpm_sample, _Grid
+s2, n = 0.25, 4000
+sched = linear_schedule(100)
+def model(x, t):
+    ab = sched.alpha_bar(t).double()[:, None]
+    return ab.sqrt() * s2 / (ab * s2 + 1 - ab) * x        # E[x0 | x_t], predicted as x0
+xT = torch.randn(n, 1, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+x = ddpm_sample(model, sched, xT, 20, prediction="x0", generator=torch.Generator().manual_seed(1))
+lab = _Grid(sched, 20, "trailing").log_alpha_bar.tolist()
+def recursion(noise):
+    V = 1.0
+    for i in range(len(lab) - 1):
+        at, as_ = math.exp(lab[i]), math.exp(lab[i + 1])
+        b = 1 - at / as_
+        c0, ct = math.sqrt(as_) * b / (1 - at), math.sqrt(at / as_) * (1 - as_) / (1 - at)
+        v = (1 - as_) / (1 - at) * b
+        k = math.sqrt(at) * s2 / (at * s2 + 1 - at)
+        V = (c0 * k + ct) ** 2 * V + (noise(v) if i + 2 < len(lab) else 0.0)
+    return V
+print(json.dumps({"var": x.var().item(), "n": n, "exact": recursion(lambda v: v),
+                  "var_as_std": recursion(lambda v: v * v), "no_noise": recursion(lambda v: 0.0)}))
+''')
+    ctx.within("variance of DDPM samples of N(0, 0.25)", r["var"], r["exact"],
+               r["exact"] * math.sqrt(2 / r["n"]), k=4.0,
+               source="4 standard errors of a Gaussian sample variance of 4000 draws",
+               mistakes={"noise scaled by the variance, not its square root": r["var_as_std"],
+                         "noise left out": r["no_noise"]})
