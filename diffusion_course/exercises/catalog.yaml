@@ -112,7 +112,7 @@ exercises:
       H = -log p(x) + K(p).
     steps:
       - title: the leapfrog trajectory
-        equation: "p += (h/2) grad log p(x);  L times: x += h M^-1 p, p += h grad log p(x);  last kick h/2"
+        equation: "p += (h/2) s(x);  L - 1 times: x += h M^-1 p, p += h s(x);  then x += h M^-1 p, p += (h/2) s(x)   (s = grad log p)"
         hint: >
           Start and end with a half kick (h/2); in between, merged full kicks.
           Full kicks at the ends are still accepted by the Metropolis test but lose
