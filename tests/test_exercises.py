@@ -85,7 +85,7 @@ def test_catalog_covers_every_region_in_course_order():
     assert numbers == sorted(numbers), "exercises follow the course's section order"
     for e in cat.values():
         assert 2 <= len(e.steps) <= 6 and e.title and e.section
-        assert all(s.hint and s.title for s in e.steps)
+        assert all(s.hint and s.title and s.equation and s.reading for s in e.steps)
 
 
 # -- the guards -------------------------------------------------------------------

@@ -20,13 +20,14 @@ CATALOG = Path(__file__).with_name("catalog.yaml")
 
 @dataclass(frozen=True)
 class Step:
-    """One step: ``id`` ``<exercise>.<k>``, its module, region, title, hint and equation."""
+    """One step: ``id`` ``<exercise>.<k>``, its module, region, title, hint, equation and reading."""
 
     id: str
     number: int
     title: str
     hint: str
     equation: str
+    reading: str
     module: str
     region: Region
 
@@ -66,7 +67,7 @@ def load() -> dict[str, Exercise]:
                 raise ValueError(f"catalog.yaml: step {sid} has no region in the library")
             module, region = regions[sid]
             steps.append(Step(sid, k, st["title"], st["hint"].strip(), st.get("equation", ""),
-                              module, region))
+                              st.get("reading", ""), module, region))
         if not 2 <= len(steps) <= 6:
             raise ValueError(f"catalog.yaml: exercise {ex['id']} has {len(steps)} steps (2-6)")
         out[ex["id"]] = Exercise(ex["id"], ex["title"], ex["section"], ex.get("summary", "").strip(),

@@ -12,11 +12,13 @@ exercises:
       reach its stationary N(0, sigma^2 / (2 theta)).
     steps:
       - title: one Euler-Maruyama step
+        reading: "course Eq. (5), the Euler-Maruyama discretisation of Eq. (1)"
         equation: "x_{k+1} = x_k + f(x_k, t_k) dt + g sqrt(dt) xi_k,  xi_k ~ N(0, I)"
         hint: >
           A Brownian increment over dt has variance dt, so its standard
           deviation is sqrt(dt), not dt. The drift is multiplied by dt.
       - title: Brownian motion through euler_maruyama
+        reading: "course Sec. 2.1.1: Eq. (1) with zero drift"
         equation: "W(t_{k+1}) = W(t_k) + sqrt(t_{k+1} - t_k) xi_k"
         hint: >
           Brownian motion is dx = 0 dt + scale dW: call euler_maruyama with a drift
@@ -30,16 +32,19 @@ exercises:
       self-normalised estimator for a target known up to a constant.
     steps:
       - title: the Monte Carlo estimate and its standard error
+        reading: "course Sec. 2.2, Eq. (8) with p uniform"
         equation: "I_N = (1/N) sum f(x_i),  stderr = std(f) / sqrt(N)"
         hint: >
           Mean and standard deviation over dimension 0 (the draws); the error of
           the mean falls as 1/sqrt(N), not 1/N.
       - title: importance weights
+        reading: "course Eq. (8): f / p with samples drawn from p"
         equation: "I_N = (1/N) sum f(x_i) p(x_i) / q(x_i),  x_i ~ q"
         hint: >
           w = exp(log p - log q): the target over the proposal. Reshape w so it
           broadcasts over f's trailing dimensions.
       - title: self-normalised importance sampling
+        reading: "course Sec. 2.2, importance sampling when p is known up to a constant"
         equation: "I_N = sum w_i f(x_i) / sum w_i"
         hint: >
           torch.softmax(log_w, dim=0) gives w_i / sum w_i without overflow, even
@@ -53,12 +58,14 @@ exercises:
       Hastings term.
     steps:
       - title: the log acceptance ratio with the Hastings term
+        reading: "course Sec. 2.3.1 (its listing's ratio p(x*) / p(x_t), here with the Hastings term)"
         equation: "log a = log p(x') - log p(x) + log q(x | x') - log q(x' | x)"
         hint: >
           log_q_backward is log q(x | x') (proposing the old point from the new
           one) and enters with a plus sign; log_q_forward = log q(x' | x) with a
           minus sign. Leave them out when they are None (symmetric proposal).
       - title: the accept test and the acceptance probability
+        reading: "course Sec. 2.3.1 (the accept step of its listing, in log space)"
         equation: "accept iff log u < log a;   alpha = min(1, exp(log a))"
         hint: >
           Compare log u with log a (not with a). The probability is capped at 1:
@@ -71,16 +78,19 @@ exercises:
       N(0, 1), and the Metropolis correction that removes that bias.
     steps:
       - title: the Langevin update
+        reading: "course Eqs. (4)-(5); Eq. (9) with tau^2 = 2h"
         equation: "x' = x + h grad log p(x) + sqrt(2h) xi"
         hint: >
           The noise scale is sqrt(2h), not sqrt(h) and not 2h; the drift is h
           times the score (no factor 1/2 in this convention).
       - title: the Langevin proposal's log-density
+        reading: "course Sec. 2.3.2 (the proposal of Eq. (9) as a density)"
         equation: "log q(x' | x) = -|x' - x - h grad log p(x)|^2 / (4h) + const"
         hint: >
           The proposal is N(x + h s(x), 2h I): the squared residual is divided by
           2 * variance = 4h, and summed over the last dimension.
       - title: MALA's Metropolis-Hastings ratio
+        reading: "course Sec. 2.3.2 (MALA: Eq. (9) plus the test of Sec. 2.3.1)"
         equation: "log a = log p(y) - log p(x) + log q(x | y) - log q(y | x)"
         hint: >
           langevin_log_density(x_to, x_from, score_from, h). The backward term
@@ -94,11 +104,13 @@ exercises:
       sigma_i with step alpha_i = h sigma_i^2 / sigma_min^2 (Song and Ermon).
     steps:
       - title: the tempered Langevin step
+        reading: "course Eq. (10)"
         equation: "x' = x + (tau^2 / 2T) grad log p(x) + tau xi"
         hint: >
           The score of p^(1/T) is grad log p / T. With h = tau^2 / 2 this is
           langevin_update: reuse it rather than writing the step again.
       - title: the step size of each noise level
+        reading: "course Sec. 2.3.3 and Eq. (47) (Song and Ermon's step)"
         equation: "alpha_i = h sigma_i^2 / sigma_L^2   (sigma_L the smallest level)"
         hint: >
           The factor is (sigma_i / sigma_min)^2: squared, and relative to the
@@ -112,17 +124,20 @@ exercises:
       H = -log p(x) + K(p).
     steps:
       - title: the leapfrog trajectory
+        reading: "course Eqs. (6)-(7), discretised"
         equation: "p += (h/2) s(x);  L - 1 times: x += h M^-1 p, p += h s(x);  then x += h M^-1 p, p += (h/2) s(x)   (s = grad log p)"
         hint: >
           Start and end with a half kick (h/2); in between, merged full kicks.
           Full kicks at the ends are still accepted by the Metropolis test but lose
           second-order accuracy and reversibility.
       - title: the momentum flip
+        reading: "course Sec. 2.3.4"
         equation: "(x, p) -> (x_L, -p_L)"
         hint: >
           Negate the final momentum, so that applying the map twice returns to
           the start.
       - title: the energy in the Metropolis test
+        reading: "course Eq. (7): the Hamiltonian H = U + K"
         equation: "log a = [log p(x_L) - K(p_L)] - [log p(x_0) - K(p_0)]"
         hint: >
           Compare -H at the end with -H at the start: log p minus the kinetic
@@ -136,16 +151,19 @@ exercises:
       sampling, and Russian roulette that ends paths without bias.
     steps:
       - title: cosine-weighted hemisphere sampling
+        reading: "course Sec. 3.1 (sampling the next path vertex)"
         equation: "r = sqrt(u0), phi = 2 pi u1, w = (r cos phi, r sin phi, sqrt(1 - u0));  p(w) = cos(theta) / pi"
         hint: >
           Malley's method: a uniform point on the unit disk has radius sqrt(u0),
           not u0; lift it to the hemisphere with z = sqrt(1 - r^2).
       - title: the power heuristic
+        reading: "course Eq. (16) (the balance heuristic; the power heuristic squares each density)"
         equation: "w_a = p_a^2 / (p_a^2 + p_b^2)"
         hint: >
           Squares, not first powers; write it as 1 / (1 + (b/a)^2) so nothing
           overflows, and return 0 where p_a = 0.
       - title: Russian roulette
+        reading: "course Sec. 3.3 (ending paths without bias)"
         equation: "q = min(max(beta) eta^2, 0.95);  survive iff u < q;  beta <- beta / q"
         hint: >
           The survivors' throughput is divided by q (the survival probability),
@@ -159,11 +177,13 @@ exercises:
       variance eta.
     steps:
       - title: the minibatch loss with the N/n factor
+        reading: "course Sec. 4.4, Eqs. (22)-(23), with a minibatch"
         equation: "L~(theta) = -log p(theta) - (N / n) sum_{i in batch} log p(x_i | theta)"
         hint: >
           n is the batch size (the last dimension of log_likelihood); scale the
           batch sum by N / n, and do not scale the prior.
       - title: the SGLD step
+        reading: "course Eq. (19)"
         equation: "theta' = theta - (eta / 2) grad L~(theta) + sqrt(eta) xi"
         hint: >
           This is langevin_update with score -grad and h = eta / 2: then the
@@ -176,22 +196,26 @@ exercises:
       in closed form, the ELBO, and the KL term of each level of a hierarchical VAE.
     steps:
       - title: the reparameterisation trick
+        reading: "course Sec. 5.1.2"
         equation: "z = mu + exp(logvar / 2) eps,  eps ~ N(0, I)"
         hint: >
           The standard deviation is exp(logvar / 2), not exp(logvar) (that is
           the variance).
       - title: the Gaussian KL in closed form
+        reading: "course Eq. (31), the prior-matching term"
         equation: "KL = 1/2 sum( logvar_p - logvar_q + (var_q + (mu_q - mu_p)^2) / var_p - 1 )"
         hint: >
           Check it against torch.distributions.kl_divergence on two Normals. The
           squared mean difference is divided by the prior's variance, and the -1
           is per dimension.
       - title: the ELBO
+        reading: "course Eq. (31)"
         equation: "ELBO(x) = E_q[log p(x | z)] - KL(q(z | x) || p(z))"
         hint: >
           Average the reconstruction term over the draws (dimension 0), then
           subtract the KL, once.
       - title: the per-level KL of a hierarchical VAE
+        reading: "course Sec. 5.1.3 (the HVAE's ELBO, level by level)"
         equation: "KL_t ~ log q(z_t | z_{t-1}) - log p(z_t | z_{t+1}),  z_t ~ q"
         hint: >
           The prior of level t is the learned p(z_t | z_{t+1}) (mu_p, logvar_p),
@@ -204,16 +228,19 @@ exercises:
       the reverse process imitates, and one ancestral sampling step.
     steps:
       - title: the forward process in one jump
+        reading: "course Sec. 5.1.4 (the fixed linear-Gaussian encoder)"
         equation: "x_t = sqrt(alpha_bar_t) x_0 + sqrt(1 - alpha_bar_t) eps"
         hint: >
           schedule.alpha(t) is sqrt(alpha_bar_t) and schedule.sigma(t) is
           sqrt(1 - alpha_bar_t); expand(coef, x0) broadcasts a (batch,) coefficient.
       - title: the posterior coefficients
+        reading: "course Eqs. (32)-(33) (the denoising terms compare against this posterior)"
         equation: "c_x0 = sqrt(ab_s) b_ts / (1 - ab_t),  c_xt = sqrt(ab_t / ab_s) (1 - ab_s) / (1 - ab_t),  var = (1 - ab_s) b_ts / (1 - ab_t)"
         hint: >
           With ab = alpha_bar and b_ts = 1 - ab_t / ab_s: sigma2_t, sigma2_s
           and beta_ts are already computed above the region. Mind the square roots.
       - title: the ancestral step
+        reading: "course Sec. 5.1.4 (sampling p_theta(x_{t-1} | x_t))"
         equation: "x_s = c_x0 x0_hat + c_xt x_t + sqrt(var) z"
         hint: >
           The noise is scaled by the standard deviation sqrt(var), not by the
@@ -226,11 +253,13 @@ exercises:
       data, down at the negatives, with the negatives held fixed.
     steps:
       - title: the contrastive-divergence loss
+        reading: "course Eqs. (41)-(42)"
         equation: "L = mean f(x') - mean f(x) + alpha (mean f(x)^2 + mean f(x')^2)"
         hint: >
           f is the log-density up to a constant (not an energy): minimising L
           raises f at the data and lowers it at the negatives.
       - title: negatives without autograd history
+        reading: "course Eq. (42): x_sample is a fixed draw"
         equation: "grad_theta L = E_neg[grad_theta f(x')] - E_data[grad_theta f(x)],  x' held fixed"
         hint: >
           The negatives came out of an MCMC run; the gradient must not flow

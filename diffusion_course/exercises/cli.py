@@ -30,7 +30,7 @@ def _start(args) -> int:
     print(f"\n{ex.title}: fill in the regions marked TODO({ex.id}.k) in the files above, then run\n"
           f"  dcourse exercise check {ex.id}")
     for s in ex.steps:
-        print(f"  {s.id:<13} {s.title}:  {s.equation}")
+        print(f"  {s.id:<13} {s.title}:  {s.equation}  [{s.reading}]")
     return 0
 
 
@@ -43,7 +43,8 @@ def _check(args) -> int:
 
 def _hint(args) -> int:
     s = catalog.step(args.id)
-    print(f"{s.id} {s.title}\n  {s.equation}\n  hint: {s.hint}\n  where: {s.module}")
+    print(f"{s.id} {s.title}\n  {s.equation}\n  reading: {s.reading}\n  hint: {s.hint}\n"
+          f"  where: {s.module}")
     return 0
 
 

@@ -37,7 +37,7 @@ def build_notebook(ex: Exercise, ws: Path):
         "    print(format_report(EX.id, results))\n"
         "    return results"))
     for s in ex.steps:
-        eq = f"The equation:\n\n```\n{s.equation}\n```\n\n" if s.equation else ""
+        eq = f"The equation ({s.reading}):\n\n```\n{s.equation}\n```\n\n" if s.equation else ""
         cells.append(nbf.new_markdown_cell(
             f"## Step {s.number}: {s.title}\n\n{eq}"
             f"Your region `{s.id}` is in `{module_path(s.module, ws)}`.\n\n"
