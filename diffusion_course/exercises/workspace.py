@@ -99,7 +99,10 @@ def reset(name: str, directory=None, force: bool = False, confirm=input) -> list
     ws = resolve(directory)
     edited = edited_steps(ex, ws)
     if edited and not force:
-        answer = confirm(f"reset {name} in {ws}? Your code in {', '.join(edited)} is lost [y/N] ")
+        try:
+            answer = confirm(f"reset {name} in {ws}? Your code in {', '.join(edited)} is lost [y/N] ")
+        except EOFError:  # no terminal to ask: keep the student's code
+            answer = ""
         if answer.strip().lower() not in ("y", "yes"):
             return ["nothing changed"]
     manifest = _manifest(ws)
