@@ -92,9 +92,11 @@ def test_overlay_runs_the_students_code_inside_the_real_kernel(ws):
             "s, _ = k.step(s, T(), torch.Generator().manual_seed(0))\n"
             "from diffusion_course.samplers.base import standard_normal\n"
             "xi = standard_normal(x, torch.Generator().manual_seed(0))\n"
-            "print(float((s.x / xi).mean()))\n")
+            "print(float((s.x / xi).mean()))\n"
+            "r.langevin_log_density(x, x, x, 0.1)\n")  # step 2 is still a stub
     out = _run(["-c", code], ws)
-    assert out.returncode == 0, out.stderr
+    assert out.returncode == 1 and "NotImplementedError: langevin.2" in out.stderr, out.stderr
+    assert "exercise step langevin.2 is not written yet" in out.stderr
     path, ratio = out.stdout.split()
     assert Path(path) == rules
     assert abs(float(ratio) - 0.5 ** 0.5) < 1e-6  # the student's sqrt(h), not the reference's 1.0

@@ -15,6 +15,7 @@ from __future__ import annotations
 import importlib.abc
 import importlib.util
 import os
+import re
 import sys
 from pathlib import Path
 
@@ -62,6 +63,20 @@ class WorkspaceFinder(importlib.abc.MetaPathFinder):
         return importlib.util.spec_from_file_location(fullname, file)
 
 
+def _explain_unfinished_step(previous):
+    """An ``excepthook`` that adds one line when a stubbed exercise step ends the program."""
+
+    def hook(kind, value, tb):
+        previous(kind, value, tb)
+        rid = str(value.args[0]) if issubclass(kind, NotImplementedError) and value.args else ""
+        if re.fullmatch(r"[a-z][a-z0-9_]*\.[0-9]+", rid):
+            print(f"\nexercise step {rid} is not written yet in your workspace: see "
+                  f"`dcourse exercise check {rid.split('.')[0]}` ({ENV}=off runs the reference "
+                  "library instead)", file=sys.stderr)
+
+    return hook
+
+
 def install() -> WorkspaceFinder | None:
     """Put the workspace finder first on ``sys.meta_path`` if a workspace is active."""
     for f in sys.meta_path:
@@ -73,6 +88,7 @@ def install() -> WorkspaceFinder | None:
     finder = WorkspaceFinder(ws)
     if finder.modules:
         sys.meta_path.insert(0, finder)
+        sys.excepthook = _explain_unfinished_step(sys.excepthook)
         return finder
     return None
 
