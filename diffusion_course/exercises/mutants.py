@@ -88,7 +88,10 @@ def report(outcomes: list[Outcome], seconds: float) -> str:
              "region (`diffusion_course/exercises/mutants.yaml`). *Killed*: the step's default",
              "checkers (exact, property, statistical tiers) fail it. *Named*: the report's",
              "\"looks like\" line gives the mistake's name. Written by",
-             "`python -m diffusion_course.exercises.mutants --write benchmarks/exercises.md`.", "",
+             "`python -m diffusion_course.exercises.mutants --write benchmarks/exercises.md`.",
+             "The list is written beside the checkers, so a full rate says every listed mistake",
+             "is caught and named, not that every possible mistake is; a mistake a student finds",
+             "that slips through belongs in the list.", "",
              "| exercise | mutants | killed | named | kill rate | naming rate |",
              "|---|---|---|---|---|---|"]
     by_ex: dict[str, list[Outcome]] = {}
