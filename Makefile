@@ -13,7 +13,8 @@ $(STAMP): pyproject.toml
 	@touch $(STAMP)
 
 test: $(STAMP)
-	$(PY) -m pytest -q
+	# The library's own tests run the reference, even beside a student's active workspace.
+	DCOURSE_EXERCISES=off $(PY) -m pytest -q
 
 demo: $(STAMP)
 	$(PY) -m diffusion_course.cli demo

@@ -49,6 +49,8 @@ COMMANDS: dict[str, tuple[str, str, str | None]] = {
     "sgld": ("diffusion_course.bayes.cli", "run an SGLD worked problem from a YAML config", None),
     "sample-target": ("diffusion_course.study", "run a sampler study: kernel, target, budget "
                       "from YAML", None),
+    "exercise": ("diffusion_course.exercises.cli", "step-by-step exercises: list, start, check",
+                 None),
 }
 
 _ACTIVE = contextvars.ContextVar("dcourse_command_active", default=False)

@@ -43,6 +43,7 @@ from diffusion_course.models.vae import (
     kl_normal,
     linear_marginal,
     log_normal,
+    reparameterize,
 )
 
 __all__ = ["HierarchicalVAE", "HVAEConfig", "ACTIVE_THRESHOLD"]
@@ -133,16 +134,20 @@ class HierarchicalVAE(nn.Module):
         zs, qs = [], []
         for enc in self.encoders:
             mu, logvar = enc(h)
-            h = mu + torch.exp(0.5 * logvar) * torch.randn_like(mu)  # reparameterization
+            h = reparameterize(mu, logvar, torch.randn_like(mu))
             zs.append(h)
             qs.append((mu, logvar))
         log_px = self.decoder.log_prob(flat, zs[0])
         kls, log_w = [], log_px
         for t in range(self.num_layers - 1):  # layers 1 .. T-1 (0-based t)
             mu_p, logvar_p = self.priors[t](zs[t + 1])
+            ### BEGIN SOLUTION vae.4
             log_q = log_normal(zs[t], *qs[t])
             log_p = log_normal(zs[t], mu_p, logvar_p)
             kls.append(log_q - log_p)
+            ### END SOLUTION
+            #: # TODO(vae.4): this level's one-draw KL estimate, log q(z_t | z_{t-1}) - log p(z_t | z_{t+1}).
+            #: raise NotImplementedError("vae.4")
             log_w = log_w + log_p - log_q
         mu_T, logvar_T = qs[-1]
         kls.append(kl_normal(mu_T, logvar_T))  # closed form given z_{T-1}
@@ -248,7 +253,7 @@ class HierarchicalVAE(nn.Module):
         for prior in reversed(self.priors):
             mu, logvar = prior(z)
             eps = torch.randn(mu.shape, generator=generator, device=p.device, dtype=p.dtype)
-            z = mu + torch.exp(0.5 * logvar) * eps
+            z = reparameterize(mu, logvar, eps)
         return self.decoder.mean(z).reshape(n, *self.data_shape)
 
     @torch.no_grad()

@@ -44,9 +44,13 @@ def power_heuristic(pdf_a: torch.Tensor, pdf_b: torch.Tensor) -> torch.Tensor:
     overflow; zero where ``a = 0`` (also where both are zero, as in :func:`mis_weights`).
     """
     a, b = pdf_a.clamp(0.0, 1e30), pdf_b.clamp(0.0, 1e30)
+    ### BEGIN SOLUTION pathtrace.2
     # Divide by 1 where a = 0: the discarded branch's inf would make autograd's gradient NaN.
     r = b / torch.where(a > 0, a, 1.0)
     return torch.where(a > 0, 1.0 / (1.0 + r * r), 0.0)
+    ### END SOLUTION
+    #: # TODO(pathtrace.2): a^2 / (a^2 + b^2) without overflow; 0 where a = 0.
+    #: raise NotImplementedError("pathtrace.2")
 
 
 def balance_heuristic(pdf_a: torch.Tensor, pdf_b: torch.Tensor) -> torch.Tensor:
