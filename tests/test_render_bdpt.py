@@ -279,3 +279,54 @@ def test_diffuse_scene_runs_no_delta_sphere_or_sun_code(monkeypatch):
     assert calls == []
     bdpt_trace(_scene("pool", res=4), _u(500, bdpt_dimension(8), 0))
     assert {"Dielectric.sample", "Lights.sun_escaped"} <= set(calls)   # the spy can fail
+
+
+def _flat_pool():
+    """The pool with flat water and without the ladder rail (which shadows part of the floor)."""
+    import yaml
+    with open("configs/scenes/pool.yaml") as f:
+        d = yaml.safe_load(f)
+    d["materials"]["water"].pop("normal_waves")
+    d["shapes"] = [s for s in d["shapes"] if s.get("name") != "rail"]
+    d["camera"]["resolution"] = [8, 8]
+    return d
+
+
+@pytest.mark.slow
+def test_pool_floor_receives_the_fresnel_transmitted_sun():
+    """Flat water: the sun's power on the pool floor, from BDPT's light subpaths (the first
+    vertex after the water), equals E cos(theta_i) T(theta_i) times the part of the floor
+    the refracted beam covers, within 1 % (the Monte Carlo error is about 0.3 %; the sun's
+    0.27-degree cone changes the closed form by less than 1e-4)."""
+    from diffusion_course.render.bdpt import _light_subpaths
+    d = _flat_pool()
+    scene = scene_from_dict(d)
+    sun = d["lights"][0]
+    w = torch.tensor(sun["direction"], dtype=torch.float64)
+    w = w / w.norm()
+    cos_i, n = -w[1].item(), d["materials"]["water"]["ior"]
+    cos_t = math.sqrt(1 - (1 - cos_i ** 2) / n ** 2)
+    rs = (cos_i - n * cos_t) / (cos_i + n * cos_t)
+    rp = (n * cos_i - cos_t) / (n * cos_i + cos_t)
+    transmit = 1 - (rs * rs + rp * rp) / 2
+    # The refracted beam moves (tan theta_t) sideways per unit of depth (depth 1, floor 3 x 3).
+    horiz = torch.stack([w[0], w[2]])
+    shift = horiz / horiz.norm() * math.sqrt(1 - cos_t ** 2) / cos_t
+    covered = (3 - shift[0].abs()) * (3 - shift[1].abs())
+    exact = torch.tensor(sun["irradiance"], dtype=torch.float64) * cos_i * transmit * covered
+    water = [i for i, s in enumerate(d["shapes"]) if s["name"] == "water"][0]
+    floor = [i for i, s in enumerate(d["shapes"]) if s["name"] == "floor"][0]
+    total, n_paths = torch.zeros(3, dtype=torch.float64), 0
+    sq = torch.zeros(3, dtype=torch.float64)
+    for chunk in range(4):
+        u = _u(1 << 18, 5 + 4, 80 + chunk)
+        sub, _, _ = _light_subpaths(scene, scene.features, u, 3)
+        hit = (sub.length >= 3) & (sub.prim[1] == water) & (sub.prim[2] == floor)
+        val = torch.where(hit[:, None], sub.alpha[2].double(), 0.0)
+        total += val.sum(0)
+        sq += (val * val).sum(0)
+        n_paths += len(u)
+    est = total / n_paths
+    se = (sq / n_paths - est * est).sqrt() / math.sqrt(n_paths)
+    assert (se < 0.004 * exact).all()
+    assert ((est / exact - 1).abs() < 0.01).all(), (est, exact)

@@ -7,7 +7,7 @@ import os
 import pytest
 import torch
 from test_render_bdpt import _luminance, _scene
-from test_render_helpers import form_factor_scene
+from test_render_helpers import form_factor_scene, path_totals
 
 from diffusion_course.render import render
 from diffusion_course.render.mlt import MLTConfig, _contribution, check_scene, mlt_bootstrap, mlt_step
@@ -176,20 +176,42 @@ def test_render_mlt_reports_its_statistics():
     assert 0 <= res.stats["never_moved"] <= 1 and res.stats["b_se"] > 0
 
 
+def _block_fractions(scene, state, weight):
+    """Per chain: ``weight * [x_1 lands in each 2 x 2 film block]`` (``(C, 4)``)."""
+    film, vis, _, _, _ = scene.camera.project(state.points[:, 0])
+    block = (film[:, 0] >= 0.5).long() + 2 * (film[:, 1] >= 0.5).long()
+    out = torch.zeros(len(block), 4, dtype=torch.float64)
+    out[torch.arange(len(block)), block] = weight * vis
+    return out
+
+
 @pytest.mark.slow
 def test_image_matches_path_tracing_within_half_a_percent():
-    """Cornell box at 8 x 8: MLT's 2 x 2 block luminances against a BDPT reference, within
-    0.5 % or 3 standard errors (the reference's and b's), and its image mean (= b)."""
+    """Cornell box: b (MLT's image mean) within 0.5 % of light tracing's (an independent
+    estimator, 0.1 % standard error here; path_mis's is 2 % at this resolution, where the
+    light is seen directly), and the share of the image's luminance in each 2 x 2 block of
+    the film against BDPT's, within 3 joint standard errors (MLT's from the spread over
+    its independent chains)."""
     scene = _scene("cornell_box", res=8)
-    res = render(scene, "mlt", spp=3000, seed=SEED_OFFSET,
-                 mlt_config={"chains": 2048, "bootstrap": 1 << 18})
-    ref = render(scene, "bdpt", spp=4000, seed=1 + SEED_OFFSET, workers=1).image.double()
-    lum = _luminance(res.image.double())
-    ref_lum = _luminance(ref)
-    b_rel = res.stats["b_se"] / res.stats["b"]
-    assert abs(lum.mean() / ref_lum.mean() - 1) < max(0.005, 3 * b_rel)
-    blocks = lum.reshape(2, 4, 2, 4).sum((1, 3)) / ref_lum.reshape(2, 4, 2, 4).sum((1, 3))
-    assert ((blocks - 1).abs() < 0.02).all(), blocks
+    cfg = MLTConfig(chains=4096, bootstrap=1 << 17)
+    state, b, b_se = mlt_bootstrap(scene, cfg, _gen(13))
+    lum = _luminance(path_totals(scene, "light", 400_000, seed=14 + SEED_OFFSET)[0])
+    se = math.sqrt(b_se ** 2 + lum.var().item() / len(lum))
+    assert se < 0.002 * b and abs(b / lum.mean().item() - 1) < 0.005
+    g = _gen(15)
+    share = torch.zeros(cfg.chains, 4, dtype=torch.float64)
+    steps = 60
+    for _ in range(steps):
+        old = state
+        state, prop, info = mlt_step(scene, state, cfg, g)
+        a = info["accept_prob"]
+        share += _block_fractions(scene, old, 1 - a) + _block_fractions(scene, prop, a)
+    share /= steps
+    mean, se = share.mean(0), share.std(0) / math.sqrt(cfg.chains)
+    ref_img = render(scene, "bdpt", spp=3000, seed=16 + SEED_OFFSET, workers=1).image.double()
+    ref = _luminance(ref_img).reshape(2, 4, 2, 4).sum((1, 3)).reshape(4)
+    ref = ref / ref.sum()
+    assert ((mean - ref).abs() < 3 * se + 0.003).all(), (mean, ref, se)
 
 
 def test_cli_runs_mlt_with_settings(tmp_path, capsys):

@@ -7,7 +7,8 @@ Layers, bottom up (PBRT's, typed like Mitsuba's):
   (area, point, sun: ``sample_li/pdf_li``), ``camera`` (pinhole);
 * ``scene`` (the compiled scene and its :class:`Features`) and ``loader`` (scene files);
 * ``path_space`` (f(x), per-technique area densities, MIS weights: the theory, explicit);
-* ``pathtracer`` and ``lighttracer`` (wavefront integrators ``u -> (film, value)``),
+* ``pathtracer``, ``lighttracer`` and ``bdpt`` (wavefront integrators ``u -> (film, value)``),
+  ``mlt`` and ``mlt_mutations`` (path-space Metropolis light transport: chains of paths),
   ``film`` (the integrator registry and the film), ``waves`` (one wave of primary
   samples, and the workers rendering several at once), ``render`` (progressive loop with
   error against time), ``imageio`` and ``cli`` (``dcourse render``).

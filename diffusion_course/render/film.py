@@ -3,8 +3,9 @@
 Every integrator here is ``fn(scene, u) -> (film (S, 2), value (S, 3), path (S,))``
 with ``u (N, D)`` uniform in ``[0, 1)^D`` and ``D = dimension(scene)``: the
 image is ``num_pixels / N`` times the sum of the values splatted into each
-pixel (box filter). Camera integrators make one splat per path; light tracing
-makes up to ``max_depth`` per path. This is the contract the Markov-chain
+pixel (box filter). Path tracing makes one splat per path; light tracing up to
+``max_depth`` per path, bidirectional path tracing one per technique that
+carries light (its ``t = 1`` techniques land where the light path meets the film). This is the contract the Markov-chain
 integrators build on: they choose ``u`` differently and keep the rest.
 """
 
@@ -26,7 +27,7 @@ __all__ = ["Integrator", "INTEGRATORS", "get_integrator", "bdpt_integrator", "sp
 @dataclass(frozen=True)
 class Integrator:
     """A named estimator: ``trace(scene, u, features)`` and ``dimension(scene)``; ``camera``
-    says whether its paths start at the camera (one splat each, film from ``u[:, :2]``)."""
+    says whether its paths start at the camera (film point ``u[:, :2]``, stratified per pixel)."""
 
     name: str
     trace: Callable
