@@ -116,6 +116,13 @@ def test_weights_sum_to_one_on_random_paths_with_delta_vertices():
     for h in ("balance", "power"):
         w = strategy_weights(pc, pl, conn, h)
         torch.testing.assert_close(w.sum(1)[some], torch.ones(int(some.sum())), rtol=1e-5, atol=1e-5)
+    # The product written out, technique by technique.
+    for s_ in range(k + 1):
+        t_ = k + 1 - s_
+        direct = pc[:, :t_].double().prod(1) * pl[:, t_:].double().prod(1)
+        if s_ >= 1:
+            direct = direct * (conn[:, t_ - 1] & conn[:, t_])
+        torch.testing.assert_close(p[:, s_], direct)
     delta = scene.materials.delta[scene.prim_material[prims]]
     # s = 1 joins x_{k-1} to the light: zero wherever x_{k-1} is glass or a mirror.
     assert (p[delta[:, -2], 1] == 0).all() and delta[:, -2].any()

@@ -193,16 +193,14 @@ def strategy_pdfs(p_cam, p_light, connectible):
     ``prod_{i < t} p_cam[i] prod_{i >= t} p_light[i]``, zero where ``s >= 1`` would join a
     vertex that is not connectible. Computed in float64 (products of ``k`` densities)."""
     pc, pl = p_cam.double(), p_light.double()
-    k = pc.shape[1] - 1
-    pre = torch.cumprod(pc, 1)                                        # pre[:, j] = prod_{i <= j}
-    suf = torch.cumprod(pl.flip(1), 1).flip(1)                        # suf[:, j] = prod_{i >= j}
-    suf = torch.cat([suf, torch.ones_like(suf[:, :1])], 1)            # suf[:, k + 1] = 1
-    t = torch.arange(k + 1, 0, -1, device=pc.device)                  # t for s = 0 .. k
-    p = pre[:, t - 1] * suf[:, t]
+    # Column s holds t = k + 1 - s: reversed columns, so slices do what gathers would.
+    pre = torch.cumprod(pc, 1).flip(1)                                # pre[:, s] = prod_{i < t}
+    suf = torch.cumprod(pl[:, 1:].flip(1), 1)                         # suf[:, s - 1] = prod_{i >= t}
+    p = torch.cat([pre[:, :1], pre[:, 1:] * suf], 1)
     # s >= 1 joins x_{t-1} to x_t: both must be connectible.
-    joins = connectible[:, t[1:] - 1] & connectible[:, t[1:]]
-    p[:, 1:] = torch.where(joins, p[:, 1:], torch.zeros_like(p[:, 1:]))
-    return p
+    c = connectible.flip(1)                                           # c[:, s] is vertex k - s
+    joins = c[:, 1:] & c[:, :-1]
+    return torch.cat([p[:, :1], torch.where(joins, p[:, 1:], 0.0)], 1)
 
 
 def strategy_weights(p_cam, p_light, connectible, heuristic: str = "power"):
