@@ -3,6 +3,7 @@ the combination matches path tracing, the furnace, depth and stiff extremes."""
 
 import math
 import os
+import pathlib
 
 import pytest
 import torch
@@ -263,7 +264,7 @@ def test_cli_renders_bdpt_with_a_heuristic(tmp_path):
     assert (tmp_path / "cornell_box_bdpt.pfm").exists()
 
 
-@pytest.mark.parametrize("name", ["cornell_box", "cornell_spheres", "pool"])
+@pytest.mark.parametrize("name", sorted(p.stem for p in pathlib.Path("configs/scenes").glob("*.yaml")))
 def test_render_runs_on_every_stored_scene(name):
     scene = _scene(name, res=8)
     res = render(scene, "bdpt", seconds=0.05, batch_paths=256, workers=1)
