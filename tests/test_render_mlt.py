@@ -62,13 +62,20 @@ def test_bidirectional_density_contains_the_sampled_split():
     assert (log_t >= log_choice + term - math.log(3) - 1e-6).all()
 
 
-def _stationarity(scene, kind_probs, steps, seed, chains=4000):
-    """Change of the chains' means of a few statistics over ``steps`` steps from the
-    bootstrap start (close to pi: resampled from 2^16 BDPT paths), and its standard error
-    (paired differences over independent chains): an invariant kernel keeps them."""
-    cfg = MLTConfig(chains=chains, bootstrap=1 << 16, **kind_probs)
-    state, _, _ = mlt_bootstrap(scene, cfg, _gen(seed))
-    g = _gen(seed + 1)
+@pytest.fixture(scope="module")
+def start():
+    """4000 chains resampled from 2^16 BDPT paths of the 8 x 8 Cornell box (close to pi)."""
+    scene = _scene("cornell_box", res=8)
+    cfg = MLTConfig(chains=4000, bootstrap=1 << 16)
+    return scene, mlt_bootstrap(scene, cfg, _gen(5))[0]
+
+
+def _stationarity(scene, state, kind_probs, steps, seed):
+    """Change of the chains' means of a few statistics over ``steps`` steps from ``state``
+    and its standard error (paired differences over independent chains): an invariant
+    kernel keeps them."""
+    cfg = MLTConfig(chains=state.length.shape[0], **kind_probs)
+    g = _gen(seed)
 
     def stat(s):       # x_1, the length, and log p(x_1), which the lens perturbation's T holds
         return torch.cat([s.points[:, 0].double(), s.length[:, None].double(),
@@ -77,31 +84,30 @@ def _stationarity(scene, kind_probs, steps, seed, chains=4000):
     for _ in range(steps):
         state, _, _ = mlt_step(scene, state, cfg, g)
     after = stat(state)
-    diff = after - before
-    se = diff.std(0) / math.sqrt(chains)
+    se = (after - before).std(0) / math.sqrt(len(before))
     return (after.mean(0) - before.mean(0)), se
 
 
 @pytest.mark.parametrize("kinds", [{"p_bidirectional": 1.0, "p_lens": 0.0},
                                    {"p_bidirectional": 0.0, "p_lens": 1.0}])
-def test_each_mutation_leaves_the_target_invariant(kinds):
+def test_each_mutation_leaves_the_target_invariant(kinds, start):
     """Detailed balance, checked through its consequence: started (approximately) at pi, a
     few steps of one mutation keep the mean of x_1 and of the path length, within 4
     standard errors of the paired change; a wrong T (a missing 1 / (n + 1), a dropped
     Jacobian) moves them (see test_a_wrong_transition_density_is_detected)."""
-    scene = _scene("cornell_box", res=8)
-    shift, se = _stationarity(scene, kinds, 4, seed=5)
+    scene, state = start
+    shift, se = _stationarity(scene, state, kinds, 4, seed=6)
     # (The lens perturbation keeps the length: a zero change with a zero error.)
     assert ((shift.abs() < 4 * se) | (se == 0)).all(), (shift, se)
 
 
 @pytest.mark.slow
-def test_a_wrong_transition_density_is_detected(monkeypatch):
+def test_a_wrong_transition_density_is_detected(monkeypatch, start):
     """The invariance test can fail. Lens: steps centred half a pixel off the current film
     point (the T ratio still assumes a symmetric step) drift x_1. Bidirectional: a T
     without the 1 / (n + 1) of the split choice biases the path length."""
     import diffusion_course.render.mlt as mlt
-    scene = _scene("cornell_box", res=8)
+    scene, state = start
     lens = mlt.lens_perturbation
 
     def drifting(scene, points, prims, length, gen, sigma):
@@ -116,13 +122,13 @@ def test_a_wrong_transition_density_is_detected(monkeypatch):
         finally:
             monkeypatch.setattr(scene.camera, "project", project)
     monkeypatch.setattr(mlt, "lens_perturbation", drifting)
-    shift, se = _stationarity(scene, {"p_bidirectional": 0.0, "p_lens": 1.0}, 4, seed=5)
+    shift, se = _stationarity(scene, state, {"p_bidirectional": 0.0, "p_lens": 1.0}, 4, seed=6)
     assert (shift.abs() > 4 * se).any()
     monkeypatch.setattr(mlt, "lens_perturbation", lens)
     log_t = mlt.bidirectional_log_t
     monkeypatch.setattr(mlt, "bidirectional_log_t",
                         lambda pc, pl, k, l, d, n, *a: log_t(pc, pl, k, l, d, n, *a) + torch.log(n + 1.0))
-    shift, se = _stationarity(scene, {"p_bidirectional": 1.0, "p_lens": 0.0}, 4, seed=5)
+    shift, se = _stationarity(scene, state, {"p_bidirectional": 1.0, "p_lens": 0.0}, 4, seed=6)
     assert (shift.abs() > 4 * se).any()
 
 
