@@ -338,3 +338,15 @@ def test_pool_floor_receives_the_fresnel_transmitted_sun():
     se = (sq / n_paths - est * est).sqrt() / math.sqrt(n_paths)
     assert (se < 0.004 * exact).all()
     assert ((est / exact - 1).abs() < 0.01).all(), (est, exact)
+
+
+def test_pruned_and_forced_runs_agree():
+    """Forcing every feature on (all material kinds, emitter kinds, shading normals) changes
+    the code path, not the numbers."""
+    from diffusion_course.render.scene import Features
+    scene = _scene("cornell_box")
+    u = _u(2000, bdpt_dimension(scene.max_depth), 0)
+    a = bdpt_trace(scene, u)
+    b = bdpt_trace(scene, u, features=Features.everything())
+    assert torch.equal(a[2], b[2])
+    torch.testing.assert_close(a[1], b[1], rtol=1e-5, atol=1e-7)

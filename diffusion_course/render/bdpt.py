@@ -96,12 +96,6 @@ class _Subpath:
         return getattr(self, name)[a:max(a, b)].index_select(1, rows).transpose(0, 1)
 
 
-def _bsdf_pdf(scene, active, mat, ns, a_w, b_w):
-    """Solid-angle density of sampling world direction ``b_w`` given ``a_w`` (the other side)."""
-    s, t = coordinate_frame(ns)
-    return scene.materials.pdf(mat, to_local(a_w, s, t, ns), to_local(b_w, s, t, ns), active)
-
-
 def _walk(scene, feats, sub, idx, o, d, beta, u, offset, mode, rr_norm, esc=None):
     """Extend the subpaths ``idx`` from slot 1 along rays ``o, d`` until ``sub`` is full.
 
