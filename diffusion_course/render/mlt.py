@@ -160,7 +160,7 @@ def mlt_bootstrap(scene, config: MLTConfig, gen: torch.Generator):
         wts.append(w[keep])
     b = per_path.mean().item()
     b_se = per_path.std().item() / math.sqrt(n)
-    weights = torch.cat(wts) if wts else torch.zeros(0, dtype=torch.float64)
+    weights = torch.cat(wts) if wts else torch.zeros(0, dtype=torch.float64, device=scene.device)
     if weights.numel() == 0 or not weights.sum() > 0:
         return None, 0.0, 0.0
     pick = torch.multinomial(weights, config.chains, replacement=True, generator=gen)

@@ -271,7 +271,8 @@ def lens_perturbation(scene, points, prims, length, gen, sigma_pixels: float):
     c = points.shape[0]
     film, vis, _, _, _ = cam.project(points[:, 0])
     step = torch.randn(c, 2, generator=gen, device=points.device, dtype=points.dtype)
-    step = step * sigma_pixels / torch.tensor([cam.width, cam.height], dtype=points.dtype)
+    step = step * sigma_pixels / torch.tensor([cam.width, cam.height], dtype=points.dtype,
+                                              device=points.device)
     f2 = film + step
     inside = vis & (f2 >= 0).all(1) & (f2 < 1).all(1)
     o, d = cam.generate_ray(f2.clamp(0.0, 1.0 - 1e-7))
