@@ -14,10 +14,12 @@ Layers, bottom up (PBRT's, typed like Mitsuba's):
   error against time), ``imageio`` and ``cli`` (``dcourse render``).
 """
 
+from .bdpt import bdpt_dimension, bdpt_trace
 from .camera import PinholeCamera
 from .film import INTEGRATORS, get_integrator, relative_mse
 from .lighttracer import light_dimension, light_trace
 from .loader import load_scene, scene_from_dict
+from .mlt import MLTConfig, mlt_render
 from .mis import mis_weights
 from .path_space import Path, measurement_contribution, path_mis_weights, technique_pdfs
 from .pathtracer import path_dimension, path_trace
@@ -25,7 +27,7 @@ from .render import RenderResult, render
 from .scene import Features, Scene
 
 __all__ = [
-    "PinholeCamera", "INTEGRATORS", "get_integrator", "relative_mse", "light_trace",
+    "bdpt_trace", "bdpt_dimension", "MLTConfig", "mlt_render", "PinholeCamera", "INTEGRATORS", "get_integrator", "relative_mse", "light_trace",
     "light_dimension", "load_scene", "scene_from_dict", "mis_weights", "Path",
     "measurement_contribution", "path_mis_weights", "technique_pdfs", "path_trace",
     "path_dimension", "RenderResult", "render", "Features", "Scene",
