@@ -17,10 +17,11 @@ pair ``(s, t)`` with ``s + t - 1 = k <= max_depth`` is a technique for paths of
 Each value is weighted by the balance or power heuristic over all ``k + 1``
 techniques of its path (Eq. 16), from the vertex densities ``p_cam, p_light`` of
 ``path_space.py`` and its :func:`~.path_space.strategy_weights`, the same
-functions that weight given paths there. During the walks every vertex stores its
-forward density and, once its successor is sampled, its reverse density; a join
-recomputes only the four densities it changes (those of its two ends and their
-neighbours, as pbrt does). A technique that would join a delta vertex (mirror,
+functions that weight given paths there. After the walks every vertex gets its
+forward and reverse density, evaluated at the stored vertices with ``path_space``'s
+``bsdf_area_pdf`` (so a weight is a function of the path alone, not of the ray
+offsets); a join recomputes only the four densities it changes (those of its two
+ends and their neighbours, as pbrt does). A technique that would join a delta vertex (mirror,
 glass) gets density zero, a direction sampled at one the marker 1 (the delta
 cancels between techniques): ``path_space.py`` states the convention.
 
