@@ -3,6 +3,7 @@ the combination matches path tracing, the furnace, depth and stiff extremes."""
 
 import math
 import os
+import pathlib
 
 import pytest
 import torch
@@ -116,6 +117,13 @@ def test_weights_sum_to_one_on_random_paths_with_delta_vertices():
     for h in ("balance", "power"):
         w = strategy_weights(pc, pl, conn, h)
         torch.testing.assert_close(w.sum(1)[some], torch.ones(int(some.sum())), rtol=1e-5, atol=1e-5)
+    # The product written out, technique by technique.
+    for s_ in range(k + 1):
+        t_ = k + 1 - s_
+        direct = pc[:, :t_].double().prod(1) * pl[:, t_:].double().prod(1)
+        if s_ >= 1:
+            direct = direct * (conn[:, t_ - 1] & conn[:, t_])
+        torch.testing.assert_close(p[:, s_], direct)
     delta = scene.materials.delta[scene.prim_material[prims]]
     # s = 1 joins x_{k-1} to the light: zero wherever x_{k-1} is glass or a mirror.
     assert (p[delta[:, -2], 1] == 0).all() and delta[:, -2].any()
@@ -256,7 +264,7 @@ def test_cli_renders_bdpt_with_a_heuristic(tmp_path):
     assert (tmp_path / "cornell_box_bdpt.pfm").exists()
 
 
-@pytest.mark.parametrize("name", ["cornell_box", "cornell_spheres", "pool"])
+@pytest.mark.parametrize("name", sorted(p.stem for p in pathlib.Path("configs/scenes").glob("*.yaml")))
 def test_render_runs_on_every_stored_scene(name):
     scene = _scene(name, res=8)
     res = render(scene, "bdpt", seconds=0.05, batch_paths=256, workers=1)
@@ -279,3 +287,66 @@ def test_diffuse_scene_runs_no_delta_sphere_or_sun_code(monkeypatch):
     assert calls == []
     bdpt_trace(_scene("pool", res=4), _u(500, bdpt_dimension(8), 0))
     assert {"Dielectric.sample", "Lights.sun_escaped"} <= set(calls)   # the spy can fail
+
+
+def _flat_pool():
+    """The pool with flat water and without the ladder rail (which shadows part of the floor)."""
+    import yaml
+    with open("configs/scenes/pool.yaml") as f:
+        d = yaml.safe_load(f)
+    d["materials"]["water"].pop("normal_waves")
+    d["shapes"] = [s for s in d["shapes"] if s.get("name") != "rail"]
+    d["camera"]["resolution"] = [8, 8]
+    return d
+
+
+@pytest.mark.slow
+def test_pool_floor_receives_the_fresnel_transmitted_sun():
+    """Flat water: the sun's power on the pool floor, from BDPT's light subpaths (the first
+    vertex after the water), equals E cos(theta_i) T(theta_i) times the part of the floor
+    the refracted beam covers, within 1 % (the Monte Carlo error is about 0.3 %; the sun's
+    0.27-degree cone changes the closed form by less than 1e-4)."""
+    from diffusion_course.render.bdpt import _light_subpaths
+    d = _flat_pool()
+    scene = scene_from_dict(d)
+    sun = d["lights"][0]
+    w = torch.tensor(sun["direction"], dtype=torch.float64)
+    w = w / w.norm()
+    cos_i, n = -w[1].item(), d["materials"]["water"]["ior"]
+    cos_t = math.sqrt(1 - (1 - cos_i ** 2) / n ** 2)
+    rs = (cos_i - n * cos_t) / (cos_i + n * cos_t)
+    rp = (n * cos_i - cos_t) / (n * cos_i + cos_t)
+    transmit = 1 - (rs * rs + rp * rp) / 2
+    # The refracted beam moves (tan theta_t) sideways per unit of depth (depth 1, floor 3 x 3).
+    horiz = torch.stack([w[0], w[2]])
+    shift = horiz / horiz.norm() * math.sqrt(1 - cos_t ** 2) / cos_t
+    covered = (3 - shift[0].abs()) * (3 - shift[1].abs())
+    exact = torch.tensor(sun["irradiance"], dtype=torch.float64) * cos_i * transmit * covered
+    water = [i for i, s in enumerate(d["shapes"]) if s["name"] == "water"][0]
+    floor = [i for i, s in enumerate(d["shapes"]) if s["name"] == "floor"][0]
+    total, n_paths = torch.zeros(3, dtype=torch.float64), 0
+    sq = torch.zeros(3, dtype=torch.float64)
+    for chunk in range(4):
+        u = _u(1 << 18, 5 + 4, 80 + chunk)
+        sub, _, _ = _light_subpaths(scene, scene.features, u, 3)
+        hit = (sub.length >= 3) & (sub.prim[1] == water) & (sub.prim[2] == floor)
+        val = torch.where(hit[:, None], sub.alpha[2].double(), 0.0)
+        total += val.sum(0)
+        sq += (val * val).sum(0)
+        n_paths += len(u)
+    est = total / n_paths
+    se = (sq / n_paths - est * est).sqrt() / math.sqrt(n_paths)
+    assert (se < 0.004 * exact).all()
+    assert ((est / exact - 1).abs() < 0.01).all(), (est, exact)
+
+
+def test_pruned_and_forced_runs_agree():
+    """Forcing every feature on (all material kinds, emitter kinds, shading normals) changes
+    the code path, not the numbers."""
+    from diffusion_course.render.scene import Features
+    scene = _scene("cornell_box")
+    u = _u(2000, bdpt_dimension(scene.max_depth), 0)
+    a = bdpt_trace(scene, u)
+    b = bdpt_trace(scene, u, features=Features.everything())
+    assert torch.equal(a[2], b[2])
+    torch.testing.assert_close(a[1], b[1], rtol=1e-5, atol=1e-7)

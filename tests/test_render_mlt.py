@@ -7,7 +7,7 @@ import os
 import pytest
 import torch
 from test_render_bdpt import _luminance, _scene
-from test_render_helpers import form_factor_scene
+from test_render_helpers import form_factor_scene, path_totals
 
 from diffusion_course.render import render
 from diffusion_course.render.mlt import MLTConfig, _contribution, check_scene, mlt_bootstrap, mlt_step
@@ -62,13 +62,20 @@ def test_bidirectional_density_contains_the_sampled_split():
     assert (log_t >= log_choice + term - math.log(3) - 1e-6).all()
 
 
-def _stationarity(scene, kind_probs, steps, seed, chains=4000):
-    """Change of the chains' means of a few statistics over ``steps`` steps from the
-    bootstrap start (close to pi: resampled from 2^16 BDPT paths), and its standard error
-    (paired differences over independent chains): an invariant kernel keeps them."""
-    cfg = MLTConfig(chains=chains, bootstrap=1 << 16, **kind_probs)
-    state, _, _ = mlt_bootstrap(scene, cfg, _gen(seed))
-    g = _gen(seed + 1)
+@pytest.fixture(scope="module")
+def start():
+    """4000 chains resampled from 2^16 BDPT paths of the 8 x 8 Cornell box (close to pi)."""
+    scene = _scene("cornell_box", res=8)
+    cfg = MLTConfig(chains=4000, bootstrap=1 << 16)
+    return scene, mlt_bootstrap(scene, cfg, _gen(5))[0]
+
+
+def _stationarity(scene, state, kind_probs, steps, seed):
+    """Change of the chains' means of a few statistics over ``steps`` steps from ``state``
+    and its standard error (paired differences over independent chains): an invariant
+    kernel keeps them."""
+    cfg = MLTConfig(chains=state.length.shape[0], **kind_probs)
+    g = _gen(seed)
 
     def stat(s):       # x_1, the length, and log p(x_1), which the lens perturbation's T holds
         return torch.cat([s.points[:, 0].double(), s.length[:, None].double(),
@@ -77,31 +84,30 @@ def _stationarity(scene, kind_probs, steps, seed, chains=4000):
     for _ in range(steps):
         state, _, _ = mlt_step(scene, state, cfg, g)
     after = stat(state)
-    diff = after - before
-    se = diff.std(0) / math.sqrt(chains)
+    se = (after - before).std(0) / math.sqrt(len(before))
     return (after.mean(0) - before.mean(0)), se
 
 
 @pytest.mark.parametrize("kinds", [{"p_bidirectional": 1.0, "p_lens": 0.0},
                                    {"p_bidirectional": 0.0, "p_lens": 1.0}])
-def test_each_mutation_leaves_the_target_invariant(kinds):
+def test_each_mutation_leaves_the_target_invariant(kinds, start):
     """Detailed balance, checked through its consequence: started (approximately) at pi, a
     few steps of one mutation keep the mean of x_1 and of the path length, within 4
     standard errors of the paired change; a wrong T (a missing 1 / (n + 1), a dropped
     Jacobian) moves them (see test_a_wrong_transition_density_is_detected)."""
-    scene = _scene("cornell_box", res=8)
-    shift, se = _stationarity(scene, kinds, 4, seed=5)
+    scene, state = start
+    shift, se = _stationarity(scene, state, kinds, 4, seed=6)
     # (The lens perturbation keeps the length: a zero change with a zero error.)
     assert ((shift.abs() < 4 * se) | (se == 0)).all(), (shift, se)
 
 
 @pytest.mark.slow
-def test_a_wrong_transition_density_is_detected(monkeypatch):
+def test_a_wrong_transition_density_is_detected(monkeypatch, start):
     """The invariance test can fail. Lens: steps centred half a pixel off the current film
     point (the T ratio still assumes a symmetric step) drift x_1. Bidirectional: a T
     without the 1 / (n + 1) of the split choice biases the path length."""
     import diffusion_course.render.mlt as mlt
-    scene = _scene("cornell_box", res=8)
+    scene, state = start
     lens = mlt.lens_perturbation
 
     def drifting(scene, points, prims, length, gen, sigma):
@@ -116,13 +122,13 @@ def test_a_wrong_transition_density_is_detected(monkeypatch):
         finally:
             monkeypatch.setattr(scene.camera, "project", project)
     monkeypatch.setattr(mlt, "lens_perturbation", drifting)
-    shift, se = _stationarity(scene, {"p_bidirectional": 0.0, "p_lens": 1.0}, 4, seed=5)
+    shift, se = _stationarity(scene, state, {"p_bidirectional": 0.0, "p_lens": 1.0}, 4, seed=6)
     assert (shift.abs() > 4 * se).any()
     monkeypatch.setattr(mlt, "lens_perturbation", lens)
     log_t = mlt.bidirectional_log_t
     monkeypatch.setattr(mlt, "bidirectional_log_t",
                         lambda pc, pl, k, l, d, n, *a: log_t(pc, pl, k, l, d, n, *a) + torch.log(n + 1.0))
-    shift, se = _stationarity(scene, {"p_bidirectional": 1.0, "p_lens": 0.0}, 4, seed=5)
+    shift, se = _stationarity(scene, state, {"p_bidirectional": 1.0, "p_lens": 0.0}, 4, seed=6)
     assert (shift.abs() > 4 * se).any()
 
 
@@ -176,20 +182,42 @@ def test_render_mlt_reports_its_statistics():
     assert 0 <= res.stats["never_moved"] <= 1 and res.stats["b_se"] > 0
 
 
+def _block_fractions(scene, state, weight):
+    """Per chain: ``weight * [x_1 lands in each 2 x 2 film block]`` (``(C, 4)``)."""
+    film, vis, _, _, _ = scene.camera.project(state.points[:, 0])
+    block = (film[:, 0] >= 0.5).long() + 2 * (film[:, 1] >= 0.5).long()
+    out = torch.zeros(len(block), 4, dtype=torch.float64)
+    out[torch.arange(len(block)), block] = weight * vis
+    return out
+
+
 @pytest.mark.slow
 def test_image_matches_path_tracing_within_half_a_percent():
-    """Cornell box at 8 x 8: MLT's 2 x 2 block luminances against a BDPT reference, within
-    0.5 % or 3 standard errors (the reference's and b's), and its image mean (= b)."""
+    """Cornell box: b (MLT's image mean) within 0.5 % of light tracing's (an independent
+    estimator, 0.1 % standard error here; path_mis's is 2 % at this resolution, where the
+    light is seen directly), and the share of the image's luminance in each 2 x 2 block of
+    the film against BDPT's, within 3 joint standard errors (MLT's from the spread over
+    its independent chains)."""
     scene = _scene("cornell_box", res=8)
-    res = render(scene, "mlt", spp=3000, seed=SEED_OFFSET,
-                 mlt_config={"chains": 2048, "bootstrap": 1 << 18})
-    ref = render(scene, "bdpt", spp=4000, seed=1 + SEED_OFFSET, workers=1).image.double()
-    lum = _luminance(res.image.double())
-    ref_lum = _luminance(ref)
-    b_rel = res.stats["b_se"] / res.stats["b"]
-    assert abs(lum.mean() / ref_lum.mean() - 1) < max(0.005, 3 * b_rel)
-    blocks = lum.reshape(2, 4, 2, 4).sum((1, 3)) / ref_lum.reshape(2, 4, 2, 4).sum((1, 3))
-    assert ((blocks - 1).abs() < 0.02).all(), blocks
+    cfg = MLTConfig(chains=4096, bootstrap=1 << 17)
+    state, b, b_se = mlt_bootstrap(scene, cfg, _gen(13))
+    lum = _luminance(path_totals(scene, "light", 400_000, seed=14 + SEED_OFFSET)[0])
+    se = math.sqrt(b_se ** 2 + lum.var().item() / len(lum))
+    assert se < 0.002 * b and abs(b / lum.mean().item() - 1) < 0.005
+    g = _gen(15)
+    share = torch.zeros(cfg.chains, 4, dtype=torch.float64)
+    steps = 60
+    for _ in range(steps):
+        old = state
+        state, prop, info = mlt_step(scene, state, cfg, g)
+        a = info["accept_prob"]
+        share += _block_fractions(scene, old, 1 - a) + _block_fractions(scene, prop, a)
+    share /= steps
+    mean, se = share.mean(0), share.std(0) / math.sqrt(cfg.chains)
+    ref_img = render(scene, "bdpt", spp=3000, seed=16 + SEED_OFFSET, workers=1).image.double()
+    ref = _luminance(ref_img).reshape(2, 4, 2, 4).sum((1, 3)).reshape(4)
+    ref = ref / ref.sum()
+    assert ((mean - ref).abs() < 3 * se + 0.003).all(), (mean, ref, se)
 
 
 def test_cli_runs_mlt_with_settings(tmp_path, capsys):

@@ -7,16 +7,19 @@ Layers, bottom up (PBRT's, typed like Mitsuba's):
   (area, point, sun: ``sample_li/pdf_li``), ``camera`` (pinhole);
 * ``scene`` (the compiled scene and its :class:`Features`) and ``loader`` (scene files);
 * ``path_space`` (f(x), per-technique area densities, MIS weights: the theory, explicit);
-* ``pathtracer`` and ``lighttracer`` (wavefront integrators ``u -> (film, value)``),
+* ``pathtracer``, ``lighttracer`` and ``bdpt`` (wavefront integrators ``u -> (film, value)``),
+  ``mlt`` and ``mlt_mutations`` (path-space Metropolis light transport: chains of paths),
   ``film`` (the integrator registry and the film), ``waves`` (one wave of primary
   samples, and the workers rendering several at once), ``render`` (progressive loop with
   error against time), ``imageio`` and ``cli`` (``dcourse render``).
 """
 
+from .bdpt import bdpt_dimension, bdpt_trace
 from .camera import PinholeCamera
 from .film import INTEGRATORS, get_integrator, relative_mse
 from .lighttracer import light_dimension, light_trace
 from .loader import load_scene, scene_from_dict
+from .mlt import MLTConfig, mlt_render
 from .mis import mis_weights
 from .path_space import Path, measurement_contribution, path_mis_weights, technique_pdfs
 from .pathtracer import path_dimension, path_trace
@@ -24,7 +27,7 @@ from .render import RenderResult, render
 from .scene import Features, Scene
 
 __all__ = [
-    "PinholeCamera", "INTEGRATORS", "get_integrator", "relative_mse", "light_trace",
+    "bdpt_trace", "bdpt_dimension", "MLTConfig", "mlt_render", "PinholeCamera", "INTEGRATORS", "get_integrator", "relative_mse", "light_trace",
     "light_dimension", "load_scene", "scene_from_dict", "mis_weights", "Path",
     "measurement_contribution", "path_mis_weights", "technique_pdfs", "path_trace",
     "path_dimension", "RenderResult", "render", "Features", "Scene",

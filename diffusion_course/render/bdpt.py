@@ -17,10 +17,11 @@ pair ``(s, t)`` with ``s + t - 1 = k <= max_depth`` is a technique for paths of
 Each value is weighted by the balance or power heuristic over all ``k + 1``
 techniques of its path (Eq. 16), from the vertex densities ``p_cam, p_light`` of
 ``path_space.py`` and its :func:`~.path_space.strategy_weights`, the same
-functions that weight given paths there. During the walks every vertex stores its
-forward density and, once its successor is sampled, its reverse density; a join
-recomputes only the four densities it changes (those of its two ends and their
-neighbours, as pbrt does). A technique that would join a delta vertex (mirror,
+functions that weight given paths there. After the walks every vertex gets its
+forward and reverse density, evaluated at the stored vertices with ``path_space``'s
+``bsdf_area_pdf`` (so a weight is a function of the path alone, not of the ray
+offsets); a join recomputes only the four densities it changes (those of its two
+ends and their neighbours, as pbrt does). A technique that would join a delta vertex (mirror,
 glass) gets density zero, a direction sampled at one the marker 1 (the delta
 cancels between techniques): ``path_space.py`` states the convention.
 
@@ -94,12 +95,6 @@ class _Subpath:
     def span(self, name, a, b, rows):
         """Field ``name`` of slots ``a .. b-1`` for ``rows``, subpath-major: ``(m, b - a[, 3])``."""
         return getattr(self, name)[a:max(a, b)].index_select(1, rows).transpose(0, 1)
-
-
-def _bsdf_pdf(scene, active, mat, ns, a_w, b_w):
-    """Solid-angle density of sampling world direction ``b_w`` given ``a_w`` (the other side)."""
-    s, t = coordinate_frame(ns)
-    return scene.materials.pdf(mat, to_local(a_w, s, t, ns), to_local(b_w, s, t, ns), active)
 
 
 def _walk(scene, feats, sub, idx, o, d, beta, u, offset, mode, rr_norm, esc=None):
