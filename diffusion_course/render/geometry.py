@@ -34,15 +34,20 @@ from dataclasses import dataclass
 
 import torch
 
+from .bvh import BVH
 from .sampling import dot, norm, square_to_triangle, square_to_uniform_sphere, take
 
-__all__ = ["Geometry", "offset_origin", "shadow_ray", "RAY_EPSILON"]
+__all__ = ["Geometry", "offset_origin", "shadow_ray", "RAY_EPSILON", "BVH_MIN_PRIMITIVES"]
 
 # Relative offset of spawned ray origins along the geometric normal: large
 # enough to leave the float32 rounding shell of the surface (about 1e-7 times
 # the coordinates' magnitude), small enough to stay invisible (no light leaks
 # at the creases of the boxes).
 RAY_EPSILON = 1e-4
+
+# Beyond this many free planar primitives a BVH beats the dense search (measured:
+# the dense test of the Cornell box's 8 search rows costs about one BVH step).
+BVH_MIN_PRIMITIVES = 48
 
 
 def offset_origin(p: torch.Tensor, ng: torch.Tensor, d: torch.Tensor,
@@ -97,6 +102,11 @@ class Geometry:
             boxes (cubes) among the planar primitives, and box_faces: ``(B, 6)`` the ids of
             their faces at local ``x = -1, +1, y = -1, +1, z = -1, +1`` (or None: no boxes).
             A box's six faces are intersected together by one slab test.
+        accel: ``"dense"`` tests every ray against every primitive; ``"bvh"`` puts the
+            planar primitives that are not faces of boxes in a :class:`~.bvh.BVH`
+            (boxes and spheres stay dense); ``"auto"`` (default) does so beyond
+            ``BVH_MIN_PRIMITIVES`` of them. Both find the same hits: the distance to
+            a planar primitive is recomputed for the one found, by one formula.
         extent: the scene's largest coordinate in magnitude (over every primitive's
             bounding box), the length scale of ray offsets (:func:`offset_origin`);
             computed from the primitives when not given.
@@ -113,6 +123,7 @@ class Geometry:
     box_to_local: torch.Tensor | None = None
     box_faces: torch.Tensor | None = None
     extent: float | None = None
+    accel: str = "auto"
 
     def __post_init__(self):
         if self.extent is None:
@@ -148,6 +159,21 @@ class Geometry:
         self._d_n, self._d_a, self._d_b = (v[rows].contiguous() for v in (-self._unit_n, g1, g2))
         self._has_tri = bool(self.is_triangle[rows].any())
         self._tri = self.is_triangle[rows].to(self.origin.dtype)[:, None]     # (F, 1)
+        self._free_rows = rows
+        self._is_free = torch.zeros(self.num_primitives, dtype=torch.bool, device=dev)
+        self._is_free[rows] = True
+        # Many free planar primitives (a mesh): they leave the dense search for a BVH.
+        if self.accel not in ("auto", "dense", "bvh"):
+            raise ValueError(f"accel: expected 'auto', 'dense' or 'bvh', got {self.accel!r}")
+        self._bvh = None
+        if rows.numel() and (self.accel == "bvh" or (self.accel == "auto"
+                                                      and rows.numel() > BVH_MIN_PRIMITIVES)):
+            q, a, b = self.origin[rows], self.e1[rows], self.e2[rows]
+            far = torch.where(self.is_triangle[rows][:, None], q, q + a + b)   # a triangle has 3
+            pts = torch.stack([q, q + a, q + b, far])
+            self._bvh = BVH(pts.amin(0), pts.amax(0))
+            self._num_free = 0
+            rows = rows[:0]
         # Primitive id of each search row (-1 for box rows: their face is found later).
         self._row_prim = torch.cat([rows, torch.full((self._num_boxes,), -1, device=dev),
                                     torch.arange(self.num_spheres, device=dev) + self.num_planar])
@@ -265,6 +291,39 @@ class Geometry:
             parts.append(self._sphere_t(o, d))
         return (parts[0] if len(parts) == 1 else torch.cat(parts, 0)), local
 
+    def _pair_t(self, o, d, ray, j):
+        """Hit distances ``(K,)`` of rays ``ray (K,)`` against free planar primitives
+        ``j (K,)`` (indices among them; ``inf`` for a miss): the dense test, pair by pair."""
+        oo, dd = o[ray], d[ray]
+
+        def aff(m):                                           # m . (o, 1) per pair
+            m = m[j]
+            return dot(oo, m[:, :3]) + m[:, 3]
+        t = aff(self._o_n) / dot(dd, self._d_n[j])
+        a = aff(self._o_a) + t * dot(dd, self._d_a[j])
+        b = aff(self._o_b) + t * dot(dd, self._d_b[j])
+        tri = self._tri[j, 0] > 0
+        inside = (a >= 0) & (b >= 0) & torch.where(tri, a + b <= 1, (a <= 1) & (b <= 1))
+        return torch.where(inside & (t > 0), t, torch.inf)
+
+    def _dense_nearest(self, o, d, spheres):
+        """Nearest hit ``(t, prim)`` among the dense search rows (all but a BVH's)."""
+        t_all, local = self._all_t(o, d, spheres)
+        t = t_all.amin(0)
+        # The first row at the nearest distance (a min over rows is several
+        # times cheaper than a min with indices on CPU), then its primitive.
+        row = torch.where(t_all == t, self._first[:t_all.shape[0]], t_all.shape[0]).amin(0).long()
+        prim = take(self._row_prim, row.clamp(max=t_all.shape[0] - 1))
+        if self._num_boxes:
+            box = row - self._num_free
+            in_box = (box >= 0) & (box < self._num_boxes)
+            face = self._box_face(*local, torch.where(in_box, t, 0.0), box.clamp(0, self._num_boxes - 1))
+            prim = torch.where(in_box, face, prim)
+        return t, prim
+
+    def _has_dense(self, spheres):
+        return bool(self._num_free or self._num_boxes or (spheres and self.num_spheres))
+
     def intersect(self, o: torch.Tensor, d: torch.Tensor, spheres: bool = True):
         """Nearest hit of rays ``o + t d`` (``d`` unit). ``o, d``: ``(N, 3)``.
 
@@ -273,25 +332,33 @@ class Geometry:
         ``t`` is differentiable in ``o`` and ``d`` when they require gradients.
         """
         with torch.no_grad():       # the search: which primitive (a discrete choice)
-            if not (self._num_free or self._num_boxes) and not (spheres and self.num_spheres):
-                t = torch.full(o.shape[:1], torch.inf, dtype=o.dtype, device=o.device)
-                return t, torch.full_like(t, -1, dtype=torch.long)
-            t_all, local = self._all_t(o, d, spheres)
-            t = t_all.amin(0)
-            # The first row at the nearest distance (a min over rows is several
-            # times cheaper than a min with indices on CPU), then its primitive.
-            row = torch.where(t_all == t, self._first[:t_all.shape[0]], t_all.shape[0]).amin(0).long()
-            prim = take(self._row_prim, row.clamp(max=t_all.shape[0] - 1))
-            if self._num_boxes:
-                box = row - self._num_free
-                in_box = (box >= 0) & (box < self._num_boxes)
-                face = self._box_face(*local, torch.where(in_box, t, 0.0), box.clamp(0, self._num_boxes - 1))
-                prim = torch.where(in_box, face, prim)
+            t = torch.full(o.shape[:1], torch.inf, dtype=o.dtype, device=o.device)
+            prim = torch.full_like(t, -1, dtype=torch.long)
+            if self._has_dense(spheres):
+                t, prim = self._dense_nearest(o, d, spheres)
+            if self._bvh is not None:
+                tb, jb = self._bvh.traverse(o, d, torch.full_like(t, torch.inf),
+                                            lambda r, j: self._pair_t(o, d, r, j))
+                better = tb <= t      # ties to the free rows, which come first in the dense search
+                t = torch.where(better, tb, t)
+                prim = torch.where(better, take(self._free_rows, jb.clamp(min=0)), prim)
             hit = torch.isfinite(t)
             prim = torch.where(hit, prim, -1)
+            if self._num_free or self._bvh is not None:
+                # The distance to a free planar primitive, recomputed by one formula
+                # whichever search found it (so both give bitwise-equal images).
+                free = take(self._is_free, prim.clamp(min=0)) & hit
+                t = torch.where(free, self._planar_distance(o, d, prim.clamp(min=0)), t)
         if torch.is_grad_enabled() and (o.requires_grad or d.requires_grad):
             t = torch.where(hit, self._distance(o, d, prim.clamp(min=0), t, spheres), t)
         return t, prim
+
+    def _planar_distance(self, o, d, prim):
+        """Distance ``(N,)`` along ``o + t d`` to the plane of planar primitive ``prim (N,)``."""
+        pl = prim.clamp(max=max(self.num_planar - 1, 0))
+        n, q = take(self._unit_n, pl), take(self.origin, pl)
+        den = dot(d, n)
+        return dot(q - o, n) / torch.where(den != 0, den, torch.ones_like(den))
 
     def _distance(self, o, d, prim, t_found, spheres):
         """The hit distance ``(N,)`` to the chosen primitives, recomputed differentiably
@@ -321,9 +388,13 @@ class Geometry:
         An any-hit query: the nearest distance against ``dist``, no primitive index.
         """
         with torch.no_grad():
-            if not (self._num_free or self._num_boxes) and not (spheres and self.num_spheres):
-                return torch.zeros(o.shape[0], dtype=torch.bool, device=o.device)
-            return self._all_t(o, d, spheres)[0].amin(0) < dist
+            blocked = torch.zeros(o.shape[0], dtype=torch.bool, device=o.device)
+            if self._has_dense(spheres):
+                blocked = self._all_t(o, d, spheres)[0].amin(0) < dist
+            if self._bvh is not None:
+                blocked = blocked | self._bvh.traverse(o, d, dist, lambda r, j: self._pair_t(o, d, r, j),
+                                                       any_hit=True)
+            return blocked
 
     # -- surface records ---------------------------------------------------
     def normal(self, p: torch.Tensor, prim: torch.Tensor, spheres: bool = True) -> torch.Tensor:

@@ -6,10 +6,11 @@ The only place where names map to constructors. A scene file has the keys
 ``materials``: name -> ``{type: diffuse|mirror|dielectric|roughconductor, ...}``
     (``reflectance``; ``ior``; ``alpha, eta, k``; optional ``normal_waves``:
     list of ``{amplitude, wavelength, direction: [x, y, z], phase}``);
-``shapes``: list of ``{type: rectangle|cube|sphere|mesh, material, emission?, flip?, ...}``
+``shapes``: list of ``{type: rectangle|cube|sphere|mesh|obj|ply, material, emission?, flip?, ...}``
     (rectangle: ``to_world`` applied to Mitsuba's ``[-1, 1]^2`` square with normal
     ``+z``, or ``origin, edge1, edge2``; cube: ``to_world`` of ``[-1, 1]^3``;
-    sphere: ``center, radius`` (both required); mesh: ``vertices, faces`` (+ ``to_world``));
+    sphere: ``center, radius`` (both required); mesh: ``vertices, faces`` (+ ``to_world``);
+    obj / ply: ``filename`` (relative to the scene file; + ``to_world``), read by ``meshio.py``);
 ``lights`` (optional): ``{type: point, position, intensity}`` or
     ``{type: sun, direction (of travel), irradiance, angular_diameter (degrees)}``;
 ``render`` (optional): ``max_depth`` (path segments), ``rr_depth``.
@@ -24,6 +25,7 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
 from pathlib import Path
 
 import torch
@@ -32,6 +34,7 @@ from .camera import PinholeCamera
 from .geometry import Geometry
 from .lights import Lights
 from .materials import KINDS, MaterialTable
+from .meshio import read_mesh
 from .scene import NormalWaves, Scene
 
 __all__ = ["load_scene", "scene_from_dict"]
@@ -124,45 +127,90 @@ _CUBE = [((-1, -1, 1), (2, 0, 0), (0, 2, 0)), ((-1, -1, -1), (0, 2, 0), (2, 0, 0
 _CUBE_SLAB_ORDER = (3, 2, 5, 4, 1, 0)
 
 
-def _planar_faces(where, shape):
-    """List of (origin, e1, e2, is_triangle) in float64 for a planar shape entry."""
+def _mesh_block(where, m, verts, faces, from_file):
+    """Triangles ``(q, e1, e2)`` ``(F, 3)`` each of a mesh with ``to_world`` matrix ``m``.
+
+    Inline meshes (``from_file=False``) name their bad face in the error; a
+    degenerate triangle in a mesh file is dropped with a warning (scanned meshes
+    often hold a few), an inline one is an error.
+    """
+    v = torch.as_tensor(verts, dtype=torch.float64)
+    f = torch.as_tensor(faces, dtype=torch.long)
+    v = _apply(m, v)
+    q = v[f[:, 0]]
+    e1, e2 = v[f[:, 1]] - q, v[f[:, 2]] - q
+    bad = torch.linalg.cross(e1, e2).norm(dim=-1) <= 1e-10 * e1.norm(dim=-1) * e2.norm(dim=-1)
+    if bool(bad.any()):
+        j = int(bad.nonzero()[0])
+        if not from_file:
+            raise ValueError(f"{where}.faces[{j}]: zero-area (degenerate) shape")
+        warnings.warn(f"{where}: {int(bad.sum())} zero-area (degenerate) triangles dropped, "
+                      f"the first faces[{j}]", stacklevel=4)
+        keep = ~bad
+        if not bool(keep.any()):
+            raise ValueError(f"{where}: every triangle is degenerate")
+        q, e1, e2 = q[keep], e1[keep], e2[keep]
+    return q, e1, e2
+
+
+def _inline_mesh(where, shape):
+    verts, tris = shape["vertices"], shape["faces"]
+    if not isinstance(verts, list) or not isinstance(tris, list) or not tris:
+        raise ValueError(f"{where}: vertices and faces must be non-empty lists")
+    v = [_vec3(f"{where}.vertices[{i}]", x) for i, x in enumerate(verts)]
+    for j, f in enumerate(tris):
+        if (not isinstance(f, list) or len(f) != 3
+                or not all(isinstance(i, int) and not isinstance(i, bool) and 0 <= i < len(v)
+                           for i in f)):
+            raise ValueError(f"{where}.faces[{j}]: expected 3 vertex indices in [0, {len(v)})")
+    return v, tris
+
+
+def _planar_faces(where, shape, base_dir=None):
+    """A block ``(origin, e1, e2, is_triangle)`` of ``(k, 3)`` float64 tensors and a
+    bool: the planar primitives of a shape entry."""
     kind = shape["type"]
     m = _transform(f"{where}.to_world", shape.get("to_world", []))
     flipped_by_m = bool(torch.det(m[:3, :3]) < 0)
+    if kind in ("mesh", "obj", "ply"):
+        if kind == "mesh":
+            q, e1, e2 = _mesh_block(where, m, *_inline_mesh(where, shape), from_file=False)
+        else:
+            path = Path(shape["filename"])
+            if not path.is_absolute() and base_dir is not None:
+                path = Path(base_dir) / path
+            if path.suffix.lower() != "." + kind:
+                raise ValueError(f"{where}.filename: a {kind} shape needs a .{kind} file, got {path.name}")
+            try:
+                verts, tris = read_mesh(path)
+            except OSError as err:
+                raise ValueError(f"{where}.filename: cannot read {path} ({err})") from None
+            q, e1, e2 = _mesh_block(where, m, verts, tris, from_file=True)
+        return q, e1, e2, True
     faces = []
     if kind == "rectangle":
         if "origin" in shape:
             q, e1, e2 = (torch.tensor(_vec3(f"{where}.{k}", shape[k]), dtype=torch.float64)
                          for k in ("origin", "edge1", "edge2"))
-            faces.append((_apply(m, q), _apply(m, e1, True), _apply(m, e2, True), False))
+            faces.append((_apply(m, q), _apply(m, e1, True), _apply(m, e2, True)))
         else:
             faces.append((_apply(m, (-1, -1, 0)), _apply(m, (2, 0, 0), True),
-                          _apply(m, (0, 2, 0), True), False))
+                          _apply(m, (0, 2, 0), True)))
     elif kind == "cube":
         for q, e1, e2 in _CUBE:
-            faces.append((_apply(m, q), _apply(m, e1, True), _apply(m, e2, True), False))
-    elif kind == "mesh":
-        verts, tris = shape["vertices"], shape["faces"]
-        if not isinstance(verts, list) or not isinstance(tris, list) or not tris:
-            raise ValueError(f"{where}: vertices and faces must be non-empty lists")
-        v = [_apply(m, _vec3(f"{where}.vertices[{i}]", x)) for i, x in enumerate(verts)]
-        for j, f in enumerate(tris):
-            if (not isinstance(f, list) or len(f) != 3
-                    or not all(isinstance(i, int) and 0 <= i < len(v) for i in f)):
-                raise ValueError(f"{where}.faces[{j}]: expected 3 vertex indices in [0, {len(v)})")
-            faces.append((v[f[0]], v[f[1]] - v[f[0]], v[f[2]] - v[f[0]], True))
+            faces.append((_apply(m, q), _apply(m, e1, True), _apply(m, e2, True)))
     out = []
-    for j, (q, e1, e2, tri) in enumerate(faces):
+    for q, e1, e2 in faces:
         # Relative to the edges' own lengths (collinear or zero edges), so a tiny
         # shape is fine; what float32 cannot resolve at the scene's size is
         # caught once the scene's extent is known (scene_from_dict).
         if torch.linalg.cross(e1, e2).norm() <= 1e-10 * float(e1.norm() * e2.norm()):
-            raise ValueError(f"{where}" + (f".faces[{j}]" if kind == "mesh" else "")
-                             + ": zero-area (degenerate) shape")
-        if flipped_by_m and kind != "mesh":
+            raise ValueError(f"{where}: zero-area (degenerate) shape")
+        if flipped_by_m:
             e1, e2 = e2, e1          # a mirroring transform must not turn the normal inside out
-        out.append((q, e1, e2, tri))
-    return out
+        out.append((q, e1, e2))
+    q, e1, e2 = (torch.stack(x) for x in zip(*out))
+    return q, e1, e2, False
 
 
 # A length below RESOLVABLE times the scene's extent (its largest coordinate) is
@@ -173,12 +221,12 @@ RESOLVABLE = 1e-7
 
 def _check_resolvable(planar, spheres):
     """Named error for a primitive too small for float32 at the scene's extent."""
-    corners = [c for q, e1, e2, *_ in planar for c in (q, q + e1, q + e2, q + e1 + e2)]
-    mags = [float(torch.stack(corners).abs().max())] if corners else []
+    mags = [float(torch.stack([q, q + e1, q + e2, q + e1 + e2]).abs().max())
+            for q, e1, e2, *_ in planar]
     mags += [max(abs(x) for x in c) + r for c, r, *_ in spheres]
     extent = max(mags + [0.0])
     for q, e1, e2, tri, *_, i in planar:
-        if torch.linalg.cross(e1, e2).norm() <= (RESOLVABLE * extent) ** 2:
+        if bool((torch.linalg.cross(e1, e2).norm(dim=-1) <= (RESOLVABLE * extent) ** 2).any()):
             raise ValueError(f"shapes[{i}]: zero-area (degenerate) shape at the scene's extent "
                              f"{extent:g} (float32 cannot resolve it)")
     for c, r, *_, i in spheres:
@@ -216,8 +264,12 @@ def _material(where, d):
     return kind, p, waves
 
 
-def scene_from_dict(d: dict, device=None, dtype=torch.float32, name: str = "scene") -> Scene:
-    """Validate a scene description (the parsed file) and build the :class:`Scene`."""
+def scene_from_dict(d: dict, device=None, dtype=torch.float32, name: str = "scene",
+                    base_dir=None) -> Scene:
+    """Validate a scene description (the parsed file) and build the :class:`Scene`.
+
+    ``base_dir``: the directory relative mesh file names are read from (the
+    scene file's; default the working directory)."""
     _keys("scene", d, ("lights", "render", "materials"), ("camera", "shapes"))
     kw = dict(device=device, dtype=dtype)
     # -- materials ---------------------------------------------------------
@@ -260,13 +312,15 @@ def scene_from_dict(d: dict, device=None, dtype=torch.float32, name: str = "scen
     shapes = d["shapes"]
     if not isinstance(shapes, list) or not shapes:
         raise ValueError("shapes: expected a non-empty list")
-    planar, spheres = [], []            # (entry data, material id, shape index)
+    planar, spheres = [], []            # (entry's primitives, material id, emission, shape index)
+    num_planar = 0
     boxes = []                          # (world -> [-1, 1]^3 map (3, 4), face ids (6,))
     for i, s in enumerate(shapes):
         where = f"shapes[{i}]"
         kind = s.get("type") if isinstance(s, dict) else None
         extra = {"rectangle": ("to_world", "origin", "edge1", "edge2"), "cube": ("to_world",),
-                 "sphere": ("center", "radius"), "mesh": ("vertices", "faces", "to_world")}
+                 "sphere": ("center", "radius"), "mesh": ("vertices", "faces", "to_world"),
+                 "obj": ("filename", "to_world"), "ply": ("filename", "to_world")}
         if kind not in extra:
             raise ValueError(f"{where}.type: expected one of {sorted(extra)}, got {kind!r}")
         _keys(where, s, extra[kind] + ("emission", "flip", "name"), ("type", "material"))
@@ -290,39 +344,47 @@ def scene_from_dict(d: dict, device=None, dtype=torch.float32, name: str = "scen
         else:
             if kind == "rectangle" and "origin" in s and not {"edge1", "edge2"} <= set(s):
                 raise ValueError(f"{where}: origin needs edge1 and edge2")
+            if kind in ("obj", "ply") and "filename" not in s:
+                raise ValueError(f"{where}.filename: missing (the {kind} file to read)")
             if kind == "cube":        # its faces, in _CUBE's order, also form one box
-                first = len(planar)
                 to_local = torch.linalg.inv(_transform(f"{where}.to_world", s.get("to_world", [])))
-                boxes.append((to_local[:3].tolist(), [first + j for j in _CUBE_SLAB_ORDER]))
-            for q, e1, e2, tri in _planar_faces(where, s):
-                if flip:
-                    e1, e2 = e2, e1
-                planar.append((q, e1, e2, tri, mat, emission, i))
+                boxes.append((to_local[:3].tolist(), [num_planar + j for j in _CUBE_SLAB_ORDER]))
+            q, e1, e2, tri = _planar_faces(where, s, base_dir)
+            if flip:
+                e1, e2 = e2, e1
+            planar.append((q, e1, e2, tri, mat, emission, i))
+            num_planar += q.shape[0]
     _check_resolvable(planar, spheres)
     t = lambda rows, shape: torch.tensor(rows, **kw).reshape((len(rows),) + shape)  # noqa: E731
-    e1 = t([p[1].tolist() for p in planar], (3,))
-    e2 = t([p[2].tolist() for p in planar], (3,))
+    cat = lambda k: (torch.cat([p[k] for p in planar]) if planar        # noqa: E731
+                     else torch.zeros(0, 3, dtype=torch.float64)).to(**kw)
+    sizes = [p[0].shape[0] for p in planar]
+    e1, e2 = cat(1), cat(2)
     n = torch.linalg.cross(e1, e2)
-    geom = Geometry(t([p[0].tolist() for p in planar], (3,)), e1, e2,
-                    torch.tensor([p[3] for p in planar], dtype=torch.bool, device=device).reshape(-1),
+    geom = Geometry(cat(0), e1, e2,
+                    torch.tensor([p[3] for p in planar], dtype=torch.bool, device=device).repeat_interleave(
+                        torch.tensor(sizes, dtype=torch.long, device=device)).reshape(-1),
                     n / n.norm(dim=-1, keepdim=True).clamp_min(1e-30),
                     t([s[0] for s in spheres], (3,)), t([s[1] for s in spheres], ()),
                     torch.tensor([s[2] for s in spheres], dtype=torch.bool, device=device).reshape(-1),
                     t([b[0] for b in boxes], (3, 4)) if boxes else None,
                     torch.tensor([b[1] for b in boxes], dtype=torch.long, device=device)
                     if boxes else None)
+    counts = sizes + [1] * len(spheres)
     prim_material = torch.tensor([p[4] for p in planar] + [s[3] for s in spheres],
-                                 dtype=torch.long, device=device)
+                                 dtype=torch.long, device=device).repeat_interleave(
+                                     torch.tensor(counts, dtype=torch.long, device=device))
     # Area lights: one per emitting shape entry, over all of its primitives.
-    emit = {}
-    for pid, entry in enumerate(planar + spheres):
+    emit, first = {}, 0
+    for entry, k in zip(planar + spheres, counts):
         if entry[-2] is not None:
-            emit.setdefault(entry[-1], (entry[-2], []))[1].append(pid)
+            emit.setdefault(entry[-1], (entry[-2], []))[1].extend(range(first, first + k))
+        first += k
     area_prims = [torch.tensor(ids, dtype=torch.long, device=device) for _, ids in emit.values()]
     area_rad = t([le for le, _ in emit.values()], (3,))
     # -- bounds (for the sun's light-tracing disk) -----------------------------
-    pts = [p[0] for p in planar] + [p[0] + p[1] + p[2] for p in planar]
-    pts = torch.stack(pts) if pts else torch.zeros(0, 3, dtype=torch.float64)
+    pts = torch.cat([x for q, e1, e2, *_ in planar for x in (q, q + e1, q + e2, q + e1 + e2)]) \
+        if planar else torch.zeros(0, 3, dtype=torch.float64)
     lo = [pts.min(0).values] if len(pts) else []
     hi = [pts.max(0).values] if len(pts) else []
     for c, r, *_ in spheres:
@@ -399,4 +461,4 @@ def load_scene(path, device=None, dtype=torch.float32) -> Scene:
         raise ValueError(f"scene file {path}: expected .yaml, .yml or .json")
     if not isinstance(d, dict):
         raise ValueError(f"scene file {path}: expected a mapping at the top level")
-    return scene_from_dict(d, device=device, dtype=dtype, name=path.stem)
+    return scene_from_dict(d, device=device, dtype=dtype, name=path.stem, base_dir=path.parent)
