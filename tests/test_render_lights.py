@@ -150,3 +150,32 @@ def test_light_tracer_warns_when_pixels_see_only_delta_surfaces():
     with warnings.catch_warnings():
         warnings.simplefilter("error")                # a diffuse scene: no warning
         render(_scene([FLOOR, _down_light(0.0, 1.0)], res=8), "light", spp=1, workers=1)
+
+
+@pytest.mark.parametrize("diameter", [0.53, 0.01])
+def test_small_suns_give_their_irradiance_exactly(diameter):
+    """A sun of irradiance E over a plane tilted by theta: every NEE sample's weight
+    times its cosine is E cos(theta) up to the cone's width (the weight is L / pdf =
+    2 E / (1 + cos alpha), no Monte Carlo error), and every sampled direction is
+    inside the cone by ``sun_escaped``'s test with the same density. At 0.01 degrees
+    ``1 - cos`` is below float32's resolution: computed from the cosine, the density
+    was infinite."""
+    theta = math.radians(30)
+    d = {"camera": {"position": [0, 2, 3], "target": [0, 0, 0], "fov": 40, "resolution": [8, 8]},
+         "materials": {"w": {"type": "diffuse", "reflectance": 0.5}},
+         "shapes": [FLOOR],
+         "lights": [{"type": "sun", "direction": [math.sin(theta), -math.cos(theta), 0],
+                     "irradiance": 2.0, "angular_diameter": diameter}]}
+    lights = scene_from_dict(d).lights
+    n = 4000
+    p = torch.zeros(n, 3)
+    ls = lights.sample_li(p, torch.rand(n, 3, generator=torch.Generator().manual_seed(3)), ("sun",))
+    alpha = math.radians(diameter) / 2
+    got = ls.weight[:, 0].double() * ls.wi[:, 1].double()
+    assert float((got / (2.0 * math.cos(theta)) - 1).abs().max()) < 2 * alpha + 1e-5
+    le, pdf = lights.sun_escaped(ls.wi)
+    inside = le[:, 0] > 0
+    # (float32 directions carry ~1e-7 rad of rounding: a sliver at the rim, 1e-7 / alpha
+    # wide in relative terms, may fall outside; the old cosine test lost them all.)
+    assert float(inside.float().mean()) > 0.99
+    torch.testing.assert_close(pdf[inside], ls.pdf[inside], rtol=1e-6, atol=0)

@@ -78,14 +78,16 @@ class Lights:
         area_radiance: ``(n_area, 3)``.
         point_position, point_intensity: ``(n_point, 3)``.
         sun_direction (direction light travels, unit), sun_radiance: ``(n_sun, 3)``;
-        sun_cos_max: ``(n_sun,)``; bounds: (center (3,), radius) of the scene.
+        sun_cos_max: ``(n_sun,)``; bounds: (center (3,), radius) of the scene;
+        sun_sin2: ``(n_sun,)`` the squared sine of each sun's half-angle, for small
+        suns whose ``1 - cos`` float32 cannot hold (default: from ``sun_cos_max``).
 
     Attributes beyond the arguments: ``select_pdf (count,)`` the probability of
     choosing each emitter (area lights, then points, then suns), ``power (count,)``.
     """
 
     def __init__(self, geometry, area_prims, area_radiance, point_position, point_intensity,
-                 sun_direction, sun_radiance, sun_cos_max, bounds):
+                 sun_direction, sun_radiance, sun_cos_max, bounds, sun_sin2=None):
         self.geometry = geometry
         dev, dt = geometry.origin.device, geometry.origin.dtype
         self.n_area, self.n_point, self.n_sun = len(area_prims), len(point_position), len(sun_direction)
@@ -103,7 +105,8 @@ class Lights:
         self.power = torch.cat([
             math.pi * mean(area_radiance) * self.emitter_area,
             4.0 * math.pi * mean(point_intensity),
-            mean(sun_radiance) * math.pi * (1.0 - sun_cos_max ** 2) * math.pi * bounds[1] ** 2])
+            mean(sun_radiance) * math.pi * self._sun_cone(sun_cos_max, sun_sin2)[0]
+            * math.pi * bounds[1] ** 2])
         # -- area lights ----------------------------------------------------------
         self.prim_radiance = torch.zeros(ptot, 3, dtype=dt, device=dev)
         self.area_radiance = area_radiance
@@ -127,6 +130,7 @@ class Lights:
         self.area_planar = bool((self.area_prims < geometry.num_planar).any())
         self.point_position, self.point_intensity = point_position, point_intensity
         self.sun_direction, self.sun_radiance, self.sun_cos_max = sun_direction, sun_radiance, sun_cos_max
+        self.sun_sin2, self.sun_h = self._sun_cone(sun_cos_max, sun_sin2)
         self.set_selection(self.power)
 
     def set_selection(self, weights: torch.Tensor) -> None:
@@ -154,6 +158,13 @@ class Lights:
         for e, ids in enumerate(self._area_prim_lists):
             self.prim_pdf_area[ids] = self.area_select[e] / self.emitter_area[e]
             self.prim_select[ids] = self.area_select[e]
+
+    @staticmethod
+    def _sun_cone(cos_max, sin2):
+        """``sin^2`` and ``1 - cos`` (as ``sin^2 / (1 + cos)``, accurate for tiny cones)."""
+        if sin2 is None:
+            sin2 = (1.0 - cos_max * cos_max).clamp_min(0.0)
+        return sin2, sin2 / (1.0 + cos_max)
 
     # -- choosing an emitter -------------------------------------------------
     def _choose(self, u0):
@@ -273,12 +284,12 @@ class Lights:
         """Direction towards the sun, uniform in its cone, and its density (with selection)."""
         to_sun = -take(self.sun_direction, si)
         s, t = coordinate_frame(to_sun)
-        cos_max = take(self.sun_cos_max, si)
-        z = 1.0 - u[:, 0] * (1.0 - cos_max)
-        r = torch.sqrt(torch.clamp(1.0 - z * z, min=0.0))
+        h = take(self.sun_h, si)                      # 1 - cos of the half-angle
+        sa = u[:, 0] * h                              # 1 - cos(theta), uniform in solid angle
+        r = torch.sqrt(sa * (2.0 - sa))               # sin(theta), accurate near the axis
         phi = 2.0 * math.pi * u[:, 1]
-        local = vec3(r * torch.cos(phi), r * torch.sin(phi), z)
-        pdf = 1.0 / (take(self.sun_inv_select, si) * (2.0 * math.pi) * (1.0 - cos_max))   # (N,)
+        local = vec3(r * torch.cos(phi), r * torch.sin(phi), 1.0 - sa)
+        pdf = 1.0 / (take(self.sun_inv_select, si) * (2.0 * math.pi) * h)   # (N,)
         return to_world(local, s, t, to_sun), pdf
 
     # -- densities and emission for directions found by BSDF sampling -----------
@@ -314,11 +325,13 @@ class Lights:
         le = torch.zeros_like(d)
         pdf = torch.zeros_like(d[:, 0])
         for i in range(self.n_sun):   # a scene has one or two suns: a loop over lights, not rays
-            cos_max = float(self.sun_cos_max[i])
-            inside = dot(d, -self.sun_direction[i]) >= cos_max
+            to_sun = -self.sun_direction[i]
+            # Inside the cone by the sine (|d x s|^2 <= sin^2): a cosine near 1 has no digits left.
+            cr = torch.linalg.cross(d, to_sun.expand_as(d), dim=-1)
+            inside = (dot(d, to_sun) > 0) & (dot(cr, cr) <= self.sun_sin2[i])
             le = le + torch.where(inside[:, None], self.sun_radiance[i], torch.zeros_like(le))
             inv = float(self.sun_inv_select[i])
-            pdf = pdf + inside.to(d.dtype) / (inv * 2.0 * math.pi * (1.0 - cos_max))
+            pdf = pdf + inside.to(d.dtype) / (inv * 2.0 * math.pi * float(self.sun_h[i]))
         return le, pdf
 
     # -- light tracing -------------------------------------------------------

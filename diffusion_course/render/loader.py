@@ -1,10 +1,11 @@
-"""Scene files (YAML or JSON) to :class:`~.scene.Scene`, validated on load.
+"""Scene files (YAML, JSON or Mitsuba 3 XML) to :class:`~.scene.Scene`, validated on load.
 
 The only place where names map to constructors. A scene file has the keys
 
-``camera``: ``position, target, up, fov`` (degrees, horizontal), ``resolution: [w, h]``;
+``camera``: ``position, target, up, fov`` (degrees), ``fov_axis`` (``x`` (default),
+    ``y``, ``diagonal``, ``smaller``, ``larger``: the axis ``fov`` is measured along), ``resolution: [w, h]``;
 ``materials``: name -> ``{type: diffuse|mirror|dielectric|roughconductor, ...}``
-    (``reflectance``; ``ior``; ``alpha, eta, k``; optional ``normal_waves``:
+    (``reflectance``; ``ior`` and ``ext_ior`` (default 1); ``alpha, eta, k``; optional ``normal_waves``:
     list of ``{amplitude, wavelength, direction: [x, y, z], phase}``);
 ``shapes``: list of ``{type: rectangle|cube|sphere|mesh|obj|ply, material, emission?, flip?, ...}``
     (rectangle: ``to_world`` applied to Mitsuba's ``[-1, 1]^2`` square with normal
@@ -16,7 +17,7 @@ The only place where names map to constructors. A scene file has the keys
 ``render`` (optional): ``max_depth`` (path segments), ``rr_depth``.
 
 ``to_world`` is a list of ``{translate: [x, y, z]}``, ``{rotate: {axis, angle}}``,
-``{scale: s or [sx, sy, sz]}`` composed left to right as matrices (so the last
+``{scale: s or [sx, sy, sz]}``, ``{matrix: [16 numbers, row-major]}`` composed left to right as matrices (so the last
 one acts first on points, like Mitsuba's ``T.translate(..).rotate(..).scale(..)``).
 Every error is a ``ValueError`` naming the entry and key.
 """
@@ -42,7 +43,7 @@ __all__ = ["load_scene", "scene_from_dict"]
 _MATERIAL_KEYS = {
     "diffuse": {"reflectance"},
     "mirror": {"reflectance"},
-    "dielectric": {"ior"},
+    "dielectric": {"ior", "ext_ior"},
     "roughconductor": {"alpha", "eta", "k", "reflectance"},
 }
 
@@ -82,7 +83,7 @@ def _transform(where, ops):
     for i, op in enumerate(ops):
         w = f"{where}[{i}]"
         if not isinstance(op, dict) or len(op) != 1:
-            raise ValueError(f"{w}: expected one of translate/rotate/scale")
+            raise ValueError(f"{w}: expected one of translate/rotate/scale/matrix")
         (kind, val), = op.items()
         t = torch.eye(4, dtype=torch.float64)
         if kind == "translate":
@@ -92,6 +93,15 @@ def _transform(where, ops):
             if min(abs(x) for x in s) == 0.0:     # (tiny is fine: scenes of any size)
                 raise ValueError(f"{w}.scale: zero scale makes the shape degenerate")
             t[:3, :3] = torch.diag(torch.tensor(s, dtype=torch.float64))
+        elif kind == "matrix":
+            if (not isinstance(val, list) or len(val) != 16
+                    or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in val)):
+                raise ValueError(f"{w}.matrix: expected 16 numbers (row-major 4x4)")
+            t = torch.tensor(val, dtype=torch.float64).reshape(4, 4)
+            if not bool(torch.isfinite(t).all()) or t[3].tolist() != [0, 0, 0, 1]:
+                raise ValueError(f"{w}.matrix: expected finite numbers with last row 0 0 0 1")
+            if float(torch.det(t[:3, :3])) == 0.0:
+                raise ValueError(f"{w}.matrix: singular matrix makes the shape degenerate")
         elif kind == "rotate":
             _keys(f"{w}.rotate", val, (), ("axis", "angle"))
             axis = torch.tensor(_vec3(f"{w}.rotate.axis", val["axis"]), dtype=torch.float64)
@@ -245,7 +255,10 @@ def _material(where, d):
         p["reflectance"] = _vec3(f"{where}.reflectance", d.get("reflectance", 1.0 if kind != "diffuse"
                                                                 else 0.5), 0.0, 1.0)
     if kind == "dielectric":
-        p["ior"] = _num(f"{where}.ior", d.get("ior", 1.5), 0.0, 10.0, lo_open=True)
+        # The interface only sees the relative index interior / exterior (Mitsuba's
+        # int_ior / ext_ior): the renderer's media are all the exterior's.
+        ext = _num(f"{where}.ext_ior", d.get("ext_ior", 1.0), 0.0, 10.0, lo_open=True)
+        p["ior"] = _num(f"{where}.ior", d.get("ior", 1.5), 0.0, 10.0, lo_open=True) / ext
     if kind == "roughconductor":
         p["alpha"] = _num(f"{where}.alpha", d.get("alpha", 0.1), 1e-3, 1.0)
         p["eta"] = _vec3(f"{where}.eta", d.get("eta", 0.0), 0.0, 100.0)
@@ -262,6 +275,23 @@ def _material(where, d):
                       (direction / direction.norm() * (2 * math.pi / lam)).tolist(),
                       _num(f"{ww}.phase", w.get("phase", 0.0))))
     return kind, p, waves
+
+
+def _horizontal_fov(axis, fov, width, height):
+    """The horizontal field of view (degrees) of ``fov`` measured along ``axis``
+    (Mitsuba's ``fov_axis``: x, y, diagonal, smaller or larger)."""
+    axes = ("x", "y", "diagonal", "smaller", "larger")
+    if axis not in axes:
+        raise ValueError(f"camera.fov_axis: expected one of {list(axes)}, got {axis!r}")
+    if axis == "smaller":
+        axis = "x" if width <= height else "y"
+    elif axis == "larger":
+        axis = "x" if width >= height else "y"
+    along = {"x": width, "y": height, "diagonal": math.hypot(width, height)}[axis]
+    if axis == "x":
+        return fov
+    tan_x = math.tan(math.radians(fov) / 2) * width / along
+    return math.degrees(2 * math.atan(tan_x))
 
 
 def scene_from_dict(d: dict, device=None, dtype=torch.float32, name: str = "scene",
@@ -394,7 +424,7 @@ def scene_from_dict(d: dict, device=None, dtype=torch.float32, name: str = "scen
     center = (lo + hi) / 2
     bounds = (center.to(**kw), float((hi - lo).norm() / 2) * 1.01)   # relative: any scale
     # -- lights ----------------------------------------------------------------
-    pts_pos, pts_int, sun_dir, sun_rad, sun_cos = [], [], [], [], []
+    pts_pos, pts_int, sun_dir, sun_rad, sun_cos, sun_sin2 = [], [], [], [], [], []
     for i, light in enumerate(d.get("lights", []) or []):
         where = f"lights[{i}]"
         kind = light.get("type") if isinstance(light, dict) else None
@@ -415,15 +445,16 @@ def scene_from_dict(d: dict, device=None, dtype=torch.float32, name: str = "scen
             # irradiance E = pi L sin^2(alpha) on a plane facing the cone.
             sun_rad.append([e / (math.pi * math.sin(alpha) ** 2) for e in irr])
             sun_cos.append(math.cos(alpha))
+            sun_sin2.append(math.sin(alpha) ** 2)
         else:
             raise ValueError(f"{where}.type: expected 'point' or 'sun', got {kind!r}")
     lights = Lights(geom, area_prims, area_rad, t(pts_pos, (3,)), t(pts_int, (3,)),
-                    t(sun_dir, (3,)), t(sun_rad, (3,)), t(sun_cos, ()), bounds)
+                    t(sun_dir, (3,)), t(sun_rad, (3,)), t(sun_cos, ()), bounds, t(sun_sin2, ()))
     if lights.count == 0:
         raise ValueError("scene: no emitter (give a shape an 'emission' or add 'lights')")
     # -- camera and render settings ----------------------------------------------
     cam = d["camera"]
-    _keys("camera", cam, ("up",), ("position", "target", "fov", "resolution"))
+    _keys("camera", cam, ("up", "fov_axis"), ("position", "target", "fov", "resolution"))
     pos = _vec3("camera.position", cam["position"])
     tgt = _vec3("camera.target", cam["target"])
     up = _vec3("camera.up", cam.get("up", [0, 1, 0]))
@@ -437,6 +468,7 @@ def scene_from_dict(d: dict, device=None, dtype=torch.float32, name: str = "scen
     if (not isinstance(res, list) or len(res) != 2
             or not all(isinstance(r, int) and not isinstance(r, bool) and 0 < r <= 16384 for r in res)):
         raise ValueError(f"camera.resolution: expected [width, height] positive integers, got {res!r}")
+    fov = _horizontal_fov(cam.get("fov_axis", "x"), fov, *res)
     camera = PinholeCamera(pos, tgt, up, fov, res, **kw)
     rend = d.get("render", {}) or {}
     _keys("render", rend, ("max_depth", "rr_depth"))
@@ -449,8 +481,13 @@ def scene_from_dict(d: dict, device=None, dtype=torch.float32, name: str = "scen
 
 
 def load_scene(path, device=None, dtype=torch.float32) -> Scene:
-    """Read a ``.yaml``/``.yml``/``.json`` scene file and build the :class:`Scene`."""
+    """Read a ``.yaml``/``.yml``/``.json`` scene file, or a Mitsuba 3 ``.xml`` file
+    (``mitsuba_xml.py``: the subset this renderer draws), and build the :class:`Scene`."""
     path = Path(path)
+    if path.suffix.lower() == ".xml":
+        from .mitsuba_xml import xml_to_dict
+        return scene_from_dict(xml_to_dict(path), device=device, dtype=dtype, name=path.stem,
+                               base_dir=path.parent)
     text = path.read_text()
     if path.suffix.lower() == ".json":
         d = json.loads(text)
@@ -458,7 +495,7 @@ def load_scene(path, device=None, dtype=torch.float32) -> Scene:
         import yaml
         d = yaml.safe_load(text)
     else:
-        raise ValueError(f"scene file {path}: expected .yaml, .yml or .json")
+        raise ValueError(f"scene file {path}: expected .yaml, .yml, .json or .xml")
     if not isinstance(d, dict):
         raise ValueError(f"scene file {path}: expected a mapping at the top level")
     return scene_from_dict(d, device=device, dtype=dtype, name=path.stem, base_dir=path.parent)
