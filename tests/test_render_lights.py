@@ -179,3 +179,38 @@ def test_small_suns_give_their_irradiance_exactly(diameter):
     # wide in relative terms, may fall outside; the old cosine test lost them all.)
     assert float(inside.float().mean()) > 0.99
     torch.testing.assert_close(pdf[inside], ls.pdf[inside], rtol=1e-6, atol=0)
+
+
+def _path_totals(scene, name, n, seed):
+    """Per-path contributions to the image mean ``(n,)`` (light paths: all their splats)."""
+    integ = get_integrator(name)
+    u = torch.rand(n, integ.dimension(scene), generator=torch.Generator().manual_seed(seed))
+    _, value, path = integ.trace(scene, u)
+    return torch.zeros(n, dtype=torch.float64).index_add_(0, path, value.double().mean(-1))
+
+
+@pytest.mark.parametrize("name", ["path_mis", "light"])
+def test_a_two_sided_light_is_its_two_sides_added(name):
+    """Emission is linear: the image of a two-sided light between a floor and a ceiling
+    is the image with its front side plus the image with its back side (the same
+    geometry flipped), within 4 standard errors of the difference (independent runs)."""
+    def room(**light):
+        return _scene([FLOOR,
+                       {"type": "rectangle", "material": "w",
+                        "to_world": [{"translate": [0, 2, 0]}, {"rotate": {"axis": [1, 0, 0], "angle": 90}},
+                                     {"scale": 2}]},
+                       dict(_down_light(0.0, 5.0, half=0.3), **light)], res=8, max_depth=3)
+    n = 40_000
+    two = _path_totals(room(two_sided=True), name, n, 0)
+    front = _path_totals(room(), name, n, 1)
+    back = _path_totals(room(flip=True), name, n, 2)
+    assert room(two_sided=True).lights.two_sided and not room().lights.two_sided
+    diff = float(two.mean() - front.mean() - back.mean())
+    se = math.sqrt(float(two.var() + front.var() + back.var()) / n)
+    assert abs(diff) < 4 * se
+    assert float(back.mean()) > 0.1 * float(front.mean())        # both sides really count
+
+
+def test_two_sided_needs_an_emission():
+    with pytest.raises(ValueError, match=r"shapes\[0\]\.two_sided"):
+        _scene([dict(FLOOR, two_sided=True), _down_light(0.0, 1.0)])

@@ -80,14 +80,16 @@ class Lights:
         sun_direction (direction light travels, unit), sun_radiance: ``(n_sun, 3)``;
         sun_cos_max: ``(n_sun,)``; bounds: (center (3,), radius) of the scene;
         sun_sin2: ``(n_sun,)`` the squared sine of each sun's half-angle, for small
-        suns whose ``1 - cos`` float32 cannot hold (default: from ``sun_cos_max``).
+        suns whose ``1 - cos`` float32 cannot hold (default: from ``sun_cos_max``);
+        area_two_sided: ``n_area`` bools, area lights that emit from both sides (default none).
 
     Attributes beyond the arguments: ``select_pdf (count,)`` the probability of
     choosing each emitter (area lights, then points, then suns), ``power (count,)``.
     """
 
     def __init__(self, geometry, area_prims, area_radiance, point_position, point_intensity,
-                 sun_direction, sun_radiance, sun_cos_max, bounds, sun_sin2=None):
+                 sun_direction, sun_radiance, sun_cos_max, bounds, sun_sin2=None,
+                 area_two_sided=None):
         self.geometry = geometry
         dev, dt = geometry.origin.device, geometry.origin.dtype
         self.n_area, self.n_point, self.n_sun = len(area_prims), len(point_position), len(sun_direction)
@@ -100,21 +102,26 @@ class Lights:
         ptot = geometry.num_primitives
         self.emitter_area = torch.stack([geometry.areas[ids].sum() for ids in area_prims]) \
             if area_prims else torch.zeros(0, dtype=dt, device=dev)
+        two = torch.tensor([bool(x) for x in (area_two_sided or [False] * self.n_area)],
+                           dtype=torch.bool, device=dev).reshape(-1)
+        self.two_sided = bool(two.any())                   # any emits from both sides
         # -- power, by which emitters are chosen (set_selection) --------------------
         mean = lambda x: x.mean(-1) if x.numel() else x.new_zeros(0)      # noqa: E731
         self.power = torch.cat([
-            math.pi * mean(area_radiance) * self.emitter_area,
+            math.pi * mean(area_radiance) * self.emitter_area * (1.0 + two.to(dt)),
             4.0 * math.pi * mean(point_intensity),
             mean(sun_radiance) * math.pi * self._sun_cone(sun_cos_max, sun_sin2)[0]
             * math.pi * bounds[1] ** 2])
         # -- area lights ----------------------------------------------------------
         self.prim_radiance = torch.zeros(ptot, 3, dtype=dt, device=dev)
+        self.prim_two_sided = torch.zeros(ptot, dtype=torch.bool, device=dev)
         self.area_radiance = area_radiance
         self._area_prim_lists = list(area_prims)
         cdf, prims = [], []
         for e, ids in enumerate(area_prims):
             areas = geometry.areas[ids]
             self.prim_radiance[ids] = area_radiance[e]
+            self.prim_two_sided[ids] = two[e]
             # Global CDF: emitter e's primitives cover (e, e + 1], so one
             # searchsorted on e + u finds the primitive of the chosen emitter.
             cdf.append(e + torch.cumsum(areas, 0) / self.emitter_area[e])
@@ -228,6 +235,9 @@ class Lights:
         w = v / d.clamp_min(1e-30)[:, None]
         cos_l = -dot(ny, w)
         facing = cos_l > 0
+        if self.two_sided:
+            facing = facing | (take(self.prim_two_sided, prim) & (cos_l < 0))
+            cos_l = cos_l.abs()
         # Area density P(emitter) / area turned into solid angle: * d^2 / cos (clamped: finite).
         pdf_w = d2 / (take(self.area_over_select, li) * cos_l.clamp_min(1e-30))
         if cone is not None:
@@ -317,8 +327,13 @@ class Lights:
         return self.pdf_li_area(p_prev, y, ny, prim) * cos_l / d2.clamp_min(1e-30)
 
     def emitted(self, prim, ny, wo) -> torch.Tensor:
-        """Radiance ``(N, 3)`` leaving ``prim`` towards ``wo`` (front side only)."""
-        return take(self.prim_radiance, prim) * (dot(ny, wo) > 0)[:, None]
+        """Radiance ``(N, 3)`` leaving ``prim`` towards ``wo`` (front side only, unless
+        the light is two-sided)."""
+        cos = dot(ny, wo)
+        if self.two_sided:
+            return take(self.prim_radiance, prim) * ((cos > 0) | (
+                take(self.prim_two_sided, prim) & (cos < 0)))[:, None]
+        return take(self.prim_radiance, prim) * (cos > 0)[:, None]
 
     def sun_escaped(self, d: torch.Tensor):
         """Sun radiance ``(N, 3)`` seen along escaping directions ``d``, and the NEE density ``(N,)``."""
@@ -342,6 +357,8 @@ class Lights:
         the direction, ``beta0 (N, 3)`` the weight of the vertex on the light
         (``L / p_A`` for area lights: radiance over position density), ``beta1 (N, 3)``
         the weight after choosing the direction (flux per sample), and ``is_area (N,)``.
+        A two-sided light picks its side with probability 1/2 (from ``u[:, 3]``, reused):
+        ``ny`` is that side's normal, and both weights double.
         """
         n = u.shape[0]
         e, u0 = self._choose(u[:, 0])
@@ -350,10 +367,18 @@ class Lights:
         ny, w, beta0, beta1 = torch.zeros_like(y), torch.zeros_like(y), torch.zeros_like(y), torch.zeros_like(y)
         if "area" in kinds and self.n_area:
             li = loc.clamp(max=max(self.n_area - 1, 0))
-            _, ya, na = self._area_point(li.to(u.dtype), u0, u[:, 1:3], spheres)
-            s, t = coordinate_frame(na)
-            wa = to_world(square_to_cosine_hemisphere(u[:, 3:5]), s, t, na)
+            prim, ya, na = self._area_point(li.to(u.dtype), u0, u[:, 1:3], spheres)
+            ud = u[:, 3:5]
             b0 = self.area_radiance[li] * self.area_over_select[li][:, None]
+            if self.two_sided:
+                two = take(self.prim_two_sided, prim)
+                back = two & (ud[:, 0] < 0.5)
+                x = torch.where(ud[:, 0] < 0.5, 2.0 * ud[:, 0], 2.0 * ud[:, 0] - 1.0)
+                ud = torch.stack([torch.where(two, x.clamp(max=1.0 - 1e-7), ud[:, 0]), ud[:, 1]], -1)
+                na = torch.where(back[:, None], -na, na)
+                b0 = b0 * (1.0 + two.to(u.dtype))[:, None]       # the side's probability 1/2
+            s, t = coordinate_frame(na)
+            wa = to_world(square_to_cosine_hemisphere(ud), s, t, na)
             m = (kind == AREA)[:, None]
             y, ny, w = torch.where(m, ya, y), torch.where(m, na, ny), torch.where(m, wa, w)
             beta0 = torch.where(m, b0, beta0)

@@ -7,7 +7,8 @@ The only place where names map to constructors. A scene file has the keys
 ``materials``: name -> ``{type: diffuse|mirror|dielectric|roughconductor, ...}``
     (``reflectance``; ``ior`` and ``ext_ior`` (default 1); ``alpha, eta, k``; optional ``normal_waves``:
     list of ``{amplitude, wavelength, direction: [x, y, z], phase}``);
-``shapes``: list of ``{type: rectangle|cube|sphere|mesh|obj|ply, material, emission?, flip?, ...}``
+``shapes``: list of ``{type: rectangle|cube|sphere|mesh|obj|ply, material, emission?,
+    two_sided? (an emitter lighting both sides; default its front only), flip?, ...}``
     (rectangle: ``to_world`` applied to Mitsuba's ``[-1, 1]^2`` square with normal
     ``+z``, or ``origin, edge1, edge2``; cube: ``to_world`` of ``[-1, 1]^3``;
     sphere: ``center, radius`` (both required); mesh: ``vertices, faces`` (+ ``to_world``);
@@ -343,6 +344,7 @@ def scene_from_dict(d: dict, device=None, dtype=torch.float32, name: str = "scen
     if not isinstance(shapes, list) or not shapes:
         raise ValueError("shapes: expected a non-empty list")
     planar, spheres = [], []            # (entry's primitives, material id, emission, shape index)
+    two_sided = set()                   # shape indices of two-sided emitters
     num_planar = 0
     boxes = []                          # (world -> [-1, 1]^3 map (3, 4), face ids (6,))
     for i, s in enumerate(shapes):
@@ -353,7 +355,7 @@ def scene_from_dict(d: dict, device=None, dtype=torch.float32, name: str = "scen
                  "obj": ("filename", "to_world"), "ply": ("filename", "to_world")}
         if kind not in extra:
             raise ValueError(f"{where}.type: expected one of {sorted(extra)}, got {kind!r}")
-        _keys(where, s, extra[kind] + ("emission", "flip", "name"), ("type", "material"))
+        _keys(where, s, extra[kind] + ("emission", "two_sided", "flip", "name"), ("type", "material"))
         if s["material"] not in names:
             raise ValueError(f"{where}.material: unknown material {s['material']!r}")
         mat = names.index(s["material"])
@@ -361,6 +363,12 @@ def scene_from_dict(d: dict, device=None, dtype=torch.float32, name: str = "scen
         flip = s.get("flip", False)
         if not isinstance(flip, bool):
             raise ValueError(f"{where}.flip: expected true or false")
+        if not isinstance(s.get("two_sided", False), bool):
+            raise ValueError(f"{where}.two_sided: expected true or false")
+        if s.get("two_sided") and emission is None:
+            raise ValueError(f"{where}.two_sided: only an emitter (a shape with emission) is two-sided")
+        if s.get("two_sided"):
+            two_sided.add(i)
         if kind == "sphere":
             for key in ("radius", "center"):      # no silent unit sphere at the origin
                 if key not in s:
@@ -412,6 +420,7 @@ def scene_from_dict(d: dict, device=None, dtype=torch.float32, name: str = "scen
         first += k
     area_prims = [torch.tensor(ids, dtype=torch.long, device=device) for _, ids in emit.values()]
     area_rad = t([le for le, _ in emit.values()], (3,))
+    area_two = [i in two_sided for i in emit]
     # -- bounds (for the sun's light-tracing disk) -----------------------------
     pts = torch.cat([x for q, e1, e2, *_ in planar for x in (q, q + e1, q + e2, q + e1 + e2)]) \
         if planar else torch.zeros(0, 3, dtype=torch.float64)
@@ -449,7 +458,8 @@ def scene_from_dict(d: dict, device=None, dtype=torch.float32, name: str = "scen
         else:
             raise ValueError(f"{where}.type: expected 'point' or 'sun', got {kind!r}")
     lights = Lights(geom, area_prims, area_rad, t(pts_pos, (3,)), t(pts_int, (3,)),
-                    t(sun_dir, (3,)), t(sun_rad, (3,)), t(sun_cos, ()), bounds, t(sun_sin2, ()))
+                    t(sun_dir, (3,)), t(sun_rad, (3,)), t(sun_cos, ()), bounds, t(sun_sin2, ()),
+                    area_two)
     if lights.count == 0:
         raise ValueError("scene: no emitter (give a shape an 'emission' or add 'lights')")
     # -- camera and render settings ----------------------------------------------
