@@ -2,10 +2,12 @@
 
 Layers, bottom up (PBRT's, typed like Mitsuba's):
 
-* ``sampling`` (warps and densities), ``geometry`` (ray-primitive intersection),
-  ``microfacet`` + ``materials`` (BSDFs with ``sample/eval/pdf``), ``lights``
-  (area, point, sun: ``sample_li/pdf_li``), ``camera`` (pinhole);
-* ``scene`` (the compiled scene and its :class:`Features`) and ``loader`` (scene files);
+* ``sampling`` (warps and densities), ``geometry`` (ray-primitive intersection) and
+  ``bvh`` (its acceleration structure for meshes), ``microfacet`` + ``materials`` (BSDFs
+  with ``sample/eval/pdf``), ``lights`` (area, point, sun: ``sample_li/pdf_li``),
+  ``camera`` (pinhole);
+* ``scene`` (the compiled scene and its :class:`Features`), ``loader`` (scene files),
+  ``mitsuba_xml`` (Mitsuba 3 scene files) and ``meshio`` (OBJ and PLY meshes);
 * ``path_space`` (f(x), per-technique area densities, MIS weights: the theory, explicit);
 * ``pathtracer`` and ``lighttracer`` (wavefront integrators ``u -> (film, value)``),
   ``film`` (the integrator registry and the film), ``waves`` (one wave of primary

@@ -14,7 +14,9 @@ everything else, but are intersected together by one slab test, which costs
 about what two rectangles cost; the face hit is read off the local hit point.
 Intersection is a dense ``(primitives, rays)`` computation: the scenes of the
 course hold tens of primitives, where brute force in a few tensor operations
-beats any acceleration structure written in Python. Rays run along the long,
+beats an acceleration structure driven from Python. Beyond
+``BVH_MIN_PRIMITIVES`` free planar primitives (a triangle mesh) those go to a
+BVH (``bvh.py``) and the dense test keeps the boxes and spheres. Rays run along the long,
 innermost axis, so torch vectorizes along them and the reductions over
 primitives (nearest hit, any hit) are row-wise minima.
 
@@ -45,9 +47,10 @@ __all__ = ["Geometry", "offset_origin", "shadow_ray", "RAY_EPSILON", "BVH_MIN_PR
 # at the creases of the boxes).
 RAY_EPSILON = 1e-4
 
-# Beyond this many free planar primitives a BVH beats the dense search (measured:
-# the dense test of the Cornell box's 8 search rows costs about one BVH step).
-BVH_MIN_PRIMITIVES = 48
+# Beyond this many free planar primitives a BVH beats the dense search (measured
+# with path_mis on triangle meshes, benchmarks/render_scaling.md: dense 1.1x faster
+# at 100 triangles, the BVH 9x faster at 1,000; the crossover is near 150).
+BVH_MIN_PRIMITIVES = 128
 
 
 def offset_origin(p: torch.Tensor, ng: torch.Tensor, d: torch.Tensor,
