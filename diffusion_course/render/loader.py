@@ -236,11 +236,11 @@ def _check_resolvable(planar, spheres):
             for q, e1, e2, *_ in planar]
     mags += [max(abs(x) for x in c) + r for c, r, *_ in spheres]
     extent = max(mags + [0.0])
-    for q, e1, e2, tri, *_, i in planar:
+    for _, e1, e2, *_, i in planar:
         if bool((torch.linalg.cross(e1, e2).norm(dim=-1) <= (RESOLVABLE * extent) ** 2).any()):
             raise ValueError(f"shapes[{i}]: zero-area (degenerate) shape at the scene's extent "
                              f"{extent:g} (float32 cannot resolve it)")
-    for c, r, *_, i in spheres:
+    for _, r, *_, i in spheres:
         if r <= RESOLVABLE * extent:
             raise ValueError(f"shapes[{i}].radius: zero-area (degenerate) sphere at the scene's "
                              f"extent {extent:g} (float32 cannot resolve it)")

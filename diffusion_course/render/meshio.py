@@ -107,7 +107,7 @@ def read_ply(path) -> tuple[np.ndarray, np.ndarray]:
             rows = []
             for _ in range(n):
                 row = []
-                for pname, kind, _, _ in props:
+                for _, kind, _, _ in props:
                     if kind == "list":
                         k = int(tokens[at])
                         row.append([int(x) for x in tokens[at + 1:at + 1 + k]])
