@@ -27,7 +27,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 BENCH = ROOT / "benchmarks"
 SCRATCH = ROOT / "runs" / "bench-quick"
-SECTIONS = ["samplers", "sgld", "vae", "diffusion", "ebm", "render", "exercises"]
+SECTIONS = ["samplers", "sgld", "vae", "diffusion", "ebm", "render", "render_scaling", "exercises"]
 
 
 def _load(name: str):

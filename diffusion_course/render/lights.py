@@ -78,14 +78,18 @@ class Lights:
         area_radiance: ``(n_area, 3)``.
         point_position, point_intensity: ``(n_point, 3)``.
         sun_direction (direction light travels, unit), sun_radiance: ``(n_sun, 3)``;
-        sun_cos_max: ``(n_sun,)``; bounds: (center (3,), radius) of the scene.
+        sun_cos_max: ``(n_sun,)``; bounds: (center (3,), radius) of the scene;
+        sun_sin2: ``(n_sun,)`` the squared sine of each sun's half-angle, for small
+        suns whose ``1 - cos`` float32 cannot hold (default: from ``sun_cos_max``);
+        area_two_sided: ``n_area`` bools, area lights that emit from both sides (default none).
 
     Attributes beyond the arguments: ``select_pdf (count,)`` the probability of
     choosing each emitter (area lights, then points, then suns), ``power (count,)``.
     """
 
     def __init__(self, geometry, area_prims, area_radiance, point_position, point_intensity,
-                 sun_direction, sun_radiance, sun_cos_max, bounds):
+                 sun_direction, sun_radiance, sun_cos_max, bounds, sun_sin2=None,
+                 area_two_sided=None):
         self.geometry = geometry
         dev, dt = geometry.origin.device, geometry.origin.dtype
         self.n_area, self.n_point, self.n_sun = len(area_prims), len(point_position), len(sun_direction)
@@ -98,20 +102,26 @@ class Lights:
         ptot = geometry.num_primitives
         self.emitter_area = torch.stack([geometry.areas[ids].sum() for ids in area_prims]) \
             if area_prims else torch.zeros(0, dtype=dt, device=dev)
+        two = torch.tensor([bool(x) for x in (area_two_sided or [False] * self.n_area)],
+                           dtype=torch.bool, device=dev).reshape(-1)
+        self.two_sided = bool(two.any())                   # any emits from both sides
         # -- power, by which emitters are chosen (set_selection) --------------------
         mean = lambda x: x.mean(-1) if x.numel() else x.new_zeros(0)      # noqa: E731
         self.power = torch.cat([
-            math.pi * mean(area_radiance) * self.emitter_area,
+            math.pi * mean(area_radiance) * self.emitter_area * (1.0 + two.to(dt)),
             4.0 * math.pi * mean(point_intensity),
-            mean(sun_radiance) * math.pi * (1.0 - sun_cos_max ** 2) * math.pi * bounds[1] ** 2])
+            mean(sun_radiance) * math.pi * self._sun_cone(sun_cos_max, sun_sin2)[0]
+            * math.pi * bounds[1] ** 2])
         # -- area lights ----------------------------------------------------------
         self.prim_radiance = torch.zeros(ptot, 3, dtype=dt, device=dev)
+        self.prim_two_sided = torch.zeros(ptot, dtype=torch.bool, device=dev)
         self.area_radiance = area_radiance
         self._area_prim_lists = list(area_prims)
         cdf, prims = [], []
         for e, ids in enumerate(area_prims):
             areas = geometry.areas[ids]
             self.prim_radiance[ids] = area_radiance[e]
+            self.prim_two_sided[ids] = two[e]
             # Global CDF: emitter e's primitives cover (e, e + 1], so one
             # searchsorted on e + u finds the primitive of the chosen emitter.
             cdf.append(e + torch.cumsum(areas, 0) / self.emitter_area[e])
@@ -127,6 +137,7 @@ class Lights:
         self.area_planar = bool((self.area_prims < geometry.num_planar).any())
         self.point_position, self.point_intensity = point_position, point_intensity
         self.sun_direction, self.sun_radiance, self.sun_cos_max = sun_direction, sun_radiance, sun_cos_max
+        self.sun_sin2, self.sun_h = self._sun_cone(sun_cos_max, sun_sin2)
         self.set_selection(self.power)
 
     def set_selection(self, weights: torch.Tensor) -> None:
@@ -154,6 +165,13 @@ class Lights:
         for e, ids in enumerate(self._area_prim_lists):
             self.prim_pdf_area[ids] = self.area_select[e] / self.emitter_area[e]
             self.prim_select[ids] = self.area_select[e]
+
+    @staticmethod
+    def _sun_cone(cos_max, sin2):
+        """``sin^2`` and ``1 - cos`` (as ``sin^2 / (1 + cos)``, accurate for tiny cones)."""
+        if sin2 is None:
+            sin2 = (1.0 - cos_max * cos_max).clamp_min(0.0)
+        return sin2, sin2 / (1.0 + cos_max)
 
     # -- choosing an emitter -------------------------------------------------
     def _choose(self, u0):
@@ -217,6 +235,9 @@ class Lights:
         w = v / d.clamp_min(1e-30)[:, None]
         cos_l = -dot(ny, w)
         facing = cos_l > 0
+        if self.two_sided:
+            facing = facing | (take(self.prim_two_sided, prim) & (cos_l < 0))
+            cos_l = cos_l.abs()
         # Area density P(emitter) / area turned into solid angle: * d^2 / cos (clamped: finite).
         # Rows facing away divide by 1, not 1e-30: a finite gradient for autograd (0 weight anyway).
         pdf_w = d2 / (take(self.area_over_select, li) * torch.where(facing, cos_l, 1.0).clamp_min(1e-30))
@@ -274,12 +295,12 @@ class Lights:
         """Direction towards the sun, uniform in its cone, and its density (with selection)."""
         to_sun = -take(self.sun_direction, si)
         s, t = coordinate_frame(to_sun)
-        cos_max = take(self.sun_cos_max, si)
-        z = 1.0 - u[:, 0] * (1.0 - cos_max)
-        r = torch.sqrt(torch.clamp(1.0 - z * z, min=0.0))
+        h = take(self.sun_h, si)                      # 1 - cos of the half-angle
+        sa = u[:, 0] * h                              # 1 - cos(theta), uniform in solid angle
+        r = torch.sqrt(sa * (2.0 - sa))               # sin(theta), accurate near the axis
         phi = 2.0 * math.pi * u[:, 1]
-        local = vec3(r * torch.cos(phi), r * torch.sin(phi), z)
-        pdf = 1.0 / (take(self.sun_inv_select, si) * (2.0 * math.pi) * (1.0 - cos_max))   # (N,)
+        local = vec3(r * torch.cos(phi), r * torch.sin(phi), 1.0 - sa)
+        pdf = 1.0 / (take(self.sun_inv_select, si) * (2.0 * math.pi) * h)   # (N,)
         return to_world(local, s, t, to_sun), pdf
 
     # -- densities and emission for directions found by BSDF sampling -----------
@@ -307,19 +328,26 @@ class Lights:
         return self.pdf_li_area(p_prev, y, ny, prim) * cos_l / d2.clamp_min(1e-30)
 
     def emitted(self, prim, ny, wo) -> torch.Tensor:
-        """Radiance ``(N, 3)`` leaving ``prim`` towards ``wo`` (front side only)."""
-        return take(self.prim_radiance, prim) * (dot(ny, wo) > 0)[:, None]
+        """Radiance ``(N, 3)`` leaving ``prim`` towards ``wo`` (front side only, unless
+        the light is two-sided)."""
+        cos = dot(ny, wo)
+        if self.two_sided:
+            return take(self.prim_radiance, prim) * ((cos > 0) | (
+                take(self.prim_two_sided, prim) & (cos < 0)))[:, None]
+        return take(self.prim_radiance, prim) * (cos > 0)[:, None]
 
     def sun_escaped(self, d: torch.Tensor):
         """Sun radiance ``(N, 3)`` seen along escaping directions ``d``, and the NEE density ``(N,)``."""
         le = torch.zeros_like(d)
         pdf = torch.zeros_like(d[:, 0])
         for i in range(self.n_sun):   # a scene has one or two suns: a loop over lights, not rays
-            cos_max = float(self.sun_cos_max[i])
-            inside = dot(d, -self.sun_direction[i]) >= cos_max
+            to_sun = -self.sun_direction[i]
+            # Inside the cone by the sine (|d x s|^2 <= sin^2): a cosine near 1 has no digits left.
+            cr = torch.linalg.cross(d, to_sun.expand_as(d), dim=-1)
+            inside = (dot(d, to_sun) > 0) & (dot(cr, cr) <= self.sun_sin2[i])
             le = le + torch.where(inside[:, None], self.sun_radiance[i], torch.zeros_like(le))
             inv = float(self.sun_inv_select[i])
-            pdf = pdf + inside.to(d.dtype) / (inv * 2.0 * math.pi * (1.0 - cos_max))
+            pdf = pdf + inside.to(d.dtype) / (inv * 2.0 * math.pi * float(self.sun_h[i]))
         return le, pdf
 
     # -- light tracing -------------------------------------------------------
@@ -330,6 +358,8 @@ class Lights:
         the direction, ``beta0 (N, 3)`` the weight of the vertex on the light
         (``L / p_A`` for area lights: radiance over position density), ``beta1 (N, 3)``
         the weight after choosing the direction (flux per sample), and ``is_area (N,)``.
+        A two-sided light picks its side with probability 1/2 (from ``u[:, 3]``, reused):
+        ``ny`` is that side's normal, and both weights double.
         """
         n = u.shape[0]
         e, u0 = self._choose(u[:, 0])
@@ -338,10 +368,18 @@ class Lights:
         ny, w, beta0, beta1 = torch.zeros_like(y), torch.zeros_like(y), torch.zeros_like(y), torch.zeros_like(y)
         if "area" in kinds and self.n_area:
             li = loc.clamp(max=max(self.n_area - 1, 0))
-            _, ya, na = self._area_point(li.to(u.dtype), u0, u[:, 1:3], spheres)
-            s, t = coordinate_frame(na)
-            wa = to_world(square_to_cosine_hemisphere(u[:, 3:5]), s, t, na)
+            prim, ya, na = self._area_point(li.to(u.dtype), u0, u[:, 1:3], spheres)
+            ud = u[:, 3:5]
             b0 = self.area_radiance[li] * self.area_over_select[li][:, None]
+            if self.two_sided:
+                two = take(self.prim_two_sided, prim)
+                back = two & (ud[:, 0] < 0.5)
+                x = torch.where(ud[:, 0] < 0.5, 2.0 * ud[:, 0], 2.0 * ud[:, 0] - 1.0)
+                ud = torch.stack([torch.where(two, x.clamp(max=1.0 - 1e-7), ud[:, 0]), ud[:, 1]], -1)
+                na = torch.where(back[:, None], -na, na)
+                b0 = b0 * (1.0 + two.to(u.dtype))[:, None]       # the side's probability 1/2
+            s, t = coordinate_frame(na)
+            wa = to_world(square_to_cosine_hemisphere(ud), s, t, na)
             m = (kind == AREA)[:, None]
             y, ny, w = torch.where(m, ya, y), torch.where(m, na, ny), torch.where(m, wa, w)
             beta0 = torch.where(m, b0, beta0)

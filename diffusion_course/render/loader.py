@@ -1,22 +1,25 @@
-"""Scene files (YAML or JSON) to :class:`~.scene.Scene`, validated on load.
+"""Scene files (YAML, JSON or Mitsuba 3 XML) to :class:`~.scene.Scene`, validated on load.
 
 The only place where names map to constructors. A scene file has the keys
 
-``camera``: ``position, target, up, fov`` (degrees, horizontal), ``resolution: [w, h]``;
+``camera``: ``position, target, up, fov`` (degrees), ``fov_axis`` (``x`` (default),
+    ``y``, ``diagonal``, ``smaller``, ``larger``: the axis ``fov`` is measured along), ``resolution: [w, h]``;
 ``materials``: name -> ``{type: diffuse|mirror|dielectric|roughconductor, ...}``
-    (``reflectance``; ``ior``; ``alpha, eta, k``; optional ``normal_waves``:
+    (``reflectance``; ``ior`` and ``ext_ior`` (default 1); ``alpha, eta, k``; optional ``normal_waves``:
     list of ``{amplitude, wavelength, direction: [x, y, z], phase}``);
-``shapes``: list of ``{type: rectangle|cube|sphere|mesh, material, emission?, flip?, ...}``
+``shapes``: list of ``{type: rectangle|cube|sphere|mesh|obj|ply, material, emission?,
+    two_sided? (an emitter lighting both sides; default its front only), flip?, ...}``
     (rectangle: ``to_world`` applied to Mitsuba's ``[-1, 1]^2`` square with normal
     ``+z``, or ``origin, edge1, edge2``; cube: ``to_world`` of ``[-1, 1]^3``;
-    sphere: ``center, radius`` (both required); mesh: ``vertices, faces`` (+ ``to_world``));
+    sphere: ``center, radius`` (both required); mesh: ``vertices, faces`` (+ ``to_world``);
+    obj / ply: ``filename`` (relative to the scene file; + ``to_world``), read by ``meshio.py``);
 ``lights`` (optional): ``{type: point, position, intensity}`` or
     ``{type: sun, direction (of travel), irradiance, angular_diameter (degrees)}``;
 ``render`` (optional): ``max_depth`` (path segments), ``rr_depth``, ``mcmc`` (settings of
     the Markov-chain integrators, ``pss_kernels.MCMCOptions``).
 
 ``to_world`` is a list of ``{translate: [x, y, z]}``, ``{rotate: {axis, angle}}``,
-``{scale: s or [sx, sy, sz]}`` composed left to right as matrices (so the last
+``{scale: s or [sx, sy, sz]}``, ``{matrix: [16 numbers, row-major]}`` composed left to right as matrices (so the last
 one acts first on points, like Mitsuba's ``T.translate(..).rotate(..).scale(..)``).
 Every error is a ``ValueError`` naming the entry and key.
 """
@@ -25,6 +28,7 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
 from pathlib import Path
 
 import torch
@@ -35,6 +39,7 @@ from .camera import PinholeCamera
 from .geometry import Geometry
 from .lights import Lights
 from .materials import KINDS, MaterialTable
+from .meshio import read_mesh
 from .pss_kernels import MCMCOptions
 from .scene import NormalWaves, Scene
 
@@ -43,7 +48,7 @@ __all__ = ["load_scene", "scene_from_dict"]
 _MATERIAL_KEYS = {
     "diffuse": {"reflectance"},
     "mirror": {"reflectance"},
-    "dielectric": {"ior"},
+    "dielectric": {"ior", "ext_ior"},
     "roughconductor": {"alpha", "eta", "k", "reflectance"},
 }
 
@@ -84,7 +89,7 @@ def _transform(where, ops):
     for i, op in enumerate(ops):
         w = f"{where}[{i}]"
         if not isinstance(op, dict) or len(op) != 1:
-            raise ValueError(f"{w}: expected one of translate/rotate/scale")
+            raise ValueError(f"{w}: expected one of translate/rotate/scale/matrix")
         (kind, val), = op.items()
         t = torch.eye(4, dtype=torch.float64)
         if kind == "translate":
@@ -94,6 +99,15 @@ def _transform(where, ops):
             if min(abs(x) for x in s) == 0.0:     # (tiny is fine: scenes of any size)
                 raise ValueError(f"{w}.scale: zero scale makes the shape degenerate")
             t[:3, :3] = torch.diag(torch.tensor(s, dtype=torch.float64))
+        elif kind == "matrix":
+            if (not isinstance(val, list) or len(val) != 16
+                    or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in val)):
+                raise ValueError(f"{w}.matrix: expected 16 numbers (row-major 4x4)")
+            t = torch.tensor(val, dtype=torch.float64).reshape(4, 4)
+            if not bool(torch.isfinite(t).all()) or t[3].tolist() != [0, 0, 0, 1]:
+                raise ValueError(f"{w}.matrix: expected finite numbers with last row 0 0 0 1")
+            if float(torch.det(t[:3, :3])) == 0.0:
+                raise ValueError(f"{w}.matrix: singular matrix makes the shape degenerate")
         elif kind == "rotate":
             _keys(f"{w}.rotate", val, (), ("axis", "angle"))
             axis = torch.tensor(_vec3(f"{w}.rotate.axis", val["axis"]), dtype=torch.float64)
@@ -129,45 +143,90 @@ _CUBE = [((-1, -1, 1), (2, 0, 0), (0, 2, 0)), ((-1, -1, -1), (0, 2, 0), (2, 0, 0
 _CUBE_SLAB_ORDER = (3, 2, 5, 4, 1, 0)
 
 
-def _planar_faces(where, shape):
-    """List of (origin, e1, e2, is_triangle) in float64 for a planar shape entry."""
+def _mesh_block(where, m, verts, faces, from_file):
+    """Triangles ``(q, e1, e2)`` ``(F, 3)`` each of a mesh with ``to_world`` matrix ``m``.
+
+    Inline meshes (``from_file=False``) name their bad face in the error; a
+    degenerate triangle in a mesh file is dropped with a warning (scanned meshes
+    often hold a few), an inline one is an error.
+    """
+    v = torch.as_tensor(verts, dtype=torch.float64)
+    f = torch.as_tensor(faces, dtype=torch.long)
+    v = _apply(m, v)
+    q = v[f[:, 0]]
+    e1, e2 = v[f[:, 1]] - q, v[f[:, 2]] - q
+    bad = torch.linalg.cross(e1, e2).norm(dim=-1) <= 1e-10 * e1.norm(dim=-1) * e2.norm(dim=-1)
+    if bool(bad.any()):
+        j = int(bad.nonzero()[0])
+        if not from_file:
+            raise ValueError(f"{where}.faces[{j}]: zero-area (degenerate) shape")
+        warnings.warn(f"{where}: {int(bad.sum())} zero-area (degenerate) triangles dropped, "
+                      f"the first faces[{j}]", stacklevel=4)
+        keep = ~bad
+        if not bool(keep.any()):
+            raise ValueError(f"{where}: every triangle is degenerate")
+        q, e1, e2 = q[keep], e1[keep], e2[keep]
+    return q, e1, e2
+
+
+def _inline_mesh(where, shape):
+    verts, tris = shape["vertices"], shape["faces"]
+    if not isinstance(verts, list) or not isinstance(tris, list) or not tris:
+        raise ValueError(f"{where}: vertices and faces must be non-empty lists")
+    v = [_vec3(f"{where}.vertices[{i}]", x) for i, x in enumerate(verts)]
+    for j, f in enumerate(tris):
+        if (not isinstance(f, list) or len(f) != 3
+                or not all(isinstance(i, int) and not isinstance(i, bool) and 0 <= i < len(v)
+                           for i in f)):
+            raise ValueError(f"{where}.faces[{j}]: expected 3 vertex indices in [0, {len(v)})")
+    return v, tris
+
+
+def _planar_faces(where, shape, base_dir=None):
+    """A block ``(origin, e1, e2, is_triangle)`` of ``(k, 3)`` float64 tensors and a
+    bool: the planar primitives of a shape entry."""
     kind = shape["type"]
     m = _transform(f"{where}.to_world", shape.get("to_world", []))
     flipped_by_m = bool(torch.det(m[:3, :3]) < 0)
+    if kind in ("mesh", "obj", "ply"):
+        if kind == "mesh":
+            q, e1, e2 = _mesh_block(where, m, *_inline_mesh(where, shape), from_file=False)
+        else:
+            path = Path(shape["filename"])
+            if not path.is_absolute() and base_dir is not None:
+                path = Path(base_dir) / path
+            if path.suffix.lower() != "." + kind:
+                raise ValueError(f"{where}.filename: a {kind} shape needs a .{kind} file, got {path.name}")
+            try:
+                verts, tris = read_mesh(path)
+            except OSError as err:
+                raise ValueError(f"{where}.filename: cannot read {path} ({err})") from None
+            q, e1, e2 = _mesh_block(where, m, verts, tris, from_file=True)
+        return q, e1, e2, True
     faces = []
     if kind == "rectangle":
         if "origin" in shape:
             q, e1, e2 = (torch.tensor(_vec3(f"{where}.{k}", shape[k]), dtype=torch.float64)
                          for k in ("origin", "edge1", "edge2"))
-            faces.append((_apply(m, q), _apply(m, e1, True), _apply(m, e2, True), False))
+            faces.append((_apply(m, q), _apply(m, e1, True), _apply(m, e2, True)))
         else:
             faces.append((_apply(m, (-1, -1, 0)), _apply(m, (2, 0, 0), True),
-                          _apply(m, (0, 2, 0), True), False))
+                          _apply(m, (0, 2, 0), True)))
     elif kind == "cube":
         for q, e1, e2 in _CUBE:
-            faces.append((_apply(m, q), _apply(m, e1, True), _apply(m, e2, True), False))
-    elif kind == "mesh":
-        verts, tris = shape["vertices"], shape["faces"]
-        if not isinstance(verts, list) or not isinstance(tris, list) or not tris:
-            raise ValueError(f"{where}: vertices and faces must be non-empty lists")
-        v = [_apply(m, _vec3(f"{where}.vertices[{i}]", x)) for i, x in enumerate(verts)]
-        for j, f in enumerate(tris):
-            if (not isinstance(f, list) or len(f) != 3
-                    or not all(isinstance(i, int) and 0 <= i < len(v) for i in f)):
-                raise ValueError(f"{where}.faces[{j}]: expected 3 vertex indices in [0, {len(v)})")
-            faces.append((v[f[0]], v[f[1]] - v[f[0]], v[f[2]] - v[f[0]], True))
+            faces.append((_apply(m, q), _apply(m, e1, True), _apply(m, e2, True)))
     out = []
-    for j, (q, e1, e2, tri) in enumerate(faces):
+    for q, e1, e2 in faces:
         # Relative to the edges' own lengths (collinear or zero edges), so a tiny
         # shape is fine; what float32 cannot resolve at the scene's size is
         # caught once the scene's extent is known (scene_from_dict).
         if torch.linalg.cross(e1, e2).norm() <= 1e-10 * float(e1.norm() * e2.norm()):
-            raise ValueError(f"{where}" + (f".faces[{j}]" if kind == "mesh" else "")
-                             + ": zero-area (degenerate) shape")
-        if flipped_by_m and kind != "mesh":
+            raise ValueError(f"{where}: zero-area (degenerate) shape")
+        if flipped_by_m:
             e1, e2 = e2, e1          # a mirroring transform must not turn the normal inside out
-        out.append((q, e1, e2, tri))
-    return out
+        out.append((q, e1, e2))
+    q, e1, e2 = (torch.stack(x) for x in zip(*out))
+    return q, e1, e2, False
 
 
 # A length below RESOLVABLE times the scene's extent (its largest coordinate) is
@@ -178,15 +237,15 @@ RESOLVABLE = 1e-7
 
 def _check_resolvable(planar, spheres):
     """Named error for a primitive too small for float32 at the scene's extent."""
-    corners = [c for q, e1, e2, *_ in planar for c in (q, q + e1, q + e2, q + e1 + e2)]
-    mags = [float(torch.stack(corners).abs().max())] if corners else []
+    mags = [float(torch.stack([q, q + e1, q + e2, q + e1 + e2]).abs().max())
+            for q, e1, e2, *_ in planar]
     mags += [max(abs(x) for x in c) + r for c, r, *_ in spheres]
     extent = max(mags + [0.0])
-    for q, e1, e2, tri, *_, i in planar:
-        if torch.linalg.cross(e1, e2).norm() <= (RESOLVABLE * extent) ** 2:
+    for _, e1, e2, *_, i in planar:
+        if bool((torch.linalg.cross(e1, e2).norm(dim=-1) <= (RESOLVABLE * extent) ** 2).any()):
             raise ValueError(f"shapes[{i}]: zero-area (degenerate) shape at the scene's extent "
                              f"{extent:g} (float32 cannot resolve it)")
-    for c, r, *_, i in spheres:
+    for _, r, *_, i in spheres:
         if r <= RESOLVABLE * extent:
             raise ValueError(f"shapes[{i}].radius: zero-area (degenerate) sphere at the scene's "
                              f"extent {extent:g} (float32 cannot resolve it)")
@@ -202,7 +261,10 @@ def _material(where, d):
         p["reflectance"] = _vec3(f"{where}.reflectance", d.get("reflectance", 1.0 if kind != "diffuse"
                                                                 else 0.5), 0.0, 1.0)
     if kind == "dielectric":
-        p["ior"] = _num(f"{where}.ior", d.get("ior", 1.5), 0.0, 10.0, lo_open=True)
+        # The interface only sees the relative index interior / exterior (Mitsuba's
+        # int_ior / ext_ior): the renderer's media are all the exterior's.
+        ext = _num(f"{where}.ext_ior", d.get("ext_ior", 1.0), 0.0, 10.0, lo_open=True)
+        p["ior"] = _num(f"{where}.ior", d.get("ior", 1.5), 0.0, 10.0, lo_open=True) / ext
     if kind == "roughconductor":
         p["alpha"] = _num(f"{where}.alpha", d.get("alpha", 0.1), 1e-3, 1.0)
         p["eta"] = _vec3(f"{where}.eta", d.get("eta", 0.0), 0.0, 100.0)
@@ -221,8 +283,29 @@ def _material(where, d):
     return kind, p, waves
 
 
-def scene_from_dict(d: dict, device=None, dtype=torch.float32, name: str = "scene") -> Scene:
-    """Validate a scene description (the parsed file) and build the :class:`Scene`."""
+def _horizontal_fov(axis, fov, width, height):
+    """The horizontal field of view (degrees) of ``fov`` measured along ``axis``
+    (Mitsuba's ``fov_axis``: x, y, diagonal, smaller or larger)."""
+    axes = ("x", "y", "diagonal", "smaller", "larger")
+    if axis not in axes:
+        raise ValueError(f"camera.fov_axis: expected one of {list(axes)}, got {axis!r}")
+    if axis == "smaller":
+        axis = "x" if width <= height else "y"
+    elif axis == "larger":
+        axis = "x" if width >= height else "y"
+    along = {"x": width, "y": height, "diagonal": math.hypot(width, height)}[axis]
+    if axis == "x":
+        return fov
+    tan_x = math.tan(math.radians(fov) / 2) * width / along
+    return math.degrees(2 * math.atan(tan_x))
+
+
+def scene_from_dict(d: dict, device=None, dtype=torch.float32, name: str = "scene",
+                    base_dir=None) -> Scene:
+    """Validate a scene description (the parsed file) and build the :class:`Scene`.
+
+    ``base_dir``: the directory relative mesh file names are read from (the
+    scene file's; default the working directory)."""
     _keys("scene", d, ("lights", "render", "materials"), ("camera", "shapes"))
     kw = dict(device=device, dtype=dtype)
     # -- materials ---------------------------------------------------------
@@ -265,16 +348,19 @@ def scene_from_dict(d: dict, device=None, dtype=torch.float32, name: str = "scen
     shapes = d["shapes"]
     if not isinstance(shapes, list) or not shapes:
         raise ValueError("shapes: expected a non-empty list")
-    planar, spheres = [], []            # (entry data, material id, shape index)
+    planar, spheres = [], []            # (entry's primitives, material id, emission, shape index)
+    two_sided = set()                   # shape indices of two-sided emitters
+    num_planar = 0
     boxes = []                          # (world -> [-1, 1]^3 map (3, 4), face ids (6,))
     for i, s in enumerate(shapes):
         where = f"shapes[{i}]"
         kind = s.get("type") if isinstance(s, dict) else None
         extra = {"rectangle": ("to_world", "origin", "edge1", "edge2"), "cube": ("to_world",),
-                 "sphere": ("center", "radius"), "mesh": ("vertices", "faces", "to_world")}
+                 "sphere": ("center", "radius"), "mesh": ("vertices", "faces", "to_world"),
+                 "obj": ("filename", "to_world"), "ply": ("filename", "to_world")}
         if kind not in extra:
             raise ValueError(f"{where}.type: expected one of {sorted(extra)}, got {kind!r}")
-        _keys(where, s, extra[kind] + ("emission", "flip", "name"), ("type", "material"))
+        _keys(where, s, extra[kind] + ("emission", "two_sided", "flip", "name"), ("type", "material"))
         if s["material"] not in names:
             raise ValueError(f"{where}.material: unknown material {s['material']!r}")
         mat = names.index(s["material"])
@@ -282,6 +368,12 @@ def scene_from_dict(d: dict, device=None, dtype=torch.float32, name: str = "scen
         flip = s.get("flip", False)
         if not isinstance(flip, bool):
             raise ValueError(f"{where}.flip: expected true or false")
+        if not isinstance(s.get("two_sided", False), bool):
+            raise ValueError(f"{where}.two_sided: expected true or false")
+        if s.get("two_sided") and emission is None:
+            raise ValueError(f"{where}.two_sided: only an emitter (a shape with emission) is two-sided")
+        if s.get("two_sided"):
+            two_sided.add(i)
         if kind == "sphere":
             for key in ("radius", "center"):      # no silent unit sphere at the origin
                 if key not in s:
@@ -295,39 +387,48 @@ def scene_from_dict(d: dict, device=None, dtype=torch.float32, name: str = "scen
         else:
             if kind == "rectangle" and "origin" in s and not {"edge1", "edge2"} <= set(s):
                 raise ValueError(f"{where}: origin needs edge1 and edge2")
+            if kind in ("obj", "ply") and "filename" not in s:
+                raise ValueError(f"{where}.filename: missing (the {kind} file to read)")
             if kind == "cube":        # its faces, in _CUBE's order, also form one box
-                first = len(planar)
                 to_local = torch.linalg.inv(_transform(f"{where}.to_world", s.get("to_world", [])))
-                boxes.append((to_local[:3].tolist(), [first + j for j in _CUBE_SLAB_ORDER]))
-            for q, e1, e2, tri in _planar_faces(where, s):
-                if flip:
-                    e1, e2 = e2, e1
-                planar.append((q, e1, e2, tri, mat, emission, i))
+                boxes.append((to_local[:3].tolist(), [num_planar + j for j in _CUBE_SLAB_ORDER]))
+            q, e1, e2, tri = _planar_faces(where, s, base_dir)
+            if flip:
+                e1, e2 = e2, e1
+            planar.append((q, e1, e2, tri, mat, emission, i))
+            num_planar += q.shape[0]
     _check_resolvable(planar, spheres)
     t = lambda rows, shape: torch.tensor(rows, **kw).reshape((len(rows),) + shape)  # noqa: E731
-    e1 = t([p[1].tolist() for p in planar], (3,))
-    e2 = t([p[2].tolist() for p in planar], (3,))
+    cat = lambda k: (torch.cat([p[k] for p in planar]) if planar        # noqa: E731
+                     else torch.zeros(0, 3, dtype=torch.float64)).to(**kw)
+    sizes = [p[0].shape[0] for p in planar]
+    e1, e2 = cat(1), cat(2)
     n = torch.linalg.cross(e1, e2)
-    geom = Geometry(t([p[0].tolist() for p in planar], (3,)), e1, e2,
-                    torch.tensor([p[3] for p in planar], dtype=torch.bool, device=device).reshape(-1),
+    geom = Geometry(cat(0), e1, e2,
+                    torch.tensor([p[3] for p in planar], dtype=torch.bool, device=device).repeat_interleave(
+                        torch.tensor(sizes, dtype=torch.long, device=device)).reshape(-1),
                     n / n.norm(dim=-1, keepdim=True).clamp_min(1e-30),
                     t([s[0] for s in spheres], (3,)), t([s[1] for s in spheres], ()),
                     torch.tensor([s[2] for s in spheres], dtype=torch.bool, device=device).reshape(-1),
                     t([b[0] for b in boxes], (3, 4)) if boxes else None,
                     torch.tensor([b[1] for b in boxes], dtype=torch.long, device=device)
                     if boxes else None)
+    counts = sizes + [1] * len(spheres)
     prim_material = torch.tensor([p[4] for p in planar] + [s[3] for s in spheres],
-                                 dtype=torch.long, device=device)
+                                 dtype=torch.long, device=device).repeat_interleave(
+                                     torch.tensor(counts, dtype=torch.long, device=device))
     # Area lights: one per emitting shape entry, over all of its primitives.
-    emit = {}
-    for pid, entry in enumerate(planar + spheres):
+    emit, first = {}, 0
+    for entry, k in zip(planar + spheres, counts):
         if entry[-2] is not None:
-            emit.setdefault(entry[-1], (entry[-2], []))[1].append(pid)
+            emit.setdefault(entry[-1], (entry[-2], []))[1].extend(range(first, first + k))
+        first += k
     area_prims = [torch.tensor(ids, dtype=torch.long, device=device) for _, ids in emit.values()]
     area_rad = t([le for le, _ in emit.values()], (3,))
+    area_two = [i in two_sided for i in emit]
     # -- bounds (for the sun's light-tracing disk) -----------------------------
-    pts = [p[0] for p in planar] + [p[0] + p[1] + p[2] for p in planar]
-    pts = torch.stack(pts) if pts else torch.zeros(0, 3, dtype=torch.float64)
+    pts = torch.cat([x for q, e1, e2, *_ in planar for x in (q, q + e1, q + e2, q + e1 + e2)]) \
+        if planar else torch.zeros(0, 3, dtype=torch.float64)
     lo = [pts.min(0).values] if len(pts) else []
     hi = [pts.max(0).values] if len(pts) else []
     for c, r, *_ in spheres:
@@ -337,7 +438,7 @@ def scene_from_dict(d: dict, device=None, dtype=torch.float32, name: str = "scen
     center = (lo + hi) / 2
     bounds = (center.to(**kw), float((hi - lo).norm() / 2) * 1.01)   # relative: any scale
     # -- lights ----------------------------------------------------------------
-    pts_pos, pts_int, sun_dir, sun_rad, sun_cos = [], [], [], [], []
+    pts_pos, pts_int, sun_dir, sun_rad, sun_cos, sun_sin2 = [], [], [], [], [], []
     for i, light in enumerate(d.get("lights", []) or []):
         where = f"lights[{i}]"
         kind = light.get("type") if isinstance(light, dict) else None
@@ -358,15 +459,17 @@ def scene_from_dict(d: dict, device=None, dtype=torch.float32, name: str = "scen
             # irradiance E = pi L sin^2(alpha) on a plane facing the cone.
             sun_rad.append([e / (math.pi * math.sin(alpha) ** 2) for e in irr])
             sun_cos.append(math.cos(alpha))
+            sun_sin2.append(math.sin(alpha) ** 2)
         else:
             raise ValueError(f"{where}.type: expected 'point' or 'sun', got {kind!r}")
     lights = Lights(geom, area_prims, area_rad, t(pts_pos, (3,)), t(pts_int, (3,)),
-                    t(sun_dir, (3,)), t(sun_rad, (3,)), t(sun_cos, ()), bounds)
+                    t(sun_dir, (3,)), t(sun_rad, (3,)), t(sun_cos, ()), bounds, t(sun_sin2, ()),
+                    area_two)
     if lights.count == 0:
         raise ValueError("scene: no emitter (give a shape an 'emission' or add 'lights')")
     # -- camera and render settings ----------------------------------------------
     cam = d["camera"]
-    _keys("camera", cam, ("up",), ("position", "target", "fov", "resolution"))
+    _keys("camera", cam, ("up", "fov_axis"), ("position", "target", "fov", "resolution"))
     pos = _vec3("camera.position", cam["position"])
     tgt = _vec3("camera.target", cam["target"])
     up = _vec3("camera.up", cam.get("up", [0, 1, 0]))
@@ -380,6 +483,7 @@ def scene_from_dict(d: dict, device=None, dtype=torch.float32, name: str = "scen
     if (not isinstance(res, list) or len(res) != 2
             or not all(isinstance(r, int) and not isinstance(r, bool) and 0 < r <= 16384 for r in res)):
         raise ValueError(f"camera.resolution: expected [width, height] positive integers, got {res!r}")
+    fov = _horizontal_fov(cam.get("fov_axis", "x"), fov, *res)
     camera = PinholeCamera(pos, tgt, up, fov, res, **kw)
     rend = d.get("render", {}) or {}
     _keys("render", rend, ("max_depth", "rr_depth", "mcmc"))
@@ -394,15 +498,20 @@ def scene_from_dict(d: dict, device=None, dtype=torch.float32, name: str = "scen
 
 
 def load_scene(path, device=None, dtype=torch.float32) -> Scene:
-    """Read a ``.yaml``/``.yml``/``.json`` scene file and build the :class:`Scene`."""
+    """Read a ``.yaml``/``.yml``/``.json`` scene file, or a Mitsuba 3 ``.xml`` file
+    (``mitsuba_xml.py``: the subset this renderer draws), and build the :class:`Scene`."""
     path = Path(path)
+    if path.suffix.lower() == ".xml":
+        from .mitsuba_xml import xml_to_dict
+        return scene_from_dict(xml_to_dict(path), device=device, dtype=dtype, name=path.stem,
+                               base_dir=path.parent)
     text = path.read_text()
     if path.suffix.lower() == ".json":
         d = json.loads(text)
     elif path.suffix.lower() in (".yaml", ".yml"):
         d = read_yaml(path, "scene file")  # a syntax error names the file, line and column
     else:
-        raise ValueError(f"scene file {path}: expected .yaml, .yml or .json")
+        raise ValueError(f"scene file {path}: expected .yaml, .yml, .json or .xml")
     if not isinstance(d, dict):
         raise ValueError(f"scene file {path}: expected a mapping at the top level")
-    return scene_from_dict(d, device=device, dtype=dtype, name=path.stem)
+    return scene_from_dict(d, device=device, dtype=dtype, name=path.stem, base_dir=path.parent)
