@@ -26,7 +26,6 @@ gradient counts). Every name is validated with the key it came from.
 from __future__ import annotations
 
 import dataclasses
-import json
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path

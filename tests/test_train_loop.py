@@ -199,12 +199,12 @@ def test_ema_weights_are_kept_and_loaded(tmp_path):
 @pytest.mark.parametrize("schedule", ["constant", "cosine", "linear"])
 def test_learning_rate_schedules_follow_their_formulas(tmp_path, schedule):
     """torch.optim.lr_scheduler gives lr (s+1)/W * lr0 in the warm-up, then the decay."""
-    from diffusion_course.train.loop import _optimizer, _scheduler
+    from diffusion_course.train.schedule import build_optimizer, build_scheduler
 
     cfg = tiny(tmp_path, steps=20, warmup_steps=4, lr=0.1, lr_schedule=schedule,
                lr_final_ratio=0.2)
-    opt = _optimizer(cfg, [torch.nn.Parameter(torch.zeros(1))])
-    sched = _scheduler(cfg, opt)
+    opt = build_optimizer(cfg, [torch.nn.Parameter(torch.zeros(1))])
+    sched = build_scheduler(cfg, opt)
     lo, decay = 0.1 * 0.2, 20 - 4
     for s in range(20):
         lr = opt.param_groups[0]["lr"]

@@ -45,7 +45,6 @@ from typing import Callable
 import torch
 import yaml
 from torch import nn
-from torch.optim import lr_scheduler
 from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 from tqdm.auto import tqdm
 
@@ -54,7 +53,6 @@ from diffusion_course.models.registry import build_model
 from diffusion_course.errors import DivergenceError
 from diffusion_course.train.checkpoint import (
     atomic_write_text,
-    checkpoint_paths,
     load_latest,
     remove_stale_temporaries,
     save_checkpoint,
@@ -68,6 +66,7 @@ from diffusion_course.train.distributed import (
     shutdown_distributed,
 )
 from diffusion_course.train.divergence import LossBand
+from diffusion_course.train.schedule import build_optimizer, build_scheduler
 from diffusion_course.train.logbook import plot_curves, write_metrics
 
 __all__ = ["train", "TrainResult", "DivergenceError", "NonFiniteLossError", "LossOutOfBandError",
@@ -159,36 +158,6 @@ def _device(name: str, info: DistInfo) -> torch.device:
     if name == "mps" and not torch.backends.mps.is_available():
         raise ValueError("train.device: 'mps' asked for but it is not available")
     return torch.device(name)
-
-
-def _optimizer(cfg, params) -> torch.optim.Optimizer:
-    t = cfg.train
-    if t.optimizer == "adam":
-        return torch.optim.Adam(params, lr=t.lr, weight_decay=t.weight_decay)
-    if t.optimizer == "adamw":
-        return torch.optim.AdamW(params, lr=t.lr, weight_decay=t.weight_decay)
-    return torch.optim.SGD(params, lr=t.lr, weight_decay=t.weight_decay)
-
-
-def _scheduler(cfg, optimizer) -> lr_scheduler.LRScheduler | None:
-    """Linear warm-up over ``warmup_steps`` (lr (s+1)/W at step s), then the decay, or None."""
-    t = cfg.train
-    parts, milestones = [], []
-    if t.warmup_steps > 1:
-        parts.append(lr_scheduler.LinearLR(optimizer, start_factor=1.0 / t.warmup_steps,
-                                           end_factor=1.0, total_iters=t.warmup_steps - 1))
-    decay_steps = max(t.steps - t.warmup_steps, 1)
-    if t.lr_schedule == "cosine":
-        parts.append(lr_scheduler.CosineAnnealingLR(optimizer, T_max=decay_steps,
-                                                    eta_min=t.lr * t.lr_final_ratio))
-    elif t.lr_schedule == "linear":
-        parts.append(lr_scheduler.LinearLR(optimizer, start_factor=1.0,
-                                           end_factor=max(t.lr_final_ratio, 1e-12),
-                                           total_iters=decay_steps))
-    if len(parts) == 2:
-        milestones = [t.warmup_steps]
-        return lr_scheduler.SequentialLR(optimizer, parts, milestones=milestones)
-    return parts[0] if parts else None
 
 
 def _to_unit(x: torch.Tensor, pixel_range: str) -> torch.Tensor:
@@ -310,8 +279,8 @@ def _train(cfg: RunConfig, resume: bool, callback, info: DistInfo) -> TrainResul
         ema = AveragedModel(model, multi_avg_fn=get_ema_multi_avg_fn(t.ema_decay),
                             use_buffers=False).requires_grad_(False)
         ema.update_parameters(model)  # the average starts at the initial weights
-    optimizer = _optimizer(cfg, model.parameters())
-    scheduler = _scheduler(cfg, optimizer)
+    optimizer = build_optimizer(cfg, model.parameters())
+    scheduler = build_scheduler(cfg, optimizer)
     band = LossBand(t.divergence_sigmas, t.divergence_patience)
     run_dir = Path(cfg.out_dir)
     ckpt_path = run_dir / "checkpoint.pt"
@@ -330,7 +299,7 @@ def _train(cfg: RunConfig, resume: bool, callback, info: DistInfo) -> TrainResul
             scheduler.load_state_dict(ckpt["scheduler"])
         if ema is not None:
             ema.module.load_state_dict(ckpt["ema"])
-            ema.n_averaged.fill_(int(ckpt.get("ema_n", step + 1)))
+            ema.n_averaged.fill_(int(ckpt.get("ema_n") or ckpt["step"] + 1))
         if ckpt.get("band") is not None:
             band.load_state_dict(ckpt["band"])
         step, wall, records = ckpt["step"], ckpt["wall_time"], list(ckpt["records"])

@@ -1,10 +1,12 @@
 """Benchmark section ``ebm``: contrastive divergence with ULA, MALA and MH negatives.
 
 Part 1, 8 Gaussians: the committed ``configs/ebm_toy2d.yaml`` run through the
-shared training loop three times, changing only the negative sampler (ULA,
-MALA, random-walk MH, each at its config step size). Every evaluation logs
-KL(true || model) on the 180 x 180 grid over [-4, 4]^2 against training wall
-time. Figures: the curves; the true density beside the three learned ones;
+shared training loop for each negative sampler (ULA, MALA, random-walk MH,
+each at its config step size) and each of ``SEEDS`` seeds. Every evaluation
+logs KL(true || model) on the 180 x 180 grid over [-4, 4]^2 against training
+wall time. The KL swings from one evaluation to the next, so a run's headline
+is the median of its last five evaluations, and the table reports the median
+over seeds with its range (``_headline.py``). Figures: the curves; the true density beside the three learned ones;
 samples of each model.
 
 Part 2, digits: ``configs/ebm_digits.yaml`` through the same loop; the Fréchet
@@ -25,6 +27,8 @@ import time
 import warnings
 from pathlib import Path
 
+import sys
+
 import torch
 
 from diffusion_course.data import toy_density
@@ -34,7 +38,13 @@ from diffusion_course.atomic import atomic_save_figure
 from diffusion_course.train.checkpoint import atomic_write_text
 from diffusion_course.train.sample import image_grid
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _headline import fmt_spread, over_seeds, tail_median  # noqa: E402
+
 ROOT = Path(__file__).resolve().parents[2]
+SEEDS = 5  # headline statistics need at least five
+TAIL = 5  # evaluations per run in its headline median
 SAMPLERS = {  # name -> overrides; step sizes are each kernel's own scale (see the config)
     "ULA": ["model.sampler=ula", "model.step_size=0.02"],
     "MALA": ["model.sampler=mala", "model.step_size=0.05"],
@@ -55,18 +65,34 @@ def _toy(out_dir: Path, quick: bool) -> tuple[str, dict]:
     steps = 150 if quick else 1500
     runs, models = {}, {}
     for name, overrides in SAMPLERS.items():
-        with tempfile.TemporaryDirectory() as tmp:
-            result, seconds, notes = _run("ebm_toy2d.yaml", [f"train.steps={steps}", *overrides], tmp)
-        records = result.records
-        runs[name] = {"overrides": overrides, "total_seconds": seconds, "warnings": notes,
-                      "wall_time": [r["wall_time"] for r in records],
-                      "step": [r["step"] for r in records],
-                      "grid_kl": [r["grid_kl"] for r in records],
-                      "grid_nll": [r["grid_nll"] for r in records],
-                      "final_grid_kl": records[-1]["grid_kl"],
-                      "seconds_per_step": records[-1]["wall_time"] / max(records[-1]["step"], 1)}
-        models[name] = result.model
-    atomic_write_text(out_dir / "ebm_toy2d.json", json.dumps({"steps": steps, "runs": runs}, indent=1))
+        per_seed = []
+        for seed in range(SEEDS):
+            with tempfile.TemporaryDirectory() as tmp:
+                result, seconds, notes = _run("ebm_toy2d.yaml", [f"train.steps={steps}",
+                                                                 f"train.seed={seed}", *overrides], tmp)
+            records = result.records
+            per_seed.append({"seed": seed, "total_seconds": seconds, "warnings": notes,
+                             "wall_time": [r["wall_time"] for r in records],
+                             "step": [r["step"] for r in records],
+                             "grid_kl": [r["grid_kl"] for r in records],
+                             "grid_nll": [r["grid_nll"] for r in records],
+                             "final_grid_kl": records[-1]["grid_kl"],
+                             "tail_median_grid_kl": tail_median([r["grid_kl"] for r in records], TAIL),
+                             "seconds_per_step": records[-1]["wall_time"] / max(records[-1]["step"], 1)})
+            print(f"  ebm {name} seed {seed}: KL median of last {TAIL} evaluations "
+                  f"{per_seed[-1]['tail_median_grid_kl']:.3f}", flush=True)
+            if seed == 0:
+                models[name] = result.model
+        first = per_seed[0]
+        runs[name] = {"overrides": overrides, "seeds": per_seed,
+                      "headline_grid_kl": over_seeds([r["tail_median_grid_kl"] for r in per_seed]),
+                      "final_grid_kl_over_seeds": over_seeds([r["final_grid_kl"] for r in per_seed]),
+                      # seed 0's curve, for the figures
+                      "wall_time": first["wall_time"], "grid_kl": first["grid_kl"],
+                      "final_grid_kl": first["final_grid_kl"],
+                      "seconds_per_step": sum(r["seconds_per_step"] for r in per_seed) / SEEDS}
+    atomic_write_text(out_dir / "ebm_toy2d.json", json.dumps(
+        {"steps": steps, "seeds": SEEDS, "tail": TAIL, "runs": runs}, indent=1))
 
     import matplotlib
 
@@ -75,7 +101,9 @@ def _toy(out_dir: Path, quick: bool) -> tuple[str, dict]:
 
     fig, ax = plt.subplots(figsize=(5.5, 3.8))
     for name, run in runs.items():
-        ax.plot(run["wall_time"], run["grid_kl"], marker="o", ms=3, label=name)
+        line, = ax.plot(run["wall_time"], run["grid_kl"], marker="o", ms=3, label=f"{name} (seed 0)")
+        for other in run["seeds"][1:]:
+            ax.plot(other["wall_time"], other["grid_kl"], color=line.get_color(), alpha=0.3, lw=0.8)
     ax.set_yscale("log")
     ax.set_xlabel("training wall time (s)")
     ax.set_ylabel("KL(true || model), 180x180 grid")
@@ -91,7 +119,7 @@ def _toy(out_dir: Path, quick: bool) -> tuple[str, dict]:
     fig, axes = plt.subplots(1, len(panels), figsize=(3.0 * len(panels), 3.2))
     for ax, (name, grid) in zip(axes, panels):
         ax.imshow(grid.T.numpy(), origin="lower", extent=box, cmap="viridis")  # [ix, iy] -> rows y
-        kl = "" if name == "true" else f"\nKL {runs[name]['final_grid_kl']:.3f}"
+        kl = "" if name == "true" else f"\nKL {runs[name]['final_grid_kl']:.3f} (seed 0)"
         ax.set_title(f"{name}{kl}", fontsize=9)
         ax.set_xticks([])
         ax.set_yticks([])
@@ -110,17 +138,21 @@ def _toy(out_dir: Path, quick: bool) -> tuple[str, dict]:
     atomic_save_figure(fig, out_dir / "ebm_samples_toy2d.png", dpi=100)
 
     rows = "\n".join(
-        f"| {n} | {' '.join(r['overrides'])} | {r['final_grid_kl']:.3f} | "
-        f"{min(r['grid_kl']):.3f} | {1e3 * r['seconds_per_step']:.1f} | {r['wall_time'][-1]:.0f} |"
+        f"| {n} | {' '.join(r['overrides'])} | {fmt_spread(r['headline_grid_kl'])} | "
+        f"{fmt_spread(r['final_grid_kl_over_seeds'])} | {1e3 * r['seconds_per_step']:.1f} |"
         for n, r in runs.items())
-    text = (f"### 8 Gaussians, {steps} CD steps per sampler\n\n"
-            "| negatives | overrides of configs/ebm_toy2d.yaml | final KL | best KL | ms / step | "
-            "train s |\n|---|---|---|---|---|---|\n" + rows + "\n\n"
+    text = (f"### 8 Gaussians, {steps} CD steps per sampler, {SEEDS} seeds\n\n"
+            f"KL(true || model) on the grid. Headline: per run the median of its last {TAIL} "
+            "evaluations (the KL swings between evaluations), then the median over seeds "
+            "[min, max]; beside it the same statistics of the single final evaluation.\n\n"
+            f"| negatives | overrides of configs/ebm_toy2d.yaml | KL, median of last {TAIL} evals | "
+            "final KL | ms / step |\n|---|---|---|---|---|\n" + rows + "\n\n"
             "![KL against wall time](ebm_kl_vs_time.png)\n\n"
             "`ebm_kl_vs_time.png`: KL(true || model) on the grid (log scale) against training "
-            "wall time, one curve per negative sampler. `ebm_density.png`: the true density, "
-            "then each learned exp(f) normalized on the same cells. `ebm_samples_toy2d.png`: "
-            "1000 samples of each model, chains from uniform noise.\n")
+            "wall time, seed 0 marked and the other seeds faint, one colour per negative "
+            "sampler. `ebm_density.png`: the true density, then each learned exp(f) (seed 0) "
+            "normalized on the same cells. `ebm_samples_toy2d.png`: 1000 samples of each seed-0 "
+            "model, chains from uniform noise.\n")
     return text, runs
 
 
@@ -170,9 +202,10 @@ def run(out_dir: Path, quick: bool = False) -> str:
     torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "1")))
     toy_text, runs = _toy(out_dir, quick)
     digits_text = _digits(out_dir, quick)
-    best = min(runs, key=lambda n: runs[n]["final_grid_kl"])
-    finite = all(math.isfinite(r["final_grid_kl"]) for r in runs.values())
-    summary = (f"Lowest final KL: {best} ({runs[best]['final_grid_kl']:.3f}). " if finite else "")
+    best = min(runs, key=lambda n: runs[n]["headline_grid_kl"]["median"])
+    finite = all(math.isfinite(r["headline_grid_kl"]["median"]) for r in runs.values())
+    summary = (f"Lowest headline KL: {best} ({fmt_spread(runs[best]['headline_grid_kl'])}). "
+               if finite else "")
     return ("## Energy-based models (contrastive divergence)\n\n"
             "The EBM p(x) = exp(f(x))/Z is trained by contrastive divergence; the negatives are "
             "drawn by the sampler core's kernels with the EBM as target (8 Gaussians: persistent "

@@ -1,7 +1,9 @@
-"""SGLD benchmark section: the four worked problems, run once, side by side.
+"""SGLD benchmark section: the four worked problems, side by side.
 
 * mixture: time for SGLD to reach a total variation of 0.2 against the exact
-  grid posterior (the paper's schedule, batch 1, and the same with batch 10);
+  grid posterior (the paper's schedule, batch 1, and the same with batch 10),
+  over ``SEEDS`` seeds: the headline is the median with its range
+  (``_headline.py``); the figures are seed 0's;
 * linreg: covariance inflation at constant steps, measured against the closed form;
 * bnn: SGLD and SGHMC ensembles against SGD/MAP trained for the same wall time
   (accuracy, NLL, ECE);
@@ -18,9 +20,17 @@ import os
 import time
 from pathlib import Path
 
+import sys
+
 import torch
 
 from diffusion_course.bayes import bnn, linreg, mixture, wells
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _headline import fmt_spread, over_seeds  # noqa: E402
+
+SEEDS = 5  # headline statistics need at least five
 
 
 def _fmt(v, digits=3):
@@ -37,13 +47,34 @@ def run(out_dir: Path, quick: bool = False) -> str:
 
     # -- 1. mixture --------------------------------------------------------------------------
     mix_cfg = mixture.MixtureConfig(num_steps=steps(10000), burn_in=steps(500))
-    mix = {"SGLD batch 1 (paper)": mixture.run(mix_cfg, out_dir, prefix="sgld_")}
-    mix["SGLD batch 10"] = mixture.run(dataclasses.replace(mix_cfg, batch_size=10))
+    settings = {"SGLD batch 1 (paper)": mix_cfg,
+                "SGLD batch 10": dataclasses.replace(mix_cfg, batch_size=10)}
+    mix, mix_stats = {}, {}
+    for label, cfg in settings.items():
+        per_seed = []
+        for seed in range(SEEDS):
+            paper_figures = seed == 0 and label.endswith("(paper)")
+            r = mixture.run(dataclasses.replace(cfg, seed=seed), out_dir if paper_figures else None,
+                            prefix="sgld_")
+            per_seed.append(r)
+            print(f"  sgld mixture {label} seed {seed}: final TV {r['final_tv']:.3f}", flush=True)
+        mix[label] = per_seed[0]
+        hit = [r["time_to_tv_target_s"] for r in per_seed]
+        mix_stats[label] = {
+            "final_tv": over_seeds([r["final_tv"] for r in per_seed]),
+            "time_to_tv_target_s": over_seeds([math.inf if h is None else h for h in hit]),
+            "reached_target": sum(h is not None for h in hit),
+            "sampling_time_s": over_seeds([r["sampling_time_s"] for r in per_seed])}
     mix_rows = "\n".join(
         f"| {label} | {r['config']['chains']} | {r['config']['num_steps']} | "
-        f"{_fmt(r['time_to_tv_target_s'])} | {r['final_tv']:.3f} | {r['sampling_time_s']:.1f} | "
+        f"{fmt_spread(mix_stats[label]['time_to_tv_target_s'], 2)}, reached by "
+        f"{mix_stats[label]['reached_target']}/{SEEDS} | {fmt_spread(mix_stats[label]['final_tv'])} | "
+        f"{mix_stats[label]['sampling_time_s']['median']:.1f} | "
         f"{r['sgld_mode_a_mass']:.3f} (exact {r['exact_mode_a_mass']:.3f}) |"
         for label, r in mix.items())
+    from diffusion_course.atomic import atomic_write_json
+
+    atomic_write_json(out_dir / "sgld_mixture_seeds.json", {"seeds": SEEDS, "stats": mix_stats})
 
     # -- 2. linear regression -----------------------------------------------------------------
     lin = linreg.run(linreg.LinRegConfig(num_steps=steps(2000), burn_in=steps(200)), out_dir,
@@ -85,9 +116,11 @@ also runnable alone with `python scripts/sgld.py --config configs/sgld_<name>.ya
 {paper['config']['lr_start']} → {paper['config']['lr_end']} (γ = 0.55), burn-in
 {paper['config']['burn_in']} steps; total variation of the pooled histogram against the exact
 posterior on a {paper['config']['resolution']}² grid over θ1 ∈ [−1.5, 2.5], θ2 ∈ [−3, 3].
-Mode A is θ2 > 0.
+Mode A is θ2 > 0. Each setting ran with {SEEDS} seeds (the chains' noise and starts; the
+data set is fixed): TVs are the median [min, max] over seeds, times to TV 0.2 the same over the seeds that reached
+it (how many did is beside them), the sampling time the median, the mode-A mass seed 0's.
 
-| run | chains | steps | time to TV ≤ 0.2 (s) | final TV | sampling time (s) | mode-A mass |
+| run | chains | steps | time to TV ≤ 0.2 (s) | final TV | sampling time (s) | mode-A mass (seed 0) |
 |---|---|---|---|---|---|---|
 {mix_rows}
 
