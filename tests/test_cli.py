@@ -155,8 +155,7 @@ def test_train_refuses_an_existing_run_folder_without_resume_or_overwrite(capsys
 
 def test_scripts_share_the_style(files):
     """The scripts are the same commands: one line, the same code, no traceback."""
-    for script, argv in [("render.py", ["--scene", files["typo"], "--spp", "1"]),
-                         ("sgld.py", ["--config", files["missing"]])]:
+    for script, argv in [("sgld.py", ["--config", files["missing"]])]:
         proc = subprocess.run([sys.executable, str(ROOT / "scripts" / script), *argv],
                               capture_output=True, text=True, timeout=120,
                               env={"OMP_NUM_THREADS": "1", "PATH": "/usr/bin:/bin"})

@@ -1,6 +1,7 @@
 """Checkpoints that survive anything: rotation, verified loads, fallback, stale temporaries."""
 
 import os
+import shutil
 
 import pytest
 import torch
@@ -45,14 +46,22 @@ def _damage(path, how):
         torch.save(ck, path)
 
 
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """One short run, trained once; each case damages its own copy."""
+    folder = tmp_path_factory.mktemp("trained")
+    train(build_config(raw(folder, steps=4, keep_checkpoints=1)))
+    return folder / "checkpoint.pt"
+
+
 @pytest.mark.parametrize("how,message", [("truncated", "truncated or not a checkpoint"),
                                          ("empty", "is empty"),
                                          ("random", "truncated or not a checkpoint"),
                                          ("flipped", "do not match the SHA-256 digest")])
-def test_an_unreadable_checkpoint_is_a_named_error_with_its_own_code(tmp_path, capsys, how,
-                                                                     message):
-    train(build_config(raw(tmp_path, steps=4, keep_checkpoints=1)))
+def test_an_unreadable_checkpoint_is_a_named_error_with_its_own_code(tmp_path, capsys, trained,
+                                                                     how, message):
     ck = tmp_path / "checkpoint.pt"
+    shutil.copy(trained, ck)
     _damage(ck, how)
     with pytest.raises(CheckpointError, match=message):
         load_checkpoint(ck, training=True)
