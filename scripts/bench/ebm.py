@@ -5,7 +5,8 @@ shared training loop for each negative sampler (ULA, MALA, random-walk MH,
 each at its config step size) and each of ``SEEDS`` seeds. Every evaluation
 logs KL(true || model) on the 180 x 180 grid over [-4, 4]^2 against training
 wall time. The KL swings from one evaluation to the next, so a run's headline
-is the median of its last five evaluations, and the table reports the median
+is the median of its last five evaluations (of the second half of training),
+and the table reports the median
 over seeds with its range (``_headline.py``). Figures: the curves; the true density beside the three learned ones;
 samples of each model.
 
@@ -77,7 +78,9 @@ def _toy(out_dir: Path, quick: bool) -> tuple[str, dict]:
                              "grid_kl": [r["grid_kl"] for r in records],
                              "grid_nll": [r["grid_nll"] for r in records],
                              "final_grid_kl": records[-1]["grid_kl"],
-                             "tail_median_grid_kl": tail_median([r["grid_kl"] for r in records], TAIL),
+                             # the last TAIL evaluations of the second half of training
+                             "tail_median_grid_kl": tail_median(
+                                 [r["grid_kl"] for r in records if r["step"] >= steps / 2], TAIL),
                              "seconds_per_step": records[-1]["wall_time"] / max(records[-1]["step"], 1)})
             print(f"  ebm {name} seed {seed}: KL median of last {TAIL} evaluations "
                   f"{per_seed[-1]['tail_median_grid_kl']:.3f}", flush=True)
@@ -143,7 +146,7 @@ def _toy(out_dir: Path, quick: bool) -> tuple[str, dict]:
         for n, r in runs.items())
     text = (f"### 8 Gaussians, {steps} CD steps per sampler, {SEEDS} seeds\n\n"
             f"KL(true || model) on the grid. Headline: per run the median of its last {TAIL} "
-            "evaluations (the KL swings between evaluations), then the median over seeds "
+            "evaluations in the second half of training (the KL swings between evaluations), then the median over seeds "
             "[min, max]; beside it the same statistics of the single final evaluation.\n\n"
             f"| negatives | overrides of configs/ebm_toy2d.yaml | KL, median of last {TAIL} evals | "
             "final KL | ms / step |\n|---|---|---|---|---|\n" + rows + "\n\n"
