@@ -52,3 +52,20 @@ def test_a_long_section_prints_progress(tmp_path, monkeypatch, capsys):
         run=lambda out_dir, quick=False: time.sleep(0.35) or "## slow"))
     assert bench.main(["vae", "--out", str(tmp_path), "--heartbeat", "0.1"]) == 0
     assert capsys.readouterr().out.count("[bench] vae: still running") >= 2
+
+
+def test_headline_statistics():
+    import math
+    import sys
+
+    sys.path.insert(0, str(ROOT / "scripts" / "bench"))
+    from _headline import fmt_spread, over_seeds, tail_median
+
+    # the median of the last five, not the luck of the last one
+    assert tail_median([9.0, 0.3, 0.1, 0.2, 0.5, 0.4, 0.07]) == 0.2  # of 0.1 0.2 0.5 0.4 0.07
+    assert math.isnan(tail_median([float("nan")]))
+    s = over_seeds([0.056, 0.201, 0.074, 0.14, 0.12])
+    assert (s["median"], s["min"], s["max"], s["n"]) == (0.12, 0.056, 0.201, 5)
+    assert (s["q25"], s["q75"]) == (0.074, 0.14)
+    assert over_seeds([1.0, math.inf])["n"] == 1  # a run that never got there is not a value
+    assert fmt_spread(s) == "0.120 [0.056, 0.201] (n = 5)"
