@@ -161,3 +161,22 @@ def test_scripts_share_the_style(files):
                               env={"OMP_NUM_THREADS": "1", "PATH": "/usr/bin:/bin"})
         assert proc.returncode == 2, proc.stderr
         assert len(proc.stderr.strip().splitlines()) == 1 and "Traceback" not in proc.stderr
+
+
+def test_sample_target_writes_the_error_against_time_figure(tmp_path, capsys):
+    import json
+
+    cfg = tmp_path / "study.yaml"
+    cfg.write_text(yaml.safe_dump({
+        "target": {"name": "gaussian", "dim": 2},
+        "kernels": [{"name": "mala", "step_size": 0.5}, {"name": "ula", "step_size": 0.1}],
+        "chains": 8, "warmup": 100, "num_samples": 400, "seed": 3, "out_dir": str(tmp_path / "s")}))
+    assert main(["sample-target", "--config", str(cfg)]) == 0
+    report = json.loads((tmp_path / "s" / "study.json").read_text())
+    assert (tmp_path / "s" / "error_vs_time.png").read_bytes()[:4] == b"\x89PNG"
+    mala = report["runs"]["mala step_size=0.5"]
+    assert mala["num_samples"][-1] == 400 and mala["seconds"] == sorted(mala["seconds"])
+    # 8 x 400 MALA draws of N(0, I_2): the standardized mean error has a standard error of
+    # about sqrt(tau / 3200) ~ 0.03 for an autocorrelation time tau ~ 3; 0.3 is ~10 of them
+    assert mala["final_error"] < 0.3
+    assert 0 < mala["accept_rate"] < 1 and report["runs"]["ula step_size=0.1"]["divergences"] == 0

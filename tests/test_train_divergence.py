@@ -1,6 +1,7 @@
 """Divergence beyond NaN: a finite loss that leaves its running band stops the run (exit 3)."""
 
 import math
+import os
 
 import pytest
 import torch
@@ -13,7 +14,7 @@ from diffusion_course.train.divergence import LossBand
 
 
 def test_band_ignores_noise_and_progress_and_trips_on_a_jump():
-    g = torch.Generator().manual_seed(0)
+    g = torch.Generator().manual_seed(int(os.environ.get("DC_SEED_OFFSET", "0")))
     band = LossBand(sigmas=10, patience=5)
     # 2000 steps of a falling loss with unit Gaussian noise: a 10-sd excursion has
     # probability ~1e-23 per step, so no trip is expected at all

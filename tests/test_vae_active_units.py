@@ -2,11 +2,14 @@
 marginalizing the layers below, in agreement with the per-layer KL."""
 
 import math
+import os
 
 import torch
 from torch import nn
 
 from diffusion_course.models.hvae import ACTIVE_THRESHOLD, HierarchicalVAE, HVAEConfig
+
+OFFSET = int(os.environ.get("DC_SEED_OFFSET", "0"))  # re-run under other seeds
 
 
 class _Fixed(nn.Module):
@@ -26,7 +29,7 @@ def test_noise_driven_top_layer_is_not_active():
     # sin(2 pi z_1): it varies with z_1's noise, but E_q[z_2|x] = sin(2 pi m) e^{-2 pi^2 9}
     # ~ 1e-77, the same for every x. Burda's activity is then 0: not active. Plugging
     # z_1 = m(x) into the top mean (the old "mean path" count) gives Var ~ 0.5: active.
-    torch.manual_seed(0)
+    torch.manual_seed(0 + OFFSET)
     model = HierarchicalVAE(HVAEConfig(latent_dims=(1, 1), hidden=(8,)), (8,))
     model.encoders[0] = _Fixed(lambda h: 10.0 * h.mean(-1, keepdim=True) - 5.0, math.log(9.0))
     model.encoders[1] = _Fixed(lambda z: torch.sin(2 * math.pi * z), 0.0)
@@ -45,13 +48,13 @@ def test_active_units_agree_with_the_top_layer_kl():
     # so the activities of the top layer are bounded by twice its KL. Checked on random
     # networks at several scales (no training needed for an inequality).
     for scale in (0.05, 0.5, 2.0):
-        torch.manual_seed(1)
+        torch.manual_seed(1 + OFFSET)
         model = HierarchicalVAE(HVAEConfig(latent_dims=(4, 3), hidden=(16,), iwae_k=200), (10,))
         with torch.no_grad():
             for p in model.encoders[1].parameters():
                 p.mul_(scale)
         x = torch.rand(300, 10).round()
-        torch.manual_seed(2)
+        torch.manual_seed(2 + OFFSET)
         kl_top = model.evaluate(x)["kl_2"]
         activity = model.unit_activity(x, num_draws=200)[1]
         # 5% slack for the Monte Carlo error of the KL estimate over 300 x 200 paths
