@@ -135,6 +135,13 @@ def build_study(cfg: StudyConfig):
     return target, kernels, error_fn
 
 
+def _scalar(value) -> float | None:
+    try:
+        return float(value)
+    except (TypeError, ValueError, RuntimeError):  # a per-dimension tensor, or none
+        return None
+
+
 def run_study(cfg: StudyConfig, progress: bool = False) -> dict:
     """Run every kernel on the target with the same budget; write the figure and JSON."""
     import matplotlib
@@ -164,7 +171,8 @@ def run_study(cfg: StudyConfig, progress: bool = False) -> dict:
             "seconds": curve.time.tolist(), "num_samples": curve.num_samples.tolist(),
             cfg.metric: curve.error.tolist(), "final_error": float(curve.error[-1]),
             "accept_rate": float(res.accept_rate), "divergences": int(res.divergences),
-            "grad_evals": int(res.grad_evals), "warmup_time": float(res.warmup_time)}
+            "grad_evals": int(res.grad_evals), "warmup_time": float(res.warmup_time),
+            "step_size_after_warmup": _scalar(getattr(res.kernel, "step_size", None))}
         print(f"{label}: {cfg.metric} {curve.error[-1]:.3g} after {curve.time[-1]:.2f} s "
               f"(accept {float(res.accept_rate):.2f}, {int(res.divergences)} divergences)")
     ax.set_xlabel("wall-clock time after warm-up (s)")

@@ -21,7 +21,8 @@ NO_CUDA = not torch.cuda.is_available()
 
 def run(capsys, *argv):
     code = main(list(argv))
-    err = capsys.readouterr().err.strip().splitlines()
+    # a render that got as far as writing has shown its progress bar (tqdm, on stderr)
+    err = [line for line in capsys.readouterr().err.strip().splitlines() if "spp/s" not in line]
     return code, err
 
 
@@ -92,6 +93,8 @@ def test_version_and_help_list_the_exit_codes(capsys):
     ("render", ["--scene", "{typo}", "--spp", "1"], 2,
      ["camera", "resolutoin", "did you mean 'resolution'?"]),
     ("render", ["--scene", "{typo}", "--spp", "0"], 2, ["--spp"]),
+    ("render", ["--scene", str(ROOT / "configs" / "scenes" / "cornell_box.yaml"), "--spp", "1",
+                "--resolution", "4", "4", "--out", "{train}/sub"], 2, ["train.yaml", "Not a directory"]),
     ("render", ["--scene", "{typo}", "--spp", "x"], 2, ["--spp", "invalid int value"]),
     ("sgld", ["--config", "{missing}"], 2, ["nope.yaml", "does not exist"]),
     ("sgld", ["--config", "{bad}"], 2, ["line 3", "not valid YAML"]),
