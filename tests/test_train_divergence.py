@@ -2,6 +2,7 @@
 
 import math
 import os
+import re
 
 import pytest
 import torch
@@ -59,15 +60,19 @@ def test_vae_adam_lr_1_stops_with_exit_code_3(tmp_path, capsys):
 
 
 def test_divergence_keeps_the_checkpoint_from_before(tmp_path):
+    # Adam warming up toward lr 1.0 over 200 steps: fine at first, the loss leaves its
+    # band once the lr has grown tenfold past where it was stable (near step 60 here)
     raw = _adam_lr1(tmp_path)
-    raw["train"].update(lr=1e-3, steps=10, checkpoint_every=10)
-    train(build_config(raw))  # a good run to step 10
-    raw["train"].update(lr=1.0, steps=60)
-    # resuming with another lr is refused, so start the bad run from the good weights
-    # as a fresh run into a second folder and check its own bookkeeping instead
-    raw["out_dir"] = str(tmp_path / "bad")
-    raw["train"].update(checkpoint_every=1)
-    with pytest.raises(LossOutOfBandError, match=r"last good checkpoint .* \(step 1\) is kept"):
+    raw["train"].update(steps=200, warmup_steps=200, checkpoint_every=2, eval_every=100)
+    with pytest.raises(LossOutOfBandError) as stop:
         train(build_config(raw))
-    ck = load_checkpoint(tmp_path / "bad" / "checkpoint.pt", training=True)
-    assert ck["step"] == 1  # written before the loss left the band, never after
+    found = re.search(r"diverged at step (\d+).*last good checkpoint .* \(step (\d+)\) is kept",
+                      str(stop.value))
+    assert found, str(stop.value)
+    stopped, kept = int(found.group(1)), int(found.group(2))
+    first_bad = stopped - 4  # patience 5: the streak began four steps before the stop
+    # a checkpoint is written only after its weights gave an in-band loss: the newest
+    # one on disk is from before the first out-of-band step, and at most 2 steps before
+    assert first_bad - 2 <= kept < first_bad
+    ck = load_checkpoint(tmp_path / "run" / "checkpoint.pt", training=True)
+    assert ck["step"] == kept and all(torch.isfinite(v).all() for v in ck["model"].values())

@@ -11,6 +11,9 @@ digest checked on load); ``curve.png`` is drawn when the run ends or stops.
 A run stops with a ``DivergenceError`` (``NonFiniteLossError`` for NaN/inf,
 ``LossOutOfBandError`` for a loss far above its running band, see
 ``divergence.py``) and keeps the checkpoints written before the divergence.
+A checkpoint is taken at its boundary but written only once the next step's
+loss (the first computed with those weights) is finite and in band, so the
+newest one on disk after a stop holds weights known to be good.
 The learning-rate warm-up and decay are ``torch.optim.lr_scheduler``
 schedulers and the weight average is ``torch.optim.swa_utils.AveragedModel``;
 both are saved in the checkpoint.
@@ -36,6 +39,7 @@ averaged gradient equals the single-process gradient on the same batch.
 
 from __future__ import annotations
 
+import copy
 import math
 import time
 from dataclasses import dataclass
@@ -311,22 +315,23 @@ def _train(cfg: RunConfig, resume: bool, callback, info: DistInfo) -> TrainResul
         atomic_write_text(run_dir / "config.yaml", yaml.safe_dump(resolved, sort_keys=False))
     averaged = model if ema is None else ema.module
 
-    def save() -> None:
+    def snapshot() -> dict:
+        """The checkpoint of this moment, its tensors copied (it may be written later)."""
+        return copy.deepcopy({
+            "format": 2, "config": resolved, "model_name": cfg.model_name,
+            "data_shape": list(data_shape), "step": step, "wall_time": wall,
+            "model": model.state_dict(), "optimizer": optimizer.state_dict(),
+            "scheduler": None if scheduler is None else scheduler.state_dict(),
+            "ema": None if ema is None else ema.module.state_dict(),
+            "ema_n": None if ema is None else int(ema.n_averaged),
+            "band": band.state_dict(), "records": records, "loss_acc": loss_acc})
+
+    def save(payload: dict) -> None:
         nonlocal last_good
-        if band.streak and step < t.steps:  # above its band: keep the checkpoint from before
-            return
         if info.is_main:
-            save_checkpoint(ckpt_path, {
-                "format": 2, "config": resolved, "model_name": cfg.model_name,
-                "data_shape": list(data_shape), "step": step, "wall_time": wall,
-                "model": model.state_dict(), "optimizer": optimizer.state_dict(),
-                "scheduler": None if scheduler is None else scheduler.state_dict(),
-                "ema": None if ema is None else ema.module.state_dict(),
-                "ema_n": None if ema is None else int(ema.n_averaged),
-                "band": band.state_dict(), "records": records, "loss_acc": loss_acc,
-            }, keep=t.keep_checkpoints)
-            write_metrics(run_dir, records)
-        last_good = step
+            save_checkpoint(ckpt_path, payload, keep=t.keep_checkpoints)
+            write_metrics(run_dir, payload["records"])
+        last_good = payload["step"]
 
     def plot() -> None:  # once per session: a figure costs more than many steps
         if info.is_main:
@@ -363,6 +368,7 @@ def _train(cfg: RunConfig, resume: bool, callback, info: DistInfo) -> TrainResul
     bar = tqdm(total=t.steps, initial=step, disable=not (t.progress and info.is_main),
                desc=f"train {cfg.model_name}", dynamic_ncols=True)
     model.train()
+    pending = None  # the checkpoint of the last boundary, written at the next in-band loss
     seg_start = time.perf_counter()
     while step < t.steps:
         torch.manual_seed(_mix(t.seed, 4, step, info.rank))
@@ -386,6 +392,14 @@ def _train(cfg: RunConfig, resume: bool, callback, info: DistInfo) -> TrainResul
         if band.update(mean_loss):
             stop(LossOutOfBandError,
                  f"training loss diverged at step {step}: {mean_loss:.4g} is {band.describe()}")
+        if pending is not None:
+            # A checkpoint is written once the weights it holds have given an in-band
+            # loss (this step's), so the one kept after a divergence is a good one.
+            if band.streak == 0:
+                start = time.perf_counter()
+                save(pending)
+                seg_start += time.perf_counter() - start  # writing is not training time
+            pending = None
         optimizer.step()
         if scheduler is not None:
             scheduler.step()
@@ -409,7 +423,10 @@ def _train(cfg: RunConfig, resume: bool, callback, info: DistInfo) -> TrainResul
             if step % t.eval_every == 0 or step == t.steps:
                 event["record"] = log_eval()
             if step % t.checkpoint_every == 0 or step == t.steps:
-                save()
+                if step == t.steps:
+                    save(snapshot())  # no later loss to wait for: the run is done
+                else:
+                    pending = snapshot()
             seg_start = time.perf_counter()
         if callback is not None:
             callback(step, event)
