@@ -317,6 +317,8 @@ def _train(cfg: RunConfig, resume: bool, callback, info: DistInfo) -> TrainResul
 
     def snapshot() -> dict:
         """The checkpoint of this moment, its tensors copied (it may be written later)."""
+        if not info.is_main:  # only rank 0 writes; the others just track the step
+            return {"step": step}
         return copy.deepcopy({
             "format": 2, "config": resolved, "model_name": cfg.model_name,
             "data_shape": list(data_shape), "step": step, "wall_time": wall,
