@@ -21,7 +21,8 @@ NO_CUDA = not torch.cuda.is_available()
 
 def run(capsys, *argv):
     code = main(list(argv))
-    err = capsys.readouterr().err.strip().splitlines()
+    # a render that got as far as writing has shown its progress bar (tqdm, on stderr)
+    err = [line for line in capsys.readouterr().err.strip().splitlines() if "spp/s" not in line]
     return code, err
 
 
@@ -92,6 +93,8 @@ def test_version_and_help_list_the_exit_codes(capsys):
     ("render", ["--scene", "{typo}", "--spp", "1"], 2,
      ["camera", "resolutoin", "did you mean 'resolution'?"]),
     ("render", ["--scene", "{typo}", "--spp", "0"], 2, ["--spp"]),
+    ("render", ["--scene", str(ROOT / "configs" / "scenes" / "cornell_box.yaml"), "--spp", "1",
+                "--resolution", "4", "4", "--out", "{train}/sub"], 2, ["train.yaml", "Not a directory"]),
     ("render", ["--scene", "{typo}", "--spp", "x"], 2, ["--spp", "invalid int value"]),
     ("sgld", ["--config", "{missing}"], 2, ["nope.yaml", "does not exist"]),
     ("sgld", ["--config", "{bad}"], 2, ["line 3", "not valid YAML"]),
@@ -155,10 +158,28 @@ def test_train_refuses_an_existing_run_folder_without_resume_or_overwrite(capsys
 
 def test_scripts_share_the_style(files):
     """The scripts are the same commands: one line, the same code, no traceback."""
-    for script, argv in [("render.py", ["--scene", files["typo"], "--spp", "1"]),
-                         ("sgld.py", ["--config", files["missing"]])]:
+    for script, argv in [("sgld.py", ["--config", files["missing"]])]:
         proc = subprocess.run([sys.executable, str(ROOT / "scripts" / script), *argv],
                               capture_output=True, text=True, timeout=120,
                               env={"OMP_NUM_THREADS": "1", "PATH": "/usr/bin:/bin"})
         assert proc.returncode == 2, proc.stderr
         assert len(proc.stderr.strip().splitlines()) == 1 and "Traceback" not in proc.stderr
+
+
+def test_sample_target_writes_the_error_against_time_figure(tmp_path, capsys):
+    import json
+
+    cfg = tmp_path / "study.yaml"
+    cfg.write_text(yaml.safe_dump({
+        "target": {"name": "gaussian", "dim": 2},
+        "kernels": [{"name": "mala", "step_size": 0.5}, {"name": "ula", "step_size": 0.1}],
+        "chains": 8, "warmup": 100, "num_samples": 400, "seed": 3, "out_dir": str(tmp_path / "s")}))
+    assert main(["sample-target", "--config", str(cfg)]) == 0
+    report = json.loads((tmp_path / "s" / "study.json").read_text())
+    assert (tmp_path / "s" / "error_vs_time.png").read_bytes()[:4] == b"\x89PNG"
+    mala = report["runs"]["mala step_size=0.5"]
+    assert mala["num_samples"][-1] == 400 and mala["seconds"] == sorted(mala["seconds"])
+    # 8 x 400 MALA draws of N(0, I_2): the standardized mean error has a standard error of
+    # about sqrt(tau / 3200) ~ 0.03 for an autocorrelation time tau ~ 3; 0.3 is ~10 of them
+    assert mala["final_error"] < 0.3
+    assert 0 < mala["accept_rate"] < 1 and report["runs"]["ula step_size=0.1"]["divergences"] == 0

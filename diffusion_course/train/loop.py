@@ -11,6 +11,9 @@ digest checked on load); ``curve.png`` is drawn when the run ends or stops.
 A run stops with a ``DivergenceError`` (``NonFiniteLossError`` for NaN/inf,
 ``LossOutOfBandError`` for a loss far above its running band, see
 ``divergence.py``) and keeps the checkpoints written before the divergence.
+A checkpoint is taken at its boundary but written only once the next step's
+loss (the first computed with those weights) is finite and in band, so the
+newest one on disk after a stop holds weights known to be good.
 The learning-rate warm-up and decay are ``torch.optim.lr_scheduler``
 schedulers and the weight average is ``torch.optim.swa_utils.AveragedModel``;
 both are saved in the checkpoint.
@@ -36,6 +39,7 @@ averaged gradient equals the single-process gradient on the same batch.
 
 from __future__ import annotations
 
+import copy
 import math
 import time
 from dataclasses import dataclass
@@ -45,7 +49,6 @@ from typing import Callable
 import torch
 import yaml
 from torch import nn
-from torch.optim import lr_scheduler
 from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 from tqdm.auto import tqdm
 
@@ -54,7 +57,6 @@ from diffusion_course.models.registry import build_model
 from diffusion_course.errors import DivergenceError
 from diffusion_course.train.checkpoint import (
     atomic_write_text,
-    checkpoint_paths,
     load_latest,
     remove_stale_temporaries,
     save_checkpoint,
@@ -68,6 +70,7 @@ from diffusion_course.train.distributed import (
     shutdown_distributed,
 )
 from diffusion_course.train.divergence import LossBand
+from diffusion_course.train.schedule import build_optimizer, build_scheduler
 from diffusion_course.train.logbook import plot_curves, write_metrics
 
 __all__ = ["train", "TrainResult", "DivergenceError", "NonFiniteLossError", "LossOutOfBandError",
@@ -159,36 +162,6 @@ def _device(name: str, info: DistInfo) -> torch.device:
     if name == "mps" and not torch.backends.mps.is_available():
         raise ValueError("train.device: 'mps' asked for but it is not available")
     return torch.device(name)
-
-
-def _optimizer(cfg, params) -> torch.optim.Optimizer:
-    t = cfg.train
-    if t.optimizer == "adam":
-        return torch.optim.Adam(params, lr=t.lr, weight_decay=t.weight_decay)
-    if t.optimizer == "adamw":
-        return torch.optim.AdamW(params, lr=t.lr, weight_decay=t.weight_decay)
-    return torch.optim.SGD(params, lr=t.lr, weight_decay=t.weight_decay)
-
-
-def _scheduler(cfg, optimizer) -> lr_scheduler.LRScheduler | None:
-    """Linear warm-up over ``warmup_steps`` (lr (s+1)/W at step s), then the decay, or None."""
-    t = cfg.train
-    parts, milestones = [], []
-    if t.warmup_steps > 1:
-        parts.append(lr_scheduler.LinearLR(optimizer, start_factor=1.0 / t.warmup_steps,
-                                           end_factor=1.0, total_iters=t.warmup_steps - 1))
-    decay_steps = max(t.steps - t.warmup_steps, 1)
-    if t.lr_schedule == "cosine":
-        parts.append(lr_scheduler.CosineAnnealingLR(optimizer, T_max=decay_steps,
-                                                    eta_min=t.lr * t.lr_final_ratio))
-    elif t.lr_schedule == "linear":
-        parts.append(lr_scheduler.LinearLR(optimizer, start_factor=1.0,
-                                           end_factor=max(t.lr_final_ratio, 1e-12),
-                                           total_iters=decay_steps))
-    if len(parts) == 2:
-        milestones = [t.warmup_steps]
-        return lr_scheduler.SequentialLR(optimizer, parts, milestones=milestones)
-    return parts[0] if parts else None
 
 
 def _to_unit(x: torch.Tensor, pixel_range: str) -> torch.Tensor:
@@ -310,8 +283,8 @@ def _train(cfg: RunConfig, resume: bool, callback, info: DistInfo) -> TrainResul
         ema = AveragedModel(model, multi_avg_fn=get_ema_multi_avg_fn(t.ema_decay),
                             use_buffers=False).requires_grad_(False)
         ema.update_parameters(model)  # the average starts at the initial weights
-    optimizer = _optimizer(cfg, model.parameters())
-    scheduler = _scheduler(cfg, optimizer)
+    optimizer = build_optimizer(cfg, model.parameters())
+    scheduler = build_scheduler(cfg, optimizer)
     band = LossBand(t.divergence_sigmas, t.divergence_patience)
     run_dir = Path(cfg.out_dir)
     ckpt_path = run_dir / "checkpoint.pt"
@@ -330,7 +303,7 @@ def _train(cfg: RunConfig, resume: bool, callback, info: DistInfo) -> TrainResul
             scheduler.load_state_dict(ckpt["scheduler"])
         if ema is not None:
             ema.module.load_state_dict(ckpt["ema"])
-            ema.n_averaged.fill_(int(ckpt.get("ema_n", step + 1)))
+            ema.n_averaged.fill_(int(ckpt.get("ema_n") or ckpt["step"] + 1))
         if ckpt.get("band") is not None:
             band.load_state_dict(ckpt["band"])
         step, wall, records = ckpt["step"], ckpt["wall_time"], list(ckpt["records"])
@@ -342,22 +315,25 @@ def _train(cfg: RunConfig, resume: bool, callback, info: DistInfo) -> TrainResul
         atomic_write_text(run_dir / "config.yaml", yaml.safe_dump(resolved, sort_keys=False))
     averaged = model if ema is None else ema.module
 
-    def save() -> None:
+    def snapshot() -> dict:
+        """The checkpoint of this moment, its tensors copied (it may be written later)."""
+        if not info.is_main:  # only rank 0 writes; the others just track the step
+            return {"step": step}
+        return copy.deepcopy({
+            "format": 2, "config": resolved, "model_name": cfg.model_name,
+            "data_shape": list(data_shape), "step": step, "wall_time": wall,
+            "model": model.state_dict(), "optimizer": optimizer.state_dict(),
+            "scheduler": None if scheduler is None else scheduler.state_dict(),
+            "ema": None if ema is None else ema.module.state_dict(),
+            "ema_n": None if ema is None else int(ema.n_averaged),
+            "band": band.state_dict(), "records": records, "loss_acc": loss_acc})
+
+    def save(payload: dict) -> None:
         nonlocal last_good
-        if band.streak and step < t.steps:  # above its band: keep the checkpoint from before
-            return
         if info.is_main:
-            save_checkpoint(ckpt_path, {
-                "format": 2, "config": resolved, "model_name": cfg.model_name,
-                "data_shape": list(data_shape), "step": step, "wall_time": wall,
-                "model": model.state_dict(), "optimizer": optimizer.state_dict(),
-                "scheduler": None if scheduler is None else scheduler.state_dict(),
-                "ema": None if ema is None else ema.module.state_dict(),
-                "ema_n": None if ema is None else int(ema.n_averaged),
-                "band": band.state_dict(), "records": records, "loss_acc": loss_acc,
-            }, keep=t.keep_checkpoints)
-            write_metrics(run_dir, records)
-        last_good = step
+            save_checkpoint(ckpt_path, payload, keep=t.keep_checkpoints)
+            write_metrics(run_dir, payload["records"])
+        last_good = payload["step"]
 
     def plot() -> None:  # once per session: a figure costs more than many steps
         if info.is_main:
@@ -394,6 +370,7 @@ def _train(cfg: RunConfig, resume: bool, callback, info: DistInfo) -> TrainResul
     bar = tqdm(total=t.steps, initial=step, disable=not (t.progress and info.is_main),
                desc=f"train {cfg.model_name}", dynamic_ncols=True)
     model.train()
+    pending = None  # the checkpoint of the last boundary, written at the next in-band loss
     seg_start = time.perf_counter()
     while step < t.steps:
         torch.manual_seed(_mix(t.seed, 4, step, info.rank))
@@ -417,6 +394,14 @@ def _train(cfg: RunConfig, resume: bool, callback, info: DistInfo) -> TrainResul
         if band.update(mean_loss):
             stop(LossOutOfBandError,
                  f"training loss diverged at step {step}: {mean_loss:.4g} is {band.describe()}")
+        if pending is not None:
+            # A checkpoint is written once the weights it holds have given an in-band
+            # loss (this step's), so the one kept after a divergence is a good one.
+            if band.streak == 0:
+                start = time.perf_counter()
+                save(pending)
+                seg_start += time.perf_counter() - start  # writing is not training time
+            pending = None
         optimizer.step()
         if scheduler is not None:
             scheduler.step()
@@ -440,7 +425,10 @@ def _train(cfg: RunConfig, resume: bool, callback, info: DistInfo) -> TrainResul
             if step % t.eval_every == 0 or step == t.steps:
                 event["record"] = log_eval()
             if step % t.checkpoint_every == 0 or step == t.steps:
-                save()
+                if step == t.steps:
+                    save(snapshot())  # no later loss to wait for: the run is done
+                else:
+                    pending = snapshot()
             seg_start = time.perf_counter()
         if callback is not None:
             callback(step, event)
