@@ -12,7 +12,7 @@ import sys
 
 # sub-command -> (module with ``main(argv)``, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
-    "demo": ("diffusion_course.demo", "run the course tour on built-in defaults"),
+    "demo": ("diffusion_course.demo", "build the course report, runs/demo/index.html"),
     "train": ("diffusion_course.train.cli", "train a model from a YAML config"),
     "sample": ("diffusion_course.train.sample", "sample from a trained checkpoint"),
     "render": ("diffusion_course.render.cli", "render a scene file"),

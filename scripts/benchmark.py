@@ -18,7 +18,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 BENCH = ROOT / "benchmarks"
-SECTIONS = ["samplers", "sgld", "vae", "diffusion", "ebm", "render", "exercises"]
+SECTIONS = ["samplers", "table1", "sgld", "vae", "diffusion", "ebm", "render", "exercises"]
 
 
 def _load(name: str):

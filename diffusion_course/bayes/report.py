@@ -6,6 +6,8 @@ place with ``os.replace``, so a reader never sees half a file.
 
 from __future__ import annotations
 
+import math
+
 from pathlib import Path
 
 import matplotlib
@@ -27,13 +29,20 @@ def save_figure(fig, path: str | Path, dpi: int = 110) -> Path:
 
 
 def log_axes(ax, logx: bool = True, logy: bool = True) -> None:
-    """Log scales without the crowded minor-tick labels matplotlib puts on short decades."""
+    """Log scales without the crowded minor-tick labels matplotlib puts on short decades.
+
+    Minor labels are dropped only where the data span two powers of ten (two labelled
+    major ticks); on a narrower range they are the axis' only labels and stay.
+    """
     from matplotlib.ticker import NullFormatter
 
-    for on, axis, set_scale in ((logx, ax.xaxis, ax.set_xscale), (logy, ax.yaxis, ax.set_yscale)):
+    for on, axis, set_scale, lim in ((logx, ax.xaxis, ax.set_xscale, ax.dataLim.intervalx),
+                                     (logy, ax.yaxis, ax.set_yscale, ax.dataLim.intervaly)):
         if on:
             set_scale("log")
-            axis.set_minor_formatter(NullFormatter())
+            lo, hi = max(min(lim), 1e-300), max(max(lim), 1e-300)
+            if math.floor(math.log10(hi)) - math.ceil(math.log10(lo)) >= 1:
+                axis.set_minor_formatter(NullFormatter())
 
 
 def plot_error_curves(curves: dict, ylabel: str, title: str, path: str | Path,

@@ -1,44 +1,63 @@
-"""The course tour run by ``make demo``: one short segment per chapter.
+"""The course as a report: ``dcourse demo`` builds ``runs/demo/index.html``.
 
-Each segment is a module ``diffusion_course.demo.<name>`` with
-``run(out_dir: pathlib.Path) -> list[str]`` that writes its figures and tables
-under ``out_dir`` and returns one line per file it wrote, for the summary.
+One chapter per course section, in the course's order (``chapters.py``). Each
+chapter's segment computes its figures, numbers and text (``results.py``);
+``report.py`` stores them as JSON beside the page and renders the page from
+jinja2 templates. ``--chapter NAME`` re-runs only that chapter and rebuilds the
+page from the stored results of the others.
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib
 import time
 from pathlib import Path
 
-# In course order. A segment whose module is absent is skipped with a note.
-SEGMENTS = ["samplers", "sgld", "vae", "diffusion", "ebm", "render"]
+from .chapters import CHAPTERS
+from .results import BUDGETS
+
+__all__ = ["main"]
+
+
+def _parser() -> argparse.ArgumentParser:
+    names = [c.name for c in CHAPTERS]
+    p = argparse.ArgumentParser(prog="dcourse demo", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", type=Path, default=Path("runs/demo"), help="report folder")
+    p.add_argument("--chapter", action="append", choices=names, metavar="NAME",
+                   help=f"re-run only this chapter (repeatable); one of: {', '.join(names)}")
+    p.add_argument("--full", action="store_true",
+                   help="longer runs: more dimensions in Table 1, longer training and renders")
+    p.add_argument("--budget", choices=BUDGETS, default=None,
+                   help="run size (default: demo; --full means full; tiny is the tests' build)")
+    p.add_argument("--open", action="store_true",
+                   help="build nothing new unless asked: print the report's file:// URL")
+    p.add_argument("--strict", action="store_true",
+                   help="fail on a figure without axis labels, tick labels or an uncut title")
+    return p
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run every segment (or those named with ``--only``) into ``--out``."""
-    parser = argparse.ArgumentParser(prog="dcourse demo", description=__doc__)
-    parser.add_argument("--out", type=Path, default=Path("runs/demo"))
-    parser.add_argument("--only", nargs="*", choices=SEGMENTS, default=None)
-    args = parser.parse_args(argv)
-    args.out.mkdir(parents=True, exist_ok=True)
-    written: list[str] = []
-    for name in args.only or SEGMENTS:
-        try:
-            module = importlib.import_module(f"diffusion_course.demo.{name}")
-        except ModuleNotFoundError as err:
-            if err.name != f"diffusion_course.demo.{name}":
-                raise
-            print(f"[demo] {name}: not part of this build, skipped")
-            continue
-        start = time.perf_counter()
-        print(f"[demo] {name} ...", flush=True)
-        lines = module.run(args.out / name)
-        print(f"[demo] {name} done in {time.perf_counter() - start:.1f} s")
-        written += lines
-    print("\nThe tour wrote:")
-    for line in written:
-        print("  " + line)
-    print(f"\nEverything is under {args.out.resolve()}")
+    """Build the report (all chapters, or those named with ``--chapter``); print its URL."""
+    from .report import build_page, run_chapter
+
+    args = _parser().parse_args(argv)
+    budget = args.budget or ("full" if args.full else "demo")
+    out = args.out
+    index = out / "index.html"
+    if args.open and not args.chapter and index.exists():
+        print(index.resolve().as_uri())
+        return 0
+    out.mkdir(parents=True, exist_ok=True)
+    chosen = [c for c in CHAPTERS if not args.chapter or c.name in args.chapter]
+    results, start = {}, time.perf_counter()
+    for c in chosen:
+        print(f"[demo] {c.section} {c.title} ...", flush=True)
+        res = run_chapter(c, out, budget=budget, strict=args.strict)
+        results[c.name] = res
+        note = f"; {len(res.warnings)} warning(s)" if res.warnings else ""
+        print(f"[demo] {c.name} done in {res.seconds:.1f} s{note}", flush=True)
+    page = build_page(out, results)
+    print(f"\n{len(chosen)} chapter(s) in {time.perf_counter() - start:.0f} s. Open the course:")
+    print(page.resolve().as_uri())
     return 0

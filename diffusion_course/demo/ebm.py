@@ -1,10 +1,12 @@
-"""Demo segment ``ebm``: a short contrastive-divergence run on 8 Gaussians.
+"""Report chapter on energy-based models (course Section 5.2): contrastive divergence on
+8 Gaussians.
 
-Trains ``configs/ebm_toy2d.yaml`` (shrunk to a few hundred steps) through the
-shared training loop, then draws the learned density exp(f) beside the true
-one, samples from the model with two kernels of the sampler core (ULA and
-MALA), and writes the relative importance exp(f(x) - f(x')) of a mode centre
-against the origin, which needs no partition function.
+Trains ``configs/ebm_toy2d.yaml`` (shortened to the budget) through the shared
+training loop, then draws the learned density exp(f) beside the true one and
+samples the model with two kernels of the sampler core, ULA and MALA (ULA has
+no accept/reject step, so no acceptance is shown for it). The relative
+importance exp(f(x) - f(x')) of a mode centre against the origin needs no
+partition function.
 """
 
 from __future__ import annotations
@@ -14,68 +16,81 @@ from pathlib import Path
 
 import torch
 
-__all__ = ["run"]
+from ..data import toy_density
+from ..metrics import density_grid
+from ..samplers import MALA, ULA
+from .plotting import figure
+from .results import ChapterResult, Measure
+
+__all__ = ["chapter"]
 
 _CONFIG = Path(__file__).resolve().parents[2] / "configs" / "ebm_toy2d.yaml"
-_OVERRIDES = ["train.steps=250", "train.eval_every=125", "train.checkpoint_every=250",
-              "model.hidden=[64, 64]", "model.grid_resolution=100", "train.batch_size=128",
-              "train.progress=false"]
 
 
-def _figure(model, out: Path) -> None:
-    import matplotlib
+def chapter(ctx) -> ChapterResult:
+    """Train the EBM, plot true vs learned density and ULA / MALA samples, grid KL vs time."""
+    from ..train import load_config, train
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from diffusion_course.data import toy_density
-    from diffusion_course.metrics import density_grid
-    from diffusion_course.samplers import MALA, ULA
-    from diffusion_course.atomic import atomic_save_figure
-
-    box = model.grid_box
-    true = density_grid(lambda x: toy_density("eight_gaussians").log_prob(x).double(), box, 100)
-    fig, axes = plt.subplots(1, 4, figsize=(12, 3.2))
-    for ax, (title, grid) in zip(axes[:2], [("true density", true), ("learned exp(f)", model.density_grid(100))]):
-        ax.imshow(grid.T.numpy(), origin="lower", extent=box)
-        ax.set_title(title, fontsize=9)
-    g = torch.Generator().manual_seed(0)
-    for ax, kernel in zip(axes[2:], [ULA(step_size=0.02), MALA(step_size=0.05)]):
-        res = model.sample_with(kernel, n=1000, warmup=300, adapt=None, generator=g)
-        x = res.final_state.x.numpy()
-        ax.scatter(x[:, 0], x[:, 1], s=1, alpha=0.5)
-        ax.set_xlim(box[0], box[1])
-        ax.set_ylim(box[2], box[3])
-        ax.set_title(f"{type(kernel).__name__} samples (accept {res.accept_rate:.2f})", fontsize=9)
-    for ax in axes:
-        ax.set_aspect("equal")
-        ax.set_xticks([])
-        ax.set_yticks([])
-    fig.tight_layout()
-    atomic_save_figure(fig, out, dpi=90)
-
-
-def run(out_dir: Path) -> list[str]:
-    """Train, plot, write; returns one line per file written."""
-    from diffusion_course.train import load_config, train
-    from diffusion_course.atomic import atomic_write_text
-
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    cfg = load_config(_CONFIG, [f"out_dir={out_dir / 'run'}", *_OVERRIDES])
-    result = train(cfg)
+    steps = ctx.size(40, 250, 1500)
+    overrides = [f"train.steps={steps}", f"train.eval_every={max(steps // 5, 10)}",
+                 f"train.checkpoint_every={steps}", "model.hidden=[64, 64]",
+                 "model.grid_resolution=100", "train.batch_size=128", "train.progress=false",
+                 f"out_dir={ctx.out_dir / 'run'}"]
+    cfg = load_config(_CONFIG, overrides)
+    with ctx.clock() as c:
+        result = train(cfg)
     model = result.model.eval()
     first, last = result.records[0], result.records[-1]
-    _figure(model, out_dir / "ebm_density.png")
+    box = model.grid_box
+    true = density_grid(lambda x: toy_density("eight_gaussians").log_prob(x).double(), box, 100)
+    fig, axes = figure(5, width=2.9, height=3.1)
+    for ax, (title, grid) in zip(axes[:2], [("true density", true),
+                                            ("learned exp(f)", model.density_grid(100))]):
+        ax.imshow(grid.T.numpy(), origin="lower", extent=box)
+        ax.set(title=title, xlabel="x1", ylabel="x2")
+    g = torch.Generator().manual_seed(0)
+    numbers = [Measure("grid KL(true ‖ model) at the start", first["grid_kl"]),
+               Measure(f"grid KL(true ‖ model) after {last['step']} CD steps", last["grid_kl"], "",
+                       c.seconds)]
+    for ax, kernel in zip(axes[2:4], [ULA(step_size=0.02), MALA(step_size=0.05)]):
+        name = type(kernel).__name__
+        with ctx.clock() as k:
+            res = model.sample_with(kernel, n=ctx.size(300, 1000), warmup=ctx.size(100, 300),
+                                    adapt=None, generator=g)
+        x = res.final_state.x.numpy()
+        ax.scatter(x[:, 0], x[:, 1], s=1, alpha=0.5)
+        ax.set(xlim=box[:2], ylim=box[2:], xlabel="x1", ylabel="x2")
+        if getattr(kernel, "target_accept", None) is None:
+            ax.set_title(f"{name} samples (no accept/reject)")
+            numbers.append(Measure(f"{name} sampling of the model", "done", "", k.seconds))
+        else:
+            ax.set_title(f"{name} samples, accept {res.accept_rate:.2f}")
+            numbers.append(Measure(f"{name} acceptance on the model", res.accept_rate, "", k.seconds))
+    kl = [(r["wall_time"], r["grid_kl"]) for r in result.records
+          if r.get("grid_kl") is not None and r.get("wall_time", 0) > 0]
+    if kl:
+        axes[4].plot(*zip(*kl), "o-")
+    axes[4].set(xscale="log", yscale="log", xlabel="training seconds", ylabel="grid KL(true ‖ model)",
+                title="error against time")
+    from .plotting import log_ticks
+
+    log_ticks(axes[4])
+    log_ticks(axes[4], axis="y")
+    for ax in axes[:4]:
+        ax.set_aspect("equal")
     centre = torch.tensor([[4.0 / math.sqrt(2.0), 0.0]])
-    origin = torch.zeros(1, 2)
-    ratio = model.relative_importance(centre, origin).item()
-    text = (f"EBM on 8 Gaussians, {last['step']} CD steps with {cfg.model.sampler.upper()} "
-            f"negatives in {last['wall_time']:.1f} s of training\n"
-            f"grid KL(true || model): {first['grid_kl']:.3f} at start -> {last['grid_kl']:.3f}\n"
-            f"relative importance p(mode centre) / p(origin) = exp(f(x) - f(x')) = {ratio:.3g}\n")
-    atomic_write_text(out_dir / "ebm_summary.txt", text)
-    print(text, end="")
-    return [f"{out_dir / 'ebm_density.png'}: true vs learned density, ULA and MALA samples",
-            f"{out_dir / 'ebm_summary.txt'}: KL before/after training, a relative importance",
-            f"{out_dir / 'run'}: the training run (config, checkpoint, metrics, curve)"]
+    ratio = model.relative_importance(centre, torch.zeros(1, 2)).item()
+    numbers.append(Measure("relative importance p(mode centre) / p(origin) = exp(f(x) - f(x'))",
+                           ratio))
+    return ChapterResult(
+        text=["An energy-based model is an unnormalized density exp(f_θ(x)): any network can be "
+              "the energy, at the price of a partition function nobody can compute. Its gradient "
+              "is the data's average of ∇f minus the model's average, and the model's average "
+              "is taken over MCMC samples of the model itself (contrastive divergence), here "
+              "persistent Langevin chains. Ratios of densities need no partition function."],
+        equation=["p_θ(x) = exp(f_θ(x)) / Z(θ)",
+                  "∇_θ log p_θ(x) = ∇_θ f_θ(x) - E_{x' ~ p_θ}[∇_θ f_θ(x')]"],
+        figures=[ctx.figure(fig, "ebm_density.png", "True and learned densities on 8 Gaussians, "
+                            "samples of the learned model by ULA and MALA, and the grid KL "
+                            "against training time.")],
+        numbers=numbers)

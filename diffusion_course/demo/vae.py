@@ -1,8 +1,8 @@
-"""Demo segment: train a small VAE on digits for a few seconds and show what it learned.
+"""Report chapters on VAEs and hierarchical VAEs (course Sections 5.1.2-5.1.3).
 
-Runs the shared training loop on a built-in config (no files needed), then
-writes the run folder (config, checkpoint, metric log, curve) plus a grid of
-samples and a row of reconstructions under ``out_dir``.
+Both train a small model on the 8x8 digits through the shared training loop
+(``diffusion_course.train``) for the budget's number of steps, then draw its
+samples, its reconstructions and its held-out bound against wall-clock time.
 """
 
 from __future__ import annotations
@@ -11,40 +11,138 @@ from pathlib import Path
 
 import torch
 
-from diffusion_course.data import DataConfig, load_dataset
-from diffusion_course.train import build_config, train
-from diffusion_course.train.sample import save_png
+from ..data import DataConfig, load_dataset
+from ..train import build_config, train
+from .plotting import figure, image_grid
+from .results import ChapterResult, Measure
 
-__all__ = ["run", "DEMO_CONFIG"]
+__all__ = ["vae", "hvae", "DEMO_CONFIG", "HVAE_CONFIG", "metric_panel"]
 
 DEMO_CONFIG = {
     "model": {"name": "vae", "latent_dim": 4, "hidden": [128], "likelihood": "bernoulli",
               "iwae_k": 20},
     "data": {"name": "digits", "binarize": True},
     "train": {"steps": 1200, "batch_size": 64, "lr": 2e-3, "eval_every": 200,
-              "checkpoint_every": 1200, "fid_samples": 300},
+              "checkpoint_every": 1200, "fid_samples": 300, "progress": False},
+}
+HVAE_CONFIG = {
+    "model": {"name": "hvae", "latent_dims": [16, 4], "hidden": [128], "likelihood": "bernoulli",
+              "kl_warmup_steps": 300, "free_bits": 0.25, "iwae_k": 20},
+    "data": {"name": "digits", "binarize": True},
+    "train": {"steps": 1200, "batch_size": 64, "lr": 2e-3, "eval_every": 200,
+              "checkpoint_every": 1200, "fid_samples": 0, "progress": False},
 }
 
 
-def run(out_dir: Path) -> list[str]:
-    """Train the demo VAE into ``out_dir/run``; returns one line per file written."""
-    out_dir = Path(out_dir)
-    cfg = build_config({**DEMO_CONFIG, "out_dir": str(out_dir / "run")})
-    result = train(cfg)
-    model, last = result.model, result.records[-1]
-    gen = torch.Generator().manual_seed(0)
-    save_png(model.sample(64, gen), out_dir / "vae_samples.png",
-             title=f"VAE samples, FD {last['fd']:.1f}")
+def _config(base: dict, ctx, run_dir: Path):
+    steps = ctx.size(60, 1200, 4000)
+    train_cfg = {**base["train"], "steps": steps, "eval_every": max(steps // 6, 10),
+                 "checkpoint_every": steps}
+    if ctx.budget == "tiny":
+        train_cfg["fid_samples"] = 0
+    return build_config({**base, "train": train_cfg, "out_dir": str(run_dir)})
+
+
+def metric_panel(ax, records: list[dict], keys: list[str], ylabel: str) -> None:
+    """Held-out metrics against wall-clock seconds (log time: the first evaluation comes
+    before most of the training and would squash a linear axis)."""
+    for key in keys:
+        pts = [(r["wall_time"], r[key]) for r in records
+               if r.get(key) is not None and r.get("wall_time", 0) > 0]
+        if pts:
+            ax.plot(*zip(*pts), "o-", ms=3, label=key)
+    ax.set_xscale("log")
+    ax.set(xlabel="training wall-clock seconds", ylabel=ylabel, title="held-out metric")
+    ax.legend(fontsize=8)
+    from .plotting import log_ticks
+
+    log_ticks(ax)
+
+
+def _digits_ax(ax, images: torch.Tensor, nrow: int, title: str) -> None:
+    ax.imshow(image_grid(images.clamp(0, 1), nrow, pad=1).numpy(), cmap="gray_r", vmin=0, vmax=1,
+              interpolation="nearest")
+    ax.set_title(title)
+    ax.axis("off")
+
+
+def vae(ctx) -> ChapterResult:
+    """Train a 4-d-latent VAE on binarized digits; samples, reconstructions, bound vs time."""
+    cfg = _config(DEMO_CONFIG, ctx, ctx.out_dir / "run")
+    with ctx.clock() as c:
+        result = train(cfg)
+    model, last = result.model.eval(), result.records[-1]
     _, test = load_dataset(DataConfig(name="digits", binarize=True))
-    x = test[:16]
-    save_png(torch.cat([x, model.reconstruct(x)]), out_dir / "vae_reconstructions.png",
-             title="test images (top) and reconstructions", nrow=16)
-    run_dir = result.run_dir
-    return [
-        f"{run_dir / 'metrics.csv'}: test ELBO {last['elbo']:.2f}, IWAE-20 {last['iwae20']:.2f} "
-        f"nats/image (Bernoulli, binarized digits) after {last['wall_time']:.1f} s of training",
-        f"{run_dir / 'curve.png'}: held-out metrics against training time",
-        f"{run_dir / 'checkpoint.pt'}: sample more with scripts/sample.py --checkpoint ...",
-        f"{out_dir / 'vae_samples.png'}: 64 samples, Fréchet digits distance {last['fd']:.2f}",
-        f"{out_dir / 'vae_reconstructions.png'}: 16 test digits and their reconstructions",
-    ]
+    x = test[:8]
+    with torch.no_grad():
+        samples = model.sample(36, torch.Generator().manual_seed(0))
+        recon = model.reconstruct(x)
+    fig, axes = figure(3, width=3.6, height=3.4)
+    _digits_ax(axes[0], samples, 6, "36 samples")
+    _digits_ax(axes[1], torch.cat([x, recon]), 8, "test digits (top), reconstructions")
+    metric_panel(axes[2], result.records, ["elbo", "iwae20"], "nats per image")
+    numbers = [Measure("held-out ELBO", last["elbo"], "nats", c.seconds),
+               Measure("held-out IWAE-20 bound", last["iwae20"], "nats")]
+    if last.get("fd") is not None:
+        numbers.append(Measure("Fréchet digits distance of samples", last["fd"]))
+    numbers.append(Measure("training steps", cfg.train.steps, "steps"))
+    return ChapterResult(
+        text=["A variational autoencoder fits a latent-variable model p(x | z) p(z) by maximizing "
+              "the evidence lower bound: an encoder q(z | x) proposes latents, the decoder "
+              "explains the data from them, and a KL term keeps the encoder close to the prior. "
+              "The reparameterization z = μ + σ ε makes the bound differentiable. The importance-"
+              "weighted bound (IWAE) with k samples is tighter and approaches log p(x) as k grows."],
+        equation=["log p(x) ≥ ELBO = E_{q(z|x)}[log p(x | z)] - KL(q(z | x) ‖ p(z))",
+                  "IWAE_k = E[log (1/k) Σ_i p(x, z_i) / q(z_i | x)],   ELBO = IWAE_1 ≤ IWAE_k ≤ log p(x)"],
+        figures=[ctx.figure(fig, "vae.png", "Samples and reconstructions of a VAE trained on "
+                            f"binarized 8x8 digits for {cfg.train.steps} steps, and its held-out "
+                            "bounds against training time.")],
+        numbers=numbers)
+
+
+def _down(model, z: torch.Tensor, level: int) -> torch.Tensor:
+    """From the level-``level`` latent down to the image through the priors' means."""
+    for prior in reversed(model.priors[:level - 1]):
+        z = prior(z)[0]
+    return model.decoder.mean(z)
+
+
+def hvae(ctx) -> ChapterResult:
+    """Fig. 8: a two-level Markovian HVAE; what each level keeps of a digit."""
+    cfg = _config(HVAE_CONFIG, ctx, ctx.out_dir / "run")
+    with ctx.clock() as c:
+        result = train(cfg)
+    model, last = result.model.eval(), result.records[-1]
+    _, test = load_dataset(DataConfig(name="digits", binarize=True))
+    x = test[:8]
+    levels = model.num_layers
+    with torch.no_grad():
+        path = model.mean_path(x)
+        rows = [x] + [_down(model, path[t], t + 1).reshape(x.shape) for t in range(levels)]
+        samples = model.sample(24, torch.Generator().manual_seed(0))
+    fig, axes = figure(3, width=3.6, height=3.4)
+    _digits_ax(axes[0], torch.cat(rows), 8, "x, then decoded from z_1 … z_T")
+    _digits_ax(axes[1], samples, 6, "ancestral samples z_T → … → x")
+    kls = [last.get(f"kl_{t + 1}", float("nan")) for t in range(levels)]
+    axes[2].bar([f"z_{t + 1} ({cfg.model.latent_dims[t]}-d)" for t in range(levels)], kls)
+    axes[2].set(xlabel="latent level", ylabel="KL term [nats]", title="information per level")
+    numbers = [Measure("held-out ELBO", last["elbo"], "nats", c.seconds),
+               Measure("held-out IWAE-20 bound", last["iwae20"], "nats")]
+    numbers += [Measure(f"KL_{t + 1}", kls[t], "nats") for t in range(levels)]
+    numbers += [Measure(f"active units in z_{t + 1}", last.get(f"active_{t + 1}"), "")
+                for t in range(levels)]
+    fig2, ax2 = figure(1, width=4.6, height=3.2)
+    metric_panel(ax2[0], result.records, ["elbo", "iwae20"], "nats per image")
+    return ChapterResult(
+        text=["A hierarchical VAE stacks latent levels z_1 … z_T; in the Markovian version each "
+              "level depends only on its neighbour, both in the encoder (bottom-up) and in the "
+              "generative model (top-down). Decoding a digit from higher levels keeps less of it: "
+              "the top level holds the class and rough shape, the lower levels the strokes. Fix "
+              "the encoders to adding Gaussian noise, make the levels as wide as the data, and "
+              "this hierarchy becomes a diffusion model (next chapter)."],
+        equation=["p(x, z_{1:T}) = p(z_T) Π_{t=2}^{T} p(z_{t-1} | z_t) · p(x | z_1)",
+                  "q(z_{1:T} | x) = q(z_1 | x) Π_{t=2}^{T} q(z_t | z_{t-1})"],
+        figures=[ctx.figure(fig, "hvae_levels.png", "Fig. 8: test digits, their decodings from "
+                            "each level's posterior mean, samples, and the KL of each level."),
+                 ctx.figure(fig2, "hvae_curve.png", "Held-out bounds against training time.")],
+        numbers=numbers)

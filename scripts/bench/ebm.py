@@ -88,25 +88,24 @@ def _toy(out_dir: Path, quick: bool) -> tuple[str, dict]:
     box = (-4.0, 4.0, -4.0, 4.0)
     true = density_grid(lambda x: toy_density("eight_gaussians").log_prob(x).double(), box, 180)
     panels = [("true", true)] + [(n, m.density_grid(180)) for n, m in models.items()]
-    fig, axes = plt.subplots(1, len(panels), figsize=(3.0 * len(panels), 3.2))
+    fig, axes = plt.subplots(1, len(panels), figsize=(3.0 * len(panels), 3.4), layout="constrained")
     for ax, (name, grid) in zip(axes, panels):
         ax.imshow(grid.T.numpy(), origin="lower", extent=box, cmap="viridis")  # [ix, iy] -> rows y
         kl = "" if name == "true" else f"\nKL {runs[name]['final_grid_kl']:.3f}"
         ax.set_title(f"{name}{kl}", fontsize=9)
         ax.set_xticks([])
         ax.set_yticks([])
-    fig.tight_layout()
     atomic_save_figure(fig, out_dir / "ebm_density.png", dpi=100)
 
-    fig, axes = plt.subplots(1, len(models), figsize=(3.0 * len(models), 3.2))
+    fig, axes = plt.subplots(1, len(models), figsize=(3.0 * len(models), 3.4), layout="constrained")
     for ax, (name, model) in zip(axes, models.items()):
         x = model.sample(1000, generator=torch.Generator().manual_seed(0)).numpy()
         ax.scatter(x[:, 0], x[:, 1], s=1, alpha=0.5)
         ax.set_xlim(-4, 4)
         ax.set_ylim(-4, 4)
         ax.set_aspect("equal")
-        ax.set_title(f"{name}: {model.cfg.sample_steps} steps from noise", fontsize=9)
-    fig.tight_layout()
+        ax.set(xlabel="x1", ylabel="x2")
+        ax.set_title(f"{name}:\n{model.cfg.sample_steps} steps from noise", fontsize=9)
     atomic_save_figure(fig, out_dir / "ebm_samples_toy2d.png", dpi=100)
 
     rows = "\n".join(

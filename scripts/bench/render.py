@@ -20,8 +20,8 @@ from pathlib import Path
 
 import torch
 
-from diffusion_course.render.cli import plot_error_curves
-from diffusion_course.render.imageio import atomic_write_bytes, read_pfm, write_pfm, write_png
+from diffusion_course.atomic import atomic_save_figure
+from diffusion_course.render.imageio import atomic_write_bytes, read_pfm, tonemap, write_pfm
 from diffusion_course.render.loader import load_scene
 from diffusion_course.render.render import render
 from diffusion_course.render.scene import Features
@@ -253,6 +253,46 @@ def run_only_mitsuba(out_dir: Path = ROOT / "benchmarks") -> None:
                        (md + "\n" + "\n".join(_mitsuba_md(mitsuba)).strip() + "\n").encode())
 
 
+def _labelled_strip(path: Path, images: dict, title: str) -> None:
+    """Renders side by side, each panel named (integrator, spp, seconds), tonemapped."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(images), figsize=(2.8 * len(images), 3.3), layout="constrained",
+                             squeeze=False)
+    for ax, (label, img) in zip(axes[0], images.items()):
+        ax.imshow(tonemap(img))
+        ax.set_title(label, fontsize=9)
+        ax.axis("off")
+    fig.suptitle(title)
+    atomic_save_figure(fig, path, dpi=110)
+
+
+def _error_figure(path: Path, curves: dict, title: str) -> None:
+    """Relative MSE against seconds, log-log, with slope -1 guides from each first point."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.ticker import NullFormatter
+
+    fig, ax = plt.subplots(figsize=(5.5, 4), layout="constrained")
+    for label, curve in curves.items():
+        pts = [(c["seconds"], c["rel_mse"]) for c in curve if c["rel_mse"] > 0]
+        if pts:
+            t, e = zip(*pts)
+            line, = ax.loglog(t, e, "o-", ms=3, label=label)
+            ax.loglog([t[0], t[-1]], [e[0], e[0] * t[0] / t[-1]], "--", color=line.get_color(),
+                      alpha=0.5, lw=1)
+    ax.xaxis.set_minor_formatter(NullFormatter())
+    ax.set(xlabel="wall-clock seconds", ylabel="relative MSE", title=f"{title} (dashed: slope -1)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    atomic_save_figure(fig, path, dpi=110)
+
+
 def run(out_dir: Path, quick: bool = False) -> str:
     """Run the section; write JSON + PNGs into ``out_dir``; return its Markdown."""
     # One thread for the error curves: on a shared machine, two threads' barriers
@@ -283,10 +323,12 @@ def run(out_dir: Path, quick: bool = False) -> str:
                              rel_mse_x_spp=res.curve[-1]["rel_mse"] * res.spp, curve=res.curve)
             rows.append((integ, entry))
             results["scenes"].setdefault(name, {})[integ] = entry
-        strip = torch.cat([images[i] for i in INTEGRATORS] + ([ref] if ref is not None else []), 1)
-        write_png(out_dir / f"render_{name}.png", strip)
+        panels = {f"{i}\n{e['spp']} spp, {e['seconds']:.1f} s": images[i] for i, e in rows}
+        if ref is not None:
+            panels[f"reference\n{meta['spp']} spp path_mis"] = ref
+        _labelled_strip(out_dir / f"render_{name}.png", panels, f"{name}, equal time")
         if curves:
-            plot_error_curves(out_dir / f"render_error_{name}.png", curves, name)
+            _error_figure(out_dir / f"render_error_{name}.png", curves, name)
         md += [f"### {name}", ""]
         if ref is not None:
             md += [f"![error against time]({'render_error_' + name}.png)", "",

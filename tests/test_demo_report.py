@@ -1,0 +1,223 @@
+"""The course report: every chapter built with a tiny budget, every figure readable, every
+image the page references present, and the page loads in a headless browser without a
+broken image or a console message.
+
+The build runs once per session (module fixture) in strict mode: a figure without
+axis labels, tick labels or with a cut title fails it (``demo.figcheck``).
+"""
+
+from __future__ import annotations
+
+import html.parser
+import json
+import shutil
+import subprocess
+import sys
+import types
+from pathlib import Path
+
+import pytest
+
+from diffusion_course.demo import main
+from diffusion_course.demo.chapters import CHAPTERS, Chapter
+from diffusion_course.demo.figcheck import check_figure
+from diffusion_course.demo.report import build_page, run_chapter
+
+
+class _Page(html.parser.HTMLParser):
+    """Collects article ids, image sources, links, scripts and external references."""
+
+    def __init__(self):
+        super().__init__()
+        self.articles, self.images, self.hrefs, self.scripts = [], [], [], 0
+
+    def handle_starttag(self, tag, attrs):
+        a = dict(attrs)
+        if tag == "article":
+            self.articles.append(a.get("id"))
+        elif tag == "img":
+            self.images.append(a.get("src"))
+        elif tag == "a":
+            self.hrefs.append(a.get("href"))
+        elif tag == "script":
+            self.scripts += 1
+
+
+def _parse(path: Path) -> _Page:
+    page = _Page()
+    page.feed(path.read_text())
+    return page
+
+
+@pytest.fixture(scope="module")
+def report(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demo")
+    assert main(["--out", str(out), "--budget", "tiny", "--strict"]) == 0
+    return out
+
+
+def test_every_chapter_present_in_course_order(report):
+    page = _parse(report / "index.html")
+    assert page.articles == [c.name for c in CHAPTERS]
+    for c in CHAPTERS:
+        data = json.loads((report / c.name / "chapter.json").read_text())
+        assert data["budget"] == "tiny" and data["text"], c.name
+
+
+def test_every_image_exists_and_nothing_is_remote(report):
+    page = _parse(report / "index.html")
+    assert len(page.images) >= 25            # every chapter with a segment shows figures
+    for src in page.images:
+        assert not src.startswith(("http:", "https:", "//")), src
+        assert (report / src).is_file() and (report / src).stat().st_size > 1000, src
+    assert page.scripts == 0
+    text = (report / "index.html").read_text()
+    assert "http://" not in text and "https://" not in text
+    for href in page.hrefs:
+        if not href.startswith("#"):
+            assert (report / href).resolve().exists(), href
+
+
+def test_chapters_show_numbers_commands_and_links(report):
+    text = (report / "index.html").read_text()
+    for c in CHAPTERS:
+        assert f"dcourse demo --chapter {c.name}" in text
+    for name in ("markov_chains", "table1", "path_space", "sgld", "diffusion"):
+        data = json.loads((report / name / "chapter.json").read_text())
+        assert data["equation"] and data["figures"], name
+        assert any(m["seconds"] is not None for m in data["numbers"]), name
+    table = json.loads((report / "table1" / "chapter.json").read_text())["tables"][0]
+    assert [r[0] for r in table["rows"]] == ["efficiency", "scalability", "gradient usage",
+                                            "autocorrelation", "cost per step", "convergence",
+                                            "multimodality", "tuning"]
+
+
+def test_one_chapter_rebuilds_and_the_others_are_reused(report, capsys):
+    before = {c.name: (report / c.name / "chapter.json").stat().st_mtime_ns for c in CHAPTERS}
+    assert main(["--out", str(report), "--budget", "tiny", "--chapter", "monte_carlo"]) == 0
+    after = {c.name: (report / c.name / "chapter.json").stat().st_mtime_ns for c in CHAPTERS}
+    assert [n for n in before if before[n] != after[n]] == ["monte_carlo"]
+    assert _parse(report / "index.html").articles == [c.name for c in CHAPTERS]
+    capsys.readouterr()
+    assert main(["--out", str(report), "--open"]) == 0
+    assert capsys.readouterr().out.strip() == (report / "index.html").resolve().as_uri()
+
+
+def test_a_segment_of_the_list_contract_and_an_absent_one(tmp_path, monkeypatch):
+    """A ``run(out_dir) -> list[str]`` segment becomes text and figures; an absent one says so."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    def run(out_dir):
+        out_dir.mkdir(parents=True, exist_ok=True)
+        fig, ax = plt.subplots()
+        ax.plot([0, 1], [0, 1])
+        fig.savefig(out_dir / "line.png")
+        plt.close(fig)
+        return [f"{out_dir / 'line.png'}: a line", "a plain sentence"]
+
+    module = types.ModuleType("diffusion_course.demo._listed")
+    module.run = run
+    monkeypatch.setitem(sys.modules, "diffusion_course.demo._listed", module)
+    listed = Chapter("listed", "Theory", "9", "Listed", "_listed:run", "README.md", "README.md")
+    res = run_chapter(listed, tmp_path, budget="tiny")
+    assert [f.path for f in res.figures] == ["listed/line.png"] and len(res.text) == 2
+    absent = Chapter("absent", "Theory", "9", "Absent", "_no_such_segment:run", "x", "y")
+    res = run_chapter(absent, tmp_path, budget="tiny")
+    assert res.warnings and not res.figures
+    assert build_page(tmp_path).exists()
+
+
+# ---------------------------------------------------------------------------
+# The figure check itself: each defect it names is caught, a clean figure passes
+
+
+def _fig():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt.subplots(figsize=(4, 3), layout="constrained")
+
+
+def test_figure_check_passes_a_labelled_plot_and_catches_each_defect():
+    import matplotlib.pyplot as plt
+
+    fig, ax = _fig()
+    ax.plot([1, 2, 3], [1, 4, 9])
+    ax.set(xlabel="x", ylabel="y", title="squares")
+    assert check_figure(fig) == []
+    ax.set_ylabel("")                                     # planted: a missing label
+    assert any("no y label" in p for p in check_figure(fig))
+    plt.close(fig)
+    fig, ax = _fig()
+    ax.semilogy([1, 2, 3], [0.40, 0.45, 0.50])            # planted: a log axis within one decade
+    ax.set(xlabel="x", ylabel="y", title="narrow log axis")
+    assert any("fewer than two y tick labels" in p for p in check_figure(fig))
+    plt.close(fig)
+    import matplotlib
+
+    fig, ax = matplotlib.pyplot.subplots(figsize=(3, 2))  # planted: a long title, no layout
+    ax.plot([0, 1], [0, 1])
+    ax.set(xlabel="x", ylabel="y", title="a title far too long for a three-inch-wide figure")
+    assert any("cut off" in p for p in check_figure(fig))
+    plt.close(fig)
+    fig, ax = _fig()
+    ax.imshow([[0, 1], [1, 0]])
+    ax.axis("off")                                        # a picture needs only a title
+    assert any("no title" in p for p in check_figure(fig))
+    ax.set_title("a picture")
+    assert check_figure(fig) == []
+    plt.close(fig)
+
+
+# ---------------------------------------------------------------------------
+# The page in a real browser
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+          "--disable-component-update", "--disable-sync", "--no-first-run",
+          "--enable-logging=stderr", "--v=0", "--virtual-time-budget=10000"]
+# Records images that failed to load; added to a copy of the page only (the page has no script).
+_PROBE = ("<script>window.addEventListener('load', function () { var bad = []; "
+          "for (var i = 0; i < document.images.length; i++) { var im = document.images[i]; "
+          "if (!im.complete || im.naturalWidth === 0) bad.push(im.getAttribute('src')); } "
+          "document.body.setAttribute('data-broken', bad.join('|')); "
+          "document.body.setAttribute('data-images', String(document.images.length)); });"
+          "</script></body>")
+
+
+def _chromium(tmp_path, *args):
+    profile = tmp_path / f"profile{len(list(tmp_path.glob('profile*')))}"
+    return subprocess.run([CHROMIUM, *_FLAGS, f"--user-data-dir={profile}", *args],
+                          capture_output=True, text=True, timeout=120)
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="no headless Chromium on this machine "
+                    "(Debian package 'chromium'; .ci/run installs it when it runs as root)")
+def test_page_in_headless_chromium(report, tmp_path):
+    index = report / "index.html"
+    shot = tmp_path / "page.png"
+    run = _chromium(tmp_path, f"--screenshot={shot}", "--window-size=1280,2000", index.as_uri())
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert shot.stat().st_size > 20_000                   # a rendered page, not a blank one
+    consoles = [line for line in run.stderr.splitlines() if ":CONSOLE" in line]
+    assert consoles == []
+    probe = report / "_probe.html"
+    probe.write_text(index.read_text().replace("</body>", _PROBE))
+    # A planted broken image must be reported, or the probe proves nothing.
+    planted = report / "_planted.html"
+    planted.write_text(index.read_text().replace("</body>", '<img src="no/such.png" alt="x">'
+                                                             + _PROBE))
+    try:
+        dom = _chromium(tmp_path, "--dump-dom", probe.as_uri()).stdout
+        bad = _chromium(tmp_path, "--dump-dom", planted.as_uri()).stdout
+    finally:
+        probe.unlink()
+        planted.unlink()
+    assert 'data-broken=""' in dom and f'data-images="{len(_parse(index).images)}"' in dom
+    assert 'data-broken="no/such.png"' in bad
+
