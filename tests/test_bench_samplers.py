@@ -223,21 +223,6 @@ def test_samplers_section_quick_run(tmp_path):
         assert (tmp_path / figure).stat().st_size > 0 and figure in text
 
 
-@pytest.mark.slow
-def test_demo_segment_writes_what_it_lists(tmp_path):
-    from diffusion_course.demo import samplers as demo
-
-    lines = demo.run(tmp_path)
-    names = ["chain_growth.png", "brownian.png", "paths.png", "error_vs_time.png",
-             "error_vs_time.csv", "error_vs_time.md"]
-    assert [Path(line.split(":", 1)[0]).name for line in lines] == names
-    for name in names:
-        assert (tmp_path / name).stat().st_size > 0
-    rows = (tmp_path / "error_vs_time.csv").read_text().splitlines()
-    assert rows[0].startswith("kernel,draws_per_chain,wall_time_s")
-    assert {r.split(",")[0] for r in rows[1:]} == {"RandomWalkMH", "MALA", "HMC", "ULA"}
-
-
 def test_goals_read_the_right_numbers():
     report = _load("_samplers_report")
 

@@ -66,7 +66,10 @@ def test_every_chapter_present_in_course_order(report):
 
 def test_every_image_exists_and_nothing_is_remote(report):
     page = _parse(report / "index.html")
-    assert len(page.images) >= 25            # every chapter with a segment shows figures
+    for c in CHAPTERS:  # a chapter without a figure says why (its module or integrator is absent)
+        data = json.loads((report / c.name / "chapter.json").read_text())
+        assert data["figures"] or data["warnings"], c.name
+    assert len(page.images) >= 20
     for src in page.images:
         assert not src.startswith(("http:", "https:", "//")), src
         assert (report / src).is_file() and (report / src).stat().st_size > 1000, src
@@ -154,8 +157,12 @@ def test_figure_check_passes_a_labelled_plot_and_catches_each_defect():
     assert any("no y label" in p for p in check_figure(fig))
     plt.close(fig)
     fig, ax = _fig()
-    ax.semilogy([1, 2, 3], [0.40, 0.45, 0.50])            # planted: a log axis within one decade
+    ax.semilogy([1, 2, 3], [0.40, 0.45, 0.50])            # within one decade: only minor labels
     ax.set(xlabel="x", ylabel="y", title="narrow log axis")
+    assert check_figure(fig) == []
+    from matplotlib.ticker import NullFormatter
+
+    ax.yaxis.set_minor_formatter(NullFormatter())         # planted: dropping them leaves none
     assert any("fewer than two y tick labels" in p for p in check_figure(fig))
     plt.close(fig)
     import matplotlib

@@ -72,7 +72,7 @@ def _digits(ctx):
 
     steps = ctx.size(40, 500, 3000)
     # EMA off: with 0.999 a few hundred steps would still sample mostly the initial weights.
-    cfg = load_config(_CONFIG, [f"train.steps={steps}", f"train.eval_every={max(steps // 4, 10)}",
+    cfg = load_config(_CONFIG, [f"train.steps={steps}", f"train.eval_every={ctx.size(steps // 2, steps // 4, steps // 6)}",
                                 "train.fid_samples=0", "train.batch_size=64",
                                 "model.channels=[16,32]", f"train.checkpoint_every={steps}",
                                 "train.ema_decay=0", f"out_dir={ctx.out_dir / 'run'}",
@@ -109,7 +109,8 @@ def _digits(ctx):
     axes[1].imshow(image_grid(rev, len(along)).numpy(), cmap="gray_r", interpolation="nearest")
     axes[1].set_title("reverse chain: noise → digit (10 NFE)", fontsize=9)
     axes[1].axis("off")
-    bpd = [(r["wall_time"], r["bpd"]) for r in result.records if r.get("bpd") is not None]
+    bpd = [(r["wall_time"], r["bpd"]) for r in result.records
+           if r.get("bpd") is not None and r["wall_time"] > 0]
     if bpd:
         axes[2].plot(*zip(*bpd), "o-")
     axes[2].set(xscale="log", xlabel="training wall-clock seconds", ylabel="test bits per dim",

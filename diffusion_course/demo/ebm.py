@@ -32,7 +32,7 @@ def chapter(ctx) -> ChapterResult:
     from ..train import load_config, train
 
     steps = ctx.size(40, 250, 1500)
-    overrides = [f"train.steps={steps}", f"train.eval_every={max(steps // 5, 10)}",
+    overrides = [f"train.steps={steps}", f"train.eval_every={ctx.size(steps // 2, steps // 5)}",
                  f"train.checkpoint_every={steps}", "model.hidden=[64, 64]",
                  "model.grid_resolution=100", "train.batch_size=128", "train.progress=false",
                  f"out_dir={ctx.out_dir / 'run'}"]

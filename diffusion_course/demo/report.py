@@ -106,6 +106,21 @@ def _link(path: str, out: Path) -> dict:
     return {"text": path, "href": href}
 
 
+_SUB = re.compile(r"_\{([^{}]*)\}|_([A-Za-z0-9])")
+_SUP = re.compile(r"\^\{([^{}]*)\}|\^\(([^()]*)\)|\^([-+]?[A-Za-z0-9]+)")
+
+
+def math_html(text: str):
+    """Plain-text math as HTML: ``x_{t+1}`` and ``x_t`` as subscripts, ``d^{-1/3}``,
+    ``d^(-1/3)`` and ``x^2`` as superscripts; everything else escaped."""
+    import markupsafe
+
+    out = str(markupsafe.escape(text))
+    out = _SUB.sub(lambda m: f"<sub>{m.group(1) if m.group(1) is not None else m.group(2)}</sub>", out)
+    out = _SUP.sub(lambda m: f"<sup>{next(g for g in m.groups() if g is not None)}</sup>", out)
+    return markupsafe.Markup(out)
+
+
 def _command(chapter: Chapter, budget: str) -> str:
     extra = " --full" if budget == "full" else ""
     return f"dcourse demo --chapter {chapter.name}{extra}"
@@ -121,6 +136,7 @@ def build_page(root: Path, results: dict[str, ChapterResult] | None = None) -> P
                              autoescape=jinja2.select_autoescape(["html", "j2"]),
                              undefined=jinja2.StrictUndefined, trim_blocks=True,
                              lstrip_blocks=True)
+    env.filters["math"] = math_html
     parts = []
     for p_index, part in enumerate(PARTS, 1):
         entries = []

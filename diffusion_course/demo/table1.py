@@ -43,7 +43,10 @@ THEORY_EXPONENT = {"MH": -1.0, "MALA": -1.0 / 3.0, "HMC": -0.25}
 @dataclass
 class Table1Config:
     """Sizes of every row's runs. ``dims``: the efficiency sweep; ``condition_number``: of the
-    ill-conditioned Gaussian; ``separations``: of the two-mode mixture's modes (in sd)."""
+    ill-conditioned Gaussian; ``separations``: of the two-mode mixture's modes (in sd);
+    ``far_tol``: the convergence row's error level, above the noise floor of an ensemble
+    mean of ``far_chains`` chains (max over ``acf_dim`` coordinates of |N(0, 1/far_chains)|,
+    about 2.5 / sqrt(256) = 0.16 for the defaults)."""
 
     dims: list[int] = field(default_factory=lambda: [2, 8, 32, 128])
     condition_number: float = 100.0
@@ -55,6 +58,8 @@ class Table1Config:
     acf_lags: int = 40
     far_start: float = 8.0
     far_steps: int = 300
+    far_chains: int = 256
+    far_tol: float = 0.3
     ring_steps: int = 2000
     separations: list[float] = field(default_factory=lambda: [2.0, 4.0, 6.0])
     mix_steps: int = 1500
@@ -198,7 +203,7 @@ def measure(cfg: Table1Config, log=print) -> dict:
     target = Gaussian(torch.zeros(dim, dtype=torch.float64), torch.eye(dim, dtype=torch.float64))
     for k, name in enumerate(KERNELS):
         kernel, _, _ = tune(name, target, dim, cfg, 1.0, cfg.seed + 10 * k)
-        x0 = torch.full((max(cfg.chains, 32), dim), cfg.far_start, dtype=torch.float64)
+        x0 = torch.full((cfg.far_chains, dim), cfg.far_start, dtype=torch.float64)
         res = sample(kernel, target, x0, cfg.far_steps, adapt=None, seed=cfg.seed + 3)
         err = res.samples.mean(1).abs().amax(1)              # max |ensemble mean| / sd, per step
         out["far_start"][name] = {"time": res.timestamps.tolist(), "error": err.tolist(),

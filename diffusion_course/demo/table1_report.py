@@ -24,7 +24,7 @@ def config_for(budget: str) -> Table1Config:
     """The report's sizes for a budget (``make bench`` uses its own, larger ones)."""
     if budget == "tiny":
         return Table1Config(dims=[2, 16], chains=4, warmup=100, draws=120, acf_dim=16,
-                            acf_lags=20, far_steps=60, ring_steps=200, separations=[3.0],
+                            acf_lags=20, far_steps=60, far_chains=64, far_tol=0.5, ring_steps=200, separations=[3.0],
                             mix_steps=200, step_factors=[0.5, 1.0, 2.0])
     if budget == "full":
         return Table1Config(dims=[2, 10, 100, 1000], chains=8, warmup=500, draws=1000,
@@ -53,6 +53,7 @@ def table_rows(p: dict) -> list[list[str]]:
     """One row per aspect of the course's Table 1, each cell a measured number."""
     iso, ill = p["efficiency"]["isotropic"], p["efficiency"]["ill-conditioned"]
     dmax = p["config"]["dims"][-1]
+    tol = p["config"]["far_tol"]
     cells = lambda f: [f(k) for k in KERNELS]
     g = lambda x: f"{x:.3g}" if isinstance(x, float) and math.isfinite(x) else str(x)
     rows = [
@@ -73,8 +74,10 @@ def table_rows(p: dict) -> list[list[str]]:
         ["cost per step", "milliseconds per iteration (all chains)",
          *cells(lambda k: g(1e3 * p["cost"][k]["s_per_iter"])),
          "MH low, LMC moderate, HMC high"],
-        ["convergence", f"seconds until max |mean| < 0.1 sd from x0 = {p['config']['far_start']:g}",
-         *cells(lambda k: g(_first_below(p["far_start"][k], 0.1)) if _first_below(p["far_start"][k], 0.1) is not None
+        ["convergence", f"seconds until max |ensemble mean| < {tol:g} sd from x0 = "
+                        f"{p['config']['far_start']:g}",
+         *cells(lambda k: g(_first_below(p["far_start"][k], tol))
+                if _first_below(p["far_start"][k], tol) is not None
                 else f"not within {p['config']['far_steps']} steps"),
          "MH slow, LMC faster, HMC fast but sensitive"],
         ["multimodality", "8-mode ring: hops per 1000 steps and chain (modes visited); "
@@ -137,7 +140,7 @@ def figures(p: dict) -> list[tuple[str, object, str]]:
         c = p["far_start"][k]
         axes[2].loglog([t for t in c["time"]], [max(e, 1e-3) for e in c["error"]], "-",
                        color=COLORS[k], label=k)
-    axes[2].axhline(0.1, color="gray", ls=":", lw=0.8)
+    axes[2].axhline(p["config"]["far_tol"], color="gray", ls=":", lw=0.8)
     axes[2].set(xlabel="wall-clock seconds", ylabel="max |ensemble mean| / sd",
                 title=f"from a far start x0 = {p['config']['far_start']:g}")
     log_ticks(axes[2])

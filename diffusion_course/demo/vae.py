@@ -36,7 +36,7 @@ HVAE_CONFIG = {
 
 def _config(base: dict, ctx, run_dir: Path):
     steps = ctx.size(60, 1200, 4000)
-    train_cfg = {**base["train"], "steps": steps, "eval_every": max(steps // 6, 10),
+    train_cfg = {**base["train"], "steps": steps, "eval_every": ctx.size(steps // 2, steps // 6),
                  "checkpoint_every": steps}
     if ctx.budget == "tiny":
         train_cfg["fid_samples"] = 0

@@ -21,6 +21,7 @@ from pathlib import Path
 import torch
 
 from diffusion_course.atomic import atomic_save_figure
+from diffusion_course.demo.plotting import log_ticks
 from diffusion_course.render.imageio import atomic_write_bytes, read_pfm, tonemap, write_pfm
 from diffusion_course.render.loader import load_scene
 from diffusion_course.render.render import render
@@ -276,7 +277,6 @@ def _error_figure(path: Path, curves: dict, title: str) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.ticker import NullFormatter
 
     fig, ax = plt.subplots(figsize=(5.5, 4), layout="constrained")
     for label, curve in curves.items():
@@ -286,7 +286,7 @@ def _error_figure(path: Path, curves: dict, title: str) -> None:
             line, = ax.loglog(t, e, "o-", ms=3, label=label)
             ax.loglog([t[0], t[-1]], [e[0], e[0] * t[0] / t[-1]], "--", color=line.get_color(),
                       alpha=0.5, lw=1)
-    ax.xaxis.set_minor_formatter(NullFormatter())
+    log_ticks(ax)  # labelled ticks even where the curves span less than two decades
     ax.set(xlabel="wall-clock seconds", ylabel="relative MSE", title=f"{title} (dashed: slope -1)")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
