@@ -27,6 +27,7 @@ from ..models.diffusion import (
 )
 from .plotting import figure, image_grid
 from .results import ChapterResult, Measure
+from .trained import trained_model
 
 __all__ = ["chapter"]
 
@@ -68,18 +69,16 @@ def _exact_ring(ctx):
 
 def _digits(ctx):
     from ..train.config import load_config
-    from ..train.loop import train
 
     steps = ctx.size(40, 500, 3000)
     # EMA off: with 0.999 a few hundred steps would still sample mostly the initial weights.
-    cfg = load_config(_CONFIG, [f"train.steps={steps}", f"train.eval_every={ctx.size(steps // 2, steps // 4, steps // 6)}",
-                                "train.fid_samples=0", "train.batch_size=64",
-                                "model.channels=[16,32]", f"train.checkpoint_every={steps}",
-                                "train.ema_decay=0", f"out_dir={ctx.out_dir / 'run'}",
-                                "train.progress=false"])
-    with ctx.clock() as c:
-        result = train(cfg, resume=False)
-    model = result.model.eval()
+    make = lambda: load_config(_CONFIG, [
+        f"train.steps={steps}", f"train.eval_every={ctx.size(steps // 2, steps // 4, steps // 6)}",
+        "train.fid_samples=0", "train.batch_size=64", "model.channels=[16,32]",
+        f"train.checkpoint_every={steps}", "train.ema_decay=0", f"out_dir={ctx.out_dir / 'run'}",
+        "train.progress=false"])
+    t = trained_model(ctx, "ddpm_digits", make)
+    model, steps = t.model, t.steps
     from ..data import DataConfig, load_dataset
 
     _, test = load_dataset(DataConfig(name="digits", pixel_range="signed"))
@@ -109,7 +108,7 @@ def _digits(ctx):
     axes[1].imshow(image_grid(rev, len(along)).numpy(), cmap="gray_r", interpolation="nearest")
     axes[1].set_title("reverse chain: noise → digit (10 NFE)", fontsize=9)
     axes[1].axis("off")
-    bpd = [(r["wall_time"], r["bpd"]) for r in result.records
+    bpd = [(r["wall_time"], r["bpd"]) for r in t.records
            if r.get("bpd") is not None and r["wall_time"] > 0]
     if bpd:
         axes[2].plot(*zip(*bpd), "o-")
@@ -118,10 +117,9 @@ def _digits(ctx):
     from .plotting import log_ticks
 
     log_ticks(axes[2])
-    numbers = [Measure("final test bits/dim", bpd[-1][1] if bpd else float("nan"), "bits/dim",
-                       c.seconds),
-               Measure("training steps", steps, "steps")]
-    return ctx.figure(fig, "ddpm_digits.png", "Fig. 9: the forward chain noising six test digits, "
+    numbers = t.numbers + [Measure("test bits/dim at the end of training",
+                                   bpd[-1][1] if bpd else float("nan"), "bits/dim")]
+    return t.source, ctx.figure(fig, "ddpm_digits.png", "Fig. 9: the forward chain noising six test digits, "
                       "the reverse chain from noise to digits, and test bits/dim against "
                       "training time."), numbers
 
@@ -129,7 +127,7 @@ def _digits(ctx):
 def chapter(ctx) -> ChapterResult:
     """Exact-score samplers on the ring, and a small DDPM on digits (Fig. 9)."""
     fig1, n1 = _exact_ring(ctx)
-    fig2, n2 = _digits(ctx)
+    source, fig2, n2 = _digits(ctx)
     return ChapterResult(
         text=["A diffusion model is a hierarchical VAE whose encoder is fixed: each step mixes "
               "the data with a little Gaussian noise until nothing but noise is left. The model "
@@ -137,7 +135,8 @@ def chapter(ctx) -> ChapterResult:
               "equivalently, the clean image or the score). Sampling runs the reverse chain from "
               "pure noise; deterministic solvers (DDIM, Heun, DPM-Solver++) take far fewer "
               "steps than the ancestral sampler. With an exact score, as on the ring, only the "
-              "sampler's own error remains."],
+              "sampler's own error remains.",
+              f"The digits model is {source}."],
         equation=["q(x_t | x_0) = N(√ᾱ_t x_0, (1 - ᾱ_t) I)",
                   "L_simple = E_{t, x_0, ε} ‖ε - ε_θ(√ᾱ_t x_0 + √(1 - ᾱ_t) ε, t)‖²",
                   "x_{t-1} ~ N(μ̃(x̂_0, x_t), β̃_t I)"],

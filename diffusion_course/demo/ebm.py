@@ -21,6 +21,7 @@ from ..metrics import density_grid
 from ..samplers import MALA, ULA
 from .plotting import figure
 from .results import ChapterResult, Measure
+from .trained import trained_model
 
 __all__ = ["chapter"]
 
@@ -29,18 +30,16 @@ _CONFIG = Path(__file__).resolve().parents[2] / "configs" / "ebm_toy2d.yaml"
 
 def chapter(ctx) -> ChapterResult:
     """Train the EBM, plot true vs learned density and ULA / MALA samples, grid KL vs time."""
-    from ..train import load_config, train
+    from ..train import load_config
 
     steps = ctx.size(40, 250, 1500)
     overrides = [f"train.steps={steps}", f"train.eval_every={ctx.size(steps // 2, steps // 5)}",
                  f"train.checkpoint_every={steps}", "model.hidden=[64, 64]",
                  "model.grid_resolution=100", "train.batch_size=128", "train.progress=false",
                  f"out_dir={ctx.out_dir / 'run'}"]
-    cfg = load_config(_CONFIG, overrides)
-    with ctx.clock() as c:
-        result = train(cfg)
-    model = result.model.eval()
-    first, last = result.records[0], result.records[-1]
+    t = trained_model(ctx, "ebm_toy2d", lambda: load_config(_CONFIG, overrides))
+    model = t.model
+    first, last = t.records[0], t.records[-1]
     box = model.grid_box
     true = density_grid(lambda x: toy_density("eight_gaussians").log_prob(x).double(), box, 100)
     fig, axes = figure(5, width=2.9, height=3.1)
@@ -49,9 +48,9 @@ def chapter(ctx) -> ChapterResult:
         ax.imshow(grid.T.numpy(), origin="lower", extent=box)
         ax.set(title=title, xlabel="x1", ylabel="x2")
     g = torch.Generator().manual_seed(0)
-    numbers = [Measure("grid KL(true ‖ model) at the start", first["grid_kl"]),
-               Measure(f"grid KL(true ‖ model) after {last['step']} CD steps", last["grid_kl"], "",
-                       c.seconds)]
+    numbers = t.numbers + [Measure("grid KL(true ‖ model) at the start", first["grid_kl"]),
+                           Measure(f"grid KL(true ‖ model) after {last['step']} CD steps",
+                                   last["grid_kl"])]
     for ax, kernel in zip(axes[2:4], [ULA(step_size=0.02), MALA(step_size=0.05)]):
         name = type(kernel).__name__
         with ctx.clock() as k:
@@ -66,7 +65,7 @@ def chapter(ctx) -> ChapterResult:
         else:
             ax.set_title(f"{name} samples, accept {res.accept_rate:.2f}")
             numbers.append(Measure(f"{name} acceptance on the model", res.accept_rate, "", k.seconds))
-    kl = [(r["wall_time"], r["grid_kl"]) for r in result.records
+    kl = [(r["wall_time"], r["grid_kl"]) for r in t.records
           if r.get("grid_kl") is not None and r.get("wall_time", 0) > 0]
     if kl:
         axes[4].plot(*zip(*kl), "o-")
@@ -87,7 +86,8 @@ def chapter(ctx) -> ChapterResult:
               "the energy, at the price of a partition function nobody can compute. Its gradient "
               "is the data's average of ∇f minus the model's average, and the model's average "
               "is taken over MCMC samples of the model itself (contrastive divergence), here "
-              "persistent Langevin chains. Ratios of densities need no partition function."],
+              "persistent Langevin chains. Ratios of densities need no partition function.",
+              f"The model shown is {t.source}."],
         equation=["p_θ(x) = exp(f_θ(x)) / Z(θ)",
                   "∇_θ log p_θ(x) = ∇_θ f_θ(x) - E_{x' ~ p_θ}[∇_θ f_θ(x')]"],
         figures=[ctx.figure(fig, "ebm_density.png", "True and learned densities on 8 Gaussians, "

@@ -60,9 +60,9 @@ class Table1Config:
     far_steps: int = 300
     far_chains: int = 256
     far_tol: float = 0.3
-    ring_steps: int = 2000
+    ring_steps: int = 1000
     separations: list[float] = field(default_factory=lambda: [2.0, 4.0, 6.0])
-    mix_steps: int = 1500
+    mix_steps: int = 800
     step_factors: list[float] = field(default_factory=lambda: [0.25, 0.5, 1.0, 2.0, 4.0])
     seed: int = 0
 

@@ -1,8 +1,8 @@
 """Report chapters on VAEs and hierarchical VAEs (course Sections 5.1.2-5.1.3).
 
-Both train a small model on the 8x8 digits through the shared training loop
-(``diffusion_course.train``) for the budget's number of steps, then draw its
-samples, its reconstructions and its held-out bound against wall-clock time.
+Both show a small model of the 8x8 digits (the shipped one, or one trained here
+through the shared loop, see ``trained.py``): its samples, its reconstructions
+and its held-out bound against training time.
 """
 
 from __future__ import annotations
@@ -12,9 +12,10 @@ from pathlib import Path
 import torch
 
 from ..data import DataConfig, load_dataset
-from ..train import build_config, train
+from ..train import build_config
 from .plotting import figure, image_grid
 from .results import ChapterResult, Measure
+from .trained import trained_model
 
 __all__ = ["vae", "hvae", "DEMO_CONFIG", "HVAE_CONFIG", "metric_panel"]
 
@@ -68,10 +69,8 @@ def _digits_ax(ax, images: torch.Tensor, nrow: int, title: str) -> None:
 
 def vae(ctx) -> ChapterResult:
     """Train a 4-d-latent VAE on binarized digits; samples, reconstructions, bound vs time."""
-    cfg = _config(DEMO_CONFIG, ctx, ctx.out_dir / "run")
-    with ctx.clock() as c:
-        result = train(cfg)
-    model, last = result.model.eval(), result.records[-1]
+    t = trained_model(ctx, "vae_digits", lambda: _config(DEMO_CONFIG, ctx, ctx.out_dir / "run"))
+    model, last = t.model, t.records[-1]
     _, test = load_dataset(DataConfig(name="digits", binarize=True))
     x = test[:8]
     with torch.no_grad():
@@ -80,22 +79,22 @@ def vae(ctx) -> ChapterResult:
     fig, axes = figure(3, width=3.6, height=3.4)
     _digits_ax(axes[0], samples, 6, "36 samples")
     _digits_ax(axes[1], torch.cat([x, recon]), 8, "test digits (top), reconstructions")
-    metric_panel(axes[2], result.records, ["elbo", "iwae20"], "nats per image")
-    numbers = [Measure("held-out ELBO", last["elbo"], "nats", c.seconds),
-               Measure("held-out IWAE-20 bound", last["iwae20"], "nats")]
+    metric_panel(axes[2], t.records, ["elbo", "iwae20"], "nats per image")
+    numbers = t.numbers + [Measure("held-out ELBO at the end of training", last["elbo"], "nats"),
+                           Measure("held-out IWAE-20 bound", last["iwae20"], "nats")]
     if last.get("fd") is not None:
         numbers.append(Measure("Fréchet digits distance of samples", last["fd"]))
-    numbers.append(Measure("training steps", cfg.train.steps, "steps"))
     return ChapterResult(
         text=["A variational autoencoder fits a latent-variable model p(x | z) p(z) by maximizing "
               "the evidence lower bound: an encoder q(z | x) proposes latents, the decoder "
               "explains the data from them, and a KL term keeps the encoder close to the prior. "
               "The reparameterization z = μ + σ ε makes the bound differentiable. The importance-"
-              "weighted bound (IWAE) with k samples is tighter and approaches log p(x) as k grows."],
+              "weighted bound (IWAE) with k samples is tighter and approaches log p(x) as k grows.",
+              f"The model shown is {t.source}."],
         equation=["log p(x) ≥ ELBO = E_{q(z|x)}[log p(x | z)] - KL(q(z | x) ‖ p(z))",
                   "IWAE_k = E[log (1/k) Σ_i p(x, z_i) / q(z_i | x)],   ELBO = IWAE_1 ≤ IWAE_k ≤ log p(x)"],
         figures=[ctx.figure(fig, "vae.png", "Samples and reconstructions of a VAE trained on "
-                            f"binarized 8x8 digits for {cfg.train.steps} steps, and its held-out "
+                            f"binarized 8x8 digits for {t.steps} steps, and its held-out "
                             "bounds against training time.")],
         numbers=numbers)
 
@@ -109,37 +108,37 @@ def _down(model, z: torch.Tensor, level: int) -> torch.Tensor:
 
 def hvae(ctx) -> ChapterResult:
     """Fig. 8: a two-level Markovian HVAE; what each level keeps of a digit."""
-    cfg = _config(HVAE_CONFIG, ctx, ctx.out_dir / "run")
-    with ctx.clock() as c:
-        result = train(cfg)
-    model, last = result.model.eval(), result.records[-1]
+    t = trained_model(ctx, "hvae_digits", lambda: _config(HVAE_CONFIG, ctx, ctx.out_dir / "run"))
+    model, last = t.model, t.records[-1]
     _, test = load_dataset(DataConfig(name="digits", binarize=True))
     x = test[:8]
     levels = model.num_layers
     with torch.no_grad():
         path = model.mean_path(x)
-        rows = [x] + [_down(model, path[t], t + 1).reshape(x.shape) for t in range(levels)]
+        rows = [x] + [_down(model, path[k], k + 1).reshape(x.shape) for k in range(levels)]
         samples = model.sample(24, torch.Generator().manual_seed(0))
     fig, axes = figure(3, width=3.6, height=3.4)
     _digits_ax(axes[0], torch.cat(rows), 8, "x, then decoded from z_1 … z_T")
     _digits_ax(axes[1], samples, 6, "ancestral samples z_T → … → x")
-    kls = [last.get(f"kl_{t + 1}", float("nan")) for t in range(levels)]
-    axes[2].bar([f"z_{t + 1} ({cfg.model.latent_dims[t]}-d)" for t in range(levels)], kls)
+    kls = [last.get(f"kl_{k + 1}", float("nan")) for k in range(levels)]
+    dims = model.cfg.latent_dims
+    axes[2].bar([f"z_{k + 1} ({dims[k]}-d)" for k in range(levels)], kls)
     axes[2].set(xlabel="latent level", ylabel="KL term [nats]", title="information per level")
-    numbers = [Measure("held-out ELBO", last["elbo"], "nats", c.seconds),
-               Measure("held-out IWAE-20 bound", last["iwae20"], "nats")]
-    numbers += [Measure(f"KL_{t + 1}", kls[t], "nats") for t in range(levels)]
-    numbers += [Measure(f"active units in z_{t + 1}", last.get(f"active_{t + 1}"), "")
-                for t in range(levels)]
+    numbers = t.numbers + [Measure("held-out ELBO at the end of training", last["elbo"], "nats"),
+                           Measure("held-out IWAE-20 bound", last["iwae20"], "nats")]
+    numbers += [Measure(f"KL_{k + 1}", kls[k], "nats") for k in range(levels)]
+    numbers += [Measure(f"active units in z_{k + 1}", last.get(f"active_{k + 1}"), "")
+                for k in range(levels)]
     fig2, ax2 = figure(1, width=4.6, height=3.2)
-    metric_panel(ax2[0], result.records, ["elbo", "iwae20"], "nats per image")
+    metric_panel(ax2[0], t.records, ["elbo", "iwae20"], "nats per image")
     return ChapterResult(
         text=["A hierarchical VAE stacks latent levels z_1 … z_T; in the Markovian version each "
               "level depends only on its neighbour, both in the encoder (bottom-up) and in the "
               "generative model (top-down). Decoding a digit from higher levels keeps less of it: "
               "the top level holds the class and rough shape, the lower levels the strokes. Fix "
               "the encoders to adding Gaussian noise, make the levels as wide as the data, and "
-              "this hierarchy becomes a diffusion model (next chapter)."],
+              "this hierarchy becomes a diffusion model (next chapter).",
+              f"The model shown is {t.source}."],
         equation=["p(x, z_{1:T}) = p(z_T) Π_{t=2}^{T} p(z_{t-1} | z_t) · p(x | z_1)",
                   "q(z_{1:T} | x) = q(z_1 | x) Π_{t=2}^{T} q(z_t | z_{t-1})"],
         figures=[ctx.figure(fig, "hvae_levels.png", "Fig. 8: test digits, their decodings from "

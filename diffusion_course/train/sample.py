@@ -89,7 +89,10 @@ def main(argv: list[str] | None = None) -> int:
     """Load ``--checkpoint``, draw ``--num`` samples with ``--seed``, write ``--out``."""
     parser = argparse.ArgumentParser(prog="dcourse sample", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--checkpoint", required=True)
+    source = parser.add_mutually_exclusive_group(required=True)
+    source.add_argument("--checkpoint")
+    source.add_argument("--pretrained", metavar="NAME", help="a model shipped in the package "
+                        "(diffusion_course.pretrained): vae_digits, hvae_digits, ddpm_digits, ebm_toy2d")
     parser.add_argument("--num", type=int, default=64)
     parser.add_argument("--out", required=True, help="FILE.png (grid/scatter) or FILE.pt")
     parser.add_argument("--seed", type=int, default=0)
@@ -101,6 +104,10 @@ def main(argv: list[str] | None = None) -> int:
         out = Path(args.out)
         if out.suffix not in (".png", ".pt"):
             raise ValueError(f"--out must end in .png or .pt, got {args.out!r}")
+        if args.pretrained:
+            from diffusion_course import pretrained
+
+            args.checkpoint = pretrained.path(args.pretrained)
         model, cfg = load_trained(args.checkpoint, args.device)
         gen = torch.Generator(device=args.device).manual_seed(args.seed)
         with torch.no_grad():

@@ -1,0 +1,72 @@
+"""Small trained models shipped with the package, so a reader sees trained models in seconds.
+
+Each model ``NAME`` is two files beside this one: ``NAME.pt``, a slim checkpoint
+(resolved config, data shape, weights; the format ``train.sample.load_trained``
+reads) and ``NAME.json``, how it was made (config, seed, steps, training seconds,
+the machine's load) with its recorded held-out metric and the training log.
+``scripts/pretrain.py`` makes them again. ``metric(name, model)`` recomputes the
+recorded metric the same way (same data, same seed), so a test can check that a
+loaded model is the one that was recorded.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import torch
+
+__all__ = ["PRETRAINED", "names", "path", "load", "info", "metric"]
+
+HERE = Path(__file__).resolve().parent
+
+# name -> (held-out metric key, how it is computed)
+PRETRAINED: dict[str, tuple[str, str]] = {
+    "vae_digits": ("elbo", "test ELBO (nats per image), binarized digits test set, seed 0"),
+    "hvae_digits": ("elbo", "test ELBO (nats per image), binarized digits test set, seed 0"),
+    "ddpm_digits": ("bpd", "test bits per dimension (ELBO, 17 levels), digits test set, seed 0"),
+    "ebm_toy2d": ("grid_kl", "KL(true || model) on a 100x100 grid over [-4, 4]^2"),
+}
+
+
+def names() -> list[str]:
+    """Names of the models shipped in this build (those whose files are present)."""
+    return [n for n in PRETRAINED if (HERE / f"{n}.pt").exists()]
+
+
+def path(name: str) -> Path:
+    """The checkpoint file of ``name``; ``ValueError`` naming the choices otherwise."""
+    if name not in PRETRAINED or not (HERE / f"{name}.pt").exists():
+        raise ValueError(f"pretrained: expected one of {names()}, got {name!r}")
+    return HERE / f"{name}.pt"
+
+
+def info(name: str) -> dict:
+    """How ``name`` was made and what it measured (its JSON file)."""
+    path(name)
+    return json.loads((HERE / f"{name}.json").read_text())
+
+
+def load(name: str, device: str = "cpu"):
+    """``(model, resolved config dict)`` of the shipped model ``name``, in eval mode."""
+    from ..train.sample import load_trained
+
+    return load_trained(path(name), device)
+
+
+def _held_out(cfg: dict) -> torch.Tensor:
+    from ..data import DataConfig, load_dataset
+
+    data = {k: v for k, v in cfg["data"].items()}
+    _, test = load_dataset(DataConfig(**data))
+    return test
+
+
+@torch.no_grad()
+def metric(name: str, model, cfg: dict) -> float:
+    """Recompute ``name``'s recorded held-out metric for ``model`` (seeded: deterministic)."""
+    from ..train.loop import evaluate_model
+
+    key = PRETRAINED[name][0]
+    torch.manual_seed(0)
+    return float(evaluate_model(model, _held_out(cfg))[key])
