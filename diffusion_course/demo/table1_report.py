@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 
-from .plotting import figure, log_ticks
+from .plotting import figure, log_ticks, not_converged
 from .results import ChapterResult, Measure, Table
 from .table1 import KERNELS, THEORY_EXPONENT, Table1Config, measure
 
@@ -178,16 +178,19 @@ def chapter(ctx) -> ChapterResult:
     cfg = config_for(ctx.budget)
     with ctx.clock() as c:
         payload = measure(cfg, log=lambda s: None)
-    figs = [ctx.figure(fig, name, caption) for name, fig, caption in figures(payload)]
+    made = figures(payload)
+    bad = [f"{k} d={r['dim']} ({t})" for t, v in payload["efficiency"].items() for k, rows in v.items()
+           for r in rows if r["max_rhat"] > 1.1]
+    warnings = []
+    if bad:
+        stamp = not_converged(made[0][1], f"R-hat > 1.1 in {len(bad)} of "
+                                          f"{2 * len(KERNELS) * len(cfg.dims)} runs")
+        warnings.append(stamp + " Those runs: " + ", ".join(bad) + ". Run dcourse demo --chapter "
+                        "table1 --full for longer chains.")
+    figs = [ctx.figure(fig, name, caption) for name, fig, caption in made]
     numbers = [Measure(f"{k}: fitted exponent of min-ESS per gradient (theory {THEORY_EXPONENT[k]:.2f})",
                        payload["exponents"]["isotropic"][k]) for k in KERNELS]
     numbers.append(Measure("every row, one run", len(KERNELS), "kernels", c.seconds))
-    warnings = []
-    bad = [f"{k} d={r['dim']} ({t})" for t, v in payload["efficiency"].items() for k, rows in v.items()
-           for r in rows if r["max_rhat"] > 1.1]
-    if bad:
-        warnings.append("R-hat above 1.1 (too short to trust the ESS there): " + ", ".join(bad) +
-                        ". Run dcourse demo --chapter table1 --full for longer chains.")
     return ChapterResult(
         text=["The course compares MH, Langevin and Hamiltonian Monte Carlo in words. Here every "
               "row is measured, on the same targets and in the same run: each kernel adapts its "
