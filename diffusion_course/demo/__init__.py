@@ -31,7 +31,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--budget", choices=BUDGETS, default=None,
                    help="run size (default: demo; --full means full; tiny is the tests' build)")
     p.add_argument("--open", action="store_true",
-                   help="build nothing new unless asked: print the report's file:// URL")
+                   help="print the report's file:// URL (building the report first if there is none)")
+    p.add_argument("--threads", type=int, default=1,
+                   help="torch threads (default 1: the report's tensors are small, and on a shared "
+                        "machine a second thread's barriers cost more than it gains)")
     p.add_argument("--strict", action="store_true",
                    help="fail on a figure without axis labels, tick labels or an uncut title")
     return p
@@ -41,7 +44,12 @@ def main(argv: list[str] | None = None) -> int:
     """Build the report (all chapters, or those named with ``--chapter``); print its URL."""
     from .report import build_page, run_chapter
 
+    import torch
+
     args = _parser().parse_args(argv)
+    if args.threads < 1:
+        raise SystemExit(f"dcourse demo: --threads must be >= 1, got {args.threads}")
+    torch.set_num_threads(args.threads)
     budget = args.budget or ("full" if args.full else "demo")
     out = args.out
     index = out / "index.html"

@@ -101,11 +101,13 @@ def _digits(ctx):
     to01 = lambda v: ((v + 1) / 2).clamp(0, 1)
     fig, axes = figure(3, width=3.9, height=3.6)
     fwd = torch.stack([to01(v) for v in noised], 1).reshape(-1, *x0.shape[1:])
-    axes[0].imshow(image_grid(fwd, len(ts)).numpy(), cmap="gray_r", interpolation="nearest")
+    axes[0].imshow(image_grid(fwd, len(ts)).numpy(), cmap="gray_r", vmin=0, vmax=1,
+                   interpolation="nearest")
     axes[0].set_title("forward: t = " + ", ".join(str(t) for t in ts), fontsize=8)
     axes[0].axis("off")
     rev = torch.stack([to01(v) for v in along], 1).reshape(-1, *x0.shape[1:])
-    axes[1].imshow(image_grid(rev, len(along)).numpy(), cmap="gray_r", interpolation="nearest")
+    axes[1].imshow(image_grid(rev, len(along)).numpy(), cmap="gray_r", vmin=0, vmax=1,
+                   interpolation="nearest")
     axes[1].set_title("reverse chain: noise → digit (10 NFE)", fontsize=9)
     axes[1].axis("off")
     bpd = [(r["wall_time"], r["bpd"]) for r in t.records

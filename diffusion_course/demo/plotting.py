@@ -44,10 +44,10 @@ def density_image(ax, log_prob, box, resolution: int = 120, cmap: str = "Greys")
     ax.set(xlim=box[:2], ylim=box[2:], xlabel="x1", ylabel="x2")
 
 
-def image_grid(images: torch.Tensor, nrow: int, pad: int = 1, pad_value: float = 1.0) -> torch.Tensor:
+def image_grid(images: torch.Tensor, nrow: int, pad: int = 1, pad_value: float = 0.3) -> torch.Tensor:
     """``(n, C, H, W)`` or ``(n, H, W)`` images in [0, 1] -> one ``(rows*(H+pad)+pad, ...)`` array
     (``(h, w)`` for one channel, ``(h, w, C)`` otherwise) with ``pad`` pixels of ``pad_value``
-    between them."""
+    between them (a light grey under ``gray_r``, distinct from the digits' white ground)."""
     x = images.detach().float().cpu()
     if x.dim() == 3:
         x = x[:, None]

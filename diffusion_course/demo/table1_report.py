@@ -74,7 +74,7 @@ def table_rows(p: dict) -> list[list[str]]:
         ["cost per step", "milliseconds per iteration (all chains)",
          *cells(lambda k: g(1e3 * p["cost"][k]["s_per_iter"])),
          "MH low, LMC moderate, HMC high"],
-        ["convergence", f"seconds until max |ensemble mean| < {tol:g} sd from x0 = "
+        ["convergence", f"seconds until the largest ensemble-mean error < {tol:g} sd from x0 = "
                         f"{p['config']['far_start']:g}",
          *cells(lambda k: g(_first_below(p["far_start"][k], tol))
                 if _first_below(p["far_start"][k], tol) is not None
