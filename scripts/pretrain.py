@@ -66,7 +66,10 @@ def make(name: str, out: str) -> dict:
     model, resolved = pretrained.load(name)
     value = pretrained.metric(name, model, resolved)
     key, how = pretrained.PRETRAINED[name]
-    meta = {"name": name, "metric": key, "value": value, "how": how, "steps": ckpt["step"],
+    spread = sorted(pretrained.metric(name, model, resolved, seed) for seed in range(5))
+    meta = {"name": name, "metric": key, "value": value, "how": how,
+            "seed_spread": {"seeds": 5, "min": spread[0], "median": spread[2], "max": spread[-1]},
+            "steps": ckpt["step"],
             "seed": ckpt["config"]["train"]["seed"], "train_seconds": seconds,
             "load_average": [load0, os.getloadavg()[0]], "torch": torch.__version__,
             "config": ckpt["config"], "records": result.records}

@@ -63,10 +63,14 @@ def _held_out(cfg: dict) -> torch.Tensor:
 
 
 @torch.no_grad()
-def metric(name: str, model, cfg: dict) -> float:
-    """Recompute ``name``'s recorded held-out metric for ``model`` (seeded: deterministic)."""
+def metric(name: str, model, cfg: dict, seed: int = 0) -> float:
+    """Recompute ``name``'s recorded held-out metric for ``model``.
+
+    Seeded (``evaluate_model``'s ``seed``), so the same weights give the same number; other
+    seeds show the estimator's own spread (``info(name)["seed_spread"]``: the diffusion
+    ELBO draws one time step per image, so its bits/dim move by tenths between seeds).
+    """
     from ..train.loop import evaluate_model
 
     key = PRETRAINED[name][0]
-    torch.manual_seed(0)
-    return float(evaluate_model(model, _held_out(cfg))[key])
+    return float(evaluate_model(model, _held_out(cfg), seed=seed)[key])
