@@ -173,6 +173,21 @@ def figures(p: dict) -> list[tuple[str, object, str]]:
     return out
 
 
+def _summary(p: dict) -> str:
+    """What this run measured, in one sentence per claim (numbers, not adjectives)."""
+    iso = p["efficiency"]["isotropic"]
+    best = max(KERNELS, key=lambda k: iso[k][-1]["ess_per_eval"])
+    sep = p["config"]["separations"][-1]
+    hops = {k: p["mixture"][k][-1]["hops_per_1000"] for k in KERNELS}
+    hopper = max(KERNELS, key=hops.get)
+    cost = max(KERNELS, key=lambda k: p["cost"][k]["s_per_iter"])
+    return (f"Where the measurement and the course's words differ, the measurement is what this "
+            f"code does. In this run {best} has the most effective samples per gradient at "
+            f"d = {p['config']['dims'][-1]}; {cost} costs the most per iteration; between two modes "
+            f"{sep:g} sd apart {hopper} hops most often ({hops[hopper]:.2f} per 1000 steps, "
+            + ", ".join(f"{k} {hops[k]:.2f}" for k in KERNELS if k != hopper) + ").")
+
+
 def chapter(ctx) -> ChapterResult:
     """Measure Table 1 at the budget's size and show it."""
     cfg = config_for(ctx.budget)
@@ -198,10 +213,7 @@ def chapter(ctx) -> ChapterResult:
               "worst coordinate's effective sample size per gradient. The fitted exponents stand "
               "beside the optimal-scaling theory; with short chains they are rough, and the "
               "longer runs of make bench (benchmarks/table1.md) tighten them.",
-              "Where the measurement and the course's words differ, the measurement is what this "
-              "code does: on a smooth Gaussian, HMC's cost per step is high but its cost per "
-              "effective sample is the lowest, and none of the three kernels crosses between "
-              "well-separated modes."],
+              _summary(payload)],
         equation=["min-ESS per gradient ∝ d^(-1) (MH, per density), d^(-1/3) (MALA), "
                   "d^(-1/4) (HMC, fixed integration time)"],
         figures=figs, numbers=numbers,
