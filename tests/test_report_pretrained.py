@@ -46,3 +46,13 @@ def test_chapter_trains_its_own_model_where_none_is_shipped(tmp_path, monkeypatc
     res = run_chapter(chapter("vae"), tmp_path, budget="tiny", strict=True)
     assert any("trained here for" in t for t in res.text)
     assert (tmp_path / "vae" / "vae.png").exists()
+
+
+def test_sample_command_takes_a_shipped_model(tmp_path):
+    from diffusion_course.train.sample import main as sample_main
+
+    name = pretrained.names()[0]
+    out = tmp_path / "s.pt"
+    assert sample_main(["--pretrained", name, "--num", "5", "--out", str(out)]) == 0
+    assert torch.load(out, weights_only=True).shape[0] == 5
+    assert sample_main(["--pretrained", "no_such_model", "--out", str(tmp_path / "x.pt")]) == 2
