@@ -42,14 +42,22 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Build the report (all chapters, or those named with ``--chapter``); print its URL."""
-    from .report import build_page, run_chapter
-
     import torch
 
     args = _parser().parse_args(argv)
     if args.threads < 1:
         raise SystemExit(f"dcourse demo: --threads must be >= 1, got {args.threads}")
+    threads = torch.get_num_threads()
     torch.set_num_threads(args.threads)
+    try:
+        return _build(args)
+    finally:
+        torch.set_num_threads(threads)  # a caller in the same process keeps its own setting
+
+
+def _build(args) -> int:
+    from .report import build_page, run_chapter
+
     budget = args.budget or ("full" if args.full else "demo")
     out = args.out
     index = out / "index.html"
