@@ -39,10 +39,10 @@ __all__ = ["COMMANDS", "main", "run_command", "check_device", "UsageError", "com
 
 # sub-command -> (module with ``main(argv)``, one-line help, optional --help description)
 COMMANDS: dict[str, tuple[str, str, str | None]] = {
-    "demo": ("diffusion_course.demo", "run the course tour on built-in defaults",
-             "Run the course tour: one short segment per chapter (samplers, SGLD, VAE, "
-             "diffusion, EBM, rendering) on built-in defaults, writing figures and tables "
-             "under --out (default runs/demo/) and listing them at the end."),
+    "demo": ("diffusion_course.demo", "build the course report, runs/demo/index.html",
+             "Build the course report: one chapter per course section, each with its text, "
+             "equation, figures, measured numbers and the command that made them, written to "
+             "--out (default runs/demo/) as index.html and its images."),
     "train": ("diffusion_course.train.cli", "train a model from a YAML config", None),
     "sample": ("diffusion_course.train.sample", "sample from a trained checkpoint", None),
     "render": ("diffusion_course.render.cli", "render a scene file", None),

@@ -113,7 +113,7 @@ def test_version_and_help_list_the_exit_codes(capsys):
     ("sample-target", ["--config", "{study}", "--set", "chains=0"], 2, ["chains must be"]),
     ("sample-target", ["--config", "{study}", "--set", "kernels=[{{name: mlaa}}]"], 2,
      ["kernels[0].name: unknown kernel 'mlaa'", "did you mean 'mala'?"]),
-    ("demo", ["--only", "samplr"], 2, ["--only", "invalid choice"]),
+    ("demo", ["--chapter", "samplr"], 2, ["--chapter", "invalid choice"]),
     ("demo", ["--out", "{train}/sub"], 2, ["train.yaml"]),
 ], ids=lambda c: f"{c[0]}:{' '.join(c[1])[:40]}")
 def test_bad_input_is_one_line_with_its_code(capsys, files, case):

@@ -33,6 +33,8 @@ __all__ = ["atomic_write_bytes", "atomic_write_text", "save_checkpoint", "load_c
 # what a training checkpoint must hold (format 1 had no digest)
 _REQUIRED = {"format": int, "config": dict, "model_name": str, "data_shape": list, "step": int,
              "model": dict, "optimizer": dict, "records": list}
+# what rebuilding the model needs (a shipped model keeps no optimizer state)
+_MODEL_REQUIRED = {k: _REQUIRED[k] for k in ("config", "model_name", "data_shape", "model")}
 
 
 def payload_digest(obj: Any) -> str:
@@ -82,11 +84,11 @@ def save_checkpoint(path: str | Path, payload: dict[str, Any], keep: int = 1) ->
     atomic_write(path, lambda fh: torch.save(payload, fh), before_replace=rotate)
 
 
-def _check_structure(path: Path, ckpt: Any) -> None:
+def _check_structure(path: Path, ckpt: Any, required: dict = _REQUIRED) -> None:
     if not isinstance(ckpt, dict):
         raise CheckpointError(f"checkpoint {str(path)!r}: not a training checkpoint "
                               f"(holds a {type(ckpt).__name__}, not a dict)")
-    for key, kind in _REQUIRED.items():
+    for key, kind in required.items():
         if not isinstance(ckpt.get(key), kind):
             raise CheckpointError(f"checkpoint {str(path)!r}: not a training checkpoint "
                                   f"({key!r} missing or not a {kind.__name__})")
@@ -95,12 +97,14 @@ def _check_structure(path: Path, ckpt: Any) -> None:
 
 
 def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu",
-                    training: bool = False) -> dict[str, Any]:
+                    training: bool = False, model_only: bool = False) -> dict[str, Any]:
     """Load a checkpoint written by ``save_checkpoint`` (tensors and plain data only).
 
     A missing file is a ``ValueError``; a file that is empty, truncated or
     fails its digest is a ``CheckpointError``, and so is one that lacks the
-    keys of a training run's checkpoint when ``training`` is true.
+    keys of a training run's checkpoint when ``training`` is true (with
+    ``model_only``, just the keys that rebuild the model: config, name, data
+    shape and weights).
     """
     path = Path(path)
     if not path.is_file():
@@ -115,7 +119,7 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu",
                               f"checkpoint ({type(err).__name__}{': ' + first if first else ''})"
                               ) from None
     if training:
-        _check_structure(path, ckpt)
+        _check_structure(path, ckpt, _MODEL_REQUIRED if model_only else _REQUIRED)
     if isinstance(ckpt, dict) and "sha256" in ckpt and payload_digest(
             {k: v for k, v in ckpt.items() if k != "sha256"}) != ckpt["sha256"]:
         raise CheckpointError(f"checkpoint {str(path)!r} is corrupt: its contents do not "

@@ -33,7 +33,7 @@ def load_trained(path: str | Path, device: str | torch.device = "cpu", use_ema: 
     from diffusion_course.models.registry import build_model
     from diffusion_course.train.config import build_config
 
-    ckpt = load_checkpoint(path, map_location=device, training=True)
+    ckpt = load_checkpoint(path, map_location=device, training=True, model_only=True)
     cfg = build_config(ckpt["config"])
     model = build_model(cfg.model_name, cfg.model, tuple(ckpt["data_shape"]))
     weights = ckpt["ema"] if use_ema and ckpt.get("ema") is not None else ckpt["model"]
@@ -116,7 +116,10 @@ def _sample(argv: list[str]) -> int:
     from diffusion_course.cli import command_parser
 
     parser = command_parser("dcourse sample", __doc__)
-    parser.add_argument("--checkpoint", required=True)
+    source = parser.add_mutually_exclusive_group(required=True)
+    source.add_argument("--checkpoint")
+    source.add_argument("--pretrained", metavar="NAME", help="a model shipped in the package "
+                        "(diffusion_course.pretrained): vae_digits, hvae_digits, ddpm_digits, ebm_toy2d")
     parser.add_argument("--num", type=int, default=64)
     parser.add_argument("--out", required=True, help="FILE.png (grid/scatter) or FILE.pt")
     parser.add_argument("--seed", type=int, default=0)
@@ -131,6 +134,10 @@ def _sample(argv: list[str]) -> int:
     out = Path(args.out)
     if out.suffix not in (".png", ".pt"):
         raise ValueError(f"--out must end in .png or .pt, got {args.out!r}")
+    if args.pretrained:
+        from diffusion_course import pretrained
+
+        args.checkpoint = pretrained.path(args.pretrained)
     model, cfg = load_trained(args.checkpoint, args.device)
     kwargs = _sample_kwargs(model, args.sampler, args.nfe)
     gen = torch.Generator(device=args.device).manual_seed(args.seed)
