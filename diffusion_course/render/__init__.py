@@ -10,7 +10,12 @@ Layers, bottom up (PBRT's, typed like Mitsuba's):
 * ``pathtracer`` and ``lighttracer`` (wavefront integrators ``u -> (film, value)``),
   ``film`` (the integrator registry and the film), ``waves`` (one wave of primary
   samples, and the workers rendering several at once), ``render`` (progressive loop with
-  error against time), ``imageio`` and ``cli`` (``dcourse render``).
+  error against time), ``imageio`` and ``cli`` (``dcourse render``);
+* ``pss`` (the primary-sample-space target log c(u) and Kelemen's mutation),
+  ``pss_kernels`` (the sampler core's MH, MALA and HMC kernels as schedules, and
+  their settings) and ``pssmlt`` (the Markov-chain loop: bootstrap, chains,
+  expected-value splats, diagnostics), behind the ``pssmlt``, ``mala_pss`` and
+  ``hmc_pss`` integrators.
 """
 
 from .camera import PinholeCamera
@@ -20,6 +25,8 @@ from .loader import load_scene, scene_from_dict
 from .mis import mis_weights
 from .path_space import Path, measurement_contribution, path_mis_weights, technique_pdfs
 from .pathtracer import path_dimension, path_trace
+from .pss import KelemenMutation, PSSTarget
+from .pss_kernels import MCMCOptions
 from .render import RenderResult, render
 from .scene import Features, Scene
 
@@ -27,5 +34,6 @@ __all__ = [
     "PinholeCamera", "INTEGRATORS", "get_integrator", "relative_mse", "light_trace",
     "light_dimension", "load_scene", "scene_from_dict", "mis_weights", "Path",
     "measurement_contribution", "path_mis_weights", "technique_pdfs", "path_trace",
-    "path_dimension", "RenderResult", "render", "Features", "Scene",
+    "path_dimension", "RenderResult", "render", "Features", "Scene", "PSSTarget",
+    "KelemenMutation", "MCMCOptions",
 ]

@@ -144,9 +144,12 @@ class KelemenMutation:
             xi = torch.randn(u.shape, generator=generator, dtype=torch.float32, device=u.device)
             return wrap_unit(u + self.sigma * xi.to(u.dtype))
         # Kelemen's Eq. (11): offset s2 * exp(-log(s2/s1) * xi), xi ~ U(0, 1), random sign.
-        r = torch.rand((2,) + tuple(u.shape), generator=generator, dtype=u.dtype, device=u.device)
-        offset = self.s2 * torch.exp(-math.log(self.s2 / self.s1) * r[0])
-        return wrap_unit(u + torch.where(r[1] < 0.5, offset, -offset))
+        # One uniform r gives both: the sign from r < 1/2, xi = 2r mod 1 (uniform given the sign).
+        r = torch.rand(u.shape, generator=generator, dtype=u.dtype, device=u.device) * 2.0
+        low = r < 1.0
+        xi = torch.where(low, r, r - 1.0)
+        offset = self.s2 * torch.exp(-math.log(self.s2 / self.s1) * xi)
+        return wrap_unit(u + torch.where(low, offset, -offset))
 
     def sample(self, u: torch.Tensor, generator=None) -> torch.Tensor:
         """A proposal for every chain: ``(chains, D) -> (chains, D)`` in ``[0, 1)^D``."""
@@ -154,5 +157,6 @@ class KelemenMutation:
         if self.p_large == 0.0:
             return small
         large = torch.rand(u.shape[0], generator=generator, dtype=u.dtype, device=u.device) < self.p_large
-        fresh = torch.rand(u.shape, generator=generator, dtype=u.dtype, device=u.device)
-        return torch.where(large[:, None], fresh, small)
+        rows = large.nonzero().squeeze(1)       # fresh numbers only for the large steps
+        fresh = torch.rand(rows.numel(), u.shape[1], generator=generator, dtype=u.dtype, device=u.device)
+        return small.index_copy(0, rows, fresh)

@@ -41,6 +41,8 @@ from .pss import KelemenMutation
 
 __all__ = ["MCMCOptions", "Schedule", "pssmlt_schedule", "mala_schedule", "hmc_schedule"]
 
+MALA_STEP, HMC_STEP = 1e-3, 1e-2   # default steps h in primary sample space (MCMCOptions)
+
 
 def _positive_int(where, v, lo=1):
     if not isinstance(v, int) or isinstance(v, bool) or v < lo:
@@ -62,10 +64,16 @@ class MCMCOptions:
     traced to estimate b and to start the chains (rounded up to whole passes
     over the film); p_large: large-step probability; mutation, s1, s2, sigma:
     the small step (:class:`~.pss.KelemenMutation`); step_size: the MALA / HMC
-    step h in primary sample space; num_leapfrog: HMC's leapfrog steps;
+    step h in primary sample space (default: MALA 1e-3, HMC 1e-2, the best of
+    a few on the Cornell box: MALA acceptance about 0.5, HMC about 0.5 with 4
+    leapfrog steps); num_leapfrog: HMC's leapfrog steps;
     gradient_steps: gradient steps per Kelemen step (``mala_pss``, ``hmc_pss``);
     stuck_iterations: K, a chain that has not moved for K iterations counts as
     stuck; max_iterations: a cap on iterations (0: none; the budget decides).
+
+    Many chains by default because a call of the path tracer costs about the same
+    for 1,000 rows as for 4,000 (torch's per-operation overhead): measured on the
+    Cornell box, 6e3 chain steps/s with 1,024 chains, 5e4 with 16,384.
     """
 
     chains: int = 8192
@@ -75,7 +83,7 @@ class MCMCOptions:
     s1: float = 1.0 / 1024.0
     s2: float = 1.0 / 64.0
     sigma: float = 0.01
-    step_size: float = 1e-4
+    step_size: float | None = None
     num_leapfrog: int = 4
     gradient_steps: int = 4
     stuck_iterations: int = 64
@@ -93,7 +101,8 @@ class MCMCOptions:
         if not self.s1 < self.s2:
             raise ValueError(f"{w}.s1: expected s1 < s2, got s1={self.s1!r}, s2={self.s2!r}")
         _number(f"{w}.sigma", self.sigma, 0.0, 1.0)
-        _number(f"{w}.step_size", self.step_size, 0.0, 1.0)
+        if self.step_size is not None:
+            _number(f"{w}.step_size", self.step_size, 0.0, 1.0)
         _positive_int(f"{w}.num_leapfrog", self.num_leapfrog)
         _positive_int(f"{w}.gradient_steps", self.gradient_steps)
         _positive_int(f"{w}.stuck_iterations", self.stuck_iterations)
@@ -140,11 +149,13 @@ def pssmlt_schedule(opts: MCMCOptions) -> Schedule:
 
 def mala_schedule(opts: MCMCOptions) -> Schedule:
     """``gradient_steps`` MALA steps, then one Kelemen MH step (large steps for ergodicity)."""
-    return Schedule(((MALA(opts.step_size), opts.gradient_steps),
+    h = MALA_STEP if opts.step_size is None else opts.step_size
+    return Schedule(((MALA(h), opts.gradient_steps),
                      (MetropolisHastings(opts.mutation_proposal()), 1)), gradient=True)
 
 
 def hmc_schedule(opts: MCMCOptions) -> Schedule:
     """``gradient_steps`` HMC transitions, then one Kelemen MH step."""
-    return Schedule(((HMC(opts.step_size, opts.num_leapfrog), opts.gradient_steps),
+    h = HMC_STEP if opts.step_size is None else opts.step_size
+    return Schedule(((HMC(h, opts.num_leapfrog), opts.gradient_steps),
                      (MetropolisHastings(opts.mutation_proposal()), 1)), gradient=True)

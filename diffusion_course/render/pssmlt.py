@@ -255,10 +255,17 @@ def render_markov(scene, integ, spp: int | None = None, seconds: float | None = 
     ``spp``: chain steps per pixel (``spp * num_pixels`` steps in all, rounded
     up to whole iterations of all chains); ``seconds``: a wall-clock budget,
     bootstrap included. ``options``: default the scene's ``render.mcmc``
-    settings, else :class:`MCMCOptions` defaults. Runs in this process (the
+    settings, else :class:`MCMCOptions` defaults; a mapping is read as
+    ``MCMCOptions``). Runs in this process (the
     chains are one batch); ``workers`` of ``render`` does not apply.
     """
-    opts = options if options is not None else getattr(scene, "mcmc_options", None) or MCMCOptions()
+    if options is None:
+        options = getattr(scene, "mcmc_options", None) or MCMCOptions()
+    elif isinstance(options, dict):
+        options = MCMCOptions.from_dict(options, "options")
+    elif not isinstance(options, MCMCOptions):
+        raise ValueError(f"options: expected MCMCOptions or a mapping, got {type(options).__name__}")
+    opts = options
     cam, npix = scene.camera, scene.camera.num_pixels
     start, cpu0 = time.perf_counter(), _cpu_seconds()
     deadline = None if seconds is None else start + seconds
