@@ -43,6 +43,8 @@ from dataclasses import dataclass, replace
 
 import torch
 
+from diffusion_course.samplers import MetropolisHastings, State
+
 from .film import relative_mse, splat, stratified_film
 from .pss import PSSTarget, wrap_unit
 from .pss_kernels import MCMCOptions, Schedule
@@ -171,7 +173,10 @@ def run_chains(target: PSSTarget, schedule: Schedule, u0: torch.Tensor, generato
                 it == 0 or deadline is None or time.perf_counter() < deadline):
             kernel = cycle[it % len(cycle)]
             if kernel is not prev:  # another kernel: its own cached values at the current x
-                state = kernel.init(x, target)
+                if isinstance(kernel, MetropolisHastings) and state is not None:
+                    state = State(x=x, log_prob=state.log_prob)   # MH caches log c only: known
+                else:
+                    state = kernel.init(x, target)
                 if current is None:
                     current = (target.last_film, target.last_value, target.last_luminance)
                 prev = kernel
