@@ -9,7 +9,6 @@ stratified passes) has an image-mean error near 0.05 %, small beside them.
 
 import copy
 import math
-import warnings
 
 import pytest
 import torch
@@ -22,7 +21,7 @@ from diffusion_course.render.imageio import read_pfm
 from diffusion_course.render.loader import scene_from_dict
 from diffusion_course.render.pathtracer import path_dimension
 from diffusion_course.render.pss import KelemenMutation, PSSTarget, luminance, wrap_unit
-from diffusion_course.render.pss_kernels import MCMCOptions, Schedule, mala_schedule
+from diffusion_course.render.pss_kernels import MCMCOptions, Schedule
 from diffusion_course.render.pssmlt import bootstrap, run_chains
 from diffusion_course.samplers import MetropolisHastings
 
