@@ -31,10 +31,12 @@ from diffusion_course.render.camera import PinholeCamera
 from diffusion_course.render.cli import plot_error_curves
 from diffusion_course.render.imageio import atomic_write_bytes, read_pfm
 from diffusion_course.render.loader import load_scene
+from diffusion_course.render.pss_kernels import MCMCOptions
 from diffusion_course.render.render import render
 
 ROOT = Path(__file__).resolve().parents[2]
 INTEGRATORS = ["path_mis", "pssmlt", "mala_pss", "hmc_pss"]
+STUCK = MCMCOptions().stuck_iterations
 
 
 def _median(xs):
@@ -81,34 +83,63 @@ def run(out_dir: Path, quick: bool = False) -> str:
                 curves[name] = r.curve
             print(f"[render_mcmc] {name} seed {seed}: relMSE {entry['rel_mse']:.4g}", flush=True)
     load_after = os.getloadavg()[0]
-    summary = {}
-    for name, rs in runs.items():
-        e = [x["rel_mse"] for x in rs]
-        summary[name] = {"median_rel_mse": _median(e), "min": min(e), "max": max(e)}
-    base = summary["path_mis"]["median_rel_mse"]
     results = {"resolution": res, "seconds": seconds, "seeds": seeds, "threads": 1,
-               "load_average": [load_before, load_after], "runs": runs, "summary": summary}
+               "load_average": [load_before, load_after], "runs": runs, "quick": quick}
     atomic_write_bytes(out_dir / "render_mcmc.json", json.dumps(results, indent=1).encode())
     plot_error_curves(out_dir / "render_mcmc_cornell_box.png", curves,
                       f"cornell_box {res}x{res}, seed 0")
+    return markdown(results)
+
+
+def markdown(results: dict) -> str:
+    """The section's Markdown from its ``render_mcmc.json`` results."""
+    res, seconds, seeds = results["resolution"], results["seconds"], results["seeds"]
+    load_before, load_after = results["load_average"]
+    runs = results["runs"]
+    npix = res * res
+    summary = {}
+    for name, rs in runs.items():
+        e = [x["rel_mse"] for x in rs]
+        # Paths (path_mis) or chain steps (the others) per second: the curve's last spp * pixels.
+        rate = [x["curve"][-1]["spp"] * npix / x["seconds"] for x in rs]
+        summary[name] = {"median_rel_mse": _median(e), "min": min(e), "max": max(e),
+                         "rate": _median(rate)}
+    base = summary["path_mis"]
     md = ["## Rendering: Markov chains in primary sample space", "",
           f"Cornell box at {res} x {res}, depth 8, {seconds:g} s per run on 1 thread, {seeds} seeds, "
-          "integrators in turns; relMSE against the committed 1024-spp `path_mis` reference "
-          f"(its own relMSE about 2.6e-4). Load average {load_before:.1f} before, "
-          f"{load_after:.1f} after, on this {os.cpu_count()}-CPU machine (this benchmark counts 1)."
-          + (" A quick run: small, few seeds, not a result." if quick else ""), "",
-          "| integrator | median relMSE (range) | vs `path_mis` | acceptance | stuck | start-up z |",
-          "|---|---|---|---|---|---|"]
-    for name in INTEGRATORS:
-        s, rs = summary[name], runs[name]
+          "integrators in turns, default settings; relMSE against the committed 1024-spp "
+          "`path_mis` reference (its own relMSE about 2.6e-4). Load average "
+          f"{load_before:.1f} before, {load_after:.1f} after, on this {os.cpu_count()}-CPU machine "
+          "(this benchmark counts 1): absolute rates are depressed, the ratios of runs taken in "
+          "turns less so." + (" A quick run: small, few seeds, not a result." if results.get("quick")
+                              else ""), "",
+          "| integrator | median relMSE (range) | vs `path_mis` | paths or chain steps / s "
+          "| acceptance | stuck | start-up z |", "|---|---|---|---|---|---|---|"]
+    for name, s in summary.items():
+        rs = runs[name]
         diag = ["—", "—", "—"]
         if "acceptance" in rs[0]:
             diag = [f"{_median([x['acceptance'] for x in rs]):.2f}",
                     f"{100 * _median([x['stuck_fraction'] for x in rs]):.1f} %",
                     f"{_median([x['startup_z'] for x in rs]):.2f}"]
         md.append(f"| `{name}` | {s['median_rel_mse']:.3g} ({s['min']:.3g}-{s['max']:.3g}) | "
-                  f"{s['median_rel_mse'] / base:.2f}x | " + " | ".join(diag) + " |")
-    md += ["", "![relMSE against time](render_mcmc_cornell_box.png)", ""]
+                  f"{s['median_rel_mse'] / base['median_rel_mse']:.2f}x | {s['rate']:.3g} | "
+                  + " | ".join(diag) + " |")
+    chain_runs = [x for name in runs if name != "path_mis" for x in runs[name]]
+    stuck = [x["stuck_fraction"] for x in chain_runs]
+    zs = [abs(x["startup_z"]) for x in chain_runs]
+    md += ["", "On the Cornell box the chains lose to path tracing at equal time. A chain step "
+           f"costs {base['rate'] / summary['pssmlt']['rate']:.1f}x an independent path here "
+           "(the rate column: a batch of chains is smaller than a wave of paths, and each step "
+           "splats twice), and by design the chains visit pixels in proportion to their "
+           "luminance, while relMSE weighs every pixel's relative error, so the dim corners "
+           "are the last to converge; on a scene this easy for path tracing nothing is gained "
+           "in exchange. Gradient steps "
+           "pay for autograd through the path tracer (MALA: one backward pass; HMC: four "
+           "leapfrog gradients per step). Over all Markov-chain runs, at most "
+           f"{100 * max(stuck):.1f} % of the chains stayed put {STUCK} iterations, and the "
+           f"start-up z-scores stay within {max(zs):.2f} of 0.", "",
+           "![relMSE against time](render_mcmc_cornell_box.png)", ""]
     return "\n".join(md)
 
 
@@ -116,8 +147,13 @@ if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--out", type=Path, default=ROOT / "runs/bench-quick")
+    ap.add_argument("--markdown-only", action="store_true",
+                    help="rewrite render_mcmc.md from the render_mcmc.json already in --out")
     args = ap.parse_args()
-    text = run(args.out, quick=args.quick)
+    if args.markdown_only:
+        text = markdown(json.loads((args.out / "render_mcmc.json").read_text()))
+    else:
+        text = run(args.out, quick=args.quick)
     (args.out / "render_mcmc.md").write_text(text + "\n")
     print(text)
     sys.exit(0)
