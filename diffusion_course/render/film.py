@@ -30,7 +30,8 @@ class Integrator:
     says whether its paths start at the camera (one splat each, film from ``u[:, :2]``).
     ``markov``, for the Markov-chain integrators, maps ``pss_kernels.MCMCOptions`` to the
     schedule of core kernels that chooses ``u`` (``pssmlt.py`` runs it; they splat where
-    their chains land instead of filling passes of independent ``u``)."""
+    their chains land instead of filling passes of independent ``u``); their ``trace`` is
+    the integrand the chains sample, ``path_mis``'s."""
 
     name: str
     trace: Callable
