@@ -27,8 +27,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 BENCH = ROOT / "benchmarks"
 SCRATCH = ROOT / "runs" / "bench-quick"
-SECTIONS = ["samplers", "table1", "sgld", "vae", "diffusion", "ebm", "render", "render_scaling",
-            "exercises"]
+SECTIONS = ["samplers", "table1", "sgld", "vae", "diffusion", "ebm", "render", "render_mcmc",
+            "render_scaling", "exercises"]
 
 
 def _load(name: str):

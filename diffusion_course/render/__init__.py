@@ -13,7 +13,12 @@ Layers, bottom up (PBRT's, typed like Mitsuba's):
   ``mlt`` and ``mlt_mutations`` (path-space Metropolis light transport: chains of paths),
   ``film`` (the integrator registry and the film), ``waves`` (one wave of primary
   samples, and the workers rendering several at once), ``render`` (progressive loop with
-  error against time), ``imageio`` and ``cli`` (``dcourse render``).
+  error against time), ``imageio`` and ``cli`` (``dcourse render``);
+* ``pss`` (the primary-sample-space target log c(u) and Kelemen's mutation),
+  ``pss_kernels`` (the sampler core's MH, MALA and HMC kernels as schedules, and
+  their settings) and ``pssmlt`` (the Markov-chain loop: bootstrap, chains,
+  expected-value splats, diagnostics), behind the ``pssmlt``, ``mala_pss`` and
+  ``hmc_pss`` integrators.
 """
 
 from .bdpt import bdpt_dimension, bdpt_trace
@@ -25,6 +30,8 @@ from .mlt import MLTConfig, mlt_render
 from .mis import mis_weights
 from .path_space import Path, measurement_contribution, path_mis_weights, technique_pdfs
 from .pathtracer import path_dimension, path_trace
+from .pss import KelemenMutation, PSSTarget
+from .pss_kernels import MCMCOptions
 from .render import RenderResult, render
 from .scene import Features, Scene
 
@@ -32,5 +39,6 @@ __all__ = [
     "bdpt_trace", "bdpt_dimension", "MLTConfig", "mlt_render", "PinholeCamera", "INTEGRATORS", "get_integrator", "relative_mse", "light_trace",
     "light_dimension", "load_scene", "scene_from_dict", "mis_weights", "Path",
     "measurement_contribution", "path_mis_weights", "technique_pdfs", "path_trace",
-    "path_dimension", "RenderResult", "render", "Features", "Scene",
+    "path_dimension", "RenderResult", "render", "Features", "Scene", "PSSTarget",
+    "KelemenMutation", "MCMCOptions",
 ]

@@ -43,6 +43,8 @@ from dataclasses import dataclass, replace
 
 import torch
 
+from diffusion_course.samplers import MetropolisHastings, State
+
 from .film import relative_mse, splat, stratified_film
 from .pss import PSSTarget, wrap_unit
 from .pss_kernels import MCMCOptions, Schedule
@@ -171,7 +173,10 @@ def run_chains(target: PSSTarget, schedule: Schedule, u0: torch.Tensor, generato
                 it == 0 or deadline is None or time.perf_counter() < deadline):
             kernel = cycle[it % len(cycle)]
             if kernel is not prev:  # another kernel: its own cached values at the current x
-                state = kernel.init(x, target)
+                if isinstance(kernel, MetropolisHastings) and state is not None:
+                    state = State(x=x, log_prob=state.log_prob)   # MH caches log c only: known
+                else:
+                    state = kernel.init(x, target)
                 if current is None:
                     current = (target.last_film, target.last_value, target.last_luminance)
                 prev = kernel
@@ -255,10 +260,17 @@ def render_markov(scene, integ, spp: int | None = None, seconds: float | None = 
     ``spp``: chain steps per pixel (``spp * num_pixels`` steps in all, rounded
     up to whole iterations of all chains); ``seconds``: a wall-clock budget,
     bootstrap included. ``options``: default the scene's ``render.mcmc``
-    settings, else :class:`MCMCOptions` defaults. Runs in this process (the
+    settings, else :class:`MCMCOptions` defaults; a mapping is read as
+    ``MCMCOptions``). Runs in this process (the
     chains are one batch); ``workers`` of ``render`` does not apply.
     """
-    opts = options if options is not None else getattr(scene, "mcmc_options", None) or MCMCOptions()
+    if options is None:
+        options = getattr(scene, "mcmc_options", None) or MCMCOptions()
+    elif isinstance(options, dict):
+        options = MCMCOptions.from_dict(options, "options")
+    elif not isinstance(options, MCMCOptions):
+        raise ValueError(f"options: expected MCMCOptions or a mapping, got {type(options).__name__}")
+    opts = options
     cam, npix = scene.camera, scene.camera.num_pixels
     start, cpu0 = time.perf_counter(), _cpu_seconds()
     deadline = None if seconds is None else start + seconds
