@@ -24,6 +24,7 @@ MODELS: dict[str, str] = {
     "ddpm": "diffusion_course.models.diffusion:DDPM",
     "vdm": "diffusion_course.models.diffusion:VDM",
     "ebm": "diffusion_course.models.ebm:EnergyModel",
+    "score": "diffusion_course.models.score:ScoreModel",
 }
 
 
