@@ -42,7 +42,7 @@ def _x0(n, seed=0):
 
 def _loss(kind, score, sde, weighting, levels, seed, n=20000):
     x = _x0(n, seed=seed)
-    g = torch.Generator().manual_seed(seed + 1)
+    g = torch.Generator().manual_seed(10**6 + seed)   # a stream apart from the data's
     if kind == "dsm":
         return dsm_loss(score, x, sde, levels=levels, weighting=weighting, generator=g).detach()
     return ssm_loss(score, x, sde, levels=levels, weighting=weighting, generator=g,
