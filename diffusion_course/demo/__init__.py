@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 
 # In course order. A segment whose module is absent is skipped with a note.
-SEGMENTS = ["samplers", "sgld", "vae", "diffusion", "ebm", "render"]
+SEGMENTS = ["samplers", "sgld", "vae", "diffusion", "score", "ebm", "render"]
 
 
 def main(argv: list[str] | None = None) -> int:
