@@ -18,7 +18,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 BENCH = ROOT / "benchmarks"
-SECTIONS = ["samplers", "sgld", "vae", "diffusion", "ebm", "render", "exercises"]
+SECTIONS = ["samplers", "sgld", "vae", "diffusion", "score", "ebm", "render", "exercises"]
 
 
 def _load(name: str):

@@ -22,6 +22,11 @@ are computed in float64 from ``log alpha_bar`` and cast to ``x``'s dtype.
 * ``dpmpp_2m_sample``: DPM-Solver++(2M) (Lu et al. 2022, Alg. 2), an
   exponential integrator in ``lambda = log(alpha/sigma)`` that reuses the
   previous x_0 prediction for second order at one evaluation per step.
+* ``dpmpp_3m_sample``: the third-order multistep member of the same family,
+  the x_0 prediction's quadratic interpolant through the last three points.
+
+A model output that is NaN, inf or of magnitude >= 1e38 raises
+``NonFiniteModelError`` naming the step and ``t`` (``models.parameterisation``).
 """
 
 from __future__ import annotations
@@ -30,6 +35,8 @@ import math
 from collections.abc import Callable
 
 import torch
+
+from diffusion_course.models.parameterisation import check_output
 
 from .grids import time_grid
 from .process import posterior_coefficients, to_x0_eps
@@ -72,7 +79,9 @@ def _denoiser(model, grid: _Grid, prediction: str, clip):
 
     def denoise(x: torch.Tensor, i: int):
         alpha, sigma = grid.alpha[i], grid.sigma[i]
-        x0, eps = to_x0_eps(model(x, grid.t(i, x)), x, alpha, sigma, prediction)
+        t = grid.t(i, x)
+        # A model returning NaN, inf or >= 1e38 stops here, naming the step and t.
+        x0, eps = to_x0_eps(check_output(model(x, t), i, t), x, alpha, sigma, prediction)
         if clip is not None:
             x0 = x0.clamp(*clip)
             eps = (x - alpha * x0) / sigma          # keep (x0, eps) consistent with x
@@ -299,11 +308,79 @@ def dpmpp_2m_sample(model: Callable, schedule, x_T: torch.Tensor, nfe: int, *,
     return x
 
 
+def _phi(h: float) -> tuple[float, float, float]:
+    """``int_0^h e^{-(h-u)} u^k / k! du`` for ``k = 0, 1, 2`` (exponential-integrator weights).
+
+    Written with ``expm1`` so that small ``h`` keeps its digits; for ``h < 1e-3`` the
+    two higher weights use their Taylor series (their closed forms cancel).
+    """
+    e = math.expm1(-h)                                   # e^{-h} - 1
+    c0 = -e
+    if h < 1e-3:
+        c1 = h * h / 2 - h ** 3 / 6 + h ** 4 / 24
+        c2 = h ** 3 / 6 - h ** 4 / 24 + h ** 5 / 120
+    else:
+        c1 = h + e
+        c2 = h * h / 2 - h - e
+    return c0, c1, c2
+
+
+@torch.no_grad()
+def dpmpp_3m_sample(model: Callable, schedule, x_T: torch.Tensor, nfe: int, *,
+                    spacing: str = "trailing", prediction: str = "eps", clip_x0=None,
+                    callback: Callable | None = None) -> torch.Tensor:
+    """Third-order multistep exponential integrator on the data prediction, ``nfe`` evaluations.
+
+    In ``lambda = log(alpha/sigma)`` the probability-flow ODE is solved exactly
+    for a polynomial x_0 prediction (Lu et al. 2022, Eq. 9):
+    ``x_s = (sigma_s/sigma_t) x_t + alpha_s [c0 D + c1 D' + c2 D'']`` with
+    ``c_k = int_0^h e^{-(h-u)} u^k/k! du``, ``h = lambda_s - lambda_t``, and ``D, D', D''``
+    the value and derivatives at ``lambda_t`` of the interpolant through the last
+    one, two or three x_0 predictions (first, second, then third order: the
+    Newton divided differences on the non-uniform lambda grid). The last step, to
+    the data, returns the last x_0 prediction, as in ``dpmpp_2m_sample``. The
+    default ``"trailing"`` spacing: uniform in log-SNR packs the few steps of a
+    small budget where the x_0 prediction barely moves.
+
+    Args:
+        x_T: ``(batch, ...)``.
+    Returns:
+        ``(batch, ...)``.
+    """
+    grid = _Grid(schedule, _nfe(nfe, schedule), spacing)
+    denoise = _denoiser(model, grid, prediction, _check_clip(clip_x0))
+    x, hist = x_T, []                      # hist: [(lambda, x0)] of up to two earlier points
+    for i in range(grid.n):
+        x0, _ = denoise(x, i)
+        if i + 1 == grid.n:
+            x = x0
+        else:
+            lam, h = grid.lam[i], grid.lam[i + 1] - grid.lam[i]
+            c0, c1, c2 = _phi(h)
+            step = c0 * x0
+            if hist:
+                a = lam - hist[-1][0]
+                f01 = (x0 - hist[-1][1]) / a
+                d1 = f01
+                if len(hist) == 2:
+                    b = hist[-1][0] - hist[-2][0]
+                    f012 = (f01 - (hist[-1][1] - hist[-2][1]) / b) / (a + b)
+                    d1 = f01 + a * f012                     # p'(lambda_t)
+                    step = step + c2 * (2.0 * f012)          # p''(lambda_t) = 2 f[0,1,2]
+                step = step + c1 * d1
+            x = (grid.sigma[i + 1] / grid.sigma[i]) * x + grid.alpha[i + 1] * step
+            hist = (hist + [(lam, x0)])[-2:]
+        _report(callback, i, grid, i, x, x0, i + 1)
+    return x
+
+
 SAMPLERS = {
     "ddpm": ddpm_sample,
     "ddim": ddim_sample,
     "heun": heun_sample,
     "dpmpp_2m": dpmpp_2m_sample,
+    "dpmpp_3m": dpmpp_3m_sample,
 }
 
-__all__ = ["ddpm_step", "ddim_step", "ddpm_sample", "ddim_sample", "heun_sample", "dpmpp_2m_sample", "SAMPLERS"]
+__all__ = ["ddpm_step", "ddim_step", "ddpm_sample", "ddim_sample", "heun_sample", "dpmpp_2m_sample",
+           "dpmpp_3m_sample", "SAMPLERS"]
