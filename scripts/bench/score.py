@@ -90,21 +90,21 @@ def exact_study(quick: bool, n_override: int | None = None) -> dict:
         out["floors"][mname] = {"mean": float(floor.mean()), "sd": float(floor.std())}
         smax = sigma_max_from_data(mix.sample(5000, torch.Generator().manual_seed(1)))
         sdes = [VPSDE(), VESDE(0.01, smax)]
-        runs = []          # (name, nfe, sde, run(x_T) -> x, evaluation counter or None)
+        runs = []   # (name, nfe, sde, run(x_T, seed) -> x, evaluation counter or None)
         for sde in sdes:
             model = ExactMixtureModel(mix, sde)
             for name, fn in _score_methods(sde).items():
-                runs += [(name, nfe, sde, lambda x, nfe=nfe, fn=fn, model=model: fn(model, x, nfe, 7),
+                runs += [(name, nfe, sde, lambda x, seed, nfe=nfe, fn=fn, model=model: fn(model, x, nfe, seed),
                           None) for nfe in nfes]
             counter: list = []
             runs.append((f"{sde.name} PF-ODE dopri5 (1e-5)", None, sde,
-                         lambda x, model=model, sde=sde, c=counter: pf_ode_sample(
+                         lambda x, seed, model=model, sde=sde, c=counter: pf_ode_sample(
                              model, sde, x, method="rk45", callback=c.append), counter))
         sched = linear_schedule()
         dmodel = ExactMixtureModel(mix, sched)
         for name, fn in DIFFUSION.items():
-            runs += [(name, nfe, None, lambda x, nfe=nfe, fn=fn: fn(dmodel, sched, x, nfe,
-                                                                   torch.Generator().manual_seed(7)),
+            runs += [(name, nfe, None, lambda x, seed, nfe=nfe, fn=fn: fn(
+                dmodel, sched, x, nfe, torch.Generator().manual_seed(seed)),
                       None) for nfe in nfes]
         for name, nfe, sde, run, counter in runs:
             errs, walls, used = [], [], []
@@ -114,7 +114,7 @@ def exact_study(quick: bool, n_override: int | None = None) -> dict:
                 x_T = (sde.prior_sample(shape, g, dtype=torch.float64) if sde is not None
                        else torch.randn(shape, generator=g, dtype=torch.float64))
                 t0 = time.perf_counter()
-                x = run(x_T)
+                x = run(x_T, 2000 + seed)         # the sampler's own noise, paired too
                 walls.append(time.perf_counter() - t0)
                 errs.append(_sw2(x, ref))
                 if counter is not None:
