@@ -7,21 +7,23 @@ import torch
 
 from diffusion_course.models.diffusion import (ExactMixtureModel, LinearGamma, SAMPLERS,
                                                linear_schedule, ring_mixture)
-from diffusion_course.models.diffusion.sampling import dpmpp_3m_sample
+from diffusion_course.models.diffusion.sampling import dpmpp_3m_sample, unipc_sample
 from diffusion_course.models.parameterisation import NonFiniteModelError
 
 RING = ring_mixture()
 
 
-@pytest.mark.parametrize("spacing", ["trailing", "log_snr"])
-def test_dpmpp_3m_converges_at_third_order(spacing):
+@pytest.mark.parametrize("sampler,spacing", [(dpmpp_3m_sample, "trailing"),
+                                             (dpmpp_3m_sample, "log_snr"),
+                                             (unipc_sample, "trailing")])
+def test_third_order_solvers_converge_at_third_order(sampler, spacing):
     # Continuous schedule (grids are not rounded): doubling the steps divides the error
     # by 2^3 = 8; accept 0.75 * 8 .. 1.6 * 8 as the second-order tests do.
     sched = LinearGamma()
     model = ExactMixtureModel(RING, sched)
     x_T = torch.randn(200, 2, generator=torch.Generator().manual_seed(1), dtype=torch.float64)
-    ref = dpmpp_3m_sample(model, sched, x_T, 800, spacing=spacing)
-    e1, e2 = ((dpmpp_3m_sample(model, sched, x_T, n, spacing=spacing) - ref).norm(dim=1).mean().item()
+    ref = sampler(model, sched, x_T, 800, spacing=spacing)
+    e1, e2 = ((sampler(model, sched, x_T, n, spacing=spacing) - ref).norm(dim=1).mean().item()
               for n in (40, 80))
     assert 0.75 * 8 < e1 / e2 < 1.6 * 8, (e1, e2)
 

@@ -4,7 +4,7 @@ Part 1 drives every sampler with the *exact* score of two Gaussian mixtures
 (the 2-D ring; the 16-D anisotropic mixture), so the error is the sampler's
 alone: reverse-SDE Euler–Maruyama, predictor–corrector, and the PF-ODE with
 Euler, Heun and dopri5, on the VP and VE SDEs, beside this project's DDPM,
-DDIM and DPM-Solver++(2M) on the linear schedule, all on the same prior noise
+DDIM, DPM-Solver++(2M/3M) and the UniPC-type solver on the linear schedule, all on the same prior noise
 (paired seeds). Error is sliced W2 to an exact sample set; its noise floor is
 SW2 between independent exact sets, repeated. Figures are medians over seeds
 with their range. Part 2 (full runs only) trains the VE and VP digits configs
@@ -32,6 +32,7 @@ from diffusion_course.metrics import sliced_wasserstein2
 from diffusion_course.models.diffusion import (ExactMixtureModel, anisotropic_mixture,
                                                ddim_sample, ddpm_sample, dpmpp_2m_sample,
                                                linear_schedule, ring_mixture)
+from diffusion_course.models.diffusion.sampling import dpmpp_3m_sample, unipc_sample
 from diffusion_course.models.score import (VESDE, VPSDE, pc_sample, pf_ode_sample,
                                            reverse_sde_sample, sigma_max_from_data)
 
@@ -55,6 +56,8 @@ DIFFUSION = {
     "ddpm (beta var)": lambda m, s, x, n, g: ddpm_sample(m, s, x, n, variance="beta", generator=g),
     "ddim (eta=0)": lambda m, s, x, n, g: ddim_sample(m, s, x, n),
     "dpm++2m (trailing)": lambda m, s, x, n, g: dpmpp_2m_sample(m, s, x, n, spacing="trailing"),
+    "dpm++3m (trailing)": lambda m, s, x, n, g: dpmpp_3m_sample(m, s, x, n),
+    "unipc-type PC (trailing)": lambda m, s, x, n, g: unipc_sample(m, s, x, n),
 }
 
 

@@ -24,6 +24,9 @@ are computed in float64 from ``log alpha_bar`` and cast to ``x``'s dtype.
   previous x_0 prediction for second order at one evaluation per step.
 * ``dpmpp_3m_sample``: the third-order multistep member of the same family,
   the x_0 prediction's quadratic interpolant through the last three points.
+* ``unipc_sample``: a UniPC-type predictor–corrector (Zhao et al. 2023): the 2M
+  predictor, then a corrector through the new point's x_0 prediction, whose
+  evaluation the next step reuses (one evaluation per step).
 
 A model output that is NaN, inf or of magnitude >= 1e38 raises
 ``NonFiniteModelError`` naming the step and ``t`` (``models.parameterisation``).
@@ -374,13 +377,77 @@ def dpmpp_3m_sample(model: Callable, schedule, x_T: torch.Tensor, nfe: int, *,
     return x
 
 
+def _exp_step(x, sigma_ratio: float, alpha_s: float, h: float, d0, d1=None, d2=None):
+    """``(sigma_s/sigma_t) x + alpha_s [c0 D + c1 D' + c2 D'']``: the exact step for a polynomial x0."""
+    c0, c1, c2 = _phi(h)
+    step = c0 * d0
+    if d1 is not None:
+        step = step + c1 * d1
+    if d2 is not None:
+        step = step + c2 * d2
+    return sigma_ratio * x + alpha_s * step
+
+
+@torch.no_grad()
+def unipc_sample(model: Callable, schedule, x_T: torch.Tensor, nfe: int, *,
+                 spacing: str = "trailing", prediction: str = "eps", clip_x0=None,
+                 callback: Callable | None = None) -> torch.Tensor:
+    """A UniPC-type predictor–corrector (Zhao et al. 2023) on the data prediction, ``nfe`` evaluations.
+
+    Each step predicts ``x_s`` with the multistep exponential integrator through
+    the last two x_0 predictions (the 2M predictor), evaluates the model there
+    once, and corrects ``x_s`` with the exact step for the quadratic through the
+    previous, the current and that *new* x_0 prediction (UniC: the corrector
+    uses the point it lands on). The new evaluation is then reused as the next
+    step's current prediction, so the corrector costs no evaluation. Departure
+    from the paper: the corrector's weights are the exact integrals ``c_k`` of the
+    interpolant (as in ``dpmpp_3m_sample``) rather than UniPC's ``B(h)``
+    coefficients. No correction on the last step, to the data, which returns the
+    x_0 prediction.
+
+    Args:
+        x_T: ``(batch, ...)``.
+    Returns:
+        ``(batch, ...)``.
+    """
+    grid = _Grid(schedule, _nfe(nfe, schedule), spacing)
+    denoise = _denoiser(model, grid, prediction, _check_clip(clip_x0))
+    x = x_T
+    x0, _ = denoise(x, 0)
+    prev = None                                       # (lambda, x0) of the point before t
+    for i in range(grid.n):
+        if i + 1 == grid.n:
+            x = x0
+            _report(callback, i, grid, i, x, x0, i + 1)
+            break
+        lam, lam_s = grid.lam[i], grid.lam[i + 1]
+        h = lam_s - lam
+        ratio, alpha_s = grid.sigma[i + 1] / grid.sigma[i], grid.alpha[i + 1]
+        d1 = None if prev is None else (x0 - prev[1]) / (lam - prev[0])
+        x_pred = _exp_step(x, ratio, alpha_s, h, x0, d1)              # predictor
+        x0_new, _ = denoise(x_pred, i + 1)
+        # Corrector: quadratic p(u) = x0 + b u + g u^2 through u = h (new) and u = -a (prev).
+        slope_new = (x0_new - x0) / h
+        if prev is None:
+            b, g = slope_new, None
+        else:
+            a = lam - prev[0]
+            g = (slope_new + (prev[1] - x0) / a) / (h + a)
+            b = slope_new - g * h
+        x = _exp_step(x, ratio, alpha_s, h, x0, b, None if g is None else 2.0 * g)
+        prev, x0 = (lam, x0), x0_new
+        _report(callback, i, grid, i, x, x0, i + 2)
+    return x
+
+
 SAMPLERS = {
     "ddpm": ddpm_sample,
     "ddim": ddim_sample,
     "heun": heun_sample,
     "dpmpp_2m": dpmpp_2m_sample,
     "dpmpp_3m": dpmpp_3m_sample,
+    "unipc": unipc_sample,
 }
 
 __all__ = ["ddpm_step", "ddim_step", "ddpm_sample", "ddim_sample", "heun_sample", "dpmpp_2m_sample",
-           "dpmpp_3m_sample", "SAMPLERS"]
+           "dpmpp_3m_sample", "unipc_sample", "SAMPLERS"]
