@@ -43,3 +43,21 @@ def test_a_broken_model_stops_with_its_step_and_time(name, bad):
     x_T = torch.randn(8, 2, generator=torch.Generator().manual_seed(2), dtype=torch.float64)
     with pytest.raises(NonFiniteModelError, match=r"at step \d+, t = \d+"):
         SAMPLERS[name](broken, sched, x_T, 10)
+
+
+@pytest.mark.parametrize("prediction", ["eps", "v", "x0"])
+@pytest.mark.parametrize("name", sorted(SAMPLERS))
+def test_float32_on_a_linear_schedule_to_beta_0999_is_finite_or_named(name, prediction):
+    # alpha(T-1) ~ 6e-217 underflows float32: converting eps to x0 (and Heun's x / alpha)
+    # cannot be represented. Either the samples are finite or the error names the input.
+    sched = linear_schedule(1000, 1e-4, 0.999)
+    model = ExactMixtureModel(RING, sched, prediction=prediction)
+    x_T = torch.randn(200, 2, generator=torch.Generator().manual_seed(3))
+    kw = {"generator": torch.Generator().manual_seed(4)} if name in ("ddpm", "ddim") else {}
+    for nfe in (5, 50):
+        try:
+            x = SAMPLERS[name](model, sched, x_T, nfe, prediction=prediction, **kw)
+        except FloatingPointError as err:
+            assert ("x0:" in str(err) and prediction == "eps") or "x_T:" in str(err), err
+            continue
+        assert x.dtype == torch.float32 and torch.all(torch.isfinite(x))

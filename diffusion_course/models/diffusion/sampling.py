@@ -85,6 +85,13 @@ def _denoiser(model, grid: _Grid, prediction: str, clip):
         t = grid.t(i, x)
         # A model returning NaN, inf or >= 1e38 stops here, naming the step and t.
         x0, eps = to_x0_eps(check_output(model(x, t), i, t), x, alpha, sigma, prediction)
+        if not bool(torch.isfinite(x0).all()):
+            # eps -> x0 divides by alpha: on a schedule that reaches alpha ~ 0 (a linear
+            # schedule to beta = 0.999 has alpha(T-1) ~ 1e-216) this overflows.
+            raise FloatingPointError(
+                f"x0: converting the {prediction!r} output overflowed at step {i}, t = "
+                f"{grid.times[i].item():g}, where alpha = {alpha:.3g} ({x.dtype}); use "
+                f"prediction 'v' or 'x0', clip_x0, or a schedule whose alpha stays above 1e-30")
         if clip is not None:
             x0 = x0.clamp(*clip)
             eps = (x - alpha * x0) / sigma          # keep (x0, eps) consistent with x
@@ -255,6 +262,10 @@ def heun_sample(model: Callable, schedule, x_T: torch.Tensor, nfe: int, *,
     denoise = _denoiser(model, grid, prediction, _check_clip(clip_x0))
     s = [sig / a for sig, a in zip(grid.sigma, grid.alpha)]
     xt = x_T / grid.alpha[0]                                      # x~ at point 0
+    if not bool(torch.isfinite(xt).all()):
+        raise FloatingPointError(
+            f"x_T: Heun works in x / alpha, which overflows at t = {grid.times[0].item():g} "
+            f"(alpha = {grid.alpha[0]:.3g}, {x_T.dtype}); use dpmpp_2m or ddim on this schedule")
     used = 0
     for i in range(grid.n):
         x0, _ = denoise(grid.alpha[i] * xt, i)
