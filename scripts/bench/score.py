@@ -106,8 +106,8 @@ def exact_study(quick: bool, n_override: int | None = None) -> dict:
         sched = linear_schedule()
         dmodel = ExactMixtureModel(mix, sched)
         for name, fn in DIFFUSION.items():
-            runs += [(name, nfe, None, lambda x, seed, nfe=nfe, fn=fn: fn(
-                dmodel, sched, x, nfe, torch.Generator().manual_seed(seed)),
+            runs += [(name, nfe, None, lambda x, seed, nfe=nfe, fn=fn, m=dmodel, sc=sched: fn(
+                m, sc, x, nfe, torch.Generator().manual_seed(seed)),
                       None) for nfe in nfes]
         for name, nfe, sde, run, counter in runs:
             errs, walls, used = [], [], []
