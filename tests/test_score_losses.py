@@ -32,7 +32,7 @@ def _closed(sde, kind, weighting, levels):
     a2, s2 = sde.alpha(t) ** 2, sde.sigma2(t)
     trace = (1 / (a2[:, None] * EVALS + s2[:, None])).sum(1)
     lam = s2 if weighting == "sigma2" else sde.g2(t)
-    per_t = 0.5 * lam / s2 * (D - s2 * trace) if kind == "dsm" else -0.5 * lam * trace
+    per_t = 0.5 * lam / s2 * (D - s2 * trace) if kind == "dsm" else -0.5 * lam * trace  # SSM, SSM-VR
     return float(per_t.mean())
 
 
@@ -46,11 +46,11 @@ def _loss(kind, score, sde, weighting, levels, seed, n=20000):
     if kind == "dsm":
         return dsm_loss(score, x, sde, levels=levels, weighting=weighting, generator=g).detach()
     return ssm_loss(score, x, sde, levels=levels, weighting=weighting, generator=g,
-                    create_graph=False).detach()
+                    create_graph=False, variance_reduction=kind == "ssm_vr").detach()
 
 
 @pytest.mark.parametrize("sde", [VESDE(0.01, 10.0), VPSDE()], ids=["ve", "vp"])
-@pytest.mark.parametrize("kind", ["dsm", "ssm"])
+@pytest.mark.parametrize("kind", ["dsm", "ssm", "ssm_vr"])
 @pytest.mark.parametrize("weighting,levels", [("sigma2", 0), ("sigma2", 10), ("likelihood", 0)])
 def test_loss_at_the_exact_score_is_the_closed_form_minimum(sde, kind, weighting, levels):
     exact = lambda x, t: GAUSS.noised_score(x, sde.alpha(t.double()), sde.sigma(t.double()))

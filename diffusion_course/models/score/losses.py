@@ -107,13 +107,16 @@ def dsm_loss(score: Callable, x0: torch.Tensor, sde, *, levels: int = 0,
 def ssm_loss(score: Callable, x0: torch.Tensor, sde, *, levels: int = 0,
              weighting: str = "sigma2", projection: str = "rademacher", num_projections: int = 1,
              t_min: float | None = None, generator: torch.Generator | None = None,
-             t: torch.Tensor | None = None, create_graph: bool = True) -> torch.Tensor:
+             t: torch.Tensor | None = None, create_graph: bool = True,
+             variance_reduction: bool = False) -> torch.Tensor:
     """Sliced score matching on the noised data, ``(batch, ...) -> (batch,)``.
 
     ``lambda(t) mean_v [v^T grad_x (v^T score) + 1/2 (v^T score)^2]`` with
-    ``num_projections`` draws of ``v`` (``"rademacher"`` or ``"gaussian"``). The
-    graph is kept (``create_graph``) so the loss can be differentiated again in
-    the network's parameters.
+    ``num_projections`` draws of ``v`` (``"rademacher"`` or ``"gaussian"``).
+    ``variance_reduction`` replaces ``1/2 (v^T score)^2`` by its expectation over
+    ``v``, ``1/2 ||score||^2`` (SSM-VR, Song et al. 2019, Eq. 9): same minimum,
+    less noise. The graph is kept (``create_graph``) so the loss can be
+    differentiated again in the network's parameters.
     """
     if projection not in PROJECTIONS:
         raise ValueError(f"projection: must be one of {PROJECTIONS}, got {projection!r}")
@@ -132,5 +135,9 @@ def ssm_loss(score: Callable, x0: torch.Tensor, sde, *, levels: int = 0,
                 v = torch.where(v >= 0, torch.ones_like(v), -torch.ones_like(v))
             vs = _sum_dims(v * s)
             (grad,) = torch.autograd.grad(vs.sum(), x_t, create_graph=create_graph)
-            total = total + _sum_dims(grad * v) + 0.5 * vs * vs
+            total = total + _sum_dims(grad * v)
+            if not variance_reduction:
+                total = total + 0.5 * vs * vs
+        if variance_reduction:
+            total = total + 0.5 * num_projections * _sum_dims(s * s)
     return _weight(sde, t, weighting).to(x0.dtype) * total / int(num_projections)

@@ -44,7 +44,8 @@ class ScoreConfig:
     (``beta_min``, ``beta_max``); ``t_min = 0`` takes the SDE's default.
     ``levels = 0`` trains in continuous time, ``L >= 2`` on NCSN's ``L`` levels.
     ``weighting``: ``sigma2`` (lambda = sigma^2) or ``likelihood`` (g^2).
-    ``loss``: ``dsm`` or ``ssm`` (``projection``, ``num_projections``).
+    ``loss``: ``dsm`` or ``ssm`` (``projection``, ``num_projections``,
+    ``variance_reduction``: SSM-VR).
     ``sampler``/``nfe``: the default sampler; ``snr`` and ``corrector_steps`` for
     ``pc``, ``steps_per_level`` and ``langevin_eps`` for ``annealed_langevin``.
     ``data_levels = 0`` means continuous data; digits are 17 levels on ``data_range``.
@@ -61,6 +62,7 @@ class ScoreConfig:
     weighting: Literal["sigma2", "likelihood"] = "sigma2"
     projection: Literal["rademacher", "gaussian"] = "rademacher"
     num_projections: int = 1
+    variance_reduction: bool = False
     output: Literal["ncsnv2", "score"] = "ncsnv2"
     width: int = 128
     depth: int = 3
@@ -151,7 +153,8 @@ class ScoreModel(nn.Module):
         if cfg.loss == "dsm":
             return dsm_loss(self, batch, self.sde, **common)
         return ssm_loss(self, batch, self.sde, projection=cfg.projection,
-                        num_projections=cfg.num_projections, create_graph=create_graph, **common)
+                        num_projections=cfg.num_projections, create_graph=create_graph,
+                        variance_reduction=cfg.variance_reduction, **common)
 
     def loss(self, batch: torch.Tensor) -> torch.Tensor:
         """Mean over the batch of the per-example loss divided by the data dimension."""
