@@ -171,7 +171,12 @@ class ScoreModel(nn.Module):
     @torch.no_grad()
     def sample(self, n: int, generator: torch.Generator | None = None, nfe: int | None = None,
                sampler: str | None = None, callback=None) -> torch.Tensor:
-        """``(n, *data_shape)`` samples with ``cfg.sampler`` (or ``sampler``) at ``nfe`` evaluations."""
+        """``(n, *data_shape)`` samples with ``cfg.sampler`` (or ``sampler``) at ``nfe`` evaluations.
+
+        ``pc`` and ``annealed_langevin`` need budgets of a given form (a multiple of
+        ``1 + corrector_steps``; ``1 +`` a multiple of ``steps_per_level``): ``nfe`` is
+        rounded down to the nearest one. ``ode_rk45`` ignores ``nfe`` (tolerances rule).
+        """
         cfg = self.cfg
         name = sampler or cfg.sampler
         if name not in SAMPLER_NAMES:
