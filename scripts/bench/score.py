@@ -181,13 +181,17 @@ def _plot(exact: dict, out_dir: Path) -> list[str]:
         fig, axes = plt.subplots(1, 2, figsize=(13, 5))
         for ax, mname in zip(axes, exact["floors"]):
             rows = [r for r in exact["results"] if r["mixture"] == mname]
-            for method in dict.fromkeys(r["method"] for r in rows):
+            methods = list(dict.fromkeys(r["method"] for r in rows))
+            colors = plt.cm.tab20(torch.linspace(0, 1, len(methods)).numpy())
+            for color, method in zip(colors, methods):
                 rs = [r for r in rows if r["method"] == method]
                 xs = [r[key] for r in rs]
+                # VP solid, VE dashed, the diffusion package's samplers dotted.
+                style = "-" if method.startswith("vp ") else "--" if method.startswith("ve ") else ":"
                 ax.errorbar(xs, [r["sw2_median"] for r in rs],
                             yerr=[[r["sw2_median"] - r["sw2_min"] for r in rs],
                                   [r["sw2_max"] - r["sw2_median"] for r in rs]],
-                            marker="o", ms=3, lw=1, label=method)
+                            marker="o", ms=3, lw=1, ls=style, color=color, label=method)
             fl = exact["floors"][mname]
             ax.axhspan(fl["mean"] - fl["sd"], fl["mean"] + fl["sd"], color="grey", alpha=0.3)
             ax.set(xscale="log", yscale="log", xlabel=axis, ylabel="sliced W2", title=mname)
