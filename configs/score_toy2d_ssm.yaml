@@ -1,5 +1,6 @@
 # Score model on the 2-D eight Gaussians trained by sliced score matching (Song et al. 2019)
-# on NCSN's 20 noise levels of the VE SDE, Rademacher projections, lambda = sigma^2.
+# on NCSN's 20 noise levels of the VE SDE, Rademacher projections, lambda = sigma^2, with the
+# variance reduction of SSM-VR (1/2 ||s||^2 in place of 1/2 (v^T s)^2; Song et al. 2019, Eq. 9).
 # python scripts/train.py --config configs/score_toy2d_ssm.yaml
 model:
   name: score
@@ -10,6 +11,7 @@ model:
   levels: 20
   projection: rademacher
   num_projections: 1
+  variance_reduction: true
   output: ncsnv2
   width: 128
   depth: 3

@@ -57,12 +57,12 @@ def test_a_few_steps_through_the_train_loop_lower_the_loss(tmp_path, loss):
 @pytest.mark.slow
 @pytest.mark.parametrize("config,sampler,nfe,bound", [("score_toy2d", "ode_heun", 51, 0.25),
                                                        ("score_toy2d_ssm", "annealed_langevin", 501,
-                                                        0.8)])
+                                                        0.45)])
 def test_trained_2d_model_reaches_a_small_grid_kl(tmp_path, config, sampler, nfe, bound):
     # Stated bounds: KL(data || model) on a 40 x 40 grid of [-4, 4]^2 (pseudocount 0.5)
-    # with 5000 samples after 3000 steps: below 0.25 nats for DSM, below 0.8 for SSM,
-    # whose one-projection estimator is far noisier (measured 0.57, and 0.53-0.61 with the
-    # PF-ODE and PC samplers too, so the gap is the training's, not the sampler's).
+    # with 5000 samples after 3000 steps: below 0.25 nats for DSM (ODE sampler), below
+    # 0.45 for SSM-VR with annealed Langevin (measured 0.33; the same model gives 0.24 with
+    # the PF-ODE, 0.38 with PC; plain one-projection SSM reached only 0.53-0.61).
     # For scale: 5000 exact draws score 0.12 (the histogram's own noise), the untrained
     # network 2.7.
     cfg = load_config(f"configs/{config}.yaml", ["train.steps=3000", "train.ema_decay=0.99",
