@@ -214,3 +214,19 @@ def test_annealed_langevin_without_annealing_misses_the_mode_weights():
                                  151, steps_per_level=150, eps=2e-4,
                                  generator=torch.Generator().manual_seed(9))
     assert PROJ(x) > FLOOR
+
+
+def test_snr_step_keeps_the_drift_to_noise_ratio():
+    # Song et al. Alg. 5: ||h s|| / ||sqrt(2h) z|| = snr sqrt(alpha), whatever the score's scale.
+    from diffusion_course.samplers.rules import snr_step_size
+
+    g = torch.Generator().manual_seed(0)
+    z = torch.randn(1, 5, generator=g, dtype=torch.float64)
+    for scale in (1e-3, 1.0, 1e4):
+        s = scale * torch.randn(1, 5, generator=g, dtype=torch.float64)
+        h = snr_step_size(s, z, 0.16, 0.9)
+        ratio = (h * s).norm() / ((2 * h) ** 0.5 * z).norm()
+        assert math.isclose(float(ratio), 0.16 * math.sqrt(0.9), rel_tol=1e-12)
+    assert float(snr_step_size(torch.zeros(3, 2), torch.ones(3, 2), 0.16)) == 0.0
+    with pytest.raises(ValueError, match="snr"):
+        snr_step_size(s, z, -0.1)
