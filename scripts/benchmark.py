@@ -27,7 +27,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 BENCH = ROOT / "benchmarks"
 SCRATCH = ROOT / "runs" / "bench-quick"
-SECTIONS = ["samplers", "table1", "sgld", "vae", "diffusion", "ebm", "render", "render_mcmc",
+SECTIONS = ["samplers", "table1", "sgld", "vae", "diffusion", "score", "ebm", "render", "render_mcmc",
             "render_scaling", "exercises"]
 
 

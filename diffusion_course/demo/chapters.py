@@ -56,7 +56,7 @@ CHAPTERS: list[Chapter] = [
     Chapter("hvae", _G, "5.1.3", "Hierarchical VAEs", "vae:hvae", "diffusion_course/models/hvae.py", "tests/test_vae_hvae.py", "elbo"),
     Chapter("diffusion", _G, "5.1.4", "Variational diffusion models", "diffusion:chapter", "diffusion_course/models/diffusion/sampling.py", "tests/test_diffusion_samplers.py", "ddpm"),
     Chapter("ebm", _G, "5.2", "Energy-based models", "ebm:chapter", "diffusion_course/models/ebm.py", "tests/test_ebm_train.py", None),
-    Chapter("score", _G, "5.3", "Score-based generative models", "score:run", "diffusion_course/models/score", "tests/test_score.py", "score"),
+    Chapter("score", _G, "5.3", "Score-based generative models", "score:run", "diffusion_course/models/score", "tests/test_score_samplers.py", "score"),
 ]
 
 

@@ -43,10 +43,13 @@ def _from_lines(lines: list[str], ctx: Context) -> ChapterResult:
     figures = []
     for line in lines:
         head = line.split(":", 1)[0].strip()
-        path = Path(head)
+        head = head if " " not in head else ""
+        named = re.search(r"(\S+\.png)\b", line)      # "PATH.png: caption" or "wrote PATH.png"
+        path = Path(head if head.endswith(".png") else named.group(1) if named else head)
         if path.suffix == ".png" and path.exists():
             rel = Path(os.path.relpath(path.resolve(), ctx.root.resolve())).as_posix()
-            caption = line.split(":", 1)[1].strip() if ":" in line else path.name
+            caption = (line.split(":", 1)[1].strip() if head.endswith(".png") and ":" in line
+                       else path.stem.replace("_", " "))
             figures.append(Figure(rel, caption))
     return ChapterResult(text=[re.sub(r"^\S+/", "", line) for line in lines], figures=figures)
 

@@ -22,6 +22,14 @@ are computed in float64 from ``log alpha_bar`` and cast to ``x``'s dtype.
 * ``dpmpp_2m_sample``: DPM-Solver++(2M) (Lu et al. 2022, Alg. 2), an
   exponential integrator in ``lambda = log(alpha/sigma)`` that reuses the
   previous x_0 prediction for second order at one evaluation per step.
+* ``dpmpp_3m_sample``: the third-order multistep member of the same family,
+  the x_0 prediction's quadratic interpolant through the last three points.
+* ``unipc_sample``: a UniPC-type predictor–corrector (Zhao et al. 2023): the 2M
+  predictor, then a corrector through the new point's x_0 prediction, whose
+  evaluation the next step reuses (one evaluation per step).
+
+A model output that is NaN, inf or of magnitude >= 1e38 raises
+``NonFiniteModelError`` naming the step and ``t`` (``models.parameterisation``).
 """
 
 from __future__ import annotations
@@ -30,6 +38,8 @@ import math
 from collections.abc import Callable
 
 import torch
+
+from diffusion_course.models.parameterisation import check_output
 
 from .grids import time_grid
 from .process import posterior_coefficients, to_x0_eps
@@ -72,7 +82,16 @@ def _denoiser(model, grid: _Grid, prediction: str, clip):
 
     def denoise(x: torch.Tensor, i: int):
         alpha, sigma = grid.alpha[i], grid.sigma[i]
-        x0, eps = to_x0_eps(model(x, grid.t(i, x)), x, alpha, sigma, prediction)
+        t = grid.t(i, x)
+        # A model returning NaN, inf or >= 1e38 stops here, naming the step and t.
+        x0, eps = to_x0_eps(check_output(model(x, t), i, t), x, alpha, sigma, prediction)
+        if not bool(torch.isfinite(x0).all()):
+            # eps -> x0 divides by alpha: on a schedule that reaches alpha ~ 0 (a linear
+            # schedule to beta = 0.999 has alpha(T-1) ~ 1e-216) this overflows.
+            raise FloatingPointError(
+                f"x0: converting the {prediction!r} output overflowed at step {i}, t = "
+                f"{grid.times[i].item():g}, where alpha = {alpha:.3g} ({x.dtype}); use "
+                f"prediction 'v' or 'x0', clip_x0, or a schedule whose alpha stays above 1e-30")
         if clip is not None:
             x0 = x0.clamp(*clip)
             eps = (x - alpha * x0) / sigma          # keep (x0, eps) consistent with x
@@ -247,6 +266,10 @@ def heun_sample(model: Callable, schedule, x_T: torch.Tensor, nfe: int, *,
     denoise = _denoiser(model, grid, prediction, _check_clip(clip_x0))
     s = [sig / a for sig, a in zip(grid.sigma, grid.alpha)]
     xt = x_T / grid.alpha[0]                                      # x~ at point 0
+    if not bool(torch.isfinite(xt).all()):
+        raise FloatingPointError(
+            f"x_T: Heun works in x / alpha, which overflows at t = {grid.times[0].item():g} "
+            f"(alpha = {grid.alpha[0]:.3g}, {x_T.dtype}); use dpmpp_2m or ddim on this schedule")
     used = 0
     for i in range(grid.n):
         x0, _ = denoise(grid.alpha[i] * xt, i)
@@ -303,11 +326,143 @@ def dpmpp_2m_sample(model: Callable, schedule, x_T: torch.Tensor, nfe: int, *,
     return x
 
 
+def _phi(h: float) -> tuple[float, float, float]:
+    """``int_0^h e^{-(h-u)} u^k / k! du`` for ``k = 0, 1, 2`` (exponential-integrator weights).
+
+    Written with ``expm1`` so that small ``h`` keeps its digits; for ``h < 1e-3`` the
+    two higher weights use their Taylor series (their closed forms cancel).
+    """
+    e = math.expm1(-h)                                   # e^{-h} - 1
+    c0 = -e
+    if h < 1e-3:
+        c1 = h * h / 2 - h ** 3 / 6 + h ** 4 / 24
+        c2 = h ** 3 / 6 - h ** 4 / 24 + h ** 5 / 120
+    else:
+        c1 = h + e
+        c2 = h * h / 2 - h - e
+    return c0, c1, c2
+
+
+@torch.no_grad()
+def dpmpp_3m_sample(model: Callable, schedule, x_T: torch.Tensor, nfe: int, *,
+                    spacing: str = "trailing", prediction: str = "eps", clip_x0=None,
+                    callback: Callable | None = None) -> torch.Tensor:
+    """Third-order multistep exponential integrator on the data prediction, ``nfe`` evaluations.
+
+    In ``lambda = log(alpha/sigma)`` the probability-flow ODE is solved exactly
+    for a polynomial x_0 prediction (Lu et al. 2022, Eq. 9):
+    ``x_s = (sigma_s/sigma_t) x_t + alpha_s [c0 D + c1 D' + c2 D'']`` with
+    ``c_k = int_0^h e^{-(h-u)} u^k/k! du``, ``h = lambda_s - lambda_t``, and ``D, D', D''``
+    the value and derivatives at ``lambda_t`` of the interpolant through the last
+    one, two or three x_0 predictions (first, second, then third order: the
+    Newton divided differences on the non-uniform lambda grid). The last step, to
+    the data, returns the last x_0 prediction, as in ``dpmpp_2m_sample``. The
+    default ``"trailing"`` spacing: uniform in log-SNR packs the few steps of a
+    small budget where the x_0 prediction barely moves.
+
+    Args:
+        x_T: ``(batch, ...)``.
+    Returns:
+        ``(batch, ...)``.
+    """
+    grid = _Grid(schedule, _nfe(nfe, schedule), spacing)
+    denoise = _denoiser(model, grid, prediction, _check_clip(clip_x0))
+    x, hist = x_T, []                      # hist: [(lambda, x0)] of up to two earlier points
+    for i in range(grid.n):
+        x0, _ = denoise(x, i)
+        if i + 1 == grid.n:
+            x = x0
+        else:
+            lam, h = grid.lam[i], grid.lam[i + 1] - grid.lam[i]
+            c0, c1, c2 = _phi(h)
+            step = c0 * x0
+            if hist:
+                a = lam - hist[-1][0]
+                f01 = (x0 - hist[-1][1]) / a
+                d1 = f01
+                if len(hist) == 2:
+                    b = hist[-1][0] - hist[-2][0]
+                    f012 = (f01 - (hist[-1][1] - hist[-2][1]) / b) / (a + b)
+                    d1 = f01 + a * f012                     # p'(lambda_t)
+                    step = step + c2 * (2.0 * f012)          # p''(lambda_t) = 2 f[0,1,2]
+                step = step + c1 * d1
+            x = (grid.sigma[i + 1] / grid.sigma[i]) * x + grid.alpha[i + 1] * step
+            hist = (hist + [(lam, x0)])[-2:]
+        _report(callback, i, grid, i, x, x0, i + 1)
+    return x
+
+
+def _exp_step(x, sigma_ratio: float, alpha_s: float, h: float, d0, d1=None, d2=None):
+    """``(sigma_s/sigma_t) x + alpha_s [c0 D + c1 D' + c2 D'']``: the exact step for a polynomial x0."""
+    c0, c1, c2 = _phi(h)
+    step = c0 * d0
+    if d1 is not None:
+        step = step + c1 * d1
+    if d2 is not None:
+        step = step + c2 * d2
+    return sigma_ratio * x + alpha_s * step
+
+
+@torch.no_grad()
+def unipc_sample(model: Callable, schedule, x_T: torch.Tensor, nfe: int, *,
+                 spacing: str = "trailing", prediction: str = "eps", clip_x0=None,
+                 callback: Callable | None = None) -> torch.Tensor:
+    """A UniPC-type predictor–corrector (Zhao et al. 2023) on the data prediction, ``nfe`` evaluations.
+
+    Each step predicts ``x_s`` with the multistep exponential integrator through
+    the last two x_0 predictions (the 2M predictor), evaluates the model there
+    once, and corrects ``x_s`` with the exact step for the quadratic through the
+    previous, the current and that *new* x_0 prediction (UniC: the corrector
+    uses the point it lands on). The new evaluation is then reused as the next
+    step's current prediction, so the corrector costs no evaluation. Departure
+    from the paper: the corrector's weights are the exact integrals ``c_k`` of the
+    interpolant (as in ``dpmpp_3m_sample``) rather than UniPC's ``B(h)``
+    coefficients. No correction on the last step, to the data, which returns the
+    x_0 prediction.
+
+    Args:
+        x_T: ``(batch, ...)``.
+    Returns:
+        ``(batch, ...)``.
+    """
+    grid = _Grid(schedule, _nfe(nfe, schedule), spacing)
+    denoise = _denoiser(model, grid, prediction, _check_clip(clip_x0))
+    x = x_T
+    x0, _ = denoise(x, 0)
+    prev = None                                       # (lambda, x0) of the point before t
+    for i in range(grid.n):
+        if i + 1 == grid.n:
+            x = x0
+            _report(callback, i, grid, i, x, x0, i + 1)
+            break
+        lam, lam_s = grid.lam[i], grid.lam[i + 1]
+        h = lam_s - lam
+        ratio, alpha_s = grid.sigma[i + 1] / grid.sigma[i], grid.alpha[i + 1]
+        d1 = None if prev is None else (x0 - prev[1]) / (lam - prev[0])
+        x_pred = _exp_step(x, ratio, alpha_s, h, x0, d1)              # predictor
+        x0_new, _ = denoise(x_pred, i + 1)
+        # Corrector: quadratic p(u) = x0 + b u + g u^2 through u = h (new) and u = -a (prev).
+        slope_new = (x0_new - x0) / h
+        if prev is None:
+            b, g = slope_new, None
+        else:
+            a = lam - prev[0]
+            g = (slope_new + (prev[1] - x0) / a) / (h + a)
+            b = slope_new - g * h
+        x = _exp_step(x, ratio, alpha_s, h, x0, b, None if g is None else 2.0 * g)
+        prev, x0 = (lam, x0), x0_new
+        _report(callback, i, grid, i, x, x0, i + 2)
+    return x
+
+
 SAMPLERS = {
     "ddpm": ddpm_sample,
     "ddim": ddim_sample,
     "heun": heun_sample,
     "dpmpp_2m": dpmpp_2m_sample,
+    "dpmpp_3m": dpmpp_3m_sample,
+    "unipc": unipc_sample,
 }
 
-__all__ = ["ddpm_step", "ddim_step", "ddpm_sample", "ddim_sample", "heun_sample", "dpmpp_2m_sample", "SAMPLERS"]
+__all__ = ["ddpm_step", "ddim_step", "ddpm_sample", "ddim_sample", "heun_sample", "dpmpp_2m_sample",
+           "dpmpp_3m_sample", "unipc_sample", "SAMPLERS"]
