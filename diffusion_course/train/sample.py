@@ -4,7 +4,7 @@
 
 ``--out`` ending in ``.png`` writes an image grid (image data) or a scatter plot
 (2-D data); ending in ``.pt`` writes the raw tensor ``(num, *data_shape)``.
-Diffusion models take ``--sampler`` (ddpm, ddim, heun, dpmpp_2m) and ``--nfe``
+Diffusion models take ``--sampler`` (ddpm, ddim, heun, dpmpp_2m, dpmpp_3m, unipc) and ``--nfe``
 (network evaluations) in place of their config's choice.
 """
 
@@ -125,7 +125,7 @@ def _sample(argv: list[str]) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--sampler", default=None,
-                        help="diffusion models: ddpm, ddim, heun or dpmpp_2m (default: the config's)")
+                        help="diffusion models: ddpm, ddim, heun, dpmpp_2m, dpmpp_3m or unipc (default: the config's)")
     parser.add_argument("--nfe", type=int, default=None,
                         help="diffusion models: number of network evaluations (default: the config's)")
     args = parser.parse_args(argv)

@@ -36,7 +36,7 @@ class DiffusionConfig:
     depth: int = 3
     channels: tuple[int, ...] = (32, 64)
     emb_dim: int = 64
-    sampler: Literal["ddpm", "ddim", "heun", "dpmpp_2m"] = "ddpm"
+    sampler: Literal["ddpm", "ddim", "heun", "dpmpp_2m", "dpmpp_3m", "unipc"] = "ddpm"
     data_levels: int = 0
     data_range: tuple[float, float] = (-1.0, 1.0)
     clip_x0: bool = False
