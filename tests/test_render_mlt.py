@@ -156,11 +156,16 @@ def test_config_and_scenes_are_validated():
     with pytest.raises(ValueError, match="p_lens"):
         MLTConfig(p_lens=-1.0)
     with pytest.raises(ValueError, match="p_bidirectional, p_lens"):
-        MLTConfig(p_bidirectional=0.0, p_lens=0.0)
+        MLTConfig(p_bidirectional=0.0, p_lens=0.0, p_caustic=0.0, p_multichain=0.0)
+    with pytest.raises(ValueError, match="theta_min"):
+        MLTConfig(theta_min=0.2, theta_max=0.1)
+    with pytest.raises(ValueError, match="no mutation"):        # only chain moves, no chains
+        MLTConfig(p_bidirectional=0.0, p_lens=0.0).mutations(specular=False)
     with pytest.raises(ValueError, match="lens_sigmaa"):
         MLTConfig.from_dict({"lens_sigmaa": 1.0})
-    with pytest.raises(ValueError, match="mirror"):
-        check_scene(_scene("cornell_spheres", res=4))
+    check_scene(_scene("cornell_spheres", res=4))              # mirrors and glass are measured
+    with pytest.raises(ValueError, match="sun"):
+        check_scene(_scene("pool", res=4))
     assert [k for k, _ in MLTConfig(p_lens=0.0).mutations()] == ["bidirectional"]
 
 

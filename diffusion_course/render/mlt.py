@@ -12,14 +12,18 @@ states that land in it. Phases, as in Veach's Fig. 11.3:
   and the chains start from paths resampled in proportion to ``lum(w_s C_s)``;
 * **mutate** -- each chain picks a mutation with the probabilities of
   :class:`MLTConfig` (``mlt_mutations.py``: bidirectional mutation, lens
-  perturbation), the Metropolis test and the per-chain select are the core's
-  (``samplers.rules``);
+  perturbation; ``mlt_chains.py``: lens, caustic and multi-chain perturbations
+  through specular chains), the Metropolis test and the per-chain select are the
+  core's (``samplers.rules``);
 * **splat** -- expected values: the current path with weight ``1 - a`` and the
   proposal with ``a`` (Veach 1997, Sec. 11.5).
 
-Chains are a tensor dimension; the only Python loops run over mutation kinds
-and path lengths. Paths must be free of delta vertices (mirrors, glass, point
-lights, the sun): :func:`check_scene` says so by name.
+Chains are a tensor dimension; the only Python loops run over mutation kinds,
+path lengths and vertices. Mirrors and glass are measured as ``path_specular.py``
+says; on a scene without them the caustic and multi-chain perturbations are not
+run (they need a specular chain) and the lens perturbation is ``mlt_mutations``'s.
+Point lights, the sun and perturbed shading normals are refused by
+:func:`check_scene`, by name.
 """
 
 from __future__ import annotations
@@ -32,16 +36,19 @@ import torch
 
 from ..samplers.rules import metropolis_accept, metropolis_log_ratio, select
 from .bdpt import bdpt_dimension, bdpt_trace
+from .mlt_chains import caustic_perturbation, lens_chain_perturbation
 from .mlt_mutations import (
     bidirectional_log_t,
     bidirectional_mutation,
     by_length,
     lens_perturbation,
-    path_pdfs,
+    path_densities,
+    split_allowed,
 )
 from .path_space import Path, measurement_contribution
+from .path_specular import generalized_contribution
 
-__all__ = ["MLTConfig", "check_scene", "mlt_bootstrap", "mlt_step", "mlt_render", "luminance"]
+__all__ = ["MLTConfig", "check_scene", "has_specular", "mlt_bootstrap", "mlt_step", "mlt_render", "luminance"]
 
 _LUM = (0.2126, 0.7152, 0.0722)
 
@@ -56,28 +63,38 @@ class MLTConfig:
     """Settings of ``mlt``: ``chains``; ``bootstrap`` BDPT paths for the start and ``b``;
     mutation probabilities (normalized; a zero leaves the mutation out); ``max_delete``
     the most vertices a bidirectional mutation deletes or inserts; ``lens_sigma`` the lens
-    perturbation's step in pixels."""
+    (and multi-chain) perturbation's step in pixels; ``theta_min, theta_max`` the range of
+    the caustic and multi-chain perturbations' rotation angle (radians). The caustic and
+    multi-chain perturbations run only on scenes with mirrors or glass."""
 
     chains: int = 512
     bootstrap: int = 1 << 14
     p_bidirectional: float = 0.5
     p_lens: float = 0.5
+    p_caustic: float = 0.25
+    p_multichain: float = 0.25
     max_delete: int = 2
     lens_sigma: float = 2.0
+    theta_min: float = 1e-4
+    theta_max: float = 0.1
 
     def __post_init__(self):
         for name in ("chains", "bootstrap", "max_delete"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise ValueError(f"{name}: expected a positive integer, got {v!r}")
-        for name in ("p_bidirectional", "p_lens"):
+        for name in ("p_bidirectional", "p_lens", "p_caustic", "p_multichain"):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or not 0 <= v < math.inf:
                 raise ValueError(f"{name}: expected a probability >= 0, got {v!r}")
-        if self.p_bidirectional + self.p_lens <= 0:
-            raise ValueError("p_bidirectional, p_lens: at least one mutation needs a positive probability")
+        if self.p_bidirectional + self.p_lens + self.p_caustic + self.p_multichain <= 0:
+            raise ValueError("p_bidirectional, p_lens, p_caustic, p_multichain: at least one mutation "
+                             "needs a positive probability")
         if not self.lens_sigma > 0:
             raise ValueError(f"lens_sigma: expected a positive number of pixels, got {self.lens_sigma!r}")
+        if not 0 < self.theta_min < self.theta_max <= math.pi / 2:
+            raise ValueError(f"theta_min, theta_max: expected 0 < theta_min < theta_max <= pi / 2, "
+                             f"got {self.theta_min!r}, {self.theta_max!r}")
 
     @classmethod
     def from_dict(cls, d: dict) -> "MLTConfig":
@@ -88,19 +105,27 @@ class MLTConfig:
                 raise ValueError(f"mlt: unknown setting {key!r} (expected one of {sorted(known)})")
         return cls(**d)
 
-    def mutations(self) -> list[tuple[str, float]]:
-        total = self.p_bidirectional + self.p_lens
-        return [(n, p / total) for n, p in (("bidirectional", self.p_bidirectional),
-                                            ("lens", self.p_lens)) if p > 0]
+    def mutations(self, specular: bool = False) -> list[tuple[str, float]]:
+        """``[(name, probability)]`` of the mutations run; ``specular`` whether the scene has
+        mirrors or glass (without, the caustic and multi-chain perturbations are left out)."""
+        kinds = [("bidirectional", self.p_bidirectional), ("lens", self.p_lens)]
+        if specular:
+            kinds += [("caustic", self.p_caustic), ("multichain", self.p_multichain)]
+        kinds = [(n, p) for n, p in kinds if p > 0]
+        total = sum(p for _, p in kinds)
+        if total <= 0:
+            raise ValueError("mlt: no mutation with a positive probability applies to this scene")
+        return [(n, p / total) for n, p in kinds]
+
+
+def has_specular(scene) -> bool:
+    """Whether the scene has delta BSDFs (mirror, glass)."""
+    return any(k in scene.features.materials for k in ("mirror", "dielectric"))
 
 
 def check_scene(scene):
-    """Refuse what path-space MLT here cannot mutate: delta BSDFs and delta or distant lights."""
+    """Refuse what path-space MLT here cannot mutate: delta or distant lights, shading normals."""
     feats = scene.features
-    for kind in ("mirror", "dielectric"):
-        if kind in feats.materials:
-            raise ValueError(f"mlt: the scene {scene.name!r} has {kind} materials (delta vertices); "
-                             "path-space mutations here need paths without them")
     for kind in ("point", "sun"):
         if kind in feats.emitters:
             raise ValueError(f"mlt: the scene {scene.name!r} has a {kind} light; only area lights")
@@ -110,8 +135,10 @@ def check_scene(scene):
 
 def _contribution(scene, points, prims, length):
     """``f (C, 3)`` of padded paths (zero where ``length`` is 0)."""
+    f_of = generalized_contribution if has_specular(scene) else measurement_contribution
+
     def fn(rows, k):
-        return (measurement_contribution(scene, Path(points[rows, :k], prims[rows, :k])),)
+        return (f_of(scene, Path(points[rows, :k], prims[rows, :k])),)
     return by_length(length, fn, [(points.shape[0], 3)], points.dtype)[0]
 
 
@@ -119,7 +146,8 @@ def _contribution(scene, points, prims, length):
 class ChainState:
     """Padded paths ``points (C, K, 3)``, ``prims (C, K)``, ``length (C,)`` and their cached
     ``f (C, 3)``, ``log_lum (C,)`` (the target's log density up to ``log b``) and vertex
-    densities ``pc, pl (C, K + 1)`` (``path_space.vertex_pdfs``, for the transition densities)."""
+    densities ``pc, pl (C, K + 1)`` and connectibility ``conn (C, K + 1)``
+    (``mlt_mutations.path_densities``, for the transition densities)."""
 
     points: torch.Tensor
     prims: torch.Tensor
@@ -128,6 +156,7 @@ class ChainState:
     log_lum: torch.Tensor
     pc: torch.Tensor
     pl: torch.Tensor
+    conn: torch.Tensor
 
 
 def _log_lum(f):
@@ -167,7 +196,7 @@ def mlt_bootstrap(scene, config: MLTConfig, gen: torch.Generator):
     points, prims, length = torch.cat(pts)[pick], torch.cat(prm)[pick], torch.cat(lens)[pick]
     f = _contribution(scene, points, prims, length)
     log_lum = _log_lum(f)
-    pc, pl = path_pdfs(scene, points, prims, length)
+    pc, pl, conn = path_densities(scene, points, prims, length)
     # A resampled path whose f re-evaluates to zero (an edge grazed differently): redraw it
     # from the candidates that do re-evaluate positive.
     bad = ~torch.isfinite(log_lum)
@@ -176,9 +205,9 @@ def mlt_bootstrap(scene, config: MLTConfig, gen: torch.Generator):
         if good.numel() == 0:
             return None, 0.0, 0.0
         fill = good[torch.randint(len(good), (int(bad.sum()),), generator=gen, device=good.device)]
-        for x in (points, prims, length, f, log_lum, pc, pl):
+        for x in (points, prims, length, f, log_lum, pc, pl, conn):
             x[bad] = x[fill]
-    return ChainState(points, prims, length, f, log_lum, pc, pl), b, b_se
+    return ChainState(points, prims, length, f, log_lum, pc, pl, conn), b, b_se
 
 
 def mlt_step(scene, state: ChainState, config: MLTConfig, gen: torch.Generator):
@@ -187,7 +216,9 @@ def mlt_step(scene, state: ChainState, config: MLTConfig, gen: torch.Generator):
     per chain ``accept_prob``, ``accepted`` and ``kind`` (index into ``config.mutations()``)."""
     c = state.length.shape[0]
     dev = state.points.device
-    kinds = config.mutations()
+    specular = has_specular(scene)
+    kinds = config.mutations(specular)
+    theta = (config.theta_min, config.theta_max)
     probs = torch.tensor([p for _, p in kinds], dtype=torch.float64, device=dev)
     kind = torch.multinomial(probs, c, replacement=True, generator=gen) if len(kinds) > 1 \
         else torch.zeros(c, dtype=torch.long, device=dev)
@@ -202,36 +233,54 @@ def mlt_step(scene, state: ChainState, config: MLTConfig, gen: torch.Generator):
         if name == "bidirectional":
             yp, yq, yk, ok, choice, _ = bidirectional_mutation(
                 scene, xp, xq, xk, gen, config.max_delete, scene.max_depth)
-        else:
+        elif name == "lens" and not specular:
             (yp, yq, ok), yk, choice = lens_perturbation(scene, xp, xq, xk, gen, config.lens_sigma), xk, None
+        elif name == "caustic":
+            yp, yq, ok, choice = caustic_perturbation(scene, xp, xq, xk, gen, theta)
+            yk = xk
+        else:                             # lens or multi-chain through specular chains
+            yp, yq, ok, choice = lens_chain_perturbation(scene, xp, xq, xk, gen, config.lens_sigma,
+                                                         name == "multichain", theta)
+            yk = xk
         pts[rows], prm[rows], length[rows], valid[rows] = yp, yq, yk, ok
         moves.append((name, rows, choice))
     # -- f and the vertex densities of all proposals at once --------------------------------
     v = valid.nonzero().squeeze(1)
     f = torch.zeros_like(state.f)
     f[v] = _contribution(scene, pts[v], prm[v], length[v])
-    pc, pl = torch.ones_like(state.pc), torch.ones_like(state.pl)
-    pc[v], pl[v] = path_pdfs(scene, pts[v], prm[v], length[v])
+    pc, pl, conn = torch.ones_like(state.pc), torch.ones_like(state.pl), torch.ones_like(state.conn)
+    pc[v], pl[v], conn[v] = path_densities(scene, pts[v], prm[v], length[v])
+    for name, rows, choice in moves:      # a split that cannot make y in mu~ is not proposed
+        if name == "bidirectional" and specular:
+            l, d, n, tc = choice
+            allowed = split_allowed(conn[rows], l, n, length[rows], config.max_delete + 2)
+            valid[rows] &= allowed.gather(1, tc[:, None]).squeeze(1)
     log_lum = torch.where(valid, _log_lum(f), -math.inf)
     log_t = torch.zeros(c, dtype=torch.float64, device=dev)         # log T(y -> x) - log T(x -> y)
     for name, rows, choice in moves:
         if name == "bidirectional":
             l, d, n, _ = choice
             xk, yk = state.length[rows], length[rows]
-            fwd = bidirectional_log_t(pc[rows], pl[rows], xk, l, d, n, config.max_delete, scene.max_depth)
+            fwd = bidirectional_log_t(pc[rows], pl[rows], xk, l, d, n, config.max_delete, scene.max_depth,
+                                      conn[rows] if specular else None)
             bwd = bidirectional_log_t(state.pc[rows], state.pl[rows], yk, l, n, d, config.max_delete,
-                                      scene.max_depth)
+                                      scene.max_depth, state.conn[rows] if specular else None)
             log_t[rows] = bwd - fwd
-        else:
+        elif name == "caustic":
+            log_t[rows] = choice
+        else:                 # the film step is symmetric; multi-chain adds its area terms
             log_t[rows] = torch.log(state.pc[rows, 1]) - torch.log(pc[rows, 1])
-    proposal = ChainState(pts, prm, length, f, log_lum, pc, pl)
+            if choice is not None:
+                log_t[rows] += choice
+    proposal = ChainState(pts, prm, length, f, log_lum, pc, pl, conn)
     # The core's Metropolis test: a non-finite ratio (an invalid proposal) is a rejection.
     log_ratio = metropolis_log_ratio(log_lum, state.log_lum, log_t, torch.zeros_like(log_t))
     log_u = torch.log(torch.rand(c, generator=gen, device=dev, dtype=torch.float64))
     accepted, accept_prob = metropolis_accept(log_ratio, log_u)
     new = ChainState(*(select(accepted, a, b) for a, b in zip(
-        (pts, prm, length, f, log_lum, pc, pl),
-        (state.points, state.prims, state.length, state.f, state.log_lum, state.pc, state.pl))))
+        (pts, prm, length, f, log_lum, pc, pl, conn),
+        (state.points, state.prims, state.length, state.f, state.log_lum, state.pc, state.pl,
+         state.conn))))
     return new, proposal, {"accept_prob": accept_prob, "accepted": accepted, "kind": kind}
 
 
@@ -278,7 +327,8 @@ def mlt_render(scene, spp: int | None = None, seconds: float | None = None, seed
                                 1, stats)
         rounds = None if spp is None else max(1, math.ceil(spp * npix / cfg.chains))
         moved = torch.zeros(cfg.chains, dtype=torch.bool, device=scene.device)
-        acc = {name: [0.0, 0] for name, _ in cfg.mutations()}
+        kinds = cfg.mutations(has_specular(scene))
+        acc = {name: [0.0, 0] for name, _ in kinds}
         curve, done, next_eval = [], 0, interval
         bar = None
         if progress:
@@ -292,7 +342,7 @@ def mlt_render(scene, spp: int | None = None, seconds: float | None = None, seed
             _splat(accum, scene, state_old, 1.0 - a)
             _splat(accum, scene, prop, a)
             moved |= info["accepted"]
-            for i, (name, _) in enumerate(cfg.mutations()):
+            for i, (name, _) in enumerate(kinds):
                 m = info["kind"] == i
                 acc[name][0] += float(a[m].sum())
                 acc[name][1] += int(m.sum())

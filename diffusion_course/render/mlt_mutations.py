@@ -21,11 +21,14 @@ densities are in the area-product measure and come from
   symmetric on the film, so ``T(y -> x) / T(x -> y) = p_1(x_1) / p_1(y_1)`` with
   ``p_1`` the camera ray's area density.
 
-Scope: paths without delta vertices (the measurement contribution of
-``path_space.py`` is a function there); scenes with mirrors, glass, point
-lights or the sun are refused by the integrator (``mlt.py``), so the caustic
-and multi-chain perturbations, which move specular chains, have no paths to
-act on and are not part of this module. Shapes: ``C`` chains, ``K = max_depth``.
+Specular vertices (mirrors, glass): densities and ``f`` are those of the measure
+``mu~`` of ``path_specular.py``. The camera side of a bidirectional mutation traces
+through specular vertices (a determined vertex has its branch probability); a split
+that would join at a specular vertex, trace the light side through one, or re-trace
+the vertices before a kept specular vertex has density zero (:func:`split_allowed`):
+it is never proposed (the chain stays) and never counted in ``T``. The lens
+perturbation here moves ``x_1`` only (paths ``E D (D|L)``); the perturbations through
+specular chains are ``mlt_chains.py``'s. Shapes: ``C`` chains, ``K = max_depth``.
 """
 
 from __future__ import annotations
@@ -36,10 +39,11 @@ import torch
 
 from .bdpt import _light_prims
 from .geometry import offset_origin
-from .path_space import Path, vertex_pdfs
+from .path_space import Path
+from .path_specular import generalized_vertex_pdfs
 from .sampling import coordinate_frame, dot, norm, square_to_cosine_hemisphere, to_local, to_world
 
-__all__ = ["by_length", "path_pdfs", "bidirectional_mutation", "bidirectional_log_t",
+__all__ = ["by_length", "path_pdfs", "path_densities", "split_allowed", "bidirectional_mutation", "bidirectional_log_t",
            "lens_perturbation"]
 
 
@@ -61,15 +65,38 @@ def by_length(length, fn, out_shapes, dtype):
     return outs
 
 
-def path_pdfs(scene, points, prims, length):
-    """``p_cam, p_light (C, K + 1)`` of ``vertex_pdfs`` for padded paths (ones past the end)."""
+def path_densities(scene, points, prims, length):
+    """``p_cam, p_light (C, K + 1)`` and ``connectible (C, K + 1)`` of padded paths (ones and
+    true past the end), in the measure of ``path_specular.py``: ``p_cam`` after a specular
+    vertex is the probability of its branch."""
     c, kmax = prims.shape
 
     def fn(rows, k):
-        pc, pl, _ = vertex_pdfs(scene, Path(points[rows, :k], prims[rows, :k]))
+        pc, pl, conn = generalized_vertex_pdfs(scene, Path(points[rows, :k], prims[rows, :k]))
         pad = torch.ones(len(rows), kmax - k, dtype=pc.dtype, device=pc.device)
-        return torch.cat([pc, pad], 1), torch.cat([pl, pad], 1)
-    return by_length(length, fn, [(c, kmax + 1), (c, kmax + 1)], torch.float64)
+        return torch.cat([pc, pad], 1), torch.cat([pl, pad], 1), torch.cat([conn.to(pc.dtype), pad], 1)
+    pc, pl, conn = by_length(length, fn, [(c, kmax + 1)] * 3, torch.float64)
+    conn[length == 0] = 1.0
+    return pc, pl, conn > 0.5
+
+
+def path_pdfs(scene, points, prims, length):
+    """``p_cam, p_light (C, K + 1)`` of :func:`path_densities`."""
+    return path_densities(scene, points, prims, length)[:2]
+
+
+def split_allowed(conn_to, l, n, k_to, width):
+    """``(C, width)``: which splits ``t' = 0 .. width - 1`` of a bidirectional mutation can make
+    ``y`` (connectibility ``conn_to (C, K + 1)``, length ``k_to``) in the measure of
+    ``path_specular.py``: the joined pair ``y_J, y_{J+1}`` (``J = l + t'``), every light-side
+    vertex and the kept vertex they were traced from, ``y_J .. y_{min(l + n + 1, k_to)}``, are
+    non-specular. A split with no join (it reaches the light from the camera) always can."""
+    bad = torch.cat([torch.zeros_like(conn_to[:, :1], dtype=torch.long), (~conn_to).long().cumsum(1)], 1)
+    t = torch.arange(width, device=l.device)[None, :]
+    lo = (l[:, None] + t).clamp(max=conn_to.shape[1] - 1)
+    hi = torch.minimum(l + n + 1, k_to)[:, None].expand_as(lo).clamp(max=conn_to.shape[1] - 1)
+    count = bad.gather(1, hi + 1) - bad.gather(1, lo)
+    return count == 0
 
 
 # -- bidirectional mutation --------------------------------------------------------------------
@@ -82,10 +109,11 @@ def _insert_counts(d, k, max_delete, max_depth):
     return n, ok
 
 
-def bidirectional_log_t(pc_to, pl_to, k_from, l, d, n, max_delete, max_depth):
+def bidirectional_log_t(pc_to, pl_to, k_from, l, d, n, max_delete, max_depth, conn_to=None):
     """``log T(x -> y)`` ``(C,)`` of the move deleting ``d`` vertices after ``x_l`` of ``x``
     (length ``k_from``) and inserting ``n``; ``pc_to, pl_to (C, K + 1)`` are ``y``'s vertex
-    densities (the new vertices are ``y_{l+1} .. y_{l+n}``)."""
+    densities (the new vertices are ``y_{l+1} .. y_{l+n}``); ``conn_to (C, K + 1)``, where given,
+    drops the splits :func:`split_allowed` rules out (paths with specular vertices)."""
     dt = pc_to.dtype
     log_pd = -torch.log((k_from + 1).to(dt)) - torch.log((torch.minimum(
         torch.full_like(k_from, max_delete), k_from - l) + 1).to(dt))
@@ -101,7 +129,10 @@ def bidirectional_log_t(pc_to, pl_to, k_from, l, d, n, max_delete, max_depth):
     cam = torch.cumprod(torch.cat([one, pc], 1), 1)                      # cam[:, t] = prod_{j <= t}
     light = torch.cumprod(torch.cat([one, pl.flip(1)], 1), 1).flip(1)    # light[:, t] = prod_{j > t}
     t = torch.arange(width, device=l.device)
-    split = torch.where(t[None, :] <= n[:, None], cam * light, torch.zeros_like(cam)).sum(1)
+    use = t[None, :] <= n[:, None]
+    if conn_to is not None:
+        use = use & split_allowed(conn_to, l, n, k_from - d + n, width)
+    split = torch.where(use, cam * light, torch.zeros_like(cam)).sum(1)
     return log_pd + log_pn + torch.log(split / (n + 1).to(dt))
 
 

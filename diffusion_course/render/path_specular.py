@@ -1,0 +1,130 @@
+"""Paths through mirrors and glass as Metropolis light transport measures them.
+
+A delta BSDF (mirror, smooth dielectric) makes ``f(x)`` of ``path_space.py`` a
+distribution, so MLT measures specular paths in a measure of its own. Read the
+path from the camera (Veach 1997, Sec. 8.3.2): a vertex ``x_i`` whose predecessor
+``x_{i-1}`` is non-specular (or the pinhole) is *free*, measured by area; a vertex
+after a specular vertex is *determined* by the two before it. The delta in
+``f_s(x_{i-1})`` collapses the area integral over ``x_i``:
+``int G(x_{i-1}, x_i) rho delta_sigma_perp(w - w_spec) dA(x_i) = rho``. So with
+
+    mu~ = prod over free x_i of A(x_i)   (times the choice of branch, reflect or refract),
+
+the path's value in ``mu~`` is the *generalized contribution*
+
+    f~(x) = W G(x_0, x_1) prod_i [f_s(x_i) or the delta weight rho_i] prod_{free x_i, i >= 2} G(x_{i-1}, x_i) Le,
+
+the geometry terms only on edges leaving non-specular vertices, visibility on
+every edge, ``rho_i`` the mirror's reflectance, or the dielectric's Fresnel
+``F`` (reflection) and ``(1 - F) eta^2`` (refraction, radiance scaling). It is
+exactly the path tracer's ``f / p`` times the density of its free choices, so
+the image ``int f~ d mu~`` is the measurement. Densities in ``mu~``: a free vertex
+sampled by BSDF or camera ray has its area density; a determined vertex the
+probability of its branch (``F`` or ``1 - F``, 1 for a mirror). Light-side sampling
+(a vertex drawn from its successor) is an area density in ``mu~`` only where both
+the vertex and its successor are non-specular: the Jacobian of a specular chain
+is never needed because a mutation that would need it is not proposed.
+
+A specular vertex whose predecessor moved no longer obeys its law: ``f~`` checks
+the law (the sampled direction against the stored one) and is zero there.
+Shapes: ``N`` paths of ``k`` vertices, ``x_0`` the pinhole (``path_space.Path``).
+"""
+
+from __future__ import annotations
+
+import torch
+
+from .path_space import Path, _bsdf, _frames, _unit, _visible, vertex_pdfs
+from .sampling import coordinate_frame, dot, to_local, to_world
+
+__all__ = ["specular_step", "generalized_contribution", "generalized_vertex_pdfs", "branch"]
+
+# Law check: cosine between the stored and the re-sampled direction (float32 vertices
+# a few ray offsets apart agree to ~1e-6; a moved predecessor misses by far more).
+_LAW_COS = 1.0 - 1e-4
+
+
+def branch(ng, w_prev, w_next):
+    """``True`` where ``w_next`` leaves on the side of ``w_prev`` (reflection), ``(N,)``."""
+    return dot(ng, w_prev) * dot(ng, w_next) > 0
+
+
+def specular_step(scene, mat, ng, w_prev, reflect):
+    """Follow a delta BSDF on the branch ``reflect (N,)`` for light arriving from ``w_prev``.
+
+    Returns ``w_next (N, 3)`` (unit), the delta weight ``rho (N, 3)`` (radiance mode, the
+    sampled weight times its lobe probability), the lobe probability ``(N,)`` and ``ok (N,)``
+    (false where the branch does not exist: refraction under total internal reflection).
+    """
+    s, t = coordinate_frame(ng)
+    wo = to_local(w_prev, s, t, ng)
+    # The dielectric picks reflection when u < F: u = 0 forces it, u -> 1 refraction.
+    u = torch.zeros(len(mat), 3, dtype=ng.dtype, device=ng.device)
+    u[:, 0] = torch.where(reflect, 0.0, 1.0 - 1e-7)
+    bs = scene.materials.sample(mat, wo, u, "radiance")
+    w = to_world(bs.wi, s, t, ng)
+    w = w / w.norm(dim=1, keepdim=True).clamp_min(1e-30)
+    ok = (bs.pdf > 0) & (branch(ng, w_prev, w) == reflect)
+    return w, bs.weight * bs.pdf[:, None], torch.where(ok, bs.pdf, 0.0), ok
+
+
+def _delta_terms(scene, mat, ng, w_prev, w_next):
+    """At specular vertices: ``rho (N, 3)`` and the lobe probability ``(N,)``, both zero where
+    ``w_next`` breaks the law of reflection or refraction."""
+    w, rho, lobe, ok = specular_step(scene, mat, ng, w_prev, branch(ng, w_prev, w_next))
+    ok = ok & (dot(w, w_next) > _LAW_COS)
+    return torch.where(ok[:, None], rho, 0.0), torch.where(ok, lobe, 0.0)
+
+
+def generalized_contribution(scene, path: Path) -> torch.Tensor:
+    """``f~(x)`` (module docstring) of every path, ``(N, 3)``, visibility included."""
+    pts = path.points
+    n, k, _ = pts.shape
+    ng, mat = _frames(scene, path)
+    delta = scene.materials.delta[mat]
+    cam = scene.camera
+    x0 = cam.position.expand(n, 3)
+    _, visible, dcam, dist0, cos_cam = cam.project(pts[:, 0])
+    cos1 = dot(ng[:, 0], -dcam).abs()
+    f = (visible & _visible(scene, pts[:, 0], ng[:, 0], x0, torch.zeros_like(x0))).to(pts.dtype)
+    f = (f * cam.importance(cos_cam.clamp_min(1e-30)) * cos1 / dist0 ** 2)[:, None].expand(n, 3)
+    prev = x0
+    for i in range(k - 1):
+        w_prev, _ = _unit(prev - pts[:, i])
+        w_next, d = _unit(pts[:, i + 1] - pts[:, i])
+        vis = _visible(scene, pts[:, i], ng[:, i], pts[:, i + 1], ng[:, i + 1]).to(pts.dtype)
+        g = vis * dot(ng[:, i + 1], -w_next).abs() / d ** 2
+        fs = _bsdf(scene, mat[:, i], ng[:, i], w_prev, w_next, "eval")        # f_s |cos_i|
+        dm = delta[:, i]
+        if dm.any():
+            rows = dm.nonzero().squeeze(1)
+            rho, _ = _delta_terms(scene, mat[rows, i], ng[rows, i], w_prev[rows], w_next[rows])
+            fs = fs.clone()
+            fs[rows] = rho
+            g = torch.where(dm, vis, g)          # no geometry term after a specular vertex
+        f = f * fs * g[:, None]
+        prev = pts[:, i]
+    w_back, _ = _unit(prev - pts[:, -1])
+    return f * scene.lights.emitted(path.prims[:, -1], ng[:, -1], w_back)
+
+
+def generalized_vertex_pdfs(scene, path: Path):
+    """``vertex_pdfs`` with the densities of ``mu~``: ``p_cam`` of a vertex after a specular
+    one is its branch probability (``vertex_pdfs`` writes the marker 1). ``(N, k + 1)`` each:
+    ``p_cam, p_light, connectible``."""
+    pc, pl, conn = vertex_pdfs(scene, path)
+    ng, mat = _frames(scene, path)
+    delta = scene.materials.delta[mat]
+    n, k, _ = path.points.shape
+    x0 = scene.camera.position.expand(n, 3)
+    xs = torch.cat([x0[:, None], path.points], 1)
+    pc = pc.clone()
+    for i in range(1, k):                 # x_i specular: x_{i+1}'s density is the branch's
+        rows = delta[:, i - 1].nonzero().squeeze(1)
+        if rows.numel() == 0:
+            continue
+        w_prev, _ = _unit(xs[rows, i - 1] - xs[rows, i])
+        w_next, _ = _unit(xs[rows, i + 1] - xs[rows, i])
+        _, lobe = _delta_terms(scene, mat[rows, i - 1], ng[rows, i - 1], w_prev, w_next)
+        pc[rows, i + 1] = lobe.to(pc.dtype)
+    return pc, pl, conn
