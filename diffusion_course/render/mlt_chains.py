@@ -85,8 +85,8 @@ def rotate(w, gen, theta_min: float, theta_max: float):
 
 
 def _hit(scene, o, n_o, d):
-    t, prim = scene.geometry.intersect(offset_origin(o, n_o, d, scene.geometry.extent), d,
-                                       scene.features.spheres)
+    o = offset_origin(o, n_o, d, scene.geometry.extent)
+    t, prim = scene.geometry.intersect(o, d, scene.features.spheres)
     ok = prim >= 0
     prim = prim.clamp(min=0)
     q = o + torch.where(ok, t, 0.0)[:, None] * d
