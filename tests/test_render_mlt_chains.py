@@ -49,7 +49,6 @@ def test_caustic_ratio_against_the_chain_jacobian(monkeypatch):
         jac = torch.zeros(len(use), dtype=torch.float64)
         for steps in torch.unique(s - 1).tolist():          # one batch per chain length
             r = (s - 1 == steps).nonzero().squeeze(1)
-            rows = torch.arange(len(r))
             xs, ps = pts[r, s[r]], prm[r, s[r]]
             w = pts[r, s[r] - 1] - xs
             w = w / w.norm(dim=1, keepdim=True)
@@ -197,3 +196,58 @@ def test_image_with_specular_paths_matches_bdpt(name):
     refs = torch.stack(refs)
     ref, ref_se = refs.mean(0), refs.std(0) / 2.0
     assert ((mean - ref).abs() < 4 * torch.sqrt(se ** 2 + ref_se ** 2)).all(), (mean, ref, se, ref_se)
+
+
+def test_multichain_ratio_from_the_kernel_densities():
+    """The multi-chain perturbation's T ratio two ways: the module's (film term and area terms
+    of the rotated vertices) and T(x -> y), T(y -> x) written out per path from the kernels --
+    the film Gaussian, the film-to-area density p_cam(y_1), and for every D vertex with a
+    specular successor the rotation's solid-angle density p(theta) / (2 pi sin theta) (theta
+    log-uniform) times the solid-angle-to-area factor of the rotated vertex."""
+    from diffusion_course.render.mlt_chains import lens_chain_perturbation
+    from diffusion_course.render.mlt_mutations import path_densities
+    scene = _scene("cornell_spheres", res=8)
+    state, _, _ = mlt_bootstrap(scene, MLTConfig(chains=4000, bootstrap=1 << 14), _gen(3))
+    sigma, th = 0.25, (1e-4, 0.1)
+    yp, yq, ok, extra = lens_chain_perturbation(scene, state.points, state.prims, state.length,
+                                                _gen(4), sigma, True, th)
+    f_y = _contribution(scene, yp, yq, state.length)
+    use = (ok & (_luminance(f_y.double()) > 0)).nonzero().squeeze(1)[:30]
+    assert len(use) >= 10
+    pc_y = path_densities(scene, yp[use], yq[use], state.length[use])[0]
+    pc_x = state.pc[use]
+    module = torch.log(pc_x[:, 1]) - torch.log(pc_y[:, 1]) + extra[use]
+    cam = scene.camera
+    delta, _, ng = path_structure(scene, state.points[use], state.prims[use], state.length[use])
+    ny = path_structure(scene, yp[use], yq[use], state.length[use])[2]
+    scale = torch.tensor([cam.width, cam.height], dtype=torch.float64) / sigma
+
+    def log_film(a, b):                       # the film step's Gaussian density (pixels)
+        z = ((a - b).double() * scale)
+        return -0.5 * (z ** 2).sum() + 2 * torch.log(scale).sum() - math.log(2 * math.pi)
+
+    def log_rot(w_from, w_to):                # the rotation kernel's solid-angle density
+        a, b = w_from.double(), w_to.double()
+        theta = torch.atan2(torch.linalg.cross(a, b).norm(), (a * b).sum())
+        return -torch.log(theta * math.log(th[1] / th[0])) - torch.log(2 * math.pi * torch.sin(theta))
+
+    explicit = []
+    for r in range(len(use)):
+        c, k = int(use[r]), int(state.length[use[r]])
+        px, py = state.points[c], yp[c]
+        fx, fy = cam.project(px[:1])[0][0], cam.project(py[:1])[0][0]
+        fwd, bwd = log_film(fy, fx) + torch.log(pc_y[r, 1]), log_film(fx, fy) + torch.log(pc_x[r, 1])
+        i = int((~delta[r, :k]).nonzero()[0])          # the first D vertex
+        while i + 1 < k and bool(delta[r, i + 1]):     # rotated into the next specular chain
+            wx = (px[i + 1] - px[i]) / (px[i + 1] - px[i]).norm()
+            wy = (py[i + 1] - py[i]) / (py[i + 1] - py[i]).norm()
+            ax = (ng[r, i + 1] * wx).sum().abs() / (px[i + 1] - px[i]).norm() ** 2
+            ay = (ny[r, i + 1] * wy).sum().abs() / (py[i + 1] - py[i]).norm() ** 2
+            fwd = fwd + log_rot(wx, wy) + torch.log(ay.double())
+            bwd = bwd + log_rot(wy, wx) + torch.log(ax.double())
+            i = i + 1 + int((~delta[r, i + 1:k]).nonzero()[0])
+        explicit.append(bwd - fwd)
+    explicit = torch.stack(explicit)
+    # float32 vertices: the area terms agree to ~1e-5 relative; the film Gaussians cancel exactly.
+    assert torch.allclose(module, explicit, atol=1e-4, rtol=0), (module, explicit)
+    assert (extra[use].abs() > 1e-3).any()             # some paths were rotated

@@ -113,6 +113,8 @@ def generalized_vertex_pdfs(scene, path: Path):
     one is its branch probability (``vertex_pdfs`` writes the marker 1). ``(N, k + 1)`` each:
     ``p_cam, p_light, connectible``."""
     pc, pl, conn = vertex_pdfs(scene, path)
+    if not bool(scene.materials.delta.any()):           # no specular vertex anywhere
+        return pc, pl, conn
     ng, mat = _frames(scene, path)
     delta = scene.materials.delta[mat]
     n, k, _ = path.points.shape
