@@ -168,25 +168,53 @@ def test_chain_perturbations_are_skipped_without_a_specular_chain():
     assert torch.isfinite(res.image).all() and res.image.mean() > 0
 
 
+def _specular_share_bdpt(scene, n, seed):
+    """The share of ``b`` carried by paths with a specular vertex, from ``n`` independent BDPT
+    samples (each technique's weighted value), and its standard error (delta method)."""
+    from diffusion_course.render.bdpt import bdpt_dimension, bdpt_trace
+    u = torch.rand(n, bdpt_dimension(scene.max_depth), generator=_gen(seed), dtype=scene.dtype)
+    rec = []
+    bdpt_trace(scene, u, record=rec)
+    spec, tot = torch.zeros(n, dtype=torch.float64), torch.zeros(n, dtype=torch.float64)
+    for r in rec:
+        w = _luminance((r["value"] * r["weight"][:, None]).double())
+        has = scene.materials.delta[scene.prim_material[r["prims"]]].any(1)
+        tot.index_add_(0, r["rows"], w)
+        spec.index_add_(0, r["rows"], w * has)
+    ratio = spec.mean() / tot.mean()
+    return float(ratio), float((spec - ratio * tot).std() / (math.sqrt(n) * tot.mean()))
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["cornell_spheres", "glass_table"])
 def test_image_with_specular_paths_matches_bdpt(name):
-    """All four mutations together on the glass and mirror scenes: the share of the image's
-    luminance in each 2 x 2 block of the film against BDPT's, within 4 joint standard errors
-    (MLT's from the spread over its independent chains, BDPT's from 4 independent renders)."""
+    """All four mutations together on the glass and mirror scenes, against BDPT, each within 4
+    joint standard errors (MLT's from the spread over its independent chains): the share of the
+    image's luminance carried by paths with a specular vertex (BDPT's from 2^18 independent
+    samples), and in each 2 x 2 block of the film (BDPT's from 4 independent renders). A
+    target that keeps the geometry term after specular vertices fails the first."""
     from test_render_mlt import _block_fractions
     scene = _scene(name, res=8)
     cfg = MLTConfig(chains=4096, bootstrap=1 << 17, lens_sigma=0.5)
     state, b, _ = mlt_bootstrap(scene, cfg, _gen(13))
     g = _gen(15)
     share = torch.zeros(cfg.chains, 4, dtype=torch.float64)
+    spec = torch.zeros(cfg.chains, dtype=torch.float64)
+
+    def has_spec(s):
+        return path_structure(scene, s.points, s.prims, s.length)[0].any(1).double()
     steps = 60
     for _ in range(steps):
         old = state
         state, prop, info = mlt_step(scene, state, cfg, g)
         a = info["accept_prob"]
         share += _block_fractions(scene, old, 1 - a) + _block_fractions(scene, prop, a)
+        spec += (1 - a) * has_spec(old) + a * has_spec(prop)
     share /= steps
+    spec /= steps
+    ref_spec, ref_spec_se = _specular_share_bdpt(scene, 1 << 18, 20 + SEED_OFFSET)
+    z = (spec.mean() - ref_spec) / math.sqrt(spec.var() / cfg.chains + ref_spec_se ** 2)
+    assert abs(z) < 4, (float(spec.mean()), ref_spec, float(z))
     mean, se = share.mean(0), share.std(0) / math.sqrt(cfg.chains)
     refs = []
     for k in range(4):
