@@ -320,7 +320,8 @@ def _col(x):
 
 
 def bdpt_trace(scene, u: torch.Tensor, heuristic: str = "power", max_depth: int | None = None,
-               features=None, only: tuple | None = None, record: list | None = None):
+               features=None, only: tuple | None = None, record: list | None = None,
+               technique: torch.Tensor | None = None):
     """Trace one camera and one light subpath per row of ``u (N, D)`` and join them all ways.
 
     Args:
@@ -332,6 +333,8 @@ def bdpt_trace(scene, u: torch.Tensor, heuristic: str = "power", max_depth: int 
         record: a list that receives one dict per technique (``s, t, rows (n,), weight (n,),
             value (n, 3)`` unweighted, ``points (n, k, 3), prims (n, k)`` of ``x_1 .. x_k``;
             sun escapes are left out).
+        technique: ``(N, 2)`` integer ``(s, t)`` per row: each row runs that one technique,
+            MIS-weighted (multiplexed MLT's target, ``mmlt.py``); a row makes at most one splat.
     Returns:
         ``film (S, 2)``, ``value (S, 3)``, ``path (S,)`` (the row of ``u`` of each splat).
     """
@@ -342,6 +345,9 @@ def bdpt_trace(scene, u: torch.Tensor, heuristic: str = "power", max_depth: int 
     dim = bdpt_dimension(max_depth)
     if u.dim() != 2 or u.shape[1] < dim:
         raise ValueError(f"u: expected shape (N, {dim}), got {tuple(u.shape)}")
+    if technique is not None and (technique.shape != (u.shape[0], 2) or technique.is_floating_point()):
+        raise ValueError(f"technique: expected an integer tensor of shape ({u.shape[0]}, 2), got "
+                         f"{technique.dtype} {tuple(technique.shape)}")
     feats = scene.features if features is None else features
     lights = scene.lights
     spheres, sun = feats.spheres, "sun" in feats.emitters
@@ -378,13 +384,20 @@ def bdpt_trace(scene, u: torch.Tensor, heuristic: str = "power", max_depth: int 
             t = k + 1 - s
             if only is not None and (s, t) != tuple(only):
                 continue
+            pick = None
+            if technique is not None:       # only the rows that chose (s, t)
+                pick = (technique[:, 0] == s) & (technique[:, 1] == t)
+                if not bool(pick.any()):
+                    continue
             if s == 0:
                 if cam.le is not None:
-                    _emission(cam, lights, u, k, heuristic, emit)
+                    _emission(cam, lights, u, k, heuristic, emit, pick)
                 if sun:
-                    _sun_escape(cam, esc, u, k, heuristic, emit, join.radius2)
+                    _sun_escape(cam, esc, u, k, heuristic, emit, join.radius2, pick)
                 continue
             ok = (cam.length >= t) & (lgt.length >= s)
+            if pick is not None:
+                ok = ok & pick
             if t >= 2:
                 ok = ok & ~cam.delta[t - 1]
             if s >= 2:
@@ -401,9 +414,11 @@ def bdpt_trace(scene, u: torch.Tensor, heuristic: str = "power", max_depth: int 
     return torch.cat(films), torch.cat(values), torch.cat(paths)
 
 
-def _emission(cam, lights, u, k, heuristic, emit):
-    """Technique ``s = 0``: camera subpaths whose vertex ``x_k`` is on an area light."""
-    rows = ((cam.length > k) & (cam.le[k].amax(-1) > 0)).nonzero().squeeze(1)
+def _emission(cam, lights, u, k, heuristic, emit, pick=None):
+    """Technique ``s = 0``: camera subpaths whose vertex ``x_k`` is on an area light
+    (``pick (N,)``: only those rows)."""
+    ok = (cam.length > k) & (cam.le[k].amax(-1) > 0)
+    rows = (ok if pick is None else ok & pick).nonzero().squeeze(1)
     if rows.numel() == 0:
         return
     xk, nk, xp, np_ = cam.at("p", k, rows), cam.at("ng", k, rows), cam.at("p", k - 1, rows), cam.at("ng", k - 1, rows)
@@ -416,10 +431,11 @@ def _emission(cam, lights, u, k, heuristic, emit):
     emit(rows, u[rows, :2], cam.at("alpha", k, rows) * cam.at("le", k, rows), 0, k + 1, w)
 
 
-def _sun_escape(cam, esc, u, k, heuristic, emit, radius2):
+def _sun_escape(cam, esc, u, k, heuristic, emit, radius2, pick=None):
     """Technique ``s = 0`` for the sun: camera rays that leave the scene after ``x_{k-1}``
     (the sun "vertex" ``x_k`` is a direction, its densities solid-angle ones)."""
-    rows = ((esc["slot"] == k) & (esc["le"].amax(-1) > 0)).nonzero().squeeze(1)
+    ok = (esc["slot"] == k) & (esc["le"].amax(-1) > 0)
+    rows = (ok if pick is None else ok & pick).nonzero().squeeze(1)
     if rows.numel() == 0:
         return
     val = esc["alpha"][rows] * esc["le"][rows]

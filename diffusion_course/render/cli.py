@@ -91,7 +91,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--threads", type=int,
                     help="workers rendering waves at a time (default: torch's thread count)")
     ap.add_argument("--mcmc", action="append", default=[], metavar="KEY=VALUE",
-                    help="a setting of the Markov-chain integrators (pssmlt, mala_pss, hmc_pss), "
+                    help="a setting of the Markov-chain integrators (pssmlt, mala_pss, hmc_pss, mmlt), "
                          "over the scene's render.mcmc: chains, bootstrap, p_large, mutation, s1, "
                          "s2, sigma, step_size, num_leapfrog, gradient_steps, stuck_iterations")
     args = ap.parse_args(argv)

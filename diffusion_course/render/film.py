@@ -20,6 +20,7 @@ import torch
 
 from .bdpt import bdpt_dimension, bdpt_options, bdpt_trace
 from .lighttracer import light_dimension, light_trace
+from .mmlt import MMLTTarget, mmlt_dimension, mmlt_trace
 from .pathtracer import path_dimension, path_trace
 from .pss_kernels import hmc_schedule, mala_schedule, pssmlt_schedule
 
@@ -40,6 +41,7 @@ class Integrator:
     dimension: Callable
     camera: bool
     markov: Callable | None = None
+    target: Callable | None = None   # (scene, features) -> the chains' target; None: PSSTarget
 
 
 def _pt(nee):
@@ -67,12 +69,14 @@ INTEGRATORS = {
     **{name: Integrator(name, _pt(True), lambda s: path_dimension(s.max_depth, True), True, build)
        for name, build in (("pssmlt", pssmlt_schedule), ("mala_pss", mala_schedule),
                            ("hmc_pss", hmc_schedule))},
+    "mmlt": Integrator("mmlt", mmlt_trace, lambda s: mmlt_dimension(s.max_depth), True,
+                       pssmlt_schedule, MMLTTarget),
 }
 
 
 def get_integrator(name) -> Integrator:
     """The integrator called ``name`` (``path``, ``path_mis``, ``light``, ``bdpt``; Markov
-    chains in primary sample space: ``pssmlt``, ``mala_pss``, ``hmc_pss``); an
+    chains in primary sample space: ``pssmlt``, ``mala_pss``, ``hmc_pss``, ``mmlt``); an
     :class:`Integrator` (e.g. ``bdpt_integrator(heuristic="balance")``) is returned as it is."""
     if isinstance(name, Integrator):
         return name

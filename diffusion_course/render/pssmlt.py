@@ -263,7 +263,8 @@ def render_markov(scene, integ, spp: int | None = None, seconds: float | None = 
     start, cpu0 = time.perf_counter(), _cpu_seconds()
     deadline = None if seconds is None else start + seconds
     gen = torch.Generator(device=scene.device).manual_seed(seed & 0xFFFFFFFFFFFF)
-    target = PSSTarget(scene, nee=True, features=features)
+    target = (integ.target(scene, features=features) if getattr(integ, "target", None) is not None
+              else PSSTarget(scene, nee=True, features=features))
     boot = bootstrap(target, opts.bootstrap, opts.chains, gen, batch_paths)
     if boot.u is None:
         msg = (f"{scene.name}/{integ.name}: no light path found in {boot.paths} bootstrap paths "

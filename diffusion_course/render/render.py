@@ -88,7 +88,7 @@ def render(scene, integrator: str = "path_mis", spp: int | None = None,
     restored afterwards. CPU seconds include the forked workers'.
     Deterministic for a given ``seed`` and ``spp``, whatever ``workers`` is.
 
-    Markov-chain integrators in primary sample space (``pssmlt``, ``mala_pss``, ``hmc_pss``)
+    Markov-chain integrators in primary sample space (``pssmlt``, ``mala_pss``, ``hmc_pss``, ``mmlt``)
     run in ``pssmlt.render_markov`` (one process, ``workers`` ignored) with ``options``
     (``pss_kernels.MCMCOptions``; default the scene's ``render.mcmc``).
     ``integrator="mlt"`` runs path-space Metropolis light transport (``mlt.py``) with
