@@ -22,11 +22,12 @@ mean luminance of all of BDPT's splats of one path: the same ``b`` as BDPT's
 image mean. A chain with stationary density ``c / b`` that splats ``b v / c``
 with ``v = T w_j C_j`` at ``j``'s film point has expectation ``sum_j integral
 w_j C_j du`` in every pixel, BDPT's image. The factor ``T`` is the inverse
-probability of the technique under a uniform ``u_T``; pbrt-v3's
-``MLTIntegrator`` fixes the length per chain and multiplies by the number of
-techniques of that length (``depth + 2`` there, its lens cameras adding
-``t = 0``); here one coordinate chooses the length and the technique, so one
-chain (and one ``b``) covers every length.
+probability of the technique under a uniform ``u_T``. With the length ``k``
+fixed per chain, as in pbrt-v3's ``MLTIntegrator``, the factor would be the
+number of techniques of that length, ``k + 1`` (pbrt's ``depth + 2``, its depth
+counting bounces, ``k - 1``), and each length would need its own ``b_k``; here
+one coordinate chooses the length and the technique, so one chain (and one
+``b``) covers every length.
 
 Mutations are Kelemen's (``pss.KelemenMutation``) on all ``D + 1``
 coordinates, in the core's ``samplers.MetropolisHastings``: a large step draws
