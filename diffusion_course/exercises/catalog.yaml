@@ -168,6 +168,36 @@ exercises:
         hint: >
           The survivors' throughput is divided by q (the survival probability),
           not multiplied, and not by 1 - q: then E[estimate] is unchanged.
+  - id: pssmlt
+    title: "PSSMLT: Kelemen's mutation, expected-value splats, the normalisation b"
+    section: "3.4 Metropolis Light Transport"
+    summary: >
+      Metropolis light transport in primary sample space: a chain on u in
+      [0, 1)^D with stationary density c(u) / b, moved by Kelemen's small step,
+      splatting both the state and the proposal weighted by the acceptance
+      probability, and scaled by b, the mean path luminance from a bootstrap.
+    steps:
+      - title: "Kelemen's small step, wrapped to [0, 1)"
+        reading: "course Sec. 3.4 (mutations of the path; Kelemen et al. 2002, Eq. 11)"
+        equation: "u' = (u +/- s2 exp(-log(s2 / s1) xi)) mod 1,  xi ~ U(0, 1), sign +/- with probability 1/2"
+        hint: >
+          One uniform r in [0, 2) gives both: the sign from r < 1 and xi = r mod 1.
+          The offsets run from s2 (xi = 0) down to s1 (xi = 1); wrap the result
+          with wrap_unit, so the proposal is symmetric on the torus.
+      - title: the expected-value splat weights
+        reading: "course Sec. 3.4 (the acceptance probability a of Sec. 2.3.1, used as a weight)"
+        equation: "splat (1 - a) value(x) / c(x) at x and a value(y) / c(y) at y"
+        hint: >
+          The current state keeps weight 1 - a, the proposal gets a, each divided
+          by its own luminance c; the proposal's weight is 0 where c(y) = 0
+          (there a = 0 too). Then each step splats luminance exactly 1.
+      - title: the normalisation b from the bootstrap
+        reading: "course Sec. 3.4 (the chain knows c only up to b = integral of c)"
+        equation: "b = (1/N) sum_i c(u_i),  se = std(per-pass means) / sqrt(passes)  (i.i.d.: std(c) / sqrt(N))"
+        hint: >
+          Average the luminances of all N bootstrap paths, the zeros included.
+          With 8 passes or more the error comes from the spread of the per-pass
+          means (reshape to (passes, -1)); divide standard deviations by square roots.
   - id: sgld
     title: SGD and SGLD
     section: "4.3 Stochastic Gradient Langevin Dynamics (SGLD)"
@@ -264,3 +294,31 @@ exercises:
         hint: >
           The negatives came out of an MCMC run; the gradient must not flow
           back through them: detach them.
+  - id: score
+    title: "Score matching and the predictor-corrector step"
+    section: "5.3 Sampling score-based generative models"
+    summary: >
+      Train a score network without knowing the density (denoising score
+      matching with lambda(sigma) = sigma^2), then sample with the
+      predictor-corrector scheme: Langevin corrector steps whose size follows a
+      signal-to-noise ratio, through the core's Langevin rule.
+    steps:
+      - title: the denoising score-matching loss
+        reading: "course Sec. 5.3 (the score network s_theta, trained by score matching; Vincent 2011)"
+        equation: "l = 1/2 lambda(t) ||s(x_t, t) + z / sigma_t||^2 = 1/2 (lambda / sigma^2) ||sigma s + z||^2,  x_t = alpha x_0 + sigma z"
+        hint: >
+          The target is grad log q(x_t | x_0) = -z / sigma, so s + z / sigma
+          vanishes at the optimum. With lambda = sigma^2 the per-level factor
+          lambda / sigma^2 is 1; keep the 1/2 and sum over all but the batch dim (_sum_dims).
+      - title: the corrector's step size from the signal-to-noise ratio
+        reading: "course Sec. 5.3 (Langevin correction, Eq. (9)); Song et al. 2021, Alg. 4-5"
+        equation: "h = 2 alpha (snr ||z|| / ||s||)^2   (norms per chain, averaged over chains)"
+        hint: >
+          The ratio is noise norm over score norm, and it is squared. A zero
+          score gives no step (return a zero tensor rather than dividing by 0).
+      - title: the Langevin corrector step
+        reading: "course Eq. (9) with h from the signal-to-noise ratio"
+        equation: "x' = x + h s + sqrt(2h) z"
+        hint: >
+          Reuse the core: snr_step_size(score, noise, snr, alpha) gives h, and
+          langevin_update(x, score, h, noise) takes the step.

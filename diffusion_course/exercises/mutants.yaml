@@ -47,6 +47,19 @@ mutants:
   - {step: pathtrace.3, name: "divided by 1 - q instead of q", find: "beta / q.clamp_min(1e-30)[:, None]", replace: "beta / (1 - q)[:, None]"}
   - {step: pathtrace.3, name: "survives when u > q (test reversed)", find: "u < q", replace: "u > q"}
 
+  - {step: pssmlt.1, name: "not wrapped to [0, 1)", find: "return wrap_unit(u + torch.where(low, offset, -offset))", replace: "return u + torch.where(low, offset, -offset)"}
+  - {step: pssmlt.1, name: "always a positive offset (no random sign)", find: "torch.where(low, offset, -offset)", replace: "offset"}
+  - {step: pssmlt.1, name: "exponent with the wrong sign (offsets from s2 up to s2^2 / s1)", find: "-math.log(self.s2 / self.s1) * xi", replace: "math.log(self.s2 / self.s1) * xi"}
+  - {step: pssmlt.1, name: "xi not reduced mod 1 (xi = 2r)", find: "xi = torch.where(low, r, r - 1.0)", replace: "xi = r"}
+  - {step: pssmlt.1, name: "s1 in place of s2 (offsets from s1 down to s1^2 / s2)", find: "offset = self.s2 * torch.exp", replace: "offset = self.s1 * torch.exp"}
+  - {step: pssmlt.2, name: "weights swapped: a for the current state, 1 - a for the proposal", find: "w_x = (1.0 - a) / c_x.double()\n    w_y = torch.where(c_y > 0, a / c_y", replace: "w_x = a / c_x.double()\n    w_y = torch.where(c_y > 0, (1.0 - a) / c_y"}
+  - {step: pssmlt.2, name: "luminance not divided out (weights 1 - a and a)", find: "return w_x, w_y", replace: "return 1.0 - a, torch.where(c_y > 0, a, 0.0)"}
+  - {step: pssmlt.2, name: "the proposal's weight over the current state's c", find: "a / c_y.double().clamp_min(1e-300)", replace: "a / c_x.double()"}
+  - {step: pssmlt.3, name: "b from the sum of c, not the mean", find: "b = float(c.mean())", replace: "b = float(c.sum())"}
+  - {step: pssmlt.3, name: "b as the mean over paths with c > 0 only", find: "b = float(c.mean())", replace: "b = float(c[c > 0].mean())"}
+  - {step: pssmlt.3, name: "standard error not divided by sqrt(passes)", find: "per_pass.std() / math.sqrt(passes)", replace: "per_pass.std()"}
+  - {step: pssmlt.3, name: "i.i.d. error over n instead of sqrt(n)", find: "c.std() / math.sqrt(n)", replace: "c.std() / n"}
+
   - {step: sgld.1, name: "minibatch sum not scaled by N / n", find: "(float(num_data) / n) * ", replace: ""}
   - {step: sgld.1, name: "minibatch mean instead of (N / n) times the sum", find: "(float(num_data) / n) * log_likelihood.sum(-1)", replace: "log_likelihood.mean(-1)"}
   - {step: sgld.1, name: "prior scaled by N / n too", find: "-log_prior - (float(num_data) / n) * log_likelihood.sum(-1)", replace: "-(float(num_data) / n) * (log_prior + log_likelihood.sum(-1))"}
@@ -87,3 +100,17 @@ mutants:
   - {step: mc.2, name: "weights not exponentiated (log p - log q used as w)", find: "torch.exp(log_p - log_q)", replace: "(log_p - log_q)"}
   - {step: mc.3, name: "plain mean, weights ignored", find: "return (weights.reshape(weights.shape + (1,) * (values.dim() - 1)) * values).sum(0)", replace: "return values.mean(0)"}
   - {step: mc.3, name: "normalised over the wrong axis or by N", find: "* values).sum(0)", replace: "* values).mean(0)"}
+
+  - {step: score.1, name: "score matched to +z / sigma (sign of the target)", find: "expand(std, s) * s + z", replace: "expand(std, s) * s - z"}
+  - {step: score.1, name: "the factor 1/2 left out", find: "return 0.5 * w * ", replace: "return w * "}
+  - {step: score.1, name: "score not scaled by sigma: ||s + z||^2", find: "(expand(std, s) * s + z) ** 2", replace: "(s + z) ** 2"}
+  - {step: score.1, name: "lambda applied on top of the sigma scaling (weight sigma^4)", find: "w = (_weight(sde, t, weighting) / sde.sigma2(t)).to(x0.dtype)", replace: "w = _weight(sde, t, weighting).to(x0.dtype)"}
+  - {step: score.1, name: "sigma^2 weighting whatever `weighting` says", find: "_weight(sde, t, weighting)", replace: "sde.sigma2(t)"}
+  - {step: score.2, name: "snr ratio not squared", find: "(snr * z / g) ** 2", replace: "(snr * z / g)"}
+  - {step: score.2, name: "ratio upside down (||score|| / ||noise||)", find: "snr * z / g", replace: "snr * g / z"}
+  - {step: score.2, name: "alpha left out", find: "2.0 * alpha * ", replace: "2.0 * "}
+  - {step: score.2, name: "factor 2 left out", find: "2.0 * alpha * ", replace: "alpha * "}
+  - {step: score.3, name: "step h = snr (no signal-to-noise rule)", find: "h = snr_step_size(score, noise, snr, alpha)", replace: "h = snr"}
+  - {step: score.3, name: "score subtracted (a gradient-descent sign)", find: "langevin_update(x, score, h, noise)", replace: "langevin_update(x, -score, h, noise)"}
+  - {step: score.3, name: "noise left out", find: "h, noise)", replace: "h, 0.0 * noise)"}
+  - {step: score.3, name: "the SDE's alpha_i left out of the step", find: "snr, alpha)", replace: "snr)"}

@@ -162,10 +162,15 @@ class KelemenMutation:
         # Kelemen's Eq. (11): offset s2 * exp(-log(s2/s1) * xi), xi ~ U(0, 1), random sign.
         # One uniform r gives both: the sign from r < 1/2, xi = 2r mod 1 (uniform given the sign).
         r = torch.rand(u.shape, generator=generator, dtype=u.dtype, device=u.device) * 2.0
+        ### BEGIN SOLUTION pssmlt.1
         low = r < 1.0
         xi = torch.where(low, r, r - 1.0)
         offset = self.s2 * torch.exp(-math.log(self.s2 / self.s1) * xi)
         return wrap_unit(u + torch.where(low, offset, -offset))
+        ### END SOLUTION
+        #: # TODO(pssmlt.1): sign from r < 1, xi = r mod 1, offset s2 exp(-log(s2 / s1) xi);
+        #: # add the signed offset to u and wrap it back to [0, 1) (wrap_unit).
+        #: raise NotImplementedError("pssmlt.1")
 
     def sample(self, u: torch.Tensor, generator=None) -> torch.Tensor:
         """A proposal for every chain: ``(chains, D) -> (chains, D)`` in ``[0, 1)^D``."""

@@ -50,8 +50,8 @@ from .pss import PSSTarget, wrap_unit
 from .pss_kernels import MCMCOptions, Schedule
 from .render import RenderResult, _cpu_seconds
 
-__all__ = ["Bootstrap", "ChainStats", "MarkovRenderResult", "bootstrap", "run_chains",
-           "render_markov"]
+__all__ = ["Bootstrap", "ChainStats", "MarkovRenderResult", "normalisation", "bootstrap",
+           "expected_value_weights", "run_chains", "render_markov"]
 
 
 # -- bootstrap ----------------------------------------------------------------------
@@ -66,6 +66,29 @@ class Bootstrap:
     paths: int
     zero_fraction: float
     u: torch.Tensor | None
+
+
+def normalisation(c: torch.Tensor, passes: int) -> tuple[float, float]:
+    """``(b, b_se)``: the mean of the luminances ``c (passes * num_pixels,)`` and its error.
+
+    ``b`` estimates ``integral of c(u) du`` (Kelemen et al. 2002, Sec. 4), zeros included.
+    With 8 passes or more the error is the spread of the per-pass means over
+    ``sqrt(passes)`` (each pass is one stratified film sample per pixel); with fewer,
+    the i.i.d. error ``std(c) / sqrt(n)``, an upper bound on the stratified one.
+    """
+    ### BEGIN SOLUTION pssmlt.3
+    n = c.numel()
+    b = float(c.mean())
+    if passes >= 8:     # the per-pass means are i.i.d.: their spread is the stratified error
+        per_pass = c.reshape(passes, -1).mean(1)
+        b_se = float(per_pass.std() / math.sqrt(passes))
+    else:               # i.i.d. error: an upper bound on the stratified one
+        b_se = float(c.std() / math.sqrt(n)) if n > 1 else math.inf
+    return b, b_se
+    ### END SOLUTION
+    #: # TODO(pssmlt.3): b is the mean of c (zeros included); its standard error from the per-pass
+    #: # means when passes >= 8, else std(c) / sqrt(n) (inf for a single path).
+    #: raise NotImplementedError("pssmlt.3")
 
 
 def bootstrap(target: PSSTarget, num_paths: int, chains: int, generator: torch.Generator,
@@ -83,12 +106,7 @@ def bootstrap(target: PSSTarget, num_paths: int, chains: int, generator: torch.G
         u[:, :2] = stratified_film(cam, passes, generator, dev, dt)   # pass k: rows k*npix ...
         c = torch.cat([target.trace(chunk)[3] for chunk in u.split(batch_paths)]).double()
     n = c.numel()
-    b = float(c.mean())
-    if passes >= 8:     # the per-pass means are i.i.d.: their spread is the stratified error
-        per_pass = c.reshape(passes, cam.num_pixels).mean(1)
-        b_se = float(per_pass.std() / math.sqrt(passes))
-    else:               # i.i.d. error: an upper bound on the stratified one
-        b_se = float(c.std() / math.sqrt(n)) if n > 1 else math.inf
+    b, b_se = normalisation(c, passes)
     zero = float((c == 0).double().mean())
     if not b > 0:
         return Bootstrap(0.0, b_se, n, zero, None)
@@ -141,6 +159,24 @@ class ChainStats:
                 f"mean log c {self.startup_shift:.3g} (z = {self.startup_z:.2f})")
 
 
+def expected_value_weights(a: torch.Tensor, c_x: torch.Tensor, c_y: torch.Tensor):
+    """Splat weights ``(w_x, w_y)``, each ``(chains,)`` float64, of the state and the proposal.
+
+    Expected values (Kelemen et al. 2002, Sec. 4; Veach 1997, Sec. 11.5): both are
+    splatted, ``(1 - a) h(x) + a h(y)`` with ``h = value / c``, so the weights are
+    ``(1 - a) / c(x)`` and ``a / c(y)``, the latter 0 where ``c(y) = 0`` (there
+    ``a = 0``). ``a``: the acceptance probability, float64; ``c_x``, ``c_y``: luminances.
+    """
+    ### BEGIN SOLUTION pssmlt.2
+    w_x = (1.0 - a) / c_x.double()
+    w_y = torch.where(c_y > 0, a / c_y.double().clamp_min(1e-300), 0.0)
+    return w_x, w_y
+    ### END SOLUTION
+    #: # TODO(pssmlt.2): weight 1 - a for the current state and a for the proposal, each over its c
+    #: # (the proposal's weight 0 where its c is 0).
+    #: raise NotImplementedError("pssmlt.2")
+
+
 def run_chains(target: PSSTarget, schedule: Schedule, u0: torch.Tensor, generator: torch.Generator,
                iterations: int | None = None, deadline: float | None = None,
                stuck_iterations: int = 64, callback=None, grid: int = 4):
@@ -190,9 +226,8 @@ def run_chains(target: PSSTarget, schedule: Schedule, u0: torch.Tensor, generato
                                    "proposal; the splats would be wrong")
             x = state.x
             c_film, c_value, c_c = current
-            # Expected values: (1 - a) h(x) + a h(y), h = value / c (0 where c = 0, a = 0 there).
-            h_x = c_value.double() * ((1.0 - a) / c_c.double())[:, None]
-            h_y = y_value.double() * torch.where(y_c > 0, a / y_c.double().clamp_min(1e-300), 0.0)[:, None]
+            w_x, w_y = expected_value_weights(a, c_c, y_c)
+            h_x, h_y = c_value.double() * w_x[:, None], y_value.double() * w_y[:, None]
             films, hs = torch.cat([c_film, y_film]), torch.cat([h_x, h_y])
             splat(accum, cam, films, hs)
             cell = (films * grid).long().clamp(0, grid - 1)

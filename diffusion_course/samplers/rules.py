@@ -169,11 +169,16 @@ def snr_step_size(score: torch.Tensor, noise: torch.Tensor, snr, alpha=1.0) -> t
     """
     if snr < 0:
         raise ValueError(f"snr: must be >= 0, got {snr}")
+    ### BEGIN SOLUTION score.2
     g = score.reshape(score.shape[0], -1).norm(dim=1).mean()
     z = noise.reshape(noise.shape[0], -1).norm(dim=1).mean()
     if not g > 0:
         return torch.zeros((), dtype=score.dtype, device=score.device)
     return 2.0 * alpha * (snr * z / g) ** 2
+    ### END SOLUTION
+    #: # TODO(score.2): mean per-chain norms of score and noise, then h = 2 alpha (snr ||z|| / ||score||)^2
+    #: # (0 where every score is zero).
+    #: raise NotImplementedError("score.2")
 
 
 __all__ += ["snr_step_size"]

@@ -100,8 +100,13 @@ def dsm_loss(score: Callable, x0: torch.Tensor, sde, *, levels: int = 0,
     t = sample_times(sde, x0.shape[0], levels, t_min, generator, x0.device) if t is None else t
     x_t, z, std = _noised(sde, x0, t, generator)
     s = score(x_t, t.to(x0.dtype))
+    ### BEGIN SOLUTION score.1
+    # The target is grad log q(x_t | x_0) = -z / sigma; times sigma it is -z, O(1) at every level.
     w = (_weight(sde, t, weighting) / sde.sigma2(t)).to(x0.dtype)
     return 0.5 * w * _sum_dims((expand(std, s) * s + z) ** 2)
+    ### END SOLUTION
+    #: # TODO(score.1): 1/2 lambda ||s + z / sigma||^2 per example, as 1/2 (lambda / sigma^2) ||sigma s + z||^2.
+    #: raise NotImplementedError("score.1")
 
 
 def ssm_loss(score: Callable, x0: torch.Tensor, sde, *, levels: int = 0,

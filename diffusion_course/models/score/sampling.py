@@ -19,8 +19,8 @@ evaluation is the x_0 prediction from the prior.
 * ``ancestral_sample``: DDPM's ancestral sampler on the VP SDE's table, SMLD's
   posterior step on the VE SDE (Eq. 47).
 * ``pc_sample``: predictor–corrector (Alg. 1): ``corrector_steps`` Langevin
-  steps ``rules.langevin_update`` at each time, their step from ``snr``
-  (``rules.snr_step_size``), then one predictor step. One time costs
+  steps at each time (``langevin_corrector``: ``rules.langevin_update`` with
+  its step from ``snr`` by ``rules.snr_step_size``), then one predictor step. One time costs
   ``1 + corrector_steps`` evaluations; ``nfe`` must be a multiple of that.
 
 Times reach the model as ``(batch,)`` tensors in ``x``'s dtype; SDE coefficients
@@ -37,8 +37,8 @@ from diffusion_course.models.parameterisation import check_output, check_predict
 from diffusion_course.samplers.integrators import euler_maruyama_step
 from diffusion_course.samplers.rules import langevin_update, snr_step_size
 
-__all__ = ["ScoreFn", "check_nfe", "time_grid", "tweedie_x0", "reverse_sde_sample",
-           "reverse_diffusion_sample", "ancestral_sample", "pc_sample", "PREDICTORS"]
+__all__ = ["ScoreFn", "check_nfe", "time_grid", "tweedie_x0", "langevin_corrector",
+           "reverse_sde_sample", "reverse_diffusion_sample", "ancestral_sample", "pc_sample", "PREDICTORS"]
 
 # ---------------------------------------------------------------------------
 # Helpers
@@ -123,6 +123,22 @@ PREDICTORS = {"euler_maruyama": _euler_maruyama, "reverse_diffusion": _reverse_d
               "ancestral": _ancestral}
 
 
+def langevin_corrector(x: torch.Tensor, score: torch.Tensor, noise: torch.Tensor, snr: float,
+                       alpha: float = 1.0) -> torch.Tensor:
+    """One Langevin corrector step at a fixed time (Song et al. 2021, Alg. 4-5), ``(batch, ...)``.
+
+    ``x + h score + sqrt(2h) z`` with ``h = 2 alpha (snr ||z|| / ||score||)^2``: the core's
+    ``rules.snr_step_size`` and ``rules.langevin_update``. ``x``, ``score``, ``noise``
+    share one shape; ``alpha`` is the SDE's ``corrector_alpha`` at this time.
+    """
+    ### BEGIN SOLUTION score.3
+    h = snr_step_size(score, noise, snr, alpha)
+    return langevin_update(x, score, h, noise)
+    ### END SOLUTION
+    #: # TODO(score.3): the step size from the signal-to-noise ratio, then one Langevin step (core rules).
+    #: raise NotImplementedError("score.3")
+
+
 def _walk(score_fn: ScoreFn, sde, x, times, predictor, corrector_steps: int, snr: float,
           generator, callback):
     """The predictor–corrector loop over ``times``; ``corrector_steps = 0`` is the predictor alone."""
@@ -133,8 +149,7 @@ def _walk(score_fn: ScoreFn, sde, x, times, predictor, corrector_steps: int, snr
         for _ in range(corrector_steps):
             score = score_fn(x, t, i)
             noise = _randn_like(x, generator)
-            h = snr_step_size(score, noise, snr, float(sde.corrector_alpha(t, s)))
-            x = langevin_update(x, score, h, noise)
+            x = langevin_corrector(x, score, noise, snr, float(sde.corrector_alpha(t, s)))
         score = score_fn(x, t, i)
         x0 = tweedie_x0(sde, x, score, t)
         noise = _randn_like(x, generator) if s is not None else None
