@@ -189,6 +189,8 @@ INTEGRATION_MUTANTS = {  # step -> a mutant that its integration checker alone m
     "hmc.3": "kinetic energy left out of the test",
     "sgld.2": "noise left out (plain SGD)",
     "pathtrace.3": "throughput multiplied by q instead of divided",
+    "pssmlt.3": "b from the sum of c, not the mean",
+    "score.3": "score subtracted (a gradient-descent sign)",
 }
 
 

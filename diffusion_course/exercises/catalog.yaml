@@ -1,7 +1,7 @@
 # The exercises in course order (section numbers of the course notes).
 # Step k of exercise E is the library region "### BEGIN SOLUTION E.k"; the
-# module holding it is found from the regions. New sections (score matching and
-# the predictor-corrector step, PSSMLT) add an entry here and regions in their code.
+# module holding it is found from the regions. A new section adds an entry here
+# and regions in its code.
 exercises:
   - id: brownian
     title: Brownian motion and Euler-Maruyama

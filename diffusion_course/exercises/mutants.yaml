@@ -103,11 +103,11 @@ mutants:
 
   - {step: score.1, name: "score matched to +z / sigma (sign of the target)", find: "expand(std, s) * s + z", replace: "expand(std, s) * s - z"}
   - {step: score.1, name: "the factor 1/2 left out", find: "return 0.5 * w * ", replace: "return w * "}
-  - {step: score.1, name: "score not scaled by sigma: ||s + z||^2", find: "(expand(std, s) * s + z) ** 2", replace: "(s + z) ** 2"}
+  - {step: score.1, name: "score not scaled by sigma (the norm of s + z)", find: "(expand(std, s) * s + z) ** 2", replace: "(s + z) ** 2"}
   - {step: score.1, name: "lambda applied on top of the sigma scaling (weight sigma^4)", find: "w = (_weight(sde, t, weighting) / sde.sigma2(t)).to(x0.dtype)", replace: "w = _weight(sde, t, weighting).to(x0.dtype)"}
   - {step: score.1, name: "sigma^2 weighting whatever `weighting` says", find: "_weight(sde, t, weighting)", replace: "sde.sigma2(t)"}
   - {step: score.2, name: "snr ratio not squared", find: "(snr * z / g) ** 2", replace: "(snr * z / g)"}
-  - {step: score.2, name: "ratio upside down (||score|| / ||noise||)", find: "snr * z / g", replace: "snr * g / z"}
+  - {step: score.2, name: "ratio upside down (score norm over noise norm)", find: "snr * z / g", replace: "snr * g / z"}
   - {step: score.2, name: "alpha left out", find: "2.0 * alpha * ", replace: "2.0 * "}
   - {step: score.2, name: "factor 2 left out", find: "2.0 * alpha * ", replace: "alpha * "}
   - {step: score.3, name: "step h = snr (no signal-to-noise rule)", find: "h = snr_step_size(score, noise, snr, alpha)", replace: "h = snr"}

@@ -49,7 +49,7 @@ def dsm_exact(ctx):
               atol=1e-10, rtol=1e-9, source=EXACT + " (z recovered from x_t)", mistakes={
                   "score matched to +z / sigma (sign of the target)": 0.5 * lam * sq(s - z / sig),
                   "the factor 1/2 left out": lam * sq(s + z / sig),
-                  "score not scaled by sigma: ||s + z||^2": 0.5 * sq(s + z),
+                  "score not scaled by sigma (the norm of s + z)": 0.5 * sq(s + z),
                   "lambda applied on top of the sigma scaling (weight sigma^4)":
                       0.5 * lam * lam * sq(s + z / sig),
               })
@@ -102,7 +102,7 @@ def snr_exact(ctx):
     ctx.close("snr_step_size(score, noise, 0.16, alpha=0.8)", f(s, z, snr, alpha), h,
               atol=0.0, rtol=1e-12, source=EXACT, mistakes={
                   "snr ratio not squared": _snr_h(s, z, snr, alpha, squared=False),
-                  "ratio upside down (||score|| / ||noise||)": _snr_h(s, z, snr, alpha, inverted=True),
+                  "ratio upside down (score norm over noise norm)": _snr_h(s, z, snr, alpha, inverted=True),
                   "alpha left out": _snr_h(s, z, snr, 1.0),
                   "factor 2 left out": h / 2.0,
                   "norms of the whole batch instead of the mean per-chain norm": whole,
