@@ -178,21 +178,21 @@ exercises:
       probability, and scaled by b, the mean path luminance from a bootstrap.
     steps:
       - title: "Kelemen's small step, wrapped to [0, 1)"
-        reading: "course Sec. 3.4 (mutations of the path; Kelemen et al. 2002, Eq. 11)"
+        reading: "course Sec. 3.4 (MLT's small perturbations, here of primary samples; Kelemen et al. 2002, Eq. 11)"
         equation: "u' = (u +/- s2 exp(-log(s2 / s1) xi)) mod 1,  xi ~ U(0, 1), sign +/- with probability 1/2"
         hint: >
           One uniform r in [0, 2) gives both: the sign from r < 1 and xi = r mod 1.
           The offsets run from s2 (xi = 0) down to s1 (xi = 1); wrap the result
           with wrap_unit, so the proposal is symmetric on the torus.
       - title: the expected-value splat weights
-        reading: "course Sec. 3.4 (the acceptance probability a of Sec. 2.3.1, used as a weight)"
+        reading: "course Sec. 3.4 (Metropolis-Hastings of Sec. 2.3.1 on Eq. (14); its acceptance probability a as a weight)"
         equation: "splat (1 - a) value(x) / c(x) at x and a value(y) / c(y) at y"
         hint: >
           The current state keeps weight 1 - a, the proposal gets a, each divided
           by its own luminance c; the proposal's weight is 0 where c(y) = 0
           (there a = 0 too). Then each step splats luminance exactly 1.
       - title: the normalisation b from the bootstrap
-        reading: "course Sec. 3.4 (the chain knows c only up to b = integral of c)"
+        reading: "course Eq. (14) (the chain samples c / b and knows c only: b = integral of c)"
         equation: "b = (1/N) sum_i c(u_i),  se = std(per-pass means) / sqrt(passes)  (i.i.d.: std(c) / sqrt(N))"
         hint: >
           Average the luminances of all N bootstrap paths, the zeros included.
@@ -304,20 +304,20 @@ exercises:
       signal-to-noise ratio, through the core's Langevin rule.
     steps:
       - title: the denoising score-matching loss
-        reading: "course Sec. 5.3 (the score network s_theta, trained by score matching; Vincent 2011)"
+        reading: "course Eqs. (43)-(46) (the score s_theta, here learned by denoising score matching; Vincent 2011)"
         equation: "l = 1/2 lambda(t) ||s(x_t, t) + z / sigma_t||^2 = 1/2 (lambda / sigma^2) ||sigma s + z||^2,  x_t = alpha x_0 + sigma z"
         hint: >
           The target is grad log q(x_t | x_0) = -z / sigma, so s + z / sigma
           vanishes at the optimum. With lambda = sigma^2 the per-level factor
           lambda / sigma^2 is 1; keep the 1/2 and sum over all but the batch dim (_sum_dims).
       - title: the corrector's step size from the signal-to-noise ratio
-        reading: "course Sec. 5.3 (Langevin correction, Eq. (9)); Song et al. 2021, Alg. 4-5"
+        reading: "course Eq. (47) (the step c of Langevin sampling); Song et al. 2021, Alg. 4-5"
         equation: "h = 2 alpha (snr ||z|| / ||s||)^2   (norms per chain, averaged over chains)"
         hint: >
           The ratio is noise norm over score norm, and it is squared. A zero
           score gives no step (return a zero tensor rather than dividing by 0).
       - title: the Langevin corrector step
-        reading: "course Eq. (9) with h from the signal-to-noise ratio"
+        reading: "course Eq. (47) with h = c from the signal-to-noise ratio"
         equation: "x' = x + h s + sqrt(2h) z"
         hint: >
           Reuse the core: snr_step_size(score, noise, snr, alpha) gives h, and
