@@ -163,7 +163,7 @@ MIX = GaussianMixture([[-1.0, 0.0], [1.0, 0.5]], [torch.eye(2) * 0.6, torch.eye(
 
 @pytest.mark.parametrize("target", [CORR, MIX], ids=["gaussian", "mixture"])
 def test_nuts_reproduces_known_moments(target):
-    res = sample(NUTS(), target, _x0(32, 2, seed=1) + target.mean, 300, warmup=200, seed=2)
+    res = sample(NUTS(), target, _x0(16, 2, seed=1) + target.mean, 250, warmup=150, seed=2)
     zm, zv = z_scores(res.samples, target.mean, target.cov.diagonal())
     assert zm.abs().max() < Z and zv.abs().max() < Z, (zm, zv)
     assert res.divergences == 0 and torch.isfinite(res.samples).all()

@@ -81,6 +81,11 @@ def _pick(mask, new, old):
     return torch.where(mask.unsqueeze(-1) if new.dim() > mask.dim() else mask, new, old)
 
 
+def _pack(x, score, log_prob, energy):
+    """``[x | score | log p | H]``, ``(chains, 2 dim + 2)``."""
+    return torch.cat([x, score, log_prob.unsqueeze(-1), energy.unsqueeze(-1)], dim=-1)
+
+
 def _turned(rho, v_a, v_b):
     """The generalised U-turn criterion, ``(chains,)`` bool (Betancourt 2017, Eq. in A.4.2)."""
     return (_dot(rho, v_a) <= 0) | (_dot(rho, v_b) <= 0)
@@ -102,15 +107,17 @@ def nuts_trajectory(x, log_prob, score, p0, step_size, metric: Metric, grad_fn, 
     Returns:
         A ``Tree``.
     """
-    chains = x.shape[0]
+    chains, dim = x.shape
     opts = dict(dtype=x.dtype, device=x.device)
     h = step_size if isinstance(step_size, torch.Tensor) else torch.full((chains, 1), step_size, **opts)
-    h0 = metric.kinetic(p0) - log_prob
     v0 = metric.velocity(p0)
+    h0 = 0.5 * _dot(p0, v0) - log_prob
     left = [x, p0, score, v0]   # position, momentum, score, velocity at each end
     right = [x, p0, score, v0]
     rho = p0.clone()
-    sel_x, sel_lp, sel_s, sel_h = x, log_prob, score, h0
+    # The candidate point is kept packed as one row per chain, [x | score | log p | H],
+    # so that choosing it costs one select per leaf rather than four.
+    selected = _pack(x, score, log_prob, h0)
     log_w = torch.zeros(chains, **opts)  # log sum exp(H0 - H) over the tree
     active = torch.ones(chains, dtype=torch.bool, device=x.device)
     depth = torch.zeros(chains, dtype=torch.long, device=x.device)
@@ -127,37 +134,37 @@ def nuts_trajectory(x, log_prob, score, p0, step_size, metric: Metric, grad_fn, 
         live = active.clone()
         subtree_sum = torch.zeros_like(p0)
         log_w_sub = torch.full((chains,), -math.inf, **opts)
-        sub_x, sub_lp, sub_s, sub_h = xc, sel_lp, sc, sel_h
+        candidate = selected
         checkpoints: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}
         log_us = torch.log(torch.rand(2 ** j, chains, generator=generator, **opts))
         stopped_bad = None  # chains whose subtree hit a divergence or the support's edge
+        vn = None
         for n in range(2 ** j):
             xn, pn, lpn, sn = leapfrog(xc, pc, grad_fn, hv, 1, metric.velocity, grad=(None, sc),
                                        drift=drift)
             grads += 1
-            hn = metric.kinetic(pn) - lpn
+            vn = metric.velocity(pn)
+            hn = 0.5 * _dot(pn, vn) - lpn
             err = torch.nan_to_num(hn - h0, nan=math.inf)
+            live_f = live.to(err)
             num_steps += live
-            sum_accept += torch.where(live, torch.exp(torch.clamp(-err, max=0.0)), 0.0)
+            sum_accept.addcmul_(torch.exp(-err).clamp_(max=1.0), live_f)
             good = live & (err <= divergence_threshold)
-            bad = live & ~good
-            if bad.any():  # rare: classify, and freeze those chains where they are
+            if not torch.equal(good, live):  # rare: classify, and freeze those chains
+                bad = live & ~good
                 off = bad & outside_support(lpn, xn, sn)
                 divergent |= bad & ~off
                 outside |= off
                 stopped_bad = bad if stopped_bad is None else stopped_bad | bad
             # Multinomial selection within the subtree, progressively: leaf n replaces the
             # candidate with probability w_n / (w_0 + ... + w_n), w = exp(H0 - H).
-            lw = -err
-            new_log_w_sub = torch.logaddexp(log_w_sub, lw)
-            take = good & (log_us[n] < lw - new_log_w_sub)
-            sub_x, sub_lp = _pick(take, xn, sub_x), torch.where(take, lpn, sub_lp)
-            sub_s, sub_h = _pick(take, sn, sub_s), torch.where(take, hn, sub_h)
+            new_log_w_sub = torch.logaddexp(log_w_sub, -err)
+            take = good & (log_us[n] < -err - new_log_w_sub)
+            candidate = torch.where(take.unsqueeze(-1), _pack(xn, sn, lpn, hn), candidate)
             log_w_sub = torch.where(good, new_log_w_sub, log_w_sub)
             live = good
             previous_sum = subtree_sum
             subtree_sum = torch.addcmul(subtree_sum, pn, live.unsqueeze(-1).to(pn))
-            vn = metric.velocity(pn)
             # Every binary subtree of 2^k leaves that ends at leaf n is checked; its
             # first leaf left a checkpoint (momentum sum before it, its velocity).
             for k in range(1, j + 1):
@@ -167,9 +174,6 @@ def nuts_trajectory(x, log_prob, score, p0, step_size, metric: Metric, grad_fn, 
                 elif (n + 1) % size == 0:
                     before, v_first = checkpoints[k]
                     live = live & ~_turned(subtree_sum - before, v_first, vn)
-            if not live.any():
-                xc, pc, sc = xn, pn, sn
-                break
             # Chains that stopped on a U-turn ride along harmlessly; those that diverged
             # are frozen so that no non-finite point is fed to the target.
             if stopped_bad is None:
@@ -177,22 +181,25 @@ def nuts_trajectory(x, log_prob, score, p0, step_size, metric: Metric, grad_fn, 
             else:
                 keep = ~stopped_bad
                 xc, pc, sc = _pick(keep, xn, xc), _pick(keep, pn, pc), _pick(keep, sn, sc)
+            if not live.any():
+                break
         ok = live  # this chain's subtree is complete, without divergence or U-turn
-        vc = metric.velocity(pc)
+        vc = vn if stopped_bad is None else metric.velocity(pc)
         for end, side in ((right, ok & forward), (left, ok & ~forward)):
             end[:] = [_pick(side, new, old) for new, old in zip((xc, pc, sc, vc), end)]
         # Biased progressive sampling between the tree and the new subtree.
         log_u = torch.log(torch.rand(chains, generator=generator, **opts))
         swap = ok & (log_u < log_w_sub - log_w)
-        sel_x, sel_lp = _pick(swap, sub_x, sel_x), torch.where(swap, sub_lp, sel_lp)
-        sel_s, sel_h = _pick(swap, sub_s, sel_s), torch.where(swap, sub_h, sel_h)
+        selected = torch.where(swap.unsqueeze(-1), candidate, selected)
         log_w = torch.where(ok, torch.logaddexp(log_w, log_w_sub), log_w)
-        rho = rho + torch.where(ok.unsqueeze(-1), subtree_sum, 0.0)
-        depth += ok.long()
+        rho = torch.addcmul(rho, subtree_sum, ok.unsqueeze(-1).to(rho))
+        depth += ok
         active = ok & ~_turned(rho, left[3], right[3])
         if not active.any():
             break
     accept_stat = sum_accept / num_steps.clamp_min(1).to(sum_accept)
+    sel_x, sel_s = selected[:, :dim], selected[:, dim:2 * dim]
+    sel_lp, sel_h = selected[:, 2 * dim], selected[:, 2 * dim + 1]
     return Tree(sel_x, sel_lp, sel_s, sel_h, sel_h - h0, accept_stat, depth, num_steps, divergent,
                 outside, left[0], right[0], grads)
 
