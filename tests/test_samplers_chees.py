@@ -8,7 +8,6 @@ T* = 1.123. The leapfrog at the adapted h ~ 0.9 turns with frequency
 acos(1 - h^2/2) / h ~ 1.04, so T* ~ 1.08 there.
 """
 
-import math
 
 import pytest
 import torch

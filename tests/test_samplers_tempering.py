@@ -9,7 +9,6 @@ lie within 3 standard errors of the exact one (the issue's criterion; with
 8 correlated fractions a false alarm has probability ~2%, checked over seeds).
 """
 
-import math
 
 import pytest
 import torch

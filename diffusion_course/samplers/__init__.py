@@ -5,23 +5,29 @@ models, the renderer's MCMC integrators). Kernels are batched over chains:
 ``x: (chains, dim)``.
 """
 
-from . import diagnostics, integrators, rules, targets
+from . import diagnostics, integrators, problems, rules, targets, tempering, trajectory
 from .adaptation import (DualAveraging, MassMatrixEstimator, compose_step,
                          find_reasonable_step_size, stan_windows)
-from .base import Info, State
+from .base import Info, NonFiniteStartError, State, UnsupportedDtypeError
+from .chees import ChEESHMC
 from .diagnostics import acceptance_rate, divergence_count, ess, mcse_mean, rhat, summary
-from .hmc import HMC, Metric, hmc_proposal
+from .hmc import HMC, Metric, MetricPrecisionError, MetricSizeError, hmc_proposal
 from .integrators import brownian_motion, euler_maruyama, leapfrog
 from .langevin import (MALA, ULA, AnnealedLangevin, AnnealingSchedule, geometric_temperatures,
                        noise_levels)
 from .mh import RandomWalkMH
+from .nuts import NUTS
 from .posteriordb import load_posterior
 from .rules import langevin_update, metropolis_accept, metropolis_log_ratio, select
+from .problems import SamplerWarning
 from .sampling import Adaptation, SampleResult, sample
+from .tempering import ReplicaExchange
 
 __all__ = [
     "sample", "SampleResult", "Adaptation",
-    "RandomWalkMH", "ULA", "MALA", "AnnealedLangevin", "HMC",
+    "RandomWalkMH", "ULA", "MALA", "AnnealedLangevin", "HMC", "NUTS", "ChEESHMC",
+    "ReplicaExchange", "SamplerWarning", "NonFiniteStartError", "UnsupportedDtypeError",
+    "MetricPrecisionError", "MetricSizeError",
     "AnnealingSchedule", "geometric_temperatures", "noise_levels",
     "State", "Info", "Metric", "hmc_proposal",
     "DualAveraging", "MassMatrixEstimator", "find_reasonable_step_size", "compose_step",
@@ -30,5 +36,5 @@ __all__ = [
     "langevin_update", "metropolis_accept", "metropolis_log_ratio", "select",
     "ess", "rhat", "mcse_mean", "acceptance_rate", "divergence_count", "summary",
     "load_posterior",
-    "diagnostics", "integrators", "rules", "targets",
+    "diagnostics", "integrators", "problems", "rules", "targets", "tempering", "trajectory",
 ]

@@ -8,7 +8,6 @@ report) so that each helper with logic can be tested on its own
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 import time
@@ -20,7 +19,7 @@ import torch
 
 from diffusion_course.atomic import atomic_write_text
 from diffusion_course.metrics import cov_error, error_curve, mean_error
-from diffusion_course.samplers import HMC, Adaptation, sample
+from diffusion_course.samplers import HMC, Adaptation, sample, trajectory
 from diffusion_course.samplers.targets import log_prob_and_score
 
 # ---------------------------------------------------------------------------
@@ -160,50 +159,25 @@ def paired_overhead(kernel, state, target, blocks: int = 7, min_seconds: float =
 
 def scalar_step(step_size) -> float:
     """One number for a step size that may be a float or a tensor (per chain or per dim): its median."""
-    return float(torch.as_tensor(step_size, dtype=torch.float64).median())
+    return trajectory.scalar_step(step_size)
 
 
 def metric_scale(draws: torch.Tensor, inverse_mass) -> float:
-    """Largest variance of the target in the units of the metric.
+    """Largest variance of the target in the units of the metric (``trajectory.whitened_scale``).
 
-    ``draws: (n, dim)``; ``inverse_mass``: ``None``, ``(dim,)`` or ``(dim, dim)``.
-    Returns the largest eigenvalue of ``M Sigma`` (``M = inverse_mass^{-1}``,
-    ``Sigma`` the draws' covariance), i.e. of the covariance after the whitening
-    the metric performs: 1 when the metric matches a Gaussian target exactly.
+    ``draws: (n, dim)``; ``inverse_mass``: ``None``, ``(dim,)`` or ``(dim, dim)``;
+    1 when the metric matches a Gaussian target exactly.
     """
-    x = draws.detach().to(torch.float64)
-    if x.dim() != 2 or x.shape[0] < 2:
-        raise ValueError(f"draws must be (n >= 2, dim); got {tuple(x.shape)}")
-    cov = torch.atleast_2d(torch.cov(x.T))
-    if inverse_mass is None:
-        white = cov
-    else:
-        m = torch.as_tensor(inverse_mass, dtype=torch.float64, device=x.device)
-        if m.dim() == 1:
-            r = m.rsqrt()
-            white = r[:, None] * cov * r[None, :]
-        else:
-            chol = torch.linalg.cholesky(0.5 * (m + m.T))
-            half = torch.linalg.solve_triangular(chol, cov, upper=False)
-            white = torch.linalg.solve_triangular(chol, half.T, upper=False)
-    return float(torch.linalg.eigvalsh(0.5 * (white + white.T)).max())
+    return trajectory.whitened_scale(draws, inverse_mass)
 
 
 def choose_num_leapfrog(step_size: float, scale: float, max_steps: int = 100) -> int:
-    """Leapfrog steps for a trajectory of a quarter period of the widest direction.
+    """Leapfrog steps for a quarter period of the widest direction (``trajectory.quarter_period_steps``).
 
-    On a Gaussian whose widest whitened variance is ``scale``, the exact
-    Hamiltonian flow rotates that direction through a quarter turn in time
-    T = (pi / 2) sqrt(scale), where the new position is uncorrelated with the
-    old (Neal 2011, Sec. 5.4.2). Steps = ceil(T / h), clipped to
-    ``[1, max_steps]``; the cap stands in for NUTS's maximum tree depth.
+    T = (pi / 2) sqrt(scale); steps = ceil(T / h), clipped to ``[1, max_steps]``.
+    The library's ``HMC()`` applies this rule itself at the end of warm-up.
     """
-    if step_size <= 0 or not math.isfinite(step_size):
-        raise ValueError(f"step_size must be positive and finite; got {step_size}")
-    if not scale > 0:
-        raise ValueError(f"scale must be positive; got {scale}")
-    steps = math.ceil(0.5 * math.pi * math.sqrt(scale) / step_size)
-    return int(min(max(steps, 1), max_steps))
+    return trajectory.quarter_period_steps(step_size, scale, max_steps)
 
 
 # ---------------------------------------------------------------------------
@@ -259,38 +233,19 @@ def run_kernel(kernel, target, x0, num_samples: int, warmup: int, adapt, seed: i
 
 
 def run_hmc(target, x0, num_samples: int, warmup: int, mass: str, seed: int,
-            warmup_leapfrog: int = 10, jitter: float = 0.5, max_steps: int = 100) -> Run:
-    """HMC in two stages: adapt with ``warmup_leapfrog`` steps, then fix the trajectory.
+            max_steps: int = 100) -> Run:
+    """The plain ``sample(HMC(), ...)`` call a user makes, with ``mass`` adapted.
 
-    Stage 1 is the ordinary warm-up (dual averaging, windowed ``mass``
-    adaptation). The draws of its last 10% (after the final metric update,
-    all chains) give the widest whitened variance, and ``choose_num_leapfrog``
-    turns it into the sampling phase's number of steps. Stage 2 samples with
-    the adapted step size, metric and that number of steps, without further
-    adaptation. Only warm-up draws are used, so the sampling phase is not
-    tuned on itself. The ``warmup_*`` fields sum both stages' costs.
+    ``HMC()``'s defaults (jitter 0.5, the quarter-period number of steps set at
+    the end of warm-up from the last warm-up draws) choose the trajectory;
+    ``max_steps`` caps it (NUTS's maximum tree depth plays that part there).
     """
-    tail: list[torch.Tensor] = []
-    start_tail = warmup - max(warmup // 10, 2)
-
-    def keep(event):
-        if event["phase"] == "warmup" and event["iteration"] >= start_tail:
-            tail.append(event["state"].x.detach().clone())
-
-    kernel = HMC(step_size=0.1, num_leapfrog=warmup_leapfrog, jitter=jitter)
-    stage1 = sample(kernel, target, x0, 1, warmup=warmup, adapt=Adaptation(mass=mass), seed=seed,
-                    callback=keep)
-    tuned = stage1.kernel
-    h = scalar_step(tuned.step_size)
-    scale = metric_scale(torch.cat(tail), tuned.inverse_mass)
-    steps = choose_num_leapfrog(h, scale, max_steps)
-    kernel = dataclasses.replace(tuned, num_leapfrog=steps)  # same step(s), metric and jitter
-    res = sample(kernel, target, stage1.final_state.x, num_samples, warmup=0, adapt=None,
-                 seed=seed + 1)
-    note = f"L={steps} (whitened scale {scale:.3g}, h={h:.3g})"
-    return Run(res, kernel, stage1.warmup_time + stage1.timestamps[-1],
-               stage1.warmup_grad_evals + stage1.grad_evals, stage1.warmup_divergences
-               + stage1.divergences, note)
+    res = sample(HMC(max_leapfrog=max_steps), target, x0, num_samples, warmup=warmup,
+                 adapt=Adaptation(mass=mass), seed=seed)
+    rec = res.extra.get("trajectory", {})
+    note = (f"L={res.num_leapfrog} (whitened scale {rec.get('whitened_scale', math.nan):.3g}, "
+            f"h={scalar_step(res.kernel.step_size):.3g})")
+    return Run(res, res.kernel, res.warmup_time, res.warmup_grad_evals, res.warmup_divergences, note)
 
 
 __all__ = ["write_json", "time_per_call", "bare_times", "overhead_ratio", "paired_overhead", "scalar_step", "metric_scale", "choose_num_leapfrog",

@@ -3,7 +3,9 @@
 For each target (the stiff 100-d Gaussian, the logistic regression, Neal's
 funnel, the banana, the 8-mode ring, two posteriordb posteriors) and each
 kernel (random-walk MH, MALA, ULA, HMC with a diagonal and with a dense
-metric), 64 chains warm up and sample; we report min bulk ESS per second and
+metric, NUTS with both, ChEES-HMC with a diagonal metric — each the plain
+``sample(Kernel(), ...)`` call a user makes, with its own warm-up), 64 chains
+warm up and sample; we report min bulk ESS per second and
 per 1000 gradient evaluations (sampling phase; warm-up gradients beside),
 the error of the moments against ground truth, max R-hat, divergences and
 the sampler's overhead over the bare batched gradient. With NumPyro and Pyro
@@ -29,15 +31,17 @@ import _samplers_compare as compare  # noqa: E402
 import _samplers_lib as lib  # noqa: E402
 import _samplers_report as report  # noqa: E402
 
-from diffusion_course.samplers import MALA, ULA, RandomWalkMH  # noqa: E402
+from diffusion_course.samplers import MALA, NUTS, ULA, Adaptation, ChEESHMC, RandomWalkMH  # noqa: E402
 from diffusion_course.samplers import targets as T  # noqa: E402
 from diffusion_course.samplers.diagnostics import ess, rhat  # noqa: E402
 from diffusion_course.samplers.posteriordb import load_posterior  # noqa: E402
 
-KERNELS = ["RandomWalkMH", "MALA", "ULA", "HMC diag", "HMC dense"]
+KERNELS = ["RandomWalkMH", "MALA", "ULA", "HMC diag", "HMC dense", "NUTS diag", "NUTS dense",
+           "ChEES diag"]
 REFERENCE_FILE = "samplers_logreg_reference.json"
 # max_leapfrog caps HMC's trajectory (NUTS's maximum tree depth plays that part there).
 FULL = dict(chains=64, warmup=1000, samples=1000, reference_samples=4000, max_leapfrog=100,
+            max_tree_depth=10,
             bare_repeats=(50, 5), overhead_block_s=0.08,
             # (NumPyro warm-up, draws, Pyro warm-up, draws) per compared target. NumPyro's
             # vectorized chains adapt a 100x100 dense metric each from its own draws, so the stiff
@@ -45,6 +49,7 @@ FULL = dict(chains=64, warmup=1000, samples=1000, reference_samples=4000, max_le
             compare={"logistic regression (1000 x 25)": (500, 500, 200, 200),
                      "stiff Gaussian (100-d, cond 1e6)": (1000, 300, 200, 100)})
 QUICK = dict(chains=64, warmup=60, samples=40, reference_samples=100, max_leapfrog=20,
+             max_tree_depth=5,
              bare_repeats=(10, 3), overhead_block_s=0.01, compare={})
 
 # ---------------------------------------------------------------------------
@@ -129,7 +134,15 @@ def _run_one(name: str, spec: dict, x0, cfg: dict, seed: int, mala_step: float |
         run = lib.run_kernel(ULA(mala_step), target, x0, cfg["samples"], cfg["warmup"], None, seed)
         run.note = f"h = MALA's adapted {mala_step:.3g}"
         return run
-    mass = name.split()[1]
+    family, mass = name.split()
+    if family == "NUTS":  # the plain call: NUTS(), Stan's windowed warm-up
+        return lib.run_kernel(NUTS(max_tree_depth=cfg["max_tree_depth"]), target, x0, cfg["samples"],
+                              cfg["warmup"], Adaptation(mass=mass), seed)
+    if family == "ChEES":
+        run = lib.run_kernel(ChEESHMC(max_leapfrog=cfg["max_leapfrog"]), target, x0, cfg["samples"],
+                             cfg["warmup"], Adaptation(mass=mass), seed)
+        run.note = f"T={run.result.extra['trajectory']['trajectory_length']:.3g}"
+        return run
     return lib.run_hmc(target, x0, cfg["samples"], cfg["warmup"], mass, seed,
                        max_steps=cfg["max_leapfrog"])
 
@@ -163,7 +176,9 @@ def _measure(run, spec: dict, chains: int, bare: dict, paired: dict) -> dict:
         "rhat_max": float(rhat(draws).max()) if finite else math.inf,
         "divergences": int(res.divergences), "warmup_divergences": int(run.warmup_divergences),
         "accept_rate": float(res.accept_rate), "step_size": lib.scalar_step(res.kernel.step_size),
-        "num_leapfrog": getattr(res.kernel, "num_leapfrog", None), "note": run.note,
+        "num_leapfrog": res.num_leapfrog, "note": run.note,
+        "mean_tree_depth": float(res.extra["tree_depth"].double().mean()) if "tree_depth" in res.extra
+        else None,
         "overhead_run": lib.overhead_ratio(wall, evals, bare["log_prob_and_grad" if uses_grad
                                                               else "log_prob"]),
         "overhead": paired["ratio"], "overhead_detail": paired,
