@@ -120,7 +120,10 @@ def outside_support(log_prob_new: torch.Tensor | None, x_new: torch.Tensor,
     """
     if log_prob_new is None:
         return torch.zeros(x_new.shape[0], dtype=torch.bool, device=x_new.device)
-    out = (log_prob_new == -math.inf) & torch.isfinite(x_new).all(-1)
+    out = log_prob_new == -math.inf
+    if not out.any():  # the common case costs two ops
+        return out
+    out = out & torch.isfinite(x_new).all(-1)
     if score_new is not None:
         overflow = torch.isfinite(score_new).all(-1) & (score_new != 0).any(-1)
         out = out & ~overflow
