@@ -2,7 +2,9 @@
 
 Every other package samples through here (SGLD, the EBM's negatives, score
 models, the renderer's MCMC integrators). Kernels are batched over chains:
-``x: (chains, dim)``.
+``x: (chains, dim)``: random-walk MH, ULA, MALA, annealed Langevin, HMC (whose
+defaults tune themselves), NUTS, ChEES-HMC, and replica exchange around any of
+them. Problems of a finished run come as ``SamplerWarning``.
 """
 
 from . import diagnostics, integrators, problems, rules, targets, tempering, trajectory

@@ -4,6 +4,14 @@
 drives any kernel of this package, records per-step diagnostics, the
 cumulative gradient count and wall-clock timestamps, so that every run can
 report error against run time.
+
+Warm-up adapts the step size (dual averaging) and the metric (Stan's windows);
+a kernel that tunes more brings a ``trajectory_adapter(num_warmup, windows)``
+whose ``observe`` sees every warm-up iteration and whose ``finish`` fixes the
+result (HMC's quarter-period ``num_leapfrog``, ChEES's length, replica
+exchange's ladder). After the sampling phase the run is checked
+(``problems.diagnose``): each problem is issued as a ``SamplerWarning`` and kept
+on ``result.problems``, and ``result.summary_line`` says the run in one line.
 """
 
 from __future__ import annotations
