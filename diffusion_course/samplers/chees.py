@@ -19,7 +19,11 @@ acceptance-weighted mean of the proposals and x_bar the mean of the current
 points. Warm-up climbs it with Adam on log T (learning rate 0.025, beta_1 = 0,
 beta_2 = 0.95, steps clipped to +-0.35, as the paper and BlackJAX), averages
 log T with weights t^-0.75 like dual averaging, and tunes the step toward an
-acceptance of 0.651 (the optimum for HMC, Beskos et al. 2013).
+acceptance of 0.651 (the optimum for HMC, Beskos et al. 2013). Where this
+departs from the paper: the metric is adapted in Stan's windows, and at each
+window's end T is rescaled to keep its number of steps under the new step
+size, and its average restarts (the old metric's lengths are in other units:
+averaged with them, T stayed at a fraction of a step on the logistic regression).
 
 Each iteration's length is jittered, t = 2 u T with u from the base-2 Halton
 sequence (low-discrepancy, so the lengths spread evenly over (0, 2T)),
@@ -76,15 +80,24 @@ def chees_gradient(x, y, velocity, accept_prob, lengths) -> torch.Tensor:
 class ChEESAdapter:
     """Warm-up adapter: Adam on log T from ``extra["chees_gradient"]``, then the averaged T."""
 
-    def __init__(self, num_warmup: int, learning_rate: float = 0.025, beta2: float = 0.95,
-                 decay: float = 0.75, clip: float = 0.35):
+    def __init__(self, num_warmup: int, windows=(), learning_rate: float = 0.025,
+                 beta2: float = 0.95, decay: float = 0.75, clip: float = 0.35):
         self.lr, self.beta2, self.decay, self.clip = learning_rate, beta2, decay, clip
         self.t, self.v, self.log_t, self.log_t_bar = 0, 0.0, None, 0.0
+        self.averaged = 0  # iterates in the current average (restarted with the metric)
+        self.window_ends = {end for _, end in windows}
+        self.steps_per_length = None
         self.record: dict = {}
 
     def observe(self, i: int, kernel, previous, state, info):
+        h = scalar_step(kernel.step_size)
         if self.log_t is None:
             self.log_t = math.log(kernel.length)
+        if i in self.window_ends and self.steps_per_length is not None:
+            # A new metric changes the time scale (its step size jumps with it): keep the
+            # number of steps per trajectory, and average afresh from here, as the step does.
+            self.log_t = math.log(self.steps_per_length * h)
+            self.averaged = 0
         a = torch.nan_to_num(info.accept_prob, nan=0.0)
         g = float(info.extra["chees_gradient"].sum() / a.sum().clamp_min(1e-12))
         if math.isfinite(g):
@@ -94,10 +107,11 @@ class ChEESAdapter:
             step = self.lr * g / (math.sqrt(v_hat) + 1e-8)
             self.log_t += max(-self.clip, min(self.clip, step))
             # T never needs more than max_leapfrog steps of the current step size.
-            h = scalar_step(kernel.step_size)
             self.log_t = min(self.log_t, math.log(kernel.max_leapfrog * h))
-            w = self.t ** (-self.decay)
+            self.averaged += 1
+            w = self.averaged ** (-self.decay)
             self.log_t_bar = w * self.log_t + (1.0 - w) * self.log_t_bar
+        self.steps_per_length = math.exp(self.log_t) / h
         return kernel.with_trajectory_length(math.exp(self.log_t))
 
     def finish(self, kernel):
@@ -178,7 +192,7 @@ class ChEESHMC:
         return self._hmc()
 
     def trajectory_adapter(self, num_warmup: int, windows):
-        return ChEESAdapter(num_warmup, self.learning_rate)
+        return ChEESAdapter(num_warmup, windows, self.learning_rate)
 
     def init(self, x: torch.Tensor, target) -> State:
         """Cache log p and its score at ``x: (chains, dim)``."""
