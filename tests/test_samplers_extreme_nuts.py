@@ -62,7 +62,8 @@ def test_nuts_on_condition_numbers_1e8_and_1e10(cond):
     eigen-direction; at 1e10 the metric's ridge (relative 1e-3 / (n + 5))
     swamps the narrowest variances, trees saturate, and the run says so."""
     target = IllConditionedGaussian(4, cond, seed=0)
-    res, caught = _run(NUTS(max_tree_depth=8), target, _x0(16, 4, seed=1, scale=1e-3), 150,
+    depth = 8 if cond == 1e8 else 6  # at 1e10 the trees saturate: a lower cap keeps it short
+    res, caught = _run(NUTS(max_tree_depth=depth), target, _x0(16, 4, seed=1, scale=1e-3), 150,
                        warmup=400, adapt={"mass": "dense"}, seed=2)
     assert torch.isfinite(res.samples).all()
     z = (res.samples @ target.rotation) / target.variances.sqrt()
