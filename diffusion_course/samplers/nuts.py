@@ -214,7 +214,10 @@ class NUTS:
 
     Same contract as ``HMC``: ``init``/``step``, and under ``sample`` the
     step size is dual-averaged toward ``target_accept`` and the metric adapted
-    in Stan's windows. ``NUTS()`` needs no tuning.
+    in Stan's windows. ``NUTS()`` needs no tuning. Unlike HMC's warm-up, one
+    step is adapted for all chains (from their mean acceptance statistic): in
+    a batched tree every chain pays for the deepest one, and a chain tuned to
+    a small step alone would set that depth.
 
     Args:
         step_size: leapfrog step (a start; adapted by warm-up).
@@ -231,6 +234,7 @@ class NUTS:
     metric: Metric = field(init=False, repr=False, compare=False)
     target_accept = 0.8  # Stan's and NumPyro's default
     adaptable = True
+    pooled_warmup_step = True  # one warm-up step for all chains (see sampling._warmup)
 
     def __post_init__(self):
         check_step_size(self.step_size)

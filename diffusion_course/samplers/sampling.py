@@ -160,8 +160,13 @@ def _warmup(kernel, target, state, num_warmup, adapt, generator, bar, callback):
     """Run ``num_warmup`` adaptive steps; return the tuned kernel, state, counts and records."""
     grads, divergences, records = 0, 0, {}
     da, base = None, getattr(kernel, "step_size", None)
+    # Kernels whose batched cost is set by the slowest chain (NUTS: the deepest tree)
+    # adapt one step for all chains: a chain tuned to a small step alone would make
+    # every chain pay for its long trees.
+    pooled = getattr(kernel, "pooled_warmup_step", False)
+    pool = (lambda f: f.log().median().exp().reshape(1)) if pooled else (lambda f: f)
     if adapt is not None and adapt.step_size and num_warmup > 0:
-        h = find_reasonable_step_size(kernel, state, target, generator, adapt.target_accept)
+        h = pool(find_reasonable_step_size(kernel, state, target, generator, adapt.target_accept))
         kernel = kernel.with_step_size(compose_step(base, h))
         da = DualAveraging(adapt.target_accept, h)
     windows = stan_windows(num_warmup) if adapt is not None and adapt.mass else []
@@ -185,7 +190,8 @@ def _warmup(kernel, target, state, num_warmup, adapt, generator, bar, callback):
         if adapter is not None:
             kernel = adapter.observe(i, kernel, previous, state, info)
         if da is not None:
-            h = da.update(torch.nan_to_num(info.accept_prob, nan=0.0)).to(state.x)
+            accept = torch.nan_to_num(info.accept_prob, nan=0.0)
+            h = da.update(accept.mean().reshape(1) if pooled else accept).to(state.x)
             kernel = kernel.with_step_size(compose_step(base, h))
         if estimator is not None and in_window(i):
             estimator.add(state.x)
@@ -194,8 +200,8 @@ def _warmup(kernel, target, state, num_warmup, adapt, generator, bar, callback):
             state = kernel.init(state.x, target)  # re-validate against the new metric
             estimator.reset()
             if da is not None:
-                h = find_reasonable_step_size(kernel, state, target, generator, adapt.target_accept,
-                                              base=base, initial=h)
+                h = pool(find_reasonable_step_size(kernel, state, target, generator,
+                                                   adapt.target_accept, base=base, initial=h))
                 kernel = kernel.with_step_size(compose_step(base, h))
                 da.restart(h)
         if callback is not None:
