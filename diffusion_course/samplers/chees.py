@@ -21,9 +21,10 @@ beta_2 = 0.95, steps clipped to +-0.35, as the paper and BlackJAX), averages
 log T with weights t^-0.75 like dual averaging, and tunes the step toward an
 acceptance of 0.651 (the optimum for HMC, Beskos et al. 2013). Where this
 departs from the paper: the metric is adapted in Stan's windows, and at each
-window's end T is rescaled to keep its number of steps under the new step
-size, and its average restarts (the old metric's lengths are in other units:
-averaged with them, T stayed at a fraction of a step on the logistic regression).
+window's end T restarts from the Gaussian optimum for the chains' current
+spread in the new metric, and its average restarts (the old metric's lengths
+are in other units: carried over, T stayed at a fraction of a step on the
+logistic regression; rescaled by the step, it ran to 346 steps on eight schools).
 
 Each iteration's length is jittered, t = 2 u T with u from the base-2 Halton
 sequence (low-discrepancy, so the lengths spread evenly over (0, 2T)),
@@ -42,7 +43,7 @@ import torch
 
 from .base import State, check_step_size
 from .hmc import HMC, Metric
-from .trajectory import scalar_step
+from .trajectory import scalar_step, whitened_scale
 
 
 def halton(index: int, base: int = 2) -> float:
@@ -86,17 +87,24 @@ class ChEESAdapter:
         self.t, self.v, self.log_t, self.log_t_bar = 0, 0.0, None, 0.0
         self.averaged = 0  # iterates in the current average (restarted with the metric)
         self.window_ends = {end for _, end in windows}
-        self.steps_per_length = None
         self.record: dict = {}
 
     def observe(self, i: int, kernel, previous, state, info):
         h = scalar_step(kernel.step_size)
         if self.log_t is None:
             self.log_t = math.log(kernel.length)
-        if i in self.window_ends and self.steps_per_length is not None:
-            # A new metric changes the time scale (its step size jumps with it): keep the
-            # number of steps per trajectory, and average afresh from here, as the step does.
-            self.log_t = math.log(self.steps_per_length * h)
+        if i in self.window_ends and state.x.shape[0] >= 2:
+            # A new metric changes the time scale, and Adam's steps of ~lr per iteration
+            # cannot follow a jump of 10x in the 50 iterations Stan's windows leave. Start
+            # again from the Gaussian optimum T* = 1.123 sqrt(lambda_max) (module
+            # docstring), lambda_max of the chains' current spread in the new metric's
+            # units, shrunk by the Marchenko-Pastur factor (1 + sqrt(dim / chains))^2 by
+            # which a sample covariance overstates it; and average afresh from here.
+            n, d = state.x.shape
+            scale = whitened_scale(state.x, kernel.inverse_mass) / (1.0 + math.sqrt(d / n)) ** 2
+            if scale > 0 and math.isfinite(scale):
+                self.log_t = min(max(math.log(1.123 * math.sqrt(scale)), math.log(h)),
+                                 math.log(kernel.max_leapfrog * h))
             self.averaged = 0
         a = torch.nan_to_num(info.accept_prob, nan=0.0)
         g = float(info.extra["chees_gradient"].sum() / a.sum().clamp_min(1e-12))
@@ -111,7 +119,6 @@ class ChEESAdapter:
             self.averaged += 1
             w = self.averaged ** (-self.decay)
             self.log_t_bar = w * self.log_t + (1.0 - w) * self.log_t_bar
-        self.steps_per_length = math.exp(self.log_t) / h
         return kernel.with_trajectory_length(math.exp(self.log_t))
 
     def finish(self, kernel):
