@@ -1,9 +1,9 @@
 """Report chapters of the course's rendering part: path space, MIS, the limits of path
-sampling, Metropolis light transport (course Sections 3.1-3.4).
+sampling (course Sections 3.1-3.3; Metropolis light transport, 3.4, is ``rendering_mlt.py``).
 
 Everything is rendered by ``diffusion_course.render``; integrators are taken
-by name from its registry (``render.INTEGRATORS``), so an integrator that is
-registered later (bidirectional, Metropolis) appears here without a change.
+by name from its registry (``render.INTEGRATORS``, plus path-space ``mlt``), so an
+integrator registered later appears in Fig. 6 without a change.
 """
 
 from __future__ import annotations
@@ -23,11 +23,10 @@ from ..render.sampling import coordinate_frame, square_to_cosine_hemisphere, to_
 from .plotting import figure, log_ticks
 from .results import ChapterResult, Measure, Table
 
-__all__ = ["path_space", "mis", "path_limits", "mlt"]
+__all__ = ["path_space", "mis", "path_limits", "markov_settings", "refusal"]
 
 ROOT = Path(__file__).resolve().parents[2]
 SCENES = ROOT / "configs" / "scenes"
-MCMC_INTEGRATORS = ("pssmlt", "mlt", "pss_mala", "pss_hmc")
 
 
 def _scene(name: str, res: int | None = None):
@@ -224,69 +223,78 @@ def mis(ctx) -> ChapterResult:
 
 
 # ---------------------------------------------------------------------------
-# 3.3 Limits of path sampling (Fig. 6) and 3.4 MLT: the pool at equal time
+# 3.3 Limits of path sampling (Fig. 6): the pool at equal time with every integrator
+
+
+def markov_settings(ctx) -> dict:
+    """Small chain counts and bootstraps for short budgets: the defaults (8192 chains,
+    2^17 bootstrap paths for the primary-sample-space chains) cost seconds before the first
+    mutation, more than a demo budget's whole render."""
+    from ..render.pss_kernels import MCMCOptions
+    chains, boot = ctx.size(256, 1024, 8192), ctx.size(1 << 12, 1 << 14, 1 << 17)
+    return {"options": MCMCOptions(chains=chains, bootstrap=boot),
+            "mlt_config": {"chains": ctx.size(128, 256, 512), "bootstrap": boot // 4}}
+
+
+def refusal(scene, name: str) -> str | None:
+    """Why integrator ``name`` refuses ``scene`` (``None``: it accepts it)."""
+    if name != "mlt":
+        return None
+    from ..render.mlt import check_scene
+    try:
+        check_scene(scene)
+    except ValueError as e:
+        return str(e)
+    return None
 
 
 def _pool_at_equal_time(ctx, names: list[str], fname: str, caption: str):
-    res_px, seconds = ctx.size(24, 48, 96), ctx.size(0.4, 3.0, 15.0)
+    res_px, seconds = ctx.size(16, 32, 96), ctx.size(0.1, 0.4, 15.0)
     scene = _scene("pool", res_px)
-    fig, axes = figure(len(names), width=3.2, height=3.4)
-    numbers, images = [], {}
+    ncols = min(4, len(names))
+    nrows = math.ceil(len(names) / ncols)
+    fig, axes = figure(ncols, nrows, width=3.0, height=3.3)
+    axes = list(axes.flat) if hasattr(axes, "flat") else list(axes)
+    numbers, settings = [], markov_settings(ctx)
     for ax, name in zip(axes, names):
-        r = render(scene, name, seconds=seconds, seed=0)
-        images[name] = r.image
+        r = render(scene, name, seconds=seconds, seed=0, **settings)
         lit = float((_lum(r.image) > 0).double().mean())
         numbers.append(Measure(f"{name}: paths per second ({r.spp} spp)", r.paths_per_second, "",
                                r.seconds))
         numbers.append(Measure(f"{name}: fraction of pixels with any light", lit))
         _labelled_image(ax, r.image, f"{name}: {r.spp} spp in {r.seconds:.1f} s")
-    fig.suptitle(f"the pool under a small sun, {res_px}x{res_px}, equal time")
+    for ax in axes[len(names):]:
+        ax.remove()
+    fig.suptitle(f"the pool under a small sun, {res_px}x{res_px}, about {seconds:g} s each")
     return ctx.figure(fig, fname, caption), numbers
 
 
 @_one_thread
 def path_limits(ctx) -> ChapterResult:
-    """Fig. 6: the pool's caustics with every registered unbiased integrator, equal time."""
-    names = [n for n in INTEGRATORS if n not in MCMC_INTEGRATORS]
+    """Fig. 6: the pool's caustics with every registered integrator that accepts it, at equal
+    time (the Markov-chain ones included); the ones that refuse it are named with the reason."""
+    scene = _scene("pool", 8)
+    names, absent = [], []
+    for name in list(INTEGRATORS) + ["mlt"]:
+        why = refusal(scene, name)
+        (names.append(name) if why is None else absent.append(f"{name} is absent: {why}."))
     fig, numbers = _pool_at_equal_time(ctx, names, "pool_equal_time.png",
                                        "Fig. 6: the pool rendered with " + ", ".join(names) +
-                                       " for the same wall time.")
-    warnings = []
-    if "bdpt" not in INTEGRATORS:
-        warnings.append("Bidirectional path tracing (bdpt) is not registered in this build; "
-                        f"the pool is shown with {', '.join(names)}.")
+                                       " for the same wall time (each stops at the first whole "
+                                       "pass or chain round after it, so times differ a little).")
     return ChapterResult(
         text=["Light from a small sun refracts through the rippled water, lands on the diffuse "
               "pool floor and refracts again on its way to the eye: a specular-diffuse-specular "
               "path. Path tracing must hit the 0.5° sun after the water by chance; next-event "
-              "estimation is blocked by the water; light tracing must hit the pinhole. Bidirectional "
-              "methods cannot join the two halves on the floor either. At equal time every one "
-              "of them leaves the caustics dark or speckled: no unbiased path sampler here "
-              "converges in reasonable time, so the pool has no reference image."],
+              "estimation is blocked by the water; light tracing must hit the pinhole. "
+              "Bidirectional path tracing (bdpt) combines both ends and reaches the floor "
+              "through the water, but as speckle. The Markov chains in primary sample space "
+              "(pssmlt, and its gradient versions mala_pss and hmc_pss) sample the same "
+              "integrand as path_mis, so they must first find a caustic path before they can "
+              "explore it, and their bootstrap takes part of the short budget. At equal time "
+              "every panel leaves the caustics dark or speckled: no sampler here converges in "
+              "reasonable time, so the pool has no reference image.",
+              "Path-space MLT (mlt) is not shown: its mutations move paths without delta "
+              "vertices, and the pool's water and sun are delta surfaces and a delta light."],
         equation=["P(hit the sun) ≈ solid angle / 2π ≈ 6·10⁻⁵ / 6.28 ≈ 10⁻⁵ per bounce"],
-        figures=[fig], numbers=numbers, warnings=warnings)
-
-
-@_one_thread
-def mlt(ctx) -> ChapterResult:
-    """MLT chapter: the pool with the Metropolis integrators when they are registered."""
-    found = [n for n in INTEGRATORS if n in MCMC_INTEGRATORS]
-    text = ["Metropolis light transport runs a Markov chain over paths: once a chain holds a "
-            "path that carries light, small mutations (a perturbed lens ray, a perturbed caustic "
-            "segment, or in primary sample space a small change of the random numbers) explore "
-            "its neighbourhood, and the Metropolis test keeps the chain's visits proportional to "
-            "the path's brightness. The image is a histogram of where the chain has been, scaled "
-            "by one normalizing constant estimated from independent paths."]
-    equation = ["a(x → y) = min(1, f(y) T(y → x) / (f(x) T(x → y)))",
-                "I_j ≈ (b / N) Σ_i h_j(X_i),   b = ∫ f dμ (estimated by independent paths)"]
-    if not found:
-        return ChapterResult(
-            text=text, equation=equation,
-            warnings=["No Metropolis integrator (" + ", ".join(MCMC_INTEGRATORS) + ") is "
-                      "registered in this build: the renderer offers " + ", ".join(INTEGRATORS) +
-                      ". This chapter fills in when one is added to render.INTEGRATORS."])
-    names = ["path_mis"] + found
-    fig, numbers = _pool_at_equal_time(ctx, names, "pool_mlt.png",
-                                       "The pool with " + ", ".join(names) + " at equal time.")
-    return ChapterResult(text=text, equation=equation, figures=[fig], numbers=numbers)
-
+        figures=[fig], numbers=numbers, warnings=absent)
