@@ -48,7 +48,7 @@ CHAPTERS: list[Chapter] = [
     Chapter("path_space", _R, "3.1", "Path space", "rendering:path_space", "diffusion_course/render/path_space.py", "tests/test_render_path_space.py", "mis"),
     Chapter("mis", _R, "3.2", "Multiple importance sampling", "rendering:mis", "diffusion_course/render/mis.py", "tests/test_render_integrators.py", "mis"),
     Chapter("path_limits", _R, "3.3", "Limits of Monte Carlo path sampling", "rendering:path_limits", "diffusion_course/render/film.py", "tests/test_render_integrators.py", None),
-    Chapter("mlt", _R, "3.4", "Metropolis light transport", "rendering:mlt", "diffusion_course/render/film.py", "tests/test_render_integrators.py", None),
+    Chapter("mlt", _R, "3.4", "Metropolis light transport", "rendering_mlt:mlt", "diffusion_course/render/mlt_mutations.py", "tests/test_render_mlt.py", None),
     Chapter("sgd", _O, "4.2", "Stochastic gradient descent", "optimization:sgd", "diffusion_course/bayes/wells.py", "tests/test_bayes_problems.py", None),
     Chapter("sgld", _O, "4.3", "Stochastic gradient Langevin dynamics", "optimization:sgld", "diffusion_course/optim/sgld.py", "tests/test_optim_rules.py", "sgld"),
     Chapter("bayes_sgd", _O, "4.4", "Bayesian inference with SGD", "optimization:bayes_sgd", "diffusion_course/bayes/linreg.py", "tests/test_bayes_linreg.py", None),
@@ -56,7 +56,7 @@ CHAPTERS: list[Chapter] = [
     Chapter("hvae", _G, "5.1.3", "Hierarchical VAEs", "vae:hvae", "diffusion_course/models/hvae.py", "tests/test_vae_hvae.py", "elbo"),
     Chapter("diffusion", _G, "5.1.4", "Variational diffusion models", "diffusion:chapter", "diffusion_course/models/diffusion/sampling.py", "tests/test_diffusion_samplers.py", "ddpm"),
     Chapter("ebm", _G, "5.2", "Energy-based models", "ebm:chapter", "diffusion_course/models/ebm.py", "tests/test_ebm_train.py", None),
-    Chapter("score", _G, "5.3", "Score-based generative models", "score:run", "diffusion_course/models/score", "tests/test_score_samplers.py", "score"),
+    Chapter("score", _G, "5.3", "Score-based generative models", "score:chapter", "diffusion_course/models/score", "tests/test_score_samplers.py", "score"),
 ]
 
 
