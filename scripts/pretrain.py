@@ -47,6 +47,8 @@ def _configs(out: str) -> dict:
         "ebm_toy2d": lambda: load_config(ROOT / "configs" / "ebm_toy2d.yaml", [
             "train.steps=1500", "train.eval_every=300", "train.checkpoint_every=1500",
             "model.grid_resolution=100", "train.progress=false", f"out_dir={out}/ebm"]),
+        "score_toy2d": lambda: load_config(ROOT / "configs" / "score_toy2d.yaml", [
+            "train.checkpoint_every=4000", "train.progress=false", f"out_dir={out}/score"]),
     }
 
 

@@ -26,6 +26,8 @@ PRETRAINED: dict[str, tuple[str, str]] = {
     "hvae_digits": ("elbo", "test ELBO (nats per image), binarized digits test set, seed 0"),
     "ddpm_digits": ("bpd", "test bits per dimension (ELBO, 17 levels), digits test set, seed 0"),
     "ebm_toy2d": ("grid_kl", "KL(true || model) on a 100x100 grid over [-4, 4]^2"),
+    "score_toy2d": ("dsm", "held-out denoising score-matching loss (weighting sigma^2) per "
+                    "example, eight-Gaussians test set, seed 0"),
 }
 
 
