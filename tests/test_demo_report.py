@@ -17,6 +17,7 @@ import types
 from pathlib import Path
 
 import pytest
+import torch
 
 from diffusion_course.demo import main
 from diffusion_course.demo.chapters import CHAPTERS, Chapter
@@ -228,3 +229,21 @@ def test_page_in_headless_chromium(report, tmp_path):
     assert 'data-broken=""' in dom and f'data-images="{len(_parse(index).images)}"' in dom
     assert 'data-broken="no/such.png"' in bad
 
+
+
+def test_fig7_mutations_keep_what_they_should():
+    """Fig. 7's proposals come from a real chain state: the lens perturbation moves only x_1,
+    the bidirectional mutation keeps x_0 .. x_l and the suffix after the d deleted vertices,
+    and the acceptance probabilities are probabilities."""
+    from diffusion_course.demo.rendering import _scene
+    from diffusion_course.demo.rendering_mlt import mutation_examples
+
+    ex = mutation_examples(_scene("glass_table", 16), seed=0, chains=64, bootstrap=1024)
+    x, y, a, _ = ex["lens"]
+    assert x.shape == y.shape and 0.0 <= a <= 1.0
+    assert torch.equal(x[0], y[0]) and torch.equal(x[2:], y[2:]) and not torch.equal(x[1], y[1])
+    x, y, a, ch = ex["bidirectional"]
+    l, d, n = ch["l"], ch["d"], ch["n"]
+    assert len(y) == len(x) - d + n and 0.0 <= a <= 1.0
+    assert torch.equal(x[:l + 1], y[:l + 1])
+    assert torch.equal(x[l + d + 1:], y[l + n + 1:])

@@ -16,14 +16,22 @@ import torch
 from ..render import render
 from ..render.film import relative_mse
 from ..render.mlt import MLTConfig, luminance, mlt_bootstrap
-from ..render.mlt_mutations import bidirectional_log_t, bidirectional_mutation, lens_perturbation, path_pdfs
-from ..render.mlt import _contribution  # the padded-path f the chains use
+from ..render.mlt_mutations import (bidirectional_log_t, bidirectional_mutation, by_length,
+                                     lens_perturbation, path_pdfs)
+from ..render.path_space import Path as LightPath, measurement_contribution
 from ..samplers.rules import metropolis_log_ratio
 from .plotting import figure
 from .rendering import _labelled_image, _one_thread, _scene, markov_settings
 from .results import ChapterResult, Measure, Table
 
 __all__ = ["mlt", "mutation_examples"]
+
+
+def _contribution(scene, points, prims, length):
+    """``f (C, 3)`` of padded paths, as the chains evaluate it (zero where ``length`` is 0)."""
+    def fn(rows, k):
+        return (measurement_contribution(scene, LightPath(points[rows, :k], prims[rows, :k])),)
+    return by_length(length, fn, [(points.shape[0], 3)], points.dtype)[0]
 
 
 def _clean(scene, points, prims, length):

@@ -112,7 +112,8 @@ def _trained(ctx):
     make = lambda: load_config(_CONFIG, overrides)
     t = trained_model(ctx, "score_toy2d", make)
     _, test = load_dataset(make().data)
-    nfe = ctx.size(40, 200)
+    test = test[:ctx.size(400, 1000, len(test))]
+    nfe = ctx.size(40, 100, 200)
     with ctx.clock() as c:
         x = t.model.sample(len(test), generator=torch.Generator().manual_seed(7), nfe=nfe)
     sw = _sw2(x.double(), test.double())
