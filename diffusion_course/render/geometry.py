@@ -181,6 +181,7 @@ class Geometry:
         self._row_prim = torch.cat([rows, torch.full((self._num_boxes,), -1, device=dev),
                                     torch.arange(self.num_spheres, device=dev) + self.num_planar])
         self._first = torch.arange(self._row_prim.numel(), dtype=torch.int32, device=dev)[:, None]
+        self._kernels = None          # the dense searches, compiled (:meth:`compile`)
         self.areas = torch.cat([
             torch.linalg.cross(self.e1, self.e2).norm(dim=-1) * torch.where(
                 self.is_triangle, 0.5, 1.0).to(self.origin.dtype),
@@ -247,6 +248,17 @@ class Geometry:
         t0, t1 = -b - root, -b + root
         t = torch.where(t0 > 0, t0, t1)
         return torch.where((disc >= 0) & (t > 0), t, torch.inf)
+
+    def _sphere_hit_t(self, o, d, si):
+        """:meth:`_sphere_t` for one sphere per ray, ``si (N,)``: the same operations in
+        the same order, so the same distances ``(N,)`` bit for bit."""
+        oc = [o[:, k] - take(self.center[:, k], si) for k in range(3)]
+        b = oc[0] * d[:, 0] + oc[1] * d[:, 1] + oc[2] * d[:, 2]
+        cc = oc[0] * oc[0] + oc[1] * oc[1] + oc[2] * oc[2] - take(self.radius ** 2, si)
+        disc = b * b - cc
+        root = torch.sqrt(torch.clamp(disc, min=0.0))
+        t0, t1 = -b - root, -b + root
+        return torch.where(t0 > 0, t0, t1)
 
     def _box_local(self, o, d):
         """Ray origins and directions in every box's frame: two ``(B, 3, N)``."""
@@ -324,6 +336,27 @@ class Geometry:
             prim = torch.where(in_box, face, prim)
         return t, prim
 
+    def _dense_blocked(self, o, d, dist, spheres):
+        """Whether a dense search row blocks ``o + t d`` before ``dist``: ``(N,)`` bool."""
+        return self._all_t(o, d, spheres)[0].amin(0) < dist
+
+    def compile(self, enable: bool = True) -> "Geometry":
+        """Run the dense searches (nearest hit, any hit) as ``torch.compile`` kernels.
+
+        Each search is a chain of elementwise operations and reductions over
+        ``(rows, N)`` blocks; compiled, the chain runs as a few fused loops instead
+        of one pass over memory per operation (about 3x faster on the CPU). Shapes
+        are dynamic, so the shrinking batches of a wavefront reuse one kernel. The
+        first call compiles (tens of seconds; cached on disk across processes);
+        the hits are the same as eager (tested). ``enable=False`` goes back to eager.
+        Returns ``self``.
+        """
+        self._kernels = None
+        if enable:
+            self._kernels = (torch.compile(self._dense_nearest, dynamic=True),
+                             torch.compile(self._dense_blocked, dynamic=True))
+        return self
+
     def _has_dense(self, spheres):
         return bool(self._num_free or self._num_boxes or (spheres and self.num_spheres))
 
@@ -338,7 +371,8 @@ class Geometry:
             t = torch.full(o.shape[:1], torch.inf, dtype=o.dtype, device=o.device)
             prim = torch.full_like(t, -1, dtype=torch.long)
             if self._has_dense(spheres):
-                t, prim = self._dense_nearest(o, d, spheres)
+                nearest = self._dense_nearest if self._kernels is None else self._kernels[0]
+                t, prim = nearest(o, d, spheres)
             if self._bvh is not None:
                 tb, jb = self._bvh.traverse(o, d, torch.full_like(t, torch.inf),
                                             lambda r, j: self._pair_t(o, d, r, j))
@@ -347,6 +381,12 @@ class Geometry:
                 prim = torch.where(better, take(self._free_rows, jb.clamp(min=0)), prim)
             hit = torch.isfinite(t)
             prim = torch.where(hit, prim, -1)
+            if self._kernels is not None and spheres and self.num_spheres:
+                # A compiled kernel may round a sphere's root differently (contracted
+                # multiply-adds): its distance is recomputed by the eager formula.
+                sph = hit & (prim >= self.num_planar)
+                t = torch.where(sph, self._sphere_hit_t(o, d, (prim - self.num_planar).clamp(
+                    0, self.num_spheres - 1)), t)
             if self._num_free or self._bvh is not None:
                 # The distance to a free planar primitive, recomputed by one formula
                 # whichever search found it (so both give bitwise-equal images).
@@ -393,7 +433,8 @@ class Geometry:
         with torch.no_grad():
             blocked = torch.zeros(o.shape[0], dtype=torch.bool, device=o.device)
             if self._has_dense(spheres):
-                blocked = self._all_t(o, d, spheres)[0].amin(0) < dist
+                blocked = (self._dense_blocked if self._kernels is None
+                           else self._kernels[1])(o, d, dist, spheres)
             if self._bvh is not None:
                 blocked = blocked | self._bvh.traverse(o, d, dist, lambda r, j: self._pair_t(o, d, r, j),
                                                        any_hit=True)
