@@ -88,6 +88,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--max-depth", type=int, help="path segments (default: the scene's)")
     ap.add_argument("--resolution", type=int, nargs=2, metavar=("W", "H"))
     ap.add_argument("--device", default="cpu")
+    ap.add_argument("--compile", action="store_true",
+                    help="compile the dense ray searches with torch.compile (Geometry.compile)")
     ap.add_argument("--threads", type=int,
                     help="workers rendering waves at a time (default: torch's thread count)")
     ap.add_argument("--mcmc", action="append", default=[], metavar="KEY=VALUE",
@@ -102,6 +104,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.threads is not None and args.threads < 1:
         ap.error("--threads: expected a positive integer")
     scene = load_scene(args.scene, device=torch.device(args.device))
+    if args.compile:
+        scene.geometry.compile()
     if args.max_depth is not None:
         if args.max_depth < 1:
             ap.error("--max-depth: expected a positive integer")

@@ -207,12 +207,15 @@ KINDS = (Diffuse, Mirror, Dielectric, RoughConductor)
 
 def _scatter(n, parts, like):
     """Assemble per-kind results ``[(rows, tuple_of_tensors)]`` into ``n`` rows."""
+    # Vectors come out in the layout of ``sampling.vec3`` ((N, 3) views of (3, N)
+    # storage), written along the long axis, as the per-kind results were.
     outs = None
     for rows, vals in parts:
         if outs is None:
-            outs = [torch.zeros((n,) + v.shape[1:], dtype=v.dtype, device=v.device) for v in vals]
+            outs = [torch.zeros(v.shape[1:] + (n,), dtype=v.dtype, device=v.device).movedim(-1, 0)
+                    for v in vals]
         for o, v in zip(outs, vals):
-            o[rows] = v
+            o.movedim(0, -1).index_copy_(o.dim() - 1, rows, v.movedim(0, -1))
     return outs
 
 
@@ -238,12 +241,12 @@ class MaterialTable:
         if len(active) == 1 and active == self.used:
             fn = getattr(self.kinds[active[0]], method)
             return fn(take(self.index_of, mat), *args)
-        parts = []
+        parts, kind = [], take(self.kind_of, mat)
         for name in active:
-            rows = (self.kind_of[mat] == self.order.index(name)).nonzero().squeeze(1)
+            rows = (kind == self.order.index(name)).nonzero().squeeze(1)
             fn = getattr(self.kinds[name], method)
-            sub = [a[rows] if isinstance(a, torch.Tensor) else a for a in args]
-            res = fn(self.index_of[mat[rows]], *sub)
+            sub = [take(a, rows) if isinstance(a, torch.Tensor) else a for a in args]
+            res = fn(take(self.index_of, take(mat, rows)), *sub)
             parts.append((rows, res.fields() if isinstance(res, BSDFSample)
                           else res if isinstance(res, tuple) else (res,)))
         return parts

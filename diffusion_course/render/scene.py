@@ -15,7 +15,7 @@ from dataclasses import dataclass, field, fields
 
 import torch
 
-from .sampling import dot, norm
+from .sampling import dot, norm, vec3
 
 __all__ = ["Features", "Scene", "NormalWaves"]
 
@@ -64,9 +64,14 @@ class NormalWaves:
 
     def shading_normal(self, mat: torch.Tensor, p: torch.Tensor, ng: torch.Tensor) -> torch.Tensor:
         """Perturbed unit normals ``(N, 3)`` for materials ``mat (N,)`` at ``p, ng (N, 3)``."""
-        a, k, ph = self.amplitude[mat], self.wavevector[mat], self.phase[mat]   # (N,J), (N,J,3)
-        arg = (k * p[:, None, :]).sum(-1) + ph
-        grad = ((a * torch.cos(arg))[..., None] * k).sum(1)                     # (N, 3)
+        # (J, N) blocks, rays along the long axis (the layout of ``sampling.vec3``);
+        # the sums run in the order of the (N, J, 3) reductions they replace, so
+        # the normals are the same bit for bit.
+        a, ph = (x.T.index_select(1, mat) for x in (self.amplitude, self.phase))   # (J, N)
+        k = [self.wavevector[:, :, c].T.index_select(1, mat) for c in range(3)]    # (J, N) each
+        arg = k[0] * p[:, 0] + k[1] * p[:, 1] + k[2] * p[:, 2] + ph
+        amp = a * torch.cos(arg)
+        grad = vec3(*((amp * kc).sum(0) for kc in k))                              # (N, 3)
         grad_t = grad - dot(grad, ng)[:, None] * ng
         ns = ng - grad_t
         return ns / norm(ns)[:, None]
