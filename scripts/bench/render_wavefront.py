@@ -86,7 +86,8 @@ def ops_per_wave(sc):
     return mode.n - sum(inner)
 
 
-print(json.dumps({"compile_s": compile_s, "ops": {k: ops_per_wave(s) for k, s in scenes.items()}}), flush=True)
+import diffusion_course
+print(json.dumps({"package": diffusion_course.__file__, "compile_s": compile_s, "ops": {k: ops_per_wave(s) for k, s in scenes.items()}}), flush=True)
 for line in sys.stdin:
     job = json.loads(line)
     res = render(scenes[job["scene"]], "path_mis", spp=job["spp"], seed=job["seed"], workers=1)
@@ -112,7 +113,8 @@ def _extract(rev: str, dest: Path) -> Path:
 def _worker(pythonpath: Path, compiled: bool, scenes: dict):
     env = dict(os.environ, PYTHONPATH=str(pythonpath), OMP_NUM_THREADS="1")
     p = subprocess.Popen([sys.executable, "-c", WORKER, "1" if compiled else "0", json.dumps(scenes)],
-                         stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env, cwd=str(ROOT))
+                         stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env,
+                         cwd=str(pythonpath))     # (``python -c`` puts its folder first on sys.path)
     return p, json.loads(p.stdout.readline())
 
 
@@ -136,6 +138,7 @@ def main(argv=None) -> str:
     ap.add_argument("--out", type=Path, default=ROOT / "runs" / "bench-wavefront")
     ap.add_argument("--no-compile", action="store_true", help="skip the compiled variant")
     args = ap.parse_args(argv)
+    args.out = args.out.resolve()
     import torch
     from diffusion_course.render.imageio import read_pfm
     from diffusion_course.render.film import relative_mse
