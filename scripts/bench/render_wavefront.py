@@ -67,7 +67,7 @@ class Count(TorchDispatchMode):
 def ops_per_wave(sc):
     geom = sc.geometry
     u = torch.rand(1 << 16, path_dimension(sc.max_depth, True), generator=torch.Generator().manual_seed(0))
-    kernels, inner = geom._kernels, [0, 0]
+    kernels, inner = getattr(geom, "_kernels", None), [0, 0]
     if compiled:                     # count each compiled search as one op, eagerly
         geom._kernels = None
         for k, name in enumerate(("_dense_nearest", "_dense_blocked")):
@@ -82,7 +82,8 @@ def ops_per_wave(sc):
         path_trace(sc, u)
     for name in ("_dense_nearest", "_dense_blocked"):
         geom.__dict__.pop(name, None)
-    geom._kernels = kernels
+    if compiled:
+        geom._kernels = kernels
     return mode.n - sum(inner)
 
 
