@@ -22,3 +22,22 @@ def test_compiled_searches_render_bitwise_equal(name):
         b = render(fast, integrator, spp=1, seed=5, workers=1).image
         assert torch.equal(a, b), integrator
     assert fast.geometry.compile(False)._kernels is None
+
+
+@pytest.mark.slow
+def test_compiled_searches_keep_path_values_and_gradients():
+    # Primary-sample-space integrators differentiate path_trace in u: the compiled
+    # search must leave both the values and their gradients unchanged.
+    from diffusion_course.render.pathtracer import path_dimension, path_trace
+    scene = load_scene("configs/scenes/cornell_spheres.yaml")
+    fast = copy.copy(scene)
+    fast.geometry = copy.copy(scene.geometry).compile()
+    u0 = torch.rand(4096, path_dimension(scene.max_depth, True), generator=torch.Generator().manual_seed(2))
+    out = []
+    for s in (scene, fast):
+        u = u0.clone().requires_grad_()
+        _, value = path_trace(s, u)
+        value.sum().backward()
+        out.append((value.detach(), u.grad))
+    assert out[0][1].abs().sum() > 0                     # gradients really flow
+    assert torch.equal(out[0][0], out[1][0]) and torch.equal(out[0][1], out[1][1])
