@@ -29,6 +29,8 @@ BENCH = ROOT / "benchmarks"
 SCRATCH = ROOT / "runs" / "bench-quick"
 SECTIONS = ["samplers", "table1", "sgld", "vae", "diffusion", "score", "ebm", "render", "render_mcmc",
             "render_scaling", "exercises"]
+# results of scripts run on their own (they compare against a git revision), assembled after
+STANDALONE = ["render_wavefront"]
 
 
 def _load(name: str):
@@ -46,7 +48,7 @@ def assemble(folder: Path = BENCH) -> Path:
     parts = ["# Benchmarks\n\nWritten by `make bench` (`python scripts/benchmark.py all`). "
              "Each section compares methods side by side in one run; ratios are "
              "more trustworthy than absolute times on a shared machine.\n"]
-    for name in SECTIONS:
+    for name in SECTIONS + STANDALONE:
         md = folder / f"{name}.md"
         if md.exists():
             parts.append(md.read_text().strip() + "\n")
@@ -72,7 +74,9 @@ def _heartbeat(name: str, every: float) -> threading.Event:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("section", choices=SECTIONS + ["all"])
+    parser.add_argument("section", choices=SECTIONS + ["all", "assemble"],
+                        help="a section, all of them, or `assemble` (only rebuild BENCHMARKS.md "
+                             "from the sections saved in --out)")
     parser.add_argument("--quick", action="store_true",
                         help="smaller runs, for a smoke test (written to runs/bench-quick/)")
     parser.add_argument("--out", type=Path, default=None,
@@ -86,6 +90,9 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--quick results never go to benchmarks/ (they would overwrite the "
                      "committed ones); leave --out out or name a scratch folder")
     out.mkdir(parents=True, exist_ok=True)
+    if args.section == "assemble":
+        print(f"[bench] wrote {assemble(out)}")
+        return 0
     names = SECTIONS if args.section == "all" else [args.section]
     for name in names:
         module = _load(name)
