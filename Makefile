@@ -12,8 +12,8 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet -e '.[dev]'
 	@touch $(STAMP)
 
+# The library's own tests run the reference, even beside a student's active exercise workspace.
 test: $(STAMP)
-	# The library's own tests run the reference, even beside a student's active workspace.
 	DCOURSE_EXERCISES=off $(PY) -m pytest -q
 
 demo: $(STAMP)
