@@ -42,7 +42,7 @@ from typing import Any
 import torch
 
 from .base import State, check_step_size
-from .hmc import HMC, Metric
+from .hmc import HMC, Metric, one_leapfrog_hmc
 from .trajectory import scalar_step, whitened_scale
 
 
@@ -170,11 +170,8 @@ class ChEESHMC:
         object.__setattr__(self, "metric", Metric(self.inverse_mass))
 
     def _hmc(self) -> HMC:
-        hmc = HMC(step_size=self.step_size, num_leapfrog=1, jitter=0.0,
-                  divergence_threshold=self.divergence_threshold)
-        object.__setattr__(hmc, "inverse_mass", self.inverse_mass)
-        object.__setattr__(hmc, "metric", self.metric)
-        return hmc
+        return one_leapfrog_hmc(self.step_size, self.inverse_mass, self.metric,
+                                self.divergence_threshold)
 
     def with_step_size(self, step_size) -> "ChEESHMC":
         check_step_size(step_size)

@@ -142,6 +142,36 @@ class Metric:
 # The kernel
 
 
+def metric_start(x: torch.Tensor, target, metric: Metric, kernel: str) -> State:
+    """The checked start of a kernel on ``metric``: log p and its score at ``x: (chains, dim)``.
+
+    ``x`` must be finite with as many columns as the metric, and log p and its
+    score finite there; ``kernel`` names the caller in the error for a target
+    without ``log_prob``.
+    """
+    require_log_prob(target, kernel)
+    check_positions(x, "x")
+    metric.check_dim(x.shape[1])
+    lp, s = log_prob_and_score(target, x)
+    check_initial_log_prob(lp, "x")
+    check_initial_score(s, "x")
+    return State(x=x, log_prob=lp, score=s)
+
+
+def one_leapfrog_hmc(step_size, inverse_mass, metric: Metric,
+                     divergence_threshold: float = 1000.0) -> "HMC":
+    """HMC with one unjittered leapfrog of ``step_size`` on an existing ``metric``.
+
+    The trial of the step-size search, and ChEES's transition: it shares the
+    metric (``inverse_mass`` its matrix) instead of factorizing it again.
+    """
+    hmc = HMC(step_size=step_size, num_leapfrog=1, jitter=0.0,
+              divergence_threshold=divergence_threshold)
+    object.__setattr__(hmc, "inverse_mass", inverse_mass)
+    object.__setattr__(hmc, "metric", metric)
+    return hmc
+
+
 @dataclass(frozen=True)
 class HMC:
     """Hamiltonian Monte Carlo with a fixed (or warm-up adapted) number of leapfrog steps.
@@ -235,13 +265,7 @@ class HMC:
 
     def init(self, x: torch.Tensor, target) -> State:
         """Cache log p and its score at ``x: (chains, dim)``."""
-        require_log_prob(target, type(self).__name__)
-        check_positions(x, "x")
-        self.metric.check_dim(x.shape[1])
-        lp, s = log_prob_and_score(target, x)
-        check_initial_log_prob(lp, "x")
-        check_initial_score(s, "x")
-        return State(x=x, log_prob=lp, score=s)
+        return metric_start(x, target, self.metric, type(self).__name__)
 
     def _step_sizes(self, x, generator):
         """h, or per chain ``h * (1 + jitter * (2u - 1))`` drawn directly as a uniform, ``(chains, 1)``."""
@@ -305,5 +329,5 @@ def hmc_proposal(x, p, grad_fn, step_size, num_steps, velocity=lambda p: p):
     #: raise NotImplementedError("hmc.2")
 
 
-__all__ = ["HMC", "Metric", "hmc_proposal", "MetricSizeError", "MetricPrecisionError",
+__all__ = ["HMC", "Metric", "hmc_proposal", "metric_start", "one_leapfrog_hmc", "MetricSizeError", "MetricPrecisionError",
            "DENSE_METRIC_MAX_DIM", "check_dense_size"]

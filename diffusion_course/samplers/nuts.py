@@ -39,11 +39,10 @@ from typing import Any, NamedTuple
 
 import torch
 
-from .base import (Info, State, check_initial_log_prob, check_initial_score, check_positions,
-                   check_step_size, outside_support)
-from .hmc import HMC, Metric
+from .base import (Info, State, check_step_size, outside_support)
+from .hmc import HMC, Metric, metric_start, one_leapfrog_hmc
 from .integrators import leapfrog
-from .targets import log_prob_and_score, require_log_prob
+from .targets import log_prob_and_score
 
 # ---------------------------------------------------------------------------
 # The tree
@@ -256,20 +255,11 @@ class NUTS:
 
     def trial_kernel(self) -> HMC:
         """One leapfrog of HMC with this step and metric (the step-size search's trial)."""
-        trial = HMC(step_size=self.step_size, num_leapfrog=1, jitter=0.0)
-        object.__setattr__(trial, "inverse_mass", self.inverse_mass)
-        object.__setattr__(trial, "metric", self.metric)
-        return trial
+        return one_leapfrog_hmc(self.step_size, self.inverse_mass, self.metric)
 
     def init(self, x: torch.Tensor, target) -> State:
         """Cache log p and its score at ``x: (chains, dim)``."""
-        require_log_prob(target, "NUTS")
-        check_positions(x, "x")
-        self.metric.check_dim(x.shape[1])
-        lp, s = log_prob_and_score(target, x)
-        check_initial_log_prob(lp, "x")
-        check_initial_score(s, "x")
-        return State(x=x, log_prob=lp, score=s)
+        return metric_start(x, target, self.metric, "NUTS")
 
     def step(self, state: State, target, generator=None):
         """One NUTS transition for all chains."""
