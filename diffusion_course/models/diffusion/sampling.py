@@ -100,6 +100,12 @@ def _denoiser(model, grid: _Grid, prediction: str, clip):
     return denoise
 
 
+def _set_up(model, schedule, num: int, spacing: str, prediction: str, clip_x0):
+    """Every sampler's start: the ``num``-point grid and its denoiser (``clip_x0`` checked)."""
+    grid = _Grid(schedule, num, spacing)
+    return grid, _denoiser(model, grid, prediction, _check_clip(clip_x0))
+
+
 def _randn_like(x: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
     device = generator.device if generator is not None else x.device
     return torch.randn(x.shape, generator=generator, device=device, dtype=x.dtype).to(x.device)
@@ -193,8 +199,7 @@ def ddim_sample(model: Callable, schedule, x_T: torch.Tensor, nfe: int | None = 
     """
     if not 0.0 <= eta <= 1.0:
         raise ValueError(f"eta: must lie in [0, 1], got {eta}")
-    grid = _Grid(schedule, _nfe(nfe, schedule), spacing)
-    denoise = _denoiser(model, grid, prediction, _check_clip(clip_x0))
+    grid, denoise = _set_up(model, schedule, _nfe(nfe, schedule), spacing, prediction, clip_x0)
     x = x_T
     for i in range(grid.n):
         x0, eps = denoise(x, i)
@@ -224,8 +229,7 @@ def ddpm_sample(model: Callable, schedule, x_T: torch.Tensor, nfe: int | None = 
     """
     if variance not in ("posterior", "beta"):
         raise ValueError(f"variance: must be 'posterior' or 'beta', got {variance!r}")
-    grid = _Grid(schedule, _nfe(nfe, schedule), spacing)
-    denoise = _denoiser(model, grid, prediction, _check_clip(clip_x0))
+    grid, denoise = _set_up(model, schedule, _nfe(nfe, schedule), spacing, prediction, clip_x0)
     x = x_T
     for i in range(grid.n):
         x0, _ = denoise(x, i)
@@ -262,8 +266,7 @@ def heun_sample(model: Callable, schedule, x_T: torch.Tensor, nfe: int, *,
     """
     nfe = _nfe(nfe, schedule)
     num = (nfe + 1) // 2 if nfe % 2 else nfe // 2 + 1
-    grid = _Grid(schedule, num, spacing)
-    denoise = _denoiser(model, grid, prediction, _check_clip(clip_x0))
+    grid, denoise = _set_up(model, schedule, num, spacing, prediction, clip_x0)
     s = [sig / a for sig, a in zip(grid.sigma, grid.alpha)]
     xt = x_T / grid.alpha[0]                                      # x~ at point 0
     if not bool(torch.isfinite(xt).all()):
@@ -306,8 +309,7 @@ def dpmpp_2m_sample(model: Callable, schedule, x_T: torch.Tensor, nfe: int, *,
     Returns:
         ``(batch, ...)``.
     """
-    grid = _Grid(schedule, _nfe(nfe, schedule), spacing)
-    denoise = _denoiser(model, grid, prediction, _check_clip(clip_x0))
+    grid, denoise = _set_up(model, schedule, _nfe(nfe, schedule), spacing, prediction, clip_x0)
     x, x0_prev, h_prev = x_T, None, None
     for i in range(grid.n):
         x0, _ = denoise(x, i)
@@ -365,8 +367,7 @@ def dpmpp_3m_sample(model: Callable, schedule, x_T: torch.Tensor, nfe: int, *,
     Returns:
         ``(batch, ...)``.
     """
-    grid = _Grid(schedule, _nfe(nfe, schedule), spacing)
-    denoise = _denoiser(model, grid, prediction, _check_clip(clip_x0))
+    grid, denoise = _set_up(model, schedule, _nfe(nfe, schedule), spacing, prediction, clip_x0)
     x, hist = x_T, []                      # hist: [(lambda, x0)] of up to two earlier points
     for i in range(grid.n):
         x0, _ = denoise(x, i)
@@ -374,19 +375,16 @@ def dpmpp_3m_sample(model: Callable, schedule, x_T: torch.Tensor, nfe: int, *,
             x = x0
         else:
             lam, h = grid.lam[i], grid.lam[i + 1] - grid.lam[i]
-            c0, c1, c2 = _phi(h)
-            step = c0 * x0
+            d1 = d2 = None
             if hist:
                 a = lam - hist[-1][0]
-                f01 = (x0 - hist[-1][1]) / a
-                d1 = f01
+                d1 = f01 = (x0 - hist[-1][1]) / a
                 if len(hist) == 2:
                     b = hist[-1][0] - hist[-2][0]
                     f012 = (f01 - (hist[-1][1] - hist[-2][1]) / b) / (a + b)
                     d1 = f01 + a * f012                     # p'(lambda_t)
-                    step = step + c2 * (2.0 * f012)          # p''(lambda_t) = 2 f[0,1,2]
-                step = step + c1 * d1
-            x = (grid.sigma[i + 1] / grid.sigma[i]) * x + grid.alpha[i + 1] * step
+                    d2 = 2.0 * f012                         # p''(lambda_t) = 2 f[0,1,2]
+            x = _exp_step(x, grid.sigma[i + 1] / grid.sigma[i], grid.alpha[i + 1], h, x0, d1, d2)
             hist = (hist + [(lam, x0)])[-2:]
         _report(callback, i, grid, i, x, x0, i + 1)
     return x
@@ -425,8 +423,7 @@ def unipc_sample(model: Callable, schedule, x_T: torch.Tensor, nfe: int, *,
     Returns:
         ``(batch, ...)``.
     """
-    grid = _Grid(schedule, _nfe(nfe, schedule), spacing)
-    denoise = _denoiser(model, grid, prediction, _check_clip(clip_x0))
+    grid, denoise = _set_up(model, schedule, _nfe(nfe, schedule), spacing, prediction, clip_x0)
     x = x_T
     x0, _ = denoise(x, 0)
     prev = None                                       # (lambda, x0) of the point before t
