@@ -9,6 +9,7 @@ import math
 
 import torch
 from mcse import z_scores
+from sampler_runs import start_points
 
 from diffusion_course.samplers import HMC, sample
 from diffusion_course.samplers.diagnostics import ess
@@ -18,14 +19,10 @@ Z = 4.5  # see test_samplers_kernels.py
 DIAG6 = Gaussian(torch.zeros(6), torch.diag(torch.tensor([1.0, 2.0, 3.0, 0.5, 1.0, 4.0])))
 
 
-def _x0(chains, dim, seed=0, scale=1.0, dtype=torch.float64):
-    return scale * torch.randn(chains, dim, generator=torch.Generator().manual_seed(seed), dtype=dtype)
-
-
 def test_default_hmc_adapts_a_quarter_period_and_gets_the_moments():
     kernel = HMC()
     assert kernel.num_leapfrog is None and kernel.jitter == 0.5
-    res = sample(kernel, DIAG6, _x0(32, 6, seed=1), 300, warmup=300, seed=2)
+    res = sample(kernel, DIAG6, start_points(32, 6, seed=1), 300, warmup=300, seed=2)
     rec = res.extra["trajectory"]
     assert res.num_leapfrog == rec["num_leapfrog"] == res.kernel.num_leapfrog
     # The rule: ceil((pi/2) sqrt(lambda_max) / h) steps.
@@ -48,7 +45,7 @@ def test_a_hand_set_length_of_one_period_is_rescued_by_the_default_jitter():
 
     def run(jitter):
         res = sample(HMC(step_size=h, num_leapfrog=10, jitter=jitter), Gaussian(torch.zeros(6), torch.eye(6)),
-                     _x0(32, 6, seed=3), 300, seed=4, adapt=None)
+                     start_points(32, 6, seed=3), 300, seed=4, adapt=None)
         return ess(res.samples).min().item(), res
     locked, _ = run(0.0)
     free, res = run(HMC().jitter)

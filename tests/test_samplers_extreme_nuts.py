@@ -5,31 +5,19 @@ Tolerances as in test_samplers_kernels.py (|z| < 4.5 per statistic, chain
 averages as i.i.d. replicates)."""
 
 import math
-import warnings
 
 import pytest
 import torch
 from mcse import chain_mean_and_se, z_scores
+from sampler_runs import sample_warned, start_points
 
 from diffusion_course.samplers import sample
 from diffusion_course.samplers.chees import ChEESHMC
 from diffusion_course.samplers.nuts import NUTS
-from diffusion_course.samplers.problems import SamplerWarning
 from diffusion_course.samplers.targets import Gaussian, IllConditionedGaussian, NealsFunnel
 from diffusion_course.samplers.tempering import ReplicaExchange
 
 Z = 4.5
-
-
-def _x0(chains, dim, seed=0, scale=1.0, dtype=torch.float64):
-    return scale * torch.randn(chains, dim, generator=torch.Generator().manual_seed(seed), dtype=dtype)
-
-
-def _run(*args, **kwargs):
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        res = sample(*args, **kwargs)
-    return res, [str(w.message) for w in caught if issubclass(w.category, SamplerWarning)]
 
 
 class Diagonal:
@@ -63,7 +51,7 @@ def test_nuts_on_condition_numbers_1e8_and_1e10(cond):
     swamps the narrowest variances, trees saturate, and the run says so."""
     target = IllConditionedGaussian(4, cond, seed=0)
     depth = 8 if cond == 1e8 else 6  # at 1e10 the trees saturate: a lower cap keeps it short
-    res, caught = _run(NUTS(max_tree_depth=depth), target, _x0(16, 4, seed=1, scale=1e-3), 150,
+    res, caught = sample_warned(NUTS(max_tree_depth=depth), target, start_points(16, 4, seed=1, scale=1e-3), 150,
                        warmup=400, adapt={"mass": "dense"}, seed=2)
     assert torch.isfinite(res.samples).all()
     z = (res.samples @ target.rotation) / target.variances.sqrt()
@@ -75,7 +63,7 @@ def test_nuts_on_condition_numbers_1e8_and_1e10(cond):
 
 
 def test_nuts_in_dimension_one():
-    one = sample(NUTS(), Gaussian([2.0], [[1.0]]), _x0(32, 1, seed=3), 200, warmup=150, seed=4)
+    one = sample(NUTS(), Gaussian([2.0], [[1.0]]), start_points(32, 1, seed=3), 200, warmup=150, seed=4)
     m, se = chain_mean_and_se(one.samples[..., 0])
     assert abs(m - 2.0) < Z * se
 
@@ -84,7 +72,7 @@ def test_nuts_in_dimension_one():
 def test_nuts_in_dimension_ten_thousand():
     d = 10_000
     big = Diagonal(torch.linspace(0.5, 2.0, d))
-    res = sample(NUTS(), big, _x0(4, d, seed=5), 30, warmup=100, seed=6, store=False)
+    res = sample(NUTS(), big, start_points(4, d, seed=5), 30, warmup=100, seed=6, store=False)
     assert res.samples is None and torch.isfinite(res.mean).all()
     zbar = res.mean.mean(0) / big.sd  # ~N(0, 1/ESS) per coordinate (see test_samplers_extreme)
     assert zbar.pow(2).mean() < 0.05
@@ -95,7 +83,7 @@ def test_nuts_in_dimension_ten_thousand():
                          ids=["nuts", "chees"])
 def test_4096_chains(make):
     target = Gaussian([1.0, -1.0], [[1.0, 0.5], [0.5, 2.0]])
-    res = sample(make(), target, _x0(4096, 2, seed=7), 10, warmup=40, seed=8)
+    res = sample(make(), target, start_points(4096, 2, seed=7), 10, warmup=40, seed=8)
     zm, zv = z_scores(res.samples, target.mean, target.cov.diagonal())
     assert zm.abs().max() < Z and zv.abs().max() < Z
 
@@ -104,8 +92,8 @@ def test_4096_chains(make):
                          ids=["nuts", "chees"])
 def test_a_step_a_thousand_times_too_large_diverges_visibly(make):
     target = Gaussian([0.0, 0.0], torch.eye(2))
-    x0 = _x0(16, 2, seed=9)
-    res, caught = _run(make(), target, x0, 30, adapt=None, seed=10)
+    x0 = start_points(16, 2, seed=9)
+    res, caught = sample_warned(make(), target, x0, 30, adapt=None, seed=10)
     assert torch.isfinite(res.samples).all()
     assert res.divergences > 0.9 * 30 * 16 and any("diverged" in c for c in caught)
 
@@ -113,7 +101,7 @@ def test_a_step_a_thousand_times_too_large_diverges_visibly(make):
 @pytest.mark.slow
 @pytest.mark.parametrize("outside", [-math.inf, math.nan], ids=["-inf", "nan"])
 def test_nuts_on_a_target_with_a_hole_in_its_support(outside):
-    res = sample(NUTS(), HalfNormal(outside), _x0(64, 1, seed=11).abs() + 0.1, 300, warmup=200,
+    res = sample(NUTS(), HalfNormal(outside), start_points(64, 1, seed=11).abs() + 0.1, 300, warmup=200,
                  seed=12, diagnose_run=False)
     assert torch.isfinite(res.samples).all() and (res.samples > 0).all()
     m, se = chain_mean_and_se(res.samples[..., 0])
@@ -126,7 +114,7 @@ def test_nuts_on_a_target_with_a_hole_in_its_support(outside):
 
 def test_nuts_in_float32():
     target = Gaussian([0.5, -0.5], [[1.0, 0.3], [0.3, 0.5]])
-    res = sample(NUTS(), target, _x0(16, 2, seed=13, dtype=torch.float32), 200, warmup=150, seed=14)
+    res = sample(NUTS(), target, start_points(16, 2, seed=13, dtype=torch.float32), 200, warmup=150, seed=14)
     assert res.samples.dtype == torch.float32
     zm, zv = z_scores(res.samples.double(), target.mean, target.cov.diagonal())
     assert zm.abs().max() < Z and zv.abs().max() < Z
@@ -137,7 +125,7 @@ def test_nuts_in_float32():
 @pytest.mark.parametrize("make", [NUTS, ChEESHMC], ids=["nuts", "chees"])
 def test_very_peaked_and_very_wide_targets(make, sd):
     target = Gaussian([3.0 * sd, -sd], [[sd * sd, 0.0], [0.0, 4 * sd * sd]])
-    res = sample(make(), target, target.mean + sd * _x0(32, 2, seed=15), 200, warmup=300, seed=16)
+    res = sample(make(), target, target.mean + sd * start_points(32, 2, seed=15), 200, warmup=300, seed=16)
     zm, zv = z_scores(res.samples, target.mean, target.cov.diagonal())
     assert zm.abs().max() < Z and zv.abs().max() < Z, (zm, zv)
 
@@ -146,7 +134,7 @@ def test_very_peaked_and_very_wide_targets(make, sd):
 @pytest.mark.parametrize("make", [NUTS, ChEESHMC], ids=["nuts", "chees"])
 def test_starts_ten_thousand_sd_away(make):
     target = Gaussian([0.0, 0.0], torch.eye(2))
-    x0 = 1e4 * torch.sign(_x0(32, 2, seed=17))
+    x0 = 1e4 * torch.sign(start_points(32, 2, seed=17))
     res = sample(make(), target, x0, 200, warmup=300, seed=18)
     zm, zv = z_scores(res.samples, target.mean, target.cov.diagonal())
     assert zm.abs().max() < Z and zv.abs().max() < Z, (zm, zv)
@@ -156,7 +144,7 @@ def test_starts_ten_thousand_sd_away(make):
 def test_nuts_on_the_centred_funnel_reports_its_trouble():
     """The centred funnel's neck needs steps far below its mouth's: NUTS gets
     finite draws and reports the divergences (Stan's behaviour), never NaN."""
-    res, caught = _run(NUTS(), NealsFunnel(10), _x0(16, 10, seed=19), 150, warmup=150, seed=20)
+    res, caught = sample_warned(NUTS(), NealsFunnel(10), start_points(16, 10, seed=19), 150, warmup=150, seed=20)
     assert torch.isfinite(res.samples).all()
     assert res.divergences + res.warmup_divergences > 0
     assert caught and res.problems
@@ -164,6 +152,6 @@ def test_nuts_on_the_centred_funnel_reports_its_trouble():
 
 def test_replica_exchange_keeps_the_checks():
     """Divergences at any temperature are counted for the chain; draws stay finite."""
-    res, caught = _run(ReplicaExchange(NUTS(50.0), 4, 10.0), Gaussian([0.0], [[1.0]]),
-                       _x0(8, 1, seed=21), 10, adapt=None, seed=22)
+    res, caught = sample_warned(ReplicaExchange(NUTS(50.0), 4, 10.0), Gaussian([0.0], [[1.0]]),
+                       start_points(8, 1, seed=21), 10, adapt=None, seed=22)
     assert torch.isfinite(res.samples).all() and res.divergences > 0 and caught

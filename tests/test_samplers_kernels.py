@@ -11,6 +11,7 @@ import math
 import pytest
 import torch
 from mcse import chain_mean_and_se, z_scores
+from sampler_runs import start_points
 
 from diffusion_course.samplers import (
     HMC,
@@ -29,10 +30,6 @@ Z = 4.5
 CORR = Gaussian([1.0, -2.0], [[2.0, 0.9], [0.9, 1.0]])
 MIX = GaussianMixture([[-1.0, 0.0], [1.0, 0.5]], [torch.eye(2) * 0.6, torch.eye(2) * 0.8],
                       [0.3, 0.7])
-
-
-def _x0(chains, dim, seed=0, scale=1.0, dtype=torch.float64):
-    return scale * torch.randn(chains, dim, generator=torch.Generator().manual_seed(seed), dtype=dtype)
 
 
 KERNELS = {
@@ -55,7 +52,7 @@ def test_exact_kernels_reproduce_known_moments(name, target_name):
         # The banana's curved tails need small steps: a longer run, and for HMC
         # Stan's remedy for divergences, a higher target acceptance.
         n, adapt = 3 * n, {"target_accept": 0.95} if name == "hmc" else "auto"
-    res = sample(make(), target, _x0(128, 2, seed=1) + target.mean, n, warmup=300, seed=2,
+    res = sample(make(), target, start_points(128, 2, seed=1) + target.mean, n, warmup=300, seed=2,
                  adapt=adapt)
     zm, zv = z_scores(res.samples, target.mean, target.cov.diagonal())
     if target_name == "banana":
@@ -75,7 +72,7 @@ def test_banana_variance_with_a_long_run(name):
     make, n = KERNELS[name]
     target = TARGETS["banana"]
     adapt = {"target_accept": 0.99} if name == "hmc" else "auto"
-    res = sample(make(), target, _x0(256, 2, seed=1) + target.mean, 20 * n, warmup=500, seed=2,
+    res = sample(make(), target, start_points(256, 2, seed=1) + target.mean, 20 * n, warmup=500, seed=2,
                  adapt=adapt)
     zm, zv = z_scores(res.samples, target.mean, target.cov.diagonal())
     assert zm.abs().max() < Z and zv.abs().max() < Z, (zm, zv)
@@ -86,7 +83,7 @@ def test_mala_on_the_banana_fails_visibly():
     tuned to the ridge, MALA's chains crawl and stay where they started. The
     failure must show in the diagnostics, not pass silently."""
     target = TARGETS["banana"]
-    res = sample(MALA(0.1), target, _x0(128, 2, seed=1) + target.mean, 500, warmup=300, seed=2)
+    res = sample(MALA(0.1), target, start_points(128, 2, seed=1) + target.mean, 500, warmup=300, seed=2)
     assert torch.isfinite(res.samples).all()
     assert res.divergences > 0 or rhat(res.samples).max() > 1.1
 
@@ -94,7 +91,7 @@ def test_mala_on_the_banana_fails_visibly():
 @pytest.mark.parametrize("h", [0.5, 0.2])
 def test_ula_stationary_variance_has_the_known_bias(h):
     target = Gaussian([0.0], [[1.0]])
-    res = sample(ULA(h), target, _x0(512, 1, seed=3), 400, warmup=100, adapt=None, seed=4)
+    res = sample(ULA(h), target, start_points(512, 1, seed=3), 400, warmup=100, adapt=None, seed=4)
     v, se = chain_mean_and_se(res.samples[..., 0] ** 2)
     assert abs(v - 1 / (1 - h / 2)) < Z * se  # Var = 1 / (1 - h/2) exactly
     assert v - 1.0 > Z * se or h < 0.3  # and the bias is detectable at h = 0.5
@@ -104,14 +101,14 @@ def test_ula_bias_shrinks_as_h_goes_to_zero():
     target = Gaussian([0.0], [[1.0]])
     biases = []
     for h in (0.8, 0.4, 0.1):
-        res = sample(ULA(h), target, _x0(512, 1, seed=5), 300, warmup=100, adapt=None, seed=6)
+        res = sample(ULA(h), target, start_points(512, 1, seed=5), 300, warmup=100, adapt=None, seed=6)
         biases.append(res.samples.pow(2).mean().item() - 1.0)
     assert biases[0] > biases[1] > biases[2]
 
 
 def test_mala_removes_ula_bias():
     target = Gaussian([0.0], [[1.0]])
-    res = sample(MALA(0.5), target, _x0(512, 1, seed=7), 400, warmup=100, adapt=None, seed=8)
+    res = sample(MALA(0.5), target, start_points(512, 1, seed=7), 400, warmup=100, adapt=None, seed=8)
     v, se = chain_mean_and_se(res.samples[..., 0] ** 2)
     assert abs(v - 1.0) < Z * se
 
@@ -121,14 +118,14 @@ def test_annealed_langevin_temperature_variant():
     target = Gaussian([0.0], [[1.0]])
     h, T = 0.3, 2.0
     const = geometric_temperatures(T, 1, final=T)
-    res = sample(AnnealedLangevin(h, const), target, _x0(512, 1, seed=9), 400, warmup=100,
+    res = sample(AnnealedLangevin(h, const), target, start_points(512, 1, seed=9), 400, warmup=100,
                  adapt=None, seed=10)
     v, se = chain_mean_and_se(res.samples[..., 0] ** 2)
     assert abs(v - T / (1 - h / (2 * T))) < Z * se
     # A decreasing schedule ends at T = 1, where it is ULA exactly.
     sched = geometric_temperatures(10.0, 50)
     assert sched.at(10 ** 6)[0] == pytest.approx(1.0)
-    res = sample(AnnealedLangevin(h, sched), target, _x0(512, 1, seed=11), 400, warmup=100,
+    res = sample(AnnealedLangevin(h, sched), target, start_points(512, 1, seed=11), 400, warmup=100,
                  adapt=None, seed=12)
     v, se = chain_mean_and_se(res.samples[..., 0] ** 2)
     assert abs(v - 1 / (1 - h / 2)) < Z * se
@@ -145,7 +142,7 @@ def test_annealed_langevin_noise_variant_ends_at_the_smallest_level():
     sigmas = torch.logspace(0, -2, 5)
     sched = noise_levels(sigmas, 20)
     h = 0.2
-    res = sample(AnnealedLangevin(h, sched), _SmoothedGaussian(), _x0(1024, 1, seed=13, scale=3.0),
+    res = sample(AnnealedLangevin(h, sched), _SmoothedGaussian(), start_points(1024, 1, seed=13, scale=3.0),
                  300, warmup=100, adapt=None, seed=14)
     s2 = 1.0 + 0.01 ** 2
     v, se = chain_mean_and_se(res.samples[..., 0] ** 2)
@@ -164,13 +161,13 @@ class _Recorder(MALA):
 
 def test_adapted_step_size_is_the_one_used_after_warmup():
     _Recorder.used = []
-    res = sample(_Recorder(1.0), CORR, _x0(64, 2, seed=15), 200, warmup=300, seed=16)
+    res = sample(_Recorder(1.0), CORR, start_points(64, 2, seed=15), 200, warmup=300, seed=16)
     assert all(h == res.step_size for h in _Recorder.used[-200:])
     assert abs(res.accept_rate - MALA.target_accept) < 0.06  # dual averaging hit its target
 
 
 def test_dense_mass_adaptation_learns_the_covariance():
-    res = sample(HMC(0.1, 5), CORR, _x0(64, 2, seed=17), 100, warmup=600,
+    res = sample(HMC(0.1, 5), CORR, start_points(64, 2, seed=17), 100, warmup=600,
                  adapt={"mass": "dense"}, seed=18)
     m = res.inverse_mass
     assert m.shape == (2, 2)
@@ -196,20 +193,20 @@ class _Counting:
 
 
 def test_mh_never_takes_a_gradient():
-    res = sample(RandomWalkMH(0.5), _Counting(CORR, forbid_grad=True), _x0(8, 2), 50, warmup=20)
+    res = sample(RandomWalkMH(0.5), _Counting(CORR, forbid_grad=True), start_points(8, 2), 50, warmup=20)
     assert res.grad_evals == 0
 
 
 def test_gradients_are_reused_not_recomputed():
     for kernel, per_step in ((HMC(0.1, 7), 7), (MALA(0.1), 1), (ULA(0.1), 1)):
         counted = _Counting(CORR)
-        res = sample(kernel, counted, _x0(4, 2), 30, adapt=None)
+        res = sample(kernel, counted, start_points(4, 2), 30, adapt=None)
         assert counted.grads == 1 + 30 * per_step  # init once, then per_step a step
         assert res.grad_evals == 4 * 30 * per_step
 
 
 def test_result_records_time_and_gradients():
-    res = sample(HMC(0.2, 4), CORR, _x0(16, 2), 50, warmup=20)
+    res = sample(HMC(0.2, 4), CORR, start_points(16, 2), 50, warmup=20)
     assert res.samples.shape == (50, 16, 2) and res.accept_prob.shape == (50, 16)
     assert (res.timestamps[1:] >= res.timestamps[:-1]).all()
     assert res.grad_evals_at[-1] == res.grad_evals == 50 * 4 * 16
@@ -217,9 +214,9 @@ def test_result_records_time_and_gradients():
 
 
 def test_seed_makes_runs_reproducible():
-    a = sample(MALA(0.2), CORR, _x0(8, 2), 20, warmup=10, seed=5).samples
-    b = sample(MALA(0.2), CORR, _x0(8, 2), 20, warmup=10, seed=5).samples
-    c = sample(MALA(0.2), CORR, _x0(8, 2), 20, warmup=10, seed=6).samples
+    a = sample(MALA(0.2), CORR, start_points(8, 2), 20, warmup=10, seed=5).samples
+    b = sample(MALA(0.2), CORR, start_points(8, 2), 20, warmup=10, seed=5).samples
+    c = sample(MALA(0.2), CORR, start_points(8, 2), 20, warmup=10, seed=6).samples
     assert torch.equal(a, b) and not torch.equal(a, c)
 
 

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 import torch
 from mcse import z_scores
+from sampler_runs import start_points
 
 from diffusion_course.samplers import sample
 from diffusion_course.samplers.hmc import Metric
@@ -22,10 +23,6 @@ from diffusion_course.samplers.nuts import NUTS, nuts_trajectory
 from diffusion_course.samplers.targets import Gaussian, GaussianMixture, log_prob_and_score
 
 Z = 4.5  # as in test_samplers_kernels.py: |z| < 4.5 per statistic
-
-
-def _x0(chains, dim, seed=0, scale=1.0, dtype=torch.float64):
-    return scale * torch.randn(chains, dim, generator=torch.Generator().manual_seed(seed), dtype=dtype)
 
 
 # ---------------------------------------------------------------------------
@@ -163,7 +160,7 @@ MIX = GaussianMixture([[-1.0, 0.0], [1.0, 0.5]], [torch.eye(2) * 0.6, torch.eye(
 
 @pytest.mark.parametrize("target", [CORR, MIX], ids=["gaussian", "mixture"])
 def test_nuts_reproduces_known_moments(target):
-    res = sample(NUTS(), target, _x0(16, 2, seed=1) + target.mean, 250, warmup=150, seed=2)
+    res = sample(NUTS(), target, start_points(16, 2, seed=1) + target.mean, 250, warmup=150, seed=2)
     zm, zv = z_scores(res.samples, target.mean, target.cov.diagonal())
     assert zm.abs().max() < Z and zv.abs().max() < Z, (zm, zv)
     assert res.divergences == 0 and torch.isfinite(res.samples).all()
@@ -175,7 +172,7 @@ def test_nuts_on_a_stiff_gaussian_with_a_dense_metric():
     gets every eigen-direction's mean and variance (20 statistics, 5 s.e.)."""
     from diffusion_course.samplers.targets import IllConditionedGaussian
     target = IllConditionedGaussian(10, 1e4, seed=3)
-    res = sample(NUTS(), target, _x0(16, 10, seed=4, scale=0.1), 200, warmup=300,
+    res = sample(NUTS(), target, start_points(16, 10, seed=4, scale=0.1), 200, warmup=300,
                  adapt={"mass": "dense"}, seed=5)
     z = (res.samples @ target.rotation) / target.variances.sqrt()
     zm, zv = z_scores(z, torch.zeros(10), torch.ones(10))
@@ -198,7 +195,7 @@ def test_nuts_reproduces_eight_schools_reference():
 
 
 def test_tree_depth_steps_and_gradient_counts_are_recorded():
-    res = sample(NUTS(max_tree_depth=6), CORR, _x0(16, 2, seed=7) + CORR.mean, 50, warmup=50,
+    res = sample(NUTS(max_tree_depth=6), CORR, start_points(16, 2, seed=7) + CORR.mean, 50, warmup=50,
                  seed=8)
     depth, steps = res.extra["tree_depth"], res.extra["num_steps"]
     assert depth.shape == steps.shape == (50, 16)
@@ -215,7 +212,7 @@ def test_tree_depth_steps_and_gradient_counts_are_recorded():
 def test_saturated_trees_are_reported():
     """A far too small step (adaptation off) runs every tree to the maximum depth."""
     with pytest.warns(UserWarning, match="maximum tree depth"):
-        res = sample(NUTS(step_size=1e-3, max_tree_depth=4), CORR, _x0(8, 2, seed=9), 20,
+        res = sample(NUTS(step_size=1e-3, max_tree_depth=4), CORR, start_points(8, 2, seed=9), 20,
                      adapt=None, seed=10)
     assert (res.extra["tree_depth"] == 4).all()
     assert "160 at max tree depth" in res.summary_line

@@ -12,16 +12,13 @@ lie within 3 standard errors of the exact one (the issue's criterion; with
 
 import pytest
 import torch
+from sampler_runs import start_points
 
 from diffusion_course.samplers import MALA, RandomWalkMH, ULA, sample
 from diffusion_course.samplers.diagnostics import rhat
 from diffusion_course.samplers.targets import Gaussian, GaussianMixture
 from diffusion_course.samplers.tempering import (ReplicaExchange, equal_rejection_ladder,
                                                  tempered)
-
-
-def _x0(chains, dim, seed=0, scale=1.0, dtype=torch.float64):
-    return scale * torch.randn(chains, dim, generator=torch.Generator().manual_seed(seed), dtype=dtype)
 
 
 def _mode_weights(draws, means):
@@ -84,7 +81,7 @@ def test_equal_rejection_ladder_equalises_a_known_barrier():
 
 def test_ring_of_eight_modes_has_equal_weights():
     ring = GaussianMixture.ring()
-    res = sample(ReplicaExchange(RandomWalkMH(0.5), 6, 20.0), ring, _x0(32, 2, seed=1), 1000,
+    res = sample(ReplicaExchange(RandomWalkMH(0.5), 6, 20.0), ring, start_points(32, 2, seed=1), 1000,
                  warmup=500, seed=2)
     _check_weights(res, ring)
     swap = res.extra["swap_prob"].mean(0)
@@ -96,10 +93,10 @@ def test_two_modes_ten_sd_apart_with_unequal_weights():
     """N((-5, 0), I) and N((5, 0), I) with weights 0.3 / 0.7: the density between them is
     e^-12.5 of the peaks, so plain MALA never crosses; the ladder up to T = 50 flattens it."""
     mix = GaussianMixture([[-5.0, 0.0], [5.0, 0.0]], torch.eye(2).expand(2, 2, 2), [0.3, 0.7])
-    res = sample(ReplicaExchange(MALA(0.5), 8, 50.0), mix, _x0(32, 2, seed=3), 1000, warmup=500,
+    res = sample(ReplicaExchange(MALA(0.5), 8, 50.0), mix, start_points(32, 2, seed=3), 1000, warmup=500,
                  seed=4)
     _check_weights(res, mix)
-    plain = sample(MALA(0.5), mix, _x0(32, 2, seed=3), 300, warmup=200, seed=4, diagnose_run=False)
+    plain = sample(MALA(0.5), mix, start_points(32, 2, seed=3), 300, warmup=200, seed=4, diagnose_run=False)
     assert rhat(plain.samples).max() > 1.1  # what tempering fixes
 
 

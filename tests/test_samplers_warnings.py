@@ -2,31 +2,20 @@
 line on the result, or a named error before the run starts."""
 
 import math
-import warnings
 
 import pytest
 import torch
+from sampler_runs import sample_warned, start_points
 
 from diffusion_course.samplers import HMC, MALA, ULA, sample
 from diffusion_course.samplers.base import NonFiniteStartError, UnsupportedDtypeError
 from diffusion_course.samplers.hmc import (DENSE_METRIC_MAX_DIM, Metric, MetricPrecisionError,
                                            MetricSizeError)
 from diffusion_course.samplers.nuts import NUTS
-from diffusion_course.samplers.problems import SamplerWarning, ebfmi
+from diffusion_course.samplers.problems import ebfmi
 from diffusion_course.samplers.targets import Gaussian, GaussianMixture, IllConditionedGaussian, NealsFunnel
 
 STD = Gaussian([0.0], [[1.0]])
-
-
-def _x0(chains, dim, seed=0, scale=1.0, dtype=torch.float64):
-    return scale * torch.randn(chains, dim, generator=torch.Generator().manual_seed(seed), dtype=dtype)
-
-
-def _run(*args, **kwargs):
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        res = sample(*args, **kwargs)
-    return res, [str(w.message) for w in caught if issubclass(w.category, SamplerWarning)]
 
 
 class HalfNormal:
@@ -38,7 +27,7 @@ class HalfNormal:
 
 
 def test_a_clean_run_warns_nothing_and_says_so_in_one_line():
-    res, caught = _run(HMC(), Gaussian([0.0, 1.0], torch.eye(2)), _x0(16, 2, seed=1), 400,
+    res, caught = sample_warned(HMC(), Gaussian([0.0, 1.0], torch.eye(2)), start_points(16, 2, seed=1), 400,
                        warmup=300, seed=2)
     assert caught == [] and res.problems == []
     line = res.summary_line
@@ -46,7 +35,7 @@ def test_a_clean_run_warns_nothing_and_says_so_in_one_line():
 
 
 def test_divergences_are_warned_about():
-    res, caught = _run(HMC(0.3, 10), NealsFunnel(10), _x0(32, 10, seed=3), 200, warmup=200, seed=4)
+    res, caught = sample_warned(HMC(0.3, 10), NealsFunnel(10), start_points(32, 10, seed=3), 200, warmup=200, seed=4)
     assert res.divergences > 0
     assert any("diverged" in c for c in caught)
 
@@ -54,7 +43,7 @@ def test_divergences_are_warned_about():
 def test_support_boundary_rejections_are_not_divergences():
     """MALA on a half-normal proposes below 0 often; those rejections are the right
     answer at the boundary, counted apart (29% of steps were called divergent before)."""
-    res, caught = _run(MALA(0.5), HalfNormal(), _x0(64, 1, seed=5).abs() + 0.1, 300, warmup=100,
+    res, caught = sample_warned(MALA(0.5), HalfNormal(), start_points(64, 1, seed=5).abs() + 0.1, 300, warmup=100,
                        seed=6)
     assert res.divergences == 0 and not any("diverged" in c for c in caught)
     assert res.extra["outside_support"].sum() > 0.05 * 300 * 64
@@ -64,12 +53,12 @@ def test_support_boundary_rejections_are_not_divergences():
 def test_unmixed_chains_warn_about_rhat():
     mix = GaussianMixture([[-6.0], [6.0]], torch.ones(2, 1, 1), [0.5, 0.5])
     x0 = torch.cat([torch.full((8, 1), -6.0), torch.full((8, 1), 6.0)]).double()
-    res, caught = _run(MALA(0.5), mix, x0, 200, warmup=100, seed=7)
+    res, caught = sample_warned(MALA(0.5), mix, x0, 200, warmup=100, seed=7)
     assert any("R-hat" in c for c in caught)
 
 
 def test_a_short_run_warns_about_tail_ess():
-    res, caught = _run(MALA(0.05), STD, _x0(2, 1, seed=8), 50, adapt=None, seed=9)
+    res, caught = sample_warned(MALA(0.05), STD, start_points(2, 1, seed=8), 50, adapt=None, seed=9)
     assert any("tail ESS" in c for c in caught)
 
 
@@ -85,11 +74,11 @@ def test_ula_beyond_its_stability_limit_is_flagged_and_counted():
     """On N(0, 1/100) (L = 100) ULA is stable only for h < 2 / 100; at h = 0.021 the
     chain explodes slowly with no non-finite number to stop it."""
     narrow = Gaussian([0.0], [[0.01]])
-    res, caught = _run(ULA(0.021), narrow, _x0(16, 1, seed=11, scale=0.1), 100, warmup=20,
+    res, caught = sample_warned(ULA(0.021), narrow, start_points(16, 1, seed=11, scale=0.1), 100, warmup=20,
                        adapt=None, seed=12)
     assert any("stability limit" in c for c in caught)
     assert res.extra["unstable_steps"] > 0 and "unstable steps" in res.summary_line
-    ok, caught = _run(ULA(0.005), narrow, _x0(16, 1, seed=11, scale=0.1), 100, warmup=20,
+    ok, caught = sample_warned(ULA(0.005), narrow, start_points(16, 1, seed=11, scale=0.1), 100, warmup=20,
                       adapt=None, seed=12)
     assert not any("stability" in c for c in caught) and ok.extra["unstable_steps"] == 0
 
@@ -97,7 +86,7 @@ def test_ula_beyond_its_stability_limit_is_flagged_and_counted():
 def test_ula_refuses_a_start_outside_the_support_and_stays_inside():
     with pytest.raises(NonFiniteStartError, match="x0"):
         sample(ULA(0.1), HalfNormal(), torch.tensor([[-1.0]], dtype=torch.float64), 5)
-    res, _ = _run(ULA(0.2), HalfNormal(), _x0(32, 1, seed=13).abs() + 0.1, 200, seed=14)
+    res, _ = sample_warned(ULA(0.2), HalfNormal(), start_points(32, 1, seed=13).abs() + 0.1, 200, seed=14)
     assert (res.samples > 0).all() and res.extra["outside_support"].sum() > 0
 
 
