@@ -13,6 +13,7 @@ import pytest
 import torch
 import yaml
 from conftest import SEED_OFFSET
+from render_scenes import dark_scene
 
 from diffusion_course.render import render
 from diffusion_course.render.bdpt import bdpt_dimension, bdpt_trace
@@ -38,19 +39,6 @@ def scene_of(name, res=16, max_depth=8, dtype=torch.float32):
 
 def seed(k):
     return k + SEED_OFFSET
-
-
-def dark_scene():
-    """A floor under a light facing up, the camera below the light's plane: b = 0."""
-    return scene_from_dict({
-        "camera": {"position": [0, 0.5, 3], "target": [0, 0, 0], "fov": 40, "resolution": [8, 8]},
-        "materials": {"white": {"type": "diffuse", "reflectance": 0.8}},
-        "shapes": [
-            {"type": "rectangle", "material": "white",
-             "to_world": [{"rotate": {"axis": [1, 0, 0], "angle": -90}}, {"scale": 4}]},
-            {"type": "rectangle", "material": "white", "emission": 5.0,          # faces up (+y)
-             "origin": [-0.3, 1.0, 0.3], "edge1": [0.6, 0, 0], "edge2": [0, 0, -0.6]}],
-        "render": {"max_depth": 4}})
 
 
 # -- the target -----------------------------------------------------------------------------

@@ -14,6 +14,7 @@ import pytest
 import torch
 import yaml
 from conftest import SEED_OFFSET
+from render_scenes import dark_scene
 
 from diffusion_course.render import render
 from diffusion_course.render.film import Integrator, get_integrator
@@ -41,19 +42,6 @@ def cornell(res=16, max_depth=8, radiance_scale=1.0, dtype=torch.float32, mcmc=N
     if mcmc is not None:
         d["render"]["mcmc"] = mcmc
     return scene_from_dict(d, dtype=dtype, name="cornell_box")
-
-
-def dark_scene():
-    """A floor under a light facing up, the camera below the light's plane: b = 0."""
-    return scene_from_dict({
-        "camera": {"position": [0, 0.5, 3], "target": [0, 0, 0], "fov": 40, "resolution": [8, 8]},
-        "materials": {"white": {"type": "diffuse", "reflectance": 0.8}},
-        "shapes": [
-            {"type": "rectangle", "material": "white",
-             "to_world": [{"rotate": {"axis": [1, 0, 0], "angle": -90}}, {"scale": 4}]},
-            {"type": "rectangle", "material": "white", "emission": 5.0,          # faces up (+y)
-             "origin": [-0.3, 1.0, 0.3], "edge1": [0.6, 0, 0], "edge2": [0, 0, -0.6]}],
-        "render": {"max_depth": 4}})
 
 
 def seed(k):
