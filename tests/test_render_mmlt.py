@@ -13,7 +13,7 @@ import pytest
 import torch
 import yaml
 from conftest import SEED_OFFSET
-from render_scenes import dark_scene
+from test_render_helpers import dark_scene
 
 from diffusion_course.render import render
 from diffusion_course.render.bdpt import bdpt_dimension, bdpt_trace
