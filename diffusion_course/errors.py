@@ -14,7 +14,7 @@ from typing import Iterable
 
 __all__ = ["EXIT_OK", "EXIT_INTERNAL", "EXIT_BAD_INPUT", "EXIT_DIVERGED", "EXIT_CHECKPOINT",
            "EXIT_CODES", "DivergenceError", "CheckpointError", "did_you_mean", "unknown_key",
-           "read_yaml"]
+           "check_at_least", "read_yaml"]
 
 EXIT_OK = 0
 EXIT_INTERNAL = 1      # an unexpected error (a bug): re-run with --debug for the traceback
@@ -60,6 +60,18 @@ def unknown_key(where: str, key: str, known: Iterable[str], what: str = "key") -
     hint = did_you_mean(key, known)
     return ValueError(f"{where + '.' if where else ''}{key}: unknown {what}{hint} (known: "
                       f"{', '.join(known)})")
+
+
+def check_at_least(config, bound, *names: str) -> None:
+    """The one message for a setting below its bound: ``name must be >= bound, got value``.
+
+    Checks the attributes ``names`` of ``config`` in order and raises a
+    ``ValueError`` for the first one below ``bound``.
+    """
+    for name in names:
+        value = getattr(config, name)
+        if value < bound:
+            raise ValueError(f"{name} must be >= {bound}, got {value}")
 
 
 def read_yaml(path: str | Path, what: str = "file") -> dict:

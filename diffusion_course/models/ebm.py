@@ -45,6 +45,7 @@ import torch
 import torch.distributed as dist
 from torch import nn
 
+from diffusion_course.errors import check_at_least
 from diffusion_course.metrics import density_grid
 from diffusion_course.models.ebm_eval import grid_metrics
 from diffusion_course.models.ebm_nets import MLPEnergy, QuadraticEnergy
@@ -114,9 +115,7 @@ class EnergyConfig:
     grid_reference: str | None = None
 
     def __post_init__(self) -> None:
-        for name in ("mcmc_steps", "buffer_size", "sample_steps"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        check_at_least(self, 1, "mcmc_steps", "buffer_size", "sample_steps")
         if any(h < 1 for h in self.hidden):
             raise ValueError(f"hidden must hold sizes >= 1, got {tuple(self.hidden)}")
         if not (math.isfinite(self.step_size) and self.step_size > 0):
@@ -126,14 +125,11 @@ class EnergyConfig:
                              f"got {self.noise_scale} with sampler {self.sampler}")
         if not 0.0 <= self.reinit_prob <= 1.0:
             raise ValueError(f"reinit_prob must be in [0, 1], got {self.reinit_prob}")
-        if self.num_negatives < 0:
-            raise ValueError(f"num_negatives must be >= 0, got {self.num_negatives}")
+        check_at_least(self, 0, "num_negatives")
         lo, hi = self.init_range if len(self.init_range) == 2 else (0.0, -1.0)
         if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
             raise ValueError(f"init_range must be [lo, hi] with lo < hi, got {list(self.init_range)}")
-        for name in ("energy_reg", "score_clip", "min_accept"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        check_at_least(self, 0, "energy_reg", "score_clip", "min_accept")
         if not self.max_energy > 0:
             raise ValueError(f"max_energy must be > 0, got {self.max_energy}")
         if self.grid_resolution < 2:

@@ -30,7 +30,7 @@ from typing import Any, Literal
 import yaml
 
 from diffusion_course.data import DataConfig
-from diffusion_course.errors import read_yaml, unknown_key
+from diffusion_course.errors import check_at_least, read_yaml, unknown_key
 from diffusion_course.models.registry import resolve_model
 
 __all__ = [
@@ -100,18 +100,12 @@ class TrainConfig:
     keep_checkpoints: int = 2
 
     def __post_init__(self) -> None:
-        for name in ("steps", "batch_size", "eval_every", "checkpoint_every", "eval_batch_size",
-                     "divergence_patience", "keep_checkpoints"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        for name in ("warmup_steps", "eval_size", "fid_samples"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        check_at_least(self, 1, "steps", "batch_size", "eval_every", "checkpoint_every",
+                       "eval_batch_size", "divergence_patience", "keep_checkpoints")
+        check_at_least(self, 0, "warmup_steps", "eval_size", "fid_samples")
         if not self.lr > 0:
             raise ValueError(f"lr must be > 0, got {self.lr}")
-        if self.weight_decay < 0 or self.grad_clip < 0:
-            bad = "weight_decay" if self.weight_decay < 0 else "grad_clip"
-            raise ValueError(f"{bad} must be >= 0, got {getattr(self, bad)}")
+        check_at_least(self, 0, "weight_decay", "grad_clip")
         if self.divergence_sigmas < 0:
             raise ValueError(f"divergence_sigmas must be >= 0 (0: off), got {self.divergence_sigmas}")
         if not 0.0 <= self.lr_final_ratio <= 1.0:

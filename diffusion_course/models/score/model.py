@@ -20,6 +20,7 @@ from typing import Literal
 import torch
 from torch import nn
 
+from diffusion_course.errors import check_at_least
 from diffusion_course.models.diffusion.denoiser import Denoiser
 from diffusion_course.models.parameterisation import expand
 
@@ -83,16 +84,9 @@ class ScoreConfig:
             raise ValueError(f"t_min must be 0 (the SDE's default) or in (0, 1), got {self.t_min}")
         if self.levels == 1 or self.levels < 0:
             raise ValueError(f"levels must be 0 (continuous time) or >= 2, got {self.levels}")
-        if self.num_projections < 1:
-            raise ValueError(f"num_projections must be >= 1, got {self.num_projections}")
-        if self.nfe < 1:
-            raise ValueError(f"nfe must be >= 1, got {self.nfe}")
-        if self.snr < 0:
-            raise ValueError(f"snr must be >= 0, got {self.snr}")
-        if self.corrector_steps < 0 or self.steps_per_level < 1:
-            bad = "corrector_steps" if self.corrector_steps < 0 else "steps_per_level"
-            raise ValueError(f"{bad} must be >= {0 if bad == 'corrector_steps' else 1}, "
-                             f"got {getattr(self, bad)}")
+        check_at_least(self, 1, "num_projections", "nfe")
+        check_at_least(self, 0, "snr", "corrector_steps")
+        check_at_least(self, 1, "steps_per_level")
         if not self.langevin_eps > 0:
             raise ValueError(f"langevin_eps must be > 0, got {self.langevin_eps}")
         if self.data_levels == 1 or self.data_levels < 0:
