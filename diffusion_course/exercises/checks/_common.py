@@ -58,3 +58,22 @@ def last_draw_moments(kernel, chains=2000, steps=300, seed=0):
     z = r.samples[-1, :, 0]
     return {"mean": z.mean().item(), "var": z.var().item(), "n": chains}
 '''
+
+
+def furnace_scene(max_depth: int) -> str:
+    """Script lines that build ``scene``: a white furnace (albedo 0.5, Le = 1) around the camera.
+
+    Its radiance is ``(1 - 0.5 ** max_depth) / 0.5`` along every ray, for a
+    renderer's integration check in ``ctx.overlaid``.
+    """
+    return f'''
+import json, torch
+from diffusion_course.render.film import get_integrator
+from diffusion_course.render.loader import scene_from_dict
+scene = scene_from_dict({{
+    "camera": {{"position": [0.1, -0.2, 0.05], "target": [1, 0.3, 0.2], "fov": 70, "resolution": [8, 8]}},
+    "materials": {{"m": {{"type": "diffuse", "reflectance": 0.5}}}},
+    "shapes": [{{"type": "sphere", "center": [0, 0, 0], "radius": 1.0, "material": "m",
+                "flip": True, "emission": 1.0}}],
+    "render": {{"max_depth": {max_depth}, "rr_depth": 3}}}})
+'''

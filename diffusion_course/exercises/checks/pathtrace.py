@@ -7,7 +7,7 @@ import math
 import torch
 
 from . import check
-from ._common import EXACT, rand
+from ._common import EXACT, furnace_scene, rand
 
 S = "diffusion_course.render.sampling"
 M = "diffusion_course.render.mis"
@@ -104,16 +104,7 @@ def roulette_unbiased(ctx):
 @check("pathtrace.3", "integration")
 def white_furnace(ctx):
     """The real path tracer with NEE + MIS (all three steps) in a white furnace: Le / (1 - rho)."""
-    r = ctx.overlaid('''
-import json, torch
-from diffusion_course.render.film import get_integrator
-from diffusion_course.render.loader import scene_from_dict
-scene = scene_from_dict({
-    "camera": {"position": [0.1, -0.2, 0.05], "target": [1, 0.3, 0.2], "fov": 70, "resolution": [8, 8]},
-    "materials": {"m": {"type": "diffuse", "reflectance": 0.5}},
-    "shapes": [{"type": "sphere", "center": [0, 0, 0], "radius": 1.0, "material": "m",
-                "flip": True, "emission": 1.0}],
-    "render": {"max_depth": 40, "rr_depth": 3}})
+    r = ctx.overlaid(furnace_scene(40) + '''
 integ = get_integrator("path_mis")
 n = 20000
 u = torch.rand(n, integ.dimension(scene), generator=torch.Generator().manual_seed(7))

@@ -8,7 +8,7 @@ import torch
 
 from ..runner import Failure
 from . import check
-from ._common import EXACT, rand
+from ._common import EXACT, furnace_scene, rand
 
 P = "diffusion_course.render.pss"
 M = "diffusion_course.render.pssmlt"
@@ -165,19 +165,11 @@ def white_furnace_pssmlt(ctx):
     radiance within its own standard error; the image's mean is b (every splat
     carries luminance 1), and the chains only move it over the film.
     """
-    r = ctx.overlaid('''
-import json, warnings, torch
-from diffusion_course.render.film import get_integrator
-from diffusion_course.render.loader import scene_from_dict
+    r = ctx.overlaid(furnace_scene(12) + '''
+import warnings
 from diffusion_course.render.pss_kernels import MCMCOptions
 from diffusion_course.render.pssmlt import render_markov
 from diffusion_course.render.pss import luminance
-scene = scene_from_dict({
-    "camera": {"position": [0.1, -0.2, 0.05], "target": [1, 0.3, 0.2], "fov": 70, "resolution": [8, 8]},
-    "materials": {"m": {"type": "diffuse", "reflectance": 0.5}},
-    "shapes": [{"type": "sphere", "center": [0, 0, 0], "radius": 1.0, "material": "m",
-                "flip": True, "emission": 1.0}],
-    "render": {"max_depth": 12, "rr_depth": 3}})
 with warnings.catch_warnings():
     warnings.simplefilter("ignore")
     res = render_markov(scene, get_integrator("pssmlt"), spp=4,
