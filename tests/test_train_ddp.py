@@ -27,6 +27,21 @@ ROOT = Path(__file__).resolve().parent.parent
 if str(ROOT / "tests") not in sys.path:
     sys.path.insert(0, str(ROOT / "tests"))
 
+TORCHRUN = (shutil.which("torchrun", path=str(Path(sys.executable).parent))
+            or shutil.which("torchrun"))
+needs_torchrun = pytest.mark.skipif(TORCHRUN is None, reason="torchrun not installed")
+
+
+def _train_on_two_processes(cfg_path, pythonpath):
+    """``scripts/train.py --config cfg_path`` under torchrun with 2 processes; it must succeed."""
+    env = {**os.environ, "OMP_NUM_THREADS": "1",
+           "PYTHONPATH": os.pathsep.join(str(p) for p in pythonpath)}
+    proc = subprocess.run(
+        [TORCHRUN, "--standalone", "--nnodes=1", "--nproc_per_node=2",
+         str(ROOT / "scripts" / "train.py"), "--config", str(cfg_path)],
+        env=env, capture_output=True, text=True, timeout=240)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+
 
 @dataclass
 class LinearAutoencoderConfig:
@@ -68,20 +83,12 @@ def _config(out_dir):
             "out_dir": str(out_dir)}
 
 
-@pytest.mark.skipif(shutil.which("torchrun", path=str(Path(sys.executable).parent)) is None
-                    and shutil.which("torchrun") is None, reason="torchrun not installed")
+@needs_torchrun
 def test_two_processes_match_one(tmp_path):
     single = train(build_config(_config(tmp_path / "single")))
     cfg_path = tmp_path / "ddp.yaml"
     cfg_path.write_text(yaml.safe_dump(_config(tmp_path / "ddp")))
-    torchrun = shutil.which("torchrun", path=str(Path(sys.executable).parent)) or "torchrun"
-    env = {**os.environ, "OMP_NUM_THREADS": "1",
-           "PYTHONPATH": os.pathsep.join([str(ROOT / "tests"), str(ROOT)])}
-    proc = subprocess.run(
-        [torchrun, "--standalone", "--nnodes=1", "--nproc_per_node=2",
-         str(ROOT / "scripts" / "train.py"), "--config", str(cfg_path)],
-        env=env, capture_output=True, text=True, timeout=240)
-    assert proc.returncode == 0, proc.stderr[-3000:]
+    _train_on_two_processes(cfg_path, [ROOT / "tests", ROOT])
     ddp = load_checkpoint(tmp_path / "ddp" / "checkpoint.pt")
     assert ddp["step"] == 12
     for key, value in single.model.state_dict().items():
@@ -103,8 +110,7 @@ def _ebm_config(out_dir):
             "out_dir": str(out_dir)}
 
 
-@pytest.mark.skipif(shutil.which("torchrun", path=str(Path(sys.executable).parent)) is None
-                    and shutil.which("torchrun") is None, reason="torchrun not installed")
+@needs_torchrun
 def test_rank_1_replay_buffer_writes_survive(tmp_path):
     """DDP broadcasts rank 0's module buffers at every forward; the EBM shares its replay
     writes on purpose, so the checkpoint's buffer holds the rows rank 1 drew as well."""
@@ -114,13 +120,7 @@ def test_rank_1_replay_buffer_writes_survive(tmp_path):
     raw = _ebm_config(tmp_path / "ddp")
     cfg_path = tmp_path / "ebm.yaml"
     cfg_path.write_text(yaml.safe_dump(raw))
-    torchrun = shutil.which("torchrun", path=str(Path(sys.executable).parent)) or "torchrun"
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}
-    proc = subprocess.run(
-        [torchrun, "--standalone", "--nnodes=1", "--nproc_per_node=2",
-         str(ROOT / "scripts" / "train.py"), "--config", str(cfg_path)],
-        env=env, capture_output=True, text=True, timeout=240)
-    assert proc.returncode == 0, proc.stderr[-3000:]
+    _train_on_two_processes(cfg_path, [ROOT])
     replay = load_checkpoint(tmp_path / "ddp" / "checkpoint.pt")["model"]["replay"]
 
     # the rows each rank drew: the loop seeds the global generator with (seed, 4, step,
