@@ -33,7 +33,6 @@ giving ``L = ceil(t / h)`` leapfrog steps, shared by all chains.
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import math
 from dataclasses import dataclass, field
@@ -42,7 +41,7 @@ from typing import Any
 import torch
 
 from .base import State, check_step_size
-from .hmc import HMC, Metric, one_leapfrog_hmc
+from .hmc import HMC, Metric, copied_with, one_leapfrog_hmc
 from .trajectory import scalar_step, whitened_scale
 
 
@@ -175,9 +174,7 @@ class ChEESHMC:
 
     def with_step_size(self, step_size) -> "ChEESHMC":
         check_step_size(step_size)
-        new = copy.copy(self)
-        object.__setattr__(new, "step_size", step_size)
-        return new
+        return copied_with(self, step_size=step_size)
 
     @property
     def length(self) -> float:
@@ -185,9 +182,7 @@ class ChEESHMC:
         return scalar_step(self.step_size) if self.trajectory_length is None else self.trajectory_length
 
     def with_trajectory_length(self, length: float) -> "ChEESHMC":
-        new = copy.copy(self)
-        object.__setattr__(new, "trajectory_length", float(length))
-        return new
+        return copied_with(self, trajectory_length=float(length))
 
     def with_inverse_mass(self, inverse_mass) -> "ChEESHMC":
         return dataclasses.replace(self, inverse_mass=inverse_mass)

@@ -142,6 +142,19 @@ class Metric:
 # The kernel
 
 
+def copied_with(kernel, **changes):
+    """A shallow copy of the frozen dataclass ``kernel`` with ``changes`` set.
+
+    Skips ``__post_init__``, so the metric's factorization is not recomputed
+    (the warm-up changes the step at every iteration); the caller checks the
+    new values.
+    """
+    new = copy.copy(kernel)
+    for name, value in changes.items():
+        object.__setattr__(new, name, value)
+    return new
+
+
 def metric_start(x: torch.Tensor, target, metric: Metric, kernel: str) -> State:
     """The checked start of a kernel on ``metric``: log p and its score at ``x: (chains, dim)``.
 
@@ -240,24 +253,17 @@ class HMC:
         not recomputed at every warm-up iteration.
         """
         check_step_size(step_size)
-        new = copy.copy(self)
-        object.__setattr__(new, "step_size", step_size)
-        return new
+        return copied_with(self, step_size=step_size)
 
     def with_num_leapfrog(self, num_leapfrog: int) -> "HMC":
-        new = copy.copy(self)
-        object.__setattr__(new, "num_leapfrog", int(num_leapfrog))
-        return new
+        return copied_with(self, num_leapfrog=int(num_leapfrog))
 
     def with_inverse_mass(self, inverse_mass) -> "HMC":
         return dataclasses.replace(self, inverse_mass=inverse_mass)
 
     def trial_kernel(self) -> "HMC":
         """One unjittered leapfrog with this step and metric: the step-size search's trial."""
-        new = copy.copy(self)
-        object.__setattr__(new, "num_leapfrog", 1)
-        object.__setattr__(new, "jitter", 0.0)
-        return new
+        return copied_with(self, num_leapfrog=1, jitter=0.0)
 
     def trajectory_adapter(self, num_warmup: int, windows):
         """The warm-up adapter for ``num_leapfrog=None`` (else ``None``)."""
@@ -329,5 +335,5 @@ def hmc_proposal(x, p, grad_fn, step_size, num_steps, velocity=lambda p: p):
     #: raise NotImplementedError("hmc.2")
 
 
-__all__ = ["HMC", "Metric", "hmc_proposal", "metric_start", "one_leapfrog_hmc", "MetricSizeError", "MetricPrecisionError",
+__all__ = ["HMC", "Metric", "hmc_proposal", "copied_with", "metric_start", "one_leapfrog_hmc", "MetricSizeError", "MetricPrecisionError",
            "DENSE_METRIC_MAX_DIM", "check_dense_size"]

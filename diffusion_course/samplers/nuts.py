@@ -31,7 +31,6 @@ tree's leaves of min(1, exp(H0 - H)).
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import math
 from dataclasses import dataclass, field
@@ -40,7 +39,7 @@ from typing import Any, NamedTuple
 import torch
 
 from .base import (Info, State, check_step_size, outside_support)
-from .hmc import HMC, Metric, metric_start, one_leapfrog_hmc
+from .hmc import HMC, Metric, copied_with, metric_start, one_leapfrog_hmc
 from .integrators import leapfrog
 from .targets import log_prob_and_score
 
@@ -246,9 +245,7 @@ class NUTS:
 
     def with_step_size(self, step_size) -> "NUTS":
         check_step_size(step_size)
-        new = copy.copy(self)
-        object.__setattr__(new, "step_size", step_size)
-        return new
+        return copied_with(self, step_size=step_size)
 
     def with_inverse_mass(self, inverse_mass) -> "NUTS":
         return dataclasses.replace(self, inverse_mass=inverse_mass)
