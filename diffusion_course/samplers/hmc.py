@@ -142,6 +142,49 @@ class Metric:
 # The kernel
 
 
+def copied_with(kernel, **changes):
+    """A shallow copy of the frozen dataclass ``kernel`` with ``changes`` set.
+
+    Skips ``__post_init__``, so the metric's factorization is not recomputed
+    (the warm-up changes the step at every iteration); the caller checks the
+    new values.
+    """
+    new = copy.copy(kernel)
+    for name, value in changes.items():
+        object.__setattr__(new, name, value)
+    return new
+
+
+def metric_start(x: torch.Tensor, target, metric: Metric, kernel: str) -> State:
+    """The checked start of a kernel on ``metric``: log p and its score at ``x: (chains, dim)``.
+
+    ``x`` must be finite with as many columns as the metric, and log p and its
+    score finite there; ``kernel`` names the caller in the error for a target
+    without ``log_prob``.
+    """
+    require_log_prob(target, kernel)
+    check_positions(x, "x")
+    metric.check_dim(x.shape[1])
+    lp, s = log_prob_and_score(target, x)
+    check_initial_log_prob(lp, "x")
+    check_initial_score(s, "x")
+    return State(x=x, log_prob=lp, score=s)
+
+
+def one_leapfrog_hmc(step_size, inverse_mass, metric: Metric,
+                     divergence_threshold: float = 1000.0) -> "HMC":
+    """HMC with one unjittered leapfrog of ``step_size`` on an existing ``metric``.
+
+    The trial of the step-size search, and ChEES's transition: it shares the
+    metric (``inverse_mass`` its matrix) instead of factorizing it again.
+    """
+    hmc = HMC(step_size=step_size, num_leapfrog=1, jitter=0.0,
+              divergence_threshold=divergence_threshold)
+    object.__setattr__(hmc, "inverse_mass", inverse_mass)
+    object.__setattr__(hmc, "metric", metric)
+    return hmc
+
+
 @dataclass(frozen=True)
 class HMC:
     """Hamiltonian Monte Carlo with a fixed (or warm-up adapted) number of leapfrog steps.
@@ -210,24 +253,17 @@ class HMC:
         not recomputed at every warm-up iteration.
         """
         check_step_size(step_size)
-        new = copy.copy(self)
-        object.__setattr__(new, "step_size", step_size)
-        return new
+        return copied_with(self, step_size=step_size)
 
     def with_num_leapfrog(self, num_leapfrog: int) -> "HMC":
-        new = copy.copy(self)
-        object.__setattr__(new, "num_leapfrog", int(num_leapfrog))
-        return new
+        return copied_with(self, num_leapfrog=int(num_leapfrog))
 
     def with_inverse_mass(self, inverse_mass) -> "HMC":
         return dataclasses.replace(self, inverse_mass=inverse_mass)
 
     def trial_kernel(self) -> "HMC":
         """One unjittered leapfrog with this step and metric: the step-size search's trial."""
-        new = copy.copy(self)
-        object.__setattr__(new, "num_leapfrog", 1)
-        object.__setattr__(new, "jitter", 0.0)
-        return new
+        return copied_with(self, num_leapfrog=1, jitter=0.0)
 
     def trajectory_adapter(self, num_warmup: int, windows):
         """The warm-up adapter for ``num_leapfrog=None`` (else ``None``)."""
@@ -235,13 +271,7 @@ class HMC:
 
     def init(self, x: torch.Tensor, target) -> State:
         """Cache log p and its score at ``x: (chains, dim)``."""
-        require_log_prob(target, type(self).__name__)
-        check_positions(x, "x")
-        self.metric.check_dim(x.shape[1])
-        lp, s = log_prob_and_score(target, x)
-        check_initial_log_prob(lp, "x")
-        check_initial_score(s, "x")
-        return State(x=x, log_prob=lp, score=s)
+        return metric_start(x, target, self.metric, type(self).__name__)
 
     def _step_sizes(self, x, generator):
         """h, or per chain ``h * (1 + jitter * (2u - 1))`` drawn directly as a uniform, ``(chains, 1)``."""
@@ -305,5 +335,5 @@ def hmc_proposal(x, p, grad_fn, step_size, num_steps, velocity=lambda p: p):
     #: raise NotImplementedError("hmc.2")
 
 
-__all__ = ["HMC", "Metric", "hmc_proposal", "MetricSizeError", "MetricPrecisionError",
+__all__ = ["HMC", "Metric", "hmc_proposal", "copied_with", "metric_start", "one_leapfrog_hmc", "MetricSizeError", "MetricPrecisionError",
            "DENSE_METRIC_MAX_DIM", "check_dense_size"]
