@@ -51,7 +51,7 @@ def compose_step(base, factor):
 
 def find_reasonable_step_size(kernel, state, target, generator, target_accept: float, base=None,
                               initial: torch.Tensor | None = None,
-                              max_iters: int = 60) -> torch.Tensor:
+                              max_iters: int = 60, any_active=None) -> torch.Tensor:
     """Per chain, double or halve the step until acceptance crosses ``target_accept``.
 
     Trials use a one-leapfrog HMC (cheap, as in Stan; the kernel's
@@ -60,6 +60,9 @@ def find_reasonable_step_size(kernel, state, target, generator, target_accept: f
     Args:
         base: the base step (``kernel.step_size`` when ``None``).
         initial: ``(chains,)`` starting factors (ones when ``None``).
+        any_active: ``mask -> bool``, whether any chain is still searching
+            (``mask.any()`` when ``None``; across processes, over all ranks,
+            so every rank runs as many trials as one process would).
     Returns:
         ``(chains,)`` factors on ``base``.
     """
@@ -76,7 +79,7 @@ def find_reasonable_step_size(kernel, state, target, generator, target_accept: f
         if direction is None:
             direction = up
         active &= direction == up  # a chain is done once its acceptance crosses the target
-        if not active.any():
+        if not (active.any() if any_active is None else any_active(active)):
             break
         h = torch.where(active, torch.where(direction, 2.0 * h, 0.5 * h), h)
     return h
@@ -121,9 +124,14 @@ class DualAveraging:
         """The averaged steps ``(chains,)``."""
         return torch.exp(self.log_h_bar if self.t > 0 else self.log_h)
 
-    def pooled(self) -> float:
-        """One step for all chains: the median of the averaged steps, in log."""
-        return math.exp(torch.log(self.final).median().item())
+    def pooled(self, final: torch.Tensor | None = None) -> float:
+        """One step for all chains: the median of the averaged steps, in log.
+
+        final: the averaged steps of all chains when this object holds only
+        some of them (``(all chains,)``; ``self.final`` when ``None``).
+        """
+        final = self.final if final is None else final
+        return math.exp(torch.log(final).median().item())
 
 
 # ---------------------------------------------------------------------------

@@ -7,6 +7,7 @@ chain, and is never carried from step to step.
 
 from __future__ import annotations
 
+import contextlib
 import math
 from dataclasses import dataclass
 
@@ -146,6 +147,48 @@ def divergence_mask(energy_error: torch.Tensor, threshold: float = 1000.0) -> to
     return ~(energy_error <= threshold)
 
 
+# ---------------------------------------------------------------------------
+# Noise for a slice of the chains
+#
+# A run split over processes (``sample(..., distributed=True)``) must draw the
+# same numbers as one process holding every chain. Each rank therefore draws
+# the full ``(all chains, ...)`` tensor from the shared-seed generator and keeps
+# its own rows: exact, and cheap next to the gradients the rows pay for (noise
+# is one ``randn`` per chain and coordinate, a gradient is a whole target
+# evaluation). ``None`` (one process) leaves every draw as it is.
+_CHAIN_SLICE: tuple[int, int, int] | None = None
+
+
+@contextlib.contextmanager
+def chain_slice(start: int, stop: int, total: int):
+    """Within the block, kernels hold chains ``start:stop`` of ``total``; noise is drawn for all."""
+    global _CHAIN_SLICE
+    previous, _CHAIN_SLICE = _CHAIN_SLICE, (int(start), int(stop), int(total))
+    try:
+        yield
+    finally:
+        _CHAIN_SLICE = previous
+
+
+def all_chains(n: int) -> int:
+    """The chain count to draw noise for, given this process holds ``n`` chains."""
+    return n if _CHAIN_SLICE is None else _CHAIN_SLICE[2]
+
+
+def own_chains(t: torch.Tensor, dim: int = 0) -> torch.Tensor:
+    """This process's rows (along ``dim``) of a tensor drawn for ``all_chains``."""
+    if _CHAIN_SLICE is None:
+        return t
+    start, stop, _ = _CHAIN_SLICE
+    return t.narrow(dim, start, stop - start)
+
+
+def uniform(x: torch.Tensor, generator) -> torch.Tensor:
+    """U(0, 1) per chain, ``(chains,)``, typed and placed like ``x``: the Metropolis coins."""
+    u = torch.rand(all_chains(x.shape[0]), generator=generator, dtype=x.dtype, device=x.device)
+    return own_chains(u)
+
+
 def standard_normal(x: torch.Tensor, generator) -> torch.Tensor:
     """N(0, I) noise shaped, typed and placed like ``x``: ``(chains, dim)``.
 
@@ -155,10 +198,12 @@ def standard_normal(x: torch.Tensor, generator) -> torch.Tensor:
     than a cheap target's gradient, and 24-bit noise lies far below any chain's
     Monte Carlo error. Ground-truth ``sample`` methods of targets stay float64.
     """
-    return torch.randn(x.shape, generator=generator, dtype=torch.float32,
-                       device=x.device).to(x.dtype)
+    shape = (all_chains(x.shape[0]),) + tuple(x.shape[1:])
+    z = torch.randn(shape, generator=generator, dtype=torch.float32, device=x.device)
+    return own_chains(z).to(x.dtype)
 
 
 __all__ = ["State", "Info", "UnsupportedDtypeError", "NonFiniteStartError", "check_positions",
            "check_initial_log_prob", "check_initial_score", "check_step_size", "outside_support",
-           "divergence_mask", "standard_normal"]
+           "divergence_mask", "standard_normal", "uniform", "chain_slice", "all_chains",
+           "own_chains"]

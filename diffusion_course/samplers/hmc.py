@@ -17,7 +17,8 @@ from typing import Any
 import torch
 
 from .base import (Info, State, check_initial_log_prob, check_initial_score, check_positions,
-                   check_step_size, divergence_mask, outside_support, standard_normal)
+                   check_step_size, divergence_mask, outside_support, standard_normal,
+                   all_chains, own_chains, uniform)
 from .integrators import leapfrog
 from .rules import metropolis_accept, metropolis_log_ratio, select
 from .targets import log_prob_and_score, require_log_prob, score
@@ -248,8 +249,8 @@ class HMC:
         if self.jitter == 0.0:
             return self.step_size
         j = self.jitter
-        u = torch.empty(x.shape[0], 1, dtype=x.dtype, device=x.device)
-        return u.uniform_(1.0 - j, 1.0 + j, generator=generator) * self.step_size
+        u = torch.empty(all_chains(x.shape[0]), 1, dtype=x.dtype, device=x.device)
+        return own_chains(u.uniform_(1.0 - j, 1.0 + j, generator=generator)) * self.step_size
 
     def transition(self, state: State, target, generator, num_leapfrog: int, h):
         """An HMC transition of ``num_leapfrog`` steps of size ``h`` (float or ``(chains, 1)``).
@@ -274,7 +275,7 @@ class HMC:
         #: # against start (x, k0 = K(p0)).
         #: raise NotImplementedError("hmc.3")
         energy_error = -log_ratio  # H(end) - H(start)
-        log_u = torch.log(torch.rand(x.shape[0], generator=generator, dtype=x.dtype, device=x.device))
+        log_u = torch.log(uniform(x, generator))
         accepted, accept_prob = metropolis_accept(log_ratio, log_u)
         new = State(x=select(accepted, y, x), log_prob=torch.where(accepted, lp_y, state.log_prob),
                     score=select(accepted, s_y, state.score), step=state.step + 1)

@@ -22,7 +22,8 @@ from typing import Any
 import torch
 
 from .base import (Info, State, check_initial_log_prob, check_initial_score, check_positions,
-                   check_step_size, divergence_mask, outside_support, standard_normal)
+                   check_step_size, divergence_mask, outside_support, standard_normal,
+                   uniform)
 from .rules import (
     langevin_log_density,
     langevin_update,
@@ -153,7 +154,7 @@ class MALA(_StepSized):
         ### END SOLUTION
         #: # TODO(langevin.3): the MH log ratio with the Langevin proposal's Hastings term.
         #: raise NotImplementedError("langevin.3")
-        log_u = torch.log(torch.rand(x.shape[0], generator=generator, dtype=x.dtype, device=x.device))
+        log_u = torch.log(uniform(x, generator))
         accepted, accept_prob = metropolis_accept(log_ratio, log_u)
         new = State(x=select(accepted, y, x), log_prob=torch.where(accepted, lp_y, state.log_prob),
                     score=select(accepted, s_y, state.score), step=state.step + 1)

@@ -23,7 +23,7 @@ from typing import Any
 import torch
 
 from .base import (Info, State, check_initial_log_prob, check_positions, check_step_size,
-                   standard_normal)
+                   standard_normal, uniform)
 from .rules import metropolis_accept, metropolis_log_ratio, select
 from .targets import require_log_prob
 
@@ -84,7 +84,7 @@ def _mh_step(proposal, log_q, state: State, target, generator):
         log_ratio = metropolis_log_ratio(lp_y, state.log_prob)
     else:                   # Hastings: log q(x | y) - log q(y | x)
         log_ratio = metropolis_log_ratio(lp_y, state.log_prob, log_q(x, y), log_q(y, x))
-    log_u = torch.log(torch.rand(x.shape[0], generator=generator, dtype=x.dtype, device=x.device))
+    log_u = torch.log(uniform(x, generator))
     accepted, accept_prob = metropolis_accept(log_ratio, log_u)
     new = State(x=select(accepted, y, x), log_prob=torch.where(accepted, lp_y, state.log_prob),
                 step=state.step + 1)

@@ -16,6 +16,7 @@ on ``result.problems``, and ``result.summary_line`` says the run in one line.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import time
 from dataclasses import dataclass, field
@@ -32,7 +33,8 @@ from .adaptation import (
     find_reasonable_step_size,
     stan_windows,
 )
-from .base import State, check_positions
+from .base import State, chain_slice, check_positions
+from .distributed import ChainSplit
 from .hmc import check_dense_size
 from .problems import diagnose, summary_line, warn
 
@@ -156,8 +158,13 @@ def _sync(x: torch.Tensor) -> None:
         torch.cuda.synchronize(x.device)
 
 
-def _warmup(kernel, target, state, num_warmup, adapt, generator, bar, callback):
-    """Run ``num_warmup`` adaptive steps; return the tuned kernel, state, counts and records."""
+def _warmup(kernel, target, state, num_warmup, adapt, generator, bar, callback, split=None):
+    """Run ``num_warmup`` adaptive steps; return the tuned kernel, state, counts and records.
+
+    ``split``: a ``distributed.ChainSplit`` when the chains lie across processes;
+    what is pooled over chains is then pooled over all of them.
+    """
+    any_active = split.any if split is not None else None
     grads, divergences, records = 0, 0, {}
     da, base = None, getattr(kernel, "step_size", None)
     # Kernels whose batched cost is set by the slowest chain (NUTS: the deepest tree)
@@ -166,7 +173,8 @@ def _warmup(kernel, target, state, num_warmup, adapt, generator, bar, callback):
     pooled = getattr(kernel, "pooled_warmup_step", False)
     pool = (lambda f: f.log().median().exp().reshape(1)) if pooled else (lambda f: f)
     if adapt is not None and adapt.step_size and num_warmup > 0:
-        h = pool(find_reasonable_step_size(kernel, state, target, generator, adapt.target_accept))
+        h = pool(find_reasonable_step_size(kernel, state, target, generator, adapt.target_accept,
+                                           any_active=any_active))
         kernel = kernel.with_step_size(compose_step(base, h))
         da = DualAveraging(adapt.target_accept, h)
     windows = stan_windows(num_warmup) if adapt is not None and adapt.mass else []
@@ -194,24 +202,28 @@ def _warmup(kernel, target, state, num_warmup, adapt, generator, bar, callback):
             h = da.update(accept.mean().reshape(1) if pooled else accept).to(state.x)
             kernel = kernel.with_step_size(compose_step(base, h))
         if estimator is not None and in_window(i):
-            estimator.add(state.x)
+            estimator.add(state.x if split is None else split.all_gather(state.x))
         if estimator is not None and (i + 1) in window_ends:
             kernel = kernel.with_inverse_mass(estimator.inverse_mass().to(state.x.dtype))
             state = kernel.init(state.x, target)  # re-validate against the new metric
             estimator.reset()
             if da is not None:
                 h = pool(find_reasonable_step_size(kernel, state, target, generator,
-                                                   adapt.target_accept, base=base, initial=h))
+                                                   adapt.target_accept, base=base, initial=h,
+                                                   any_active=any_active))
                 kernel = kernel.with_step_size(compose_step(base, h))
                 da.restart(h)
         if callback is not None:
             callback({"phase": "warmup", "iteration": i, "state": state, "info": info})
         bar.update(1)
     if da is not None:
-        kernel = kernel.with_step_size(compose_step(base, da.pooled()))
+        kernel = kernel.with_step_size(compose_step(base, da.pooled(
+            None if split is None else split.all_gather(da.final))))
     if adapter is not None:
         kernel = adapter.finish(kernel)
         records["trajectory"] = adapter.record
+    if split is not None:
+        lipschitz, unstable = split.reduce(lipschitz, "max"), int(split.reduce(unstable))
     if num_warmup and lipschitz:
         records["warmup_lipschitz"], records["warmup_unstable"] = lipschitz, unstable
     return kernel, state, grads, divergences, records
@@ -236,6 +248,38 @@ class _ExtraRecorder:
                 self.store[key][i] = value
 
 
+def _check_distributable(kernel) -> None:
+    """Refuse kernels whose draws or adaptation a chain split would change."""
+    name = type(kernel).__name__
+    if getattr(kernel, "pooled_warmup_step", False):
+        raise ValueError(f"distributed=True: {name} builds trees whose length depends on every "
+                         "chain; it is not supported across processes")
+    make_adapter = getattr(kernel, "trajectory_adapter", None)
+    if make_adapter is not None and make_adapter(1, []) is not None:
+        hint = " (give HMC a num_leapfrog)" if name == "HMC" else ""
+        raise ValueError(f"distributed=True: {name}'s trajectory adaptation is not pooled across "
+                         f"processes{hint}")
+
+
+def _gather(split, draws, accept, energy, divergent, mean, var, state, stamps, grads_at, extra):
+    """Collect every rank's chains on rank 0 (``None`` elsewhere), in chain order."""
+    g = split.gather
+    device = accept.device
+    per_rank = split.stack(torch.as_tensor(stamps, device=device))
+    grads_by_rank = split.stack(torch.as_tensor(grads_at, device=device))
+    tensors = {k: (g(v, 1) if isinstance(v, torch.Tensor) and v.dim() >= 2 else v)
+               for k, v in extra.items()}
+    state = State(x=g(state.x), log_prob=None if state.log_prob is None else g(state.log_prob),
+                  score=None if state.score is None else g(state.score), step=state.step)
+    out = (None if draws is None else g(draws, 1), g(accept, 1), g(energy, 1), g(divergent, 1),
+           g(mean), g(var), state)
+    if split.rank != 0:
+        return out + (None, None, None)
+    tensors["rank_timestamps"] = per_rank.cpu().numpy()
+    return out + (per_rank.max(0).values.cpu().numpy(),
+                  grads_by_rank.sum(0).cpu().numpy(), tensors)
+
+
 # ---------------------------------------------------------------------------
 # The loop
 
@@ -243,7 +287,7 @@ class _ExtraRecorder:
 def sample(kernel, target, x0: torch.Tensor, num_samples: int, warmup: int = 0, adapt="auto",
            seed: int | None = 0, generator: torch.Generator | None = None, progress: bool = False,
            store: bool = True, thin: int = 1, callback: Callable | None = None,
-           diagnose_run: bool = True) -> SampleResult:
+           diagnose_run: bool = True, distributed: bool = False) -> SampleResult | None:
     """Run ``kernel`` on ``target`` from ``x0: (chains, dim)``.
 
     Args:
@@ -263,8 +307,24 @@ def sample(kernel, target, x0: torch.Tensor, num_samples: int, warmup: int = 0, 
             ``SamplerWarning`` per problem and fill ``problems`` and
             ``summary_line``; ``False`` skips it (R-hat and ESS cost a sort of
             the draws).
+        distributed: split the chains over the processes of a ``torchrun``
+            launch (gloo for CPU tensors, NCCL for CUDA ones). Every rank
+            calls ``sample`` with the same arguments (the full ``x0``, the
+            same seed) and runs its block of chains; warm-up pools over all
+            chains as one process does (``samplers.distributed``), and rank 0 gets
+            the whole run: the same draws, bit for bit, as one process holding
+            every chain. Timestamps are the slowest rank's
+            (``extra["rank_timestamps"]``: ``(ranks, num_samples)``). Each
+            rank draws the noise of all chains and keeps its rows (a
+            ``randn`` per chain and coordinate, small against the gradients);
+            a custom MH proposal must draw through ``base.standard_normal``.
+            NUTS, ChEES, replica exchange and HMC with an adapted
+            ``num_leapfrog`` are refused (their trees and adapters are not
+            pooled across processes). A rank that raises exits with its
+            error and ``torchrun`` stops the others.
     Returns:
         A ``SampleResult``; ``result.kernel`` carries the adapted parameters.
+        With ``distributed=True``, ``None`` on every rank but 0.
     Raises:
         ValueError (``base.UnsupportedDtypeError`` for float16/bfloat16,
         ``base.NonFiniteStartError`` for a start with non-finite log p or
@@ -283,55 +343,71 @@ def sample(kernel, target, x0: torch.Tensor, num_samples: int, warmup: int = 0, 
         generator = torch.Generator(device=x0.device)
         generator.manual_seed(0 if seed is None else seed)
     adapt = _resolve_adapt(adapt, kernel)
+    split = None
+    if distributed:
+        _check_distributable(kernel)
+        split = ChainSplit(x0.shape[0], x0.device)
+        x0 = x0[split.start:split.stop]
     chains, dim = x0.shape
     if adapt is not None and adapt.mass == "dense" and warmup > 0:
         check_dense_size(dim)
     bar = tqdm(total=warmup + num_samples * thin, disable=not progress, desc=type(kernel).__name__)
 
-    start = time.perf_counter()
-    try:
-        state = kernel.init(x0, target)
-    except ValueError as err:
-        raise type(err)(f"x0: {err}") from err
-    kernel, state, warm_grads, warm_div, records = _warmup(kernel, target, state, warmup, adapt,
-                                                           generator, bar, callback)
-    _sync(x0)
-    warmup_time = time.perf_counter() - start
-
-    opts = dict(dtype=x0.dtype, device=x0.device)
-    draws = torch.empty(num_samples, chains, dim, **opts) if store else None
-    accept = torch.empty(num_samples, chains, **opts)
-    energy = torch.empty(num_samples, chains, **opts)
-    divergent = torch.zeros(num_samples, chains, dtype=torch.bool, device=x0.device)
-    stamps, grads_at = np.empty(num_samples), np.empty(num_samples, dtype=np.int64)
-    mean = torch.zeros(chains, dim, **opts)
-    m2 = torch.zeros(chains, dim, **opts)
-    grads, extras = 0, _ExtraRecorder(num_samples)
-    start = time.perf_counter()
-    for i in range(num_samples):
-        for t in range(thin):
-            state, info = kernel.step(state, target, generator)
-            grads += info.grad_evals * chains
-            divergent[i] |= info.divergent
-            extras.add(i, info.extra, t == 0)
-            if callback is not None:
-                callback({"phase": "sampling", "iteration": i, "state": state, "info": info})
-            bar.update(1)
-        if store:
-            draws[i] = state.x
-        accept[i], energy[i] = info.accept_prob, info.energy_error
-        delta = state.x - mean  # Welford, per chain
-        mean += delta / (i + 1)
-        m2 += delta * (state.x - mean)
+    # one process: no slice, every draw as before; across processes: noise for all chains
+    noise = chain_slice(split.start, split.stop, split.total) if split else contextlib.nullcontext()
+    with noise:
+        start = time.perf_counter()
+        try:
+            state = kernel.init(x0, target)
+        except ValueError as err:
+            raise type(err)(f"x0: {err}") from err
+        kernel, state, warm_grads, warm_div, records = _warmup(kernel, target, state, warmup, adapt,
+                                                               generator, bar, callback, split)
         _sync(x0)
-        stamps[i], grads_at[i] = time.perf_counter() - start, grads
-    bar.close()
+        warmup_time = time.perf_counter() - start
+
+        opts = dict(dtype=x0.dtype, device=x0.device)
+        draws = torch.empty(num_samples, chains, dim, **opts) if store else None
+        accept = torch.empty(num_samples, chains, **opts)
+        energy = torch.empty(num_samples, chains, **opts)
+        divergent = torch.zeros(num_samples, chains, dtype=torch.bool, device=x0.device)
+        stamps, grads_at = np.empty(num_samples), np.empty(num_samples, dtype=np.int64)
+        mean = torch.zeros(chains, dim, **opts)
+        m2 = torch.zeros(chains, dim, **opts)
+        grads, extras = 0, _ExtraRecorder(num_samples)
+        start = time.perf_counter()
+        for i in range(num_samples):
+            for t in range(thin):
+                state, info = kernel.step(state, target, generator)
+                grads += info.grad_evals * chains
+                divergent[i] |= info.divergent
+                extras.add(i, info.extra, t == 0)
+                if callback is not None:
+                    callback({"phase": "sampling", "iteration": i, "state": state, "info": info})
+                bar.update(1)
+            if store:
+                draws[i] = state.x
+            accept[i], energy[i] = info.accept_prob, info.energy_error
+            delta = state.x - mean  # Welford, per chain
+            mean += delta / (i + 1)
+            m2 += delta * (state.x - mean)
+            _sync(x0)
+            stamps[i], grads_at[i] = time.perf_counter() - start, grads
+        bar.close()
     var = m2 / max(num_samples - 1, 1)
+    extra = {**extras.store, **records}
+    if split is not None:
+        draws, accept, energy, divergent, mean, var, state, stamps, grads_at, extra = _gather(
+            split, draws, accept, energy, divergent, mean, var, state, stamps, grads_at, extra)
+        grads, warm_grads = int(split.reduce(grads)), int(split.reduce(warm_grads))
+        warm_div, warmup_time = int(split.reduce(warm_div)), split.reduce(warmup_time, "max")
+        if split.rank != 0:
+            return None
     result = SampleResult(samples=draws, accept_prob=accept, divergent=divergent,
                           energy_error=energy, timestamps=stamps, grad_evals_at=grads_at,
                           grad_evals=grads, warmup_grad_evals=warm_grads, warmup_time=warmup_time,
                           warmup_divergences=warm_div, kernel=kernel, final_state=state,
-                          mean=mean, var=var, extra={**extras.store, **records})
+                          mean=mean, var=var, extra=extra)
     if diagnose_run:
         result.problems, stats = diagnose(result, kernel)
         result.summary_line = summary_line(result, kernel, stats)
