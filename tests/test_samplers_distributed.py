@@ -23,6 +23,8 @@ import torch
 ROOT = Path(__file__).resolve().parent.parent
 CHAINS, DIM, WARMUP, SAMPLES = 5, 3, 120, 40
 KERNELS = ("RandomWalkMH", "MALA", "HMC")
+# the workers inherit DC_SEED_OFFSET, so both sides of the comparison shift alike
+SEED = 5 + int(os.environ.get("DC_SEED_OFFSET", "0"))
 
 
 class DiagonalGaussian:
@@ -50,14 +52,14 @@ def _kernel(name):
 
 
 def _x0():
-    g = torch.Generator().manual_seed(11)
+    g = torch.Generator().manual_seed(11 + SEED)
     return 3.0 * torch.randn(CHAINS, DIM, generator=g, dtype=torch.float64)
 
 
 def _run(name, distributed, target=None):
     from diffusion_course.samplers import sample
     return sample(_kernel(name), target or DiagonalGaussian(), _x0(), SAMPLES, warmup=WARMUP,
-                  seed=5, distributed=distributed, diagnose_run=False)
+                  seed=SEED, distributed=distributed, diagnose_run=False)
 
 
 def _record(result):
