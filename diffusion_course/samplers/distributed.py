@@ -18,6 +18,8 @@ from __future__ import annotations
 import torch
 import torch.distributed as dist
 
+from .base import State
+
 
 class ChainSplit:
     """Rank ``rank`` of ``world`` holds chains ``start:stop`` of ``total``.
@@ -91,4 +93,43 @@ class ChainSplit:
         return v.item()
 
 
-__all__ = ["ChainSplit"]
+def check_distributable(kernel) -> None:
+    """Refuse kernels whose draws or adaptation a chain split would change."""
+    name = type(kernel).__name__
+    if getattr(kernel, "pooled_warmup_step", False):
+        raise ValueError(f"distributed=True: {name} builds trees whose length depends on every "
+                         "chain; it is not supported across processes")
+    make_adapter = getattr(kernel, "trajectory_adapter", None)
+    if make_adapter is not None and make_adapter(1, []) is not None:
+        hint = " (give HMC a num_leapfrog)" if name == "HMC" else ""
+        raise ValueError(f"distributed=True: {name}'s trajectory adaptation is not pooled across "
+                         f"processes{hint}")
+
+
+def gather_run(split, draws, accept, energy, divergent, mean, var, state, stamps, grads_at, extra):
+    """Collect a finished run's per-chain records on rank 0, in chain order.
+
+    draws: ``(num_samples, chains, dim)`` or ``None``; accept, energy,
+    divergent and ``extra``'s tensors: ``(num_samples, chains)``; mean, var:
+    ``(chains, dim)``; stamps, grads_at: ``(num_samples,)`` numpy, returned as
+    the slowest rank's time and the sum over ranks (``extra["rank_timestamps"]``
+    keeps every rank's). Other ranks get ``None`` for the gathered fields.
+    """
+    g = split.gather
+    device = accept.device
+    per_rank = split.stack(torch.as_tensor(stamps, device=device))
+    grads_by_rank = split.stack(torch.as_tensor(grads_at, device=device))
+    tensors = {k: (g(v, 1) if isinstance(v, torch.Tensor) and v.dim() >= 2 else v)
+               for k, v in extra.items()}
+    state = State(x=g(state.x), log_prob=None if state.log_prob is None else g(state.log_prob),
+                  score=None if state.score is None else g(state.score), step=state.step)
+    out = (None if draws is None else g(draws, 1), g(accept, 1), g(energy, 1), g(divergent, 1),
+           g(mean), g(var), state)
+    if split.rank != 0:
+        return out + (None, None, None)
+    tensors["rank_timestamps"] = per_rank.cpu().numpy()
+    return out + (per_rank.max(0).values.cpu().numpy(),
+                  grads_by_rank.sum(0).cpu().numpy(), tensors)
+
+
+__all__ = ["ChainSplit", "check_distributable", "gather_run"]

@@ -12,6 +12,8 @@ result (HMC's quarter-period ``num_leapfrog``, ChEES's length, replica
 exchange's ladder). After the sampling phase the run is checked
 (``problems.diagnose``): each problem is issued as a ``SamplerWarning`` and kept
 on ``result.problems``, and ``result.summary_line`` says the run in one line.
+``distributed=True`` splits the chains over ``torchrun``'s processes
+(``distributed.py``) with the same draws as one process.
 """
 
 from __future__ import annotations
@@ -34,7 +36,7 @@ from .adaptation import (
     stan_windows,
 )
 from .base import State, chain_slice, check_positions
-from .distributed import ChainSplit
+from .distributed import ChainSplit, check_distributable, gather_run
 from .hmc import check_dense_size
 from .problems import diagnose, summary_line, warn
 
@@ -248,38 +250,6 @@ class _ExtraRecorder:
                 self.store[key][i] = value
 
 
-def _check_distributable(kernel) -> None:
-    """Refuse kernels whose draws or adaptation a chain split would change."""
-    name = type(kernel).__name__
-    if getattr(kernel, "pooled_warmup_step", False):
-        raise ValueError(f"distributed=True: {name} builds trees whose length depends on every "
-                         "chain; it is not supported across processes")
-    make_adapter = getattr(kernel, "trajectory_adapter", None)
-    if make_adapter is not None and make_adapter(1, []) is not None:
-        hint = " (give HMC a num_leapfrog)" if name == "HMC" else ""
-        raise ValueError(f"distributed=True: {name}'s trajectory adaptation is not pooled across "
-                         f"processes{hint}")
-
-
-def _gather(split, draws, accept, energy, divergent, mean, var, state, stamps, grads_at, extra):
-    """Collect every rank's chains on rank 0 (``None`` elsewhere), in chain order."""
-    g = split.gather
-    device = accept.device
-    per_rank = split.stack(torch.as_tensor(stamps, device=device))
-    grads_by_rank = split.stack(torch.as_tensor(grads_at, device=device))
-    tensors = {k: (g(v, 1) if isinstance(v, torch.Tensor) and v.dim() >= 2 else v)
-               for k, v in extra.items()}
-    state = State(x=g(state.x), log_prob=None if state.log_prob is None else g(state.log_prob),
-                  score=None if state.score is None else g(state.score), step=state.step)
-    out = (None if draws is None else g(draws, 1), g(accept, 1), g(energy, 1), g(divergent, 1),
-           g(mean), g(var), state)
-    if split.rank != 0:
-        return out + (None, None, None)
-    tensors["rank_timestamps"] = per_rank.cpu().numpy()
-    return out + (per_rank.max(0).values.cpu().numpy(),
-                  grads_by_rank.sum(0).cpu().numpy(), tensors)
-
-
 # ---------------------------------------------------------------------------
 # The loop
 
@@ -345,7 +315,7 @@ def sample(kernel, target, x0: torch.Tensor, num_samples: int, warmup: int = 0, 
     adapt = _resolve_adapt(adapt, kernel)
     split = None
     if distributed:
-        _check_distributable(kernel)
+        check_distributable(kernel)
         split = ChainSplit(x0.shape[0], x0.device)
         x0 = x0[split.start:split.stop]
     chains, dim = x0.shape
@@ -397,7 +367,7 @@ def sample(kernel, target, x0: torch.Tensor, num_samples: int, warmup: int = 0, 
     var = m2 / max(num_samples - 1, 1)
     extra = {**extras.store, **records}
     if split is not None:
-        draws, accept, energy, divergent, mean, var, state, stamps, grads_at, extra = _gather(
+        draws, accept, energy, divergent, mean, var, state, stamps, grads_at, extra = gather_run(
             split, draws, accept, energy, divergent, mean, var, state, stamps, grads_at, extra)
         grads, warm_grads = int(split.reduce(grads)), int(split.reduce(warm_grads))
         warm_div, warmup_time = int(split.reduce(warm_div)), split.reduce(warmup_time, "max")
