@@ -1,7 +1,8 @@
 """Chains across processes: ``sample(..., distributed=True)`` under ``torchrun`` (gloo).
 
 Two processes holding 3 + 2 of 5 chains must give the same run, bit for bit, as
-one process holding all 5: the same draws, adapted step size and inverse mass.
+one process holding all 5: the same draws, adapted step size and inverse mass
+(random-walk MH, MALA, HMC with a diagonal metric, and ULA).
 Exact equality is the property (the kernels draw the noise of all chains and
 keep their rows; warm-up pools over all chains), so no tolerance is involved.
 The target is elementwise (a diagonal Gaussian), so a chain's arithmetic does
@@ -22,7 +23,7 @@ import torch
 
 ROOT = Path(__file__).resolve().parent.parent
 CHAINS, DIM, WARMUP, SAMPLES = 5, 3, 120, 40
-KERNELS = ("RandomWalkMH", "MALA", "HMC")
+KERNELS = ("RandomWalkMH", "MALA", "HMC", "ULA")
 # the workers inherit DC_SEED_OFFSET, so both sides of the comparison shift alike
 SEED = 5 + int(os.environ.get("DC_SEED_OFFSET", "0"))
 
@@ -46,9 +47,10 @@ class DiagonalGaussian:
 
 
 def _kernel(name):
-    from diffusion_course.samplers import HMC, MALA, RandomWalkMH
+    from diffusion_course.samplers import HMC, MALA, ULA, RandomWalkMH
     return {"RandomWalkMH": lambda: RandomWalkMH(scale=0.5), "MALA": lambda: MALA(step_size=0.2),
-            "HMC": lambda: HMC(step_size=0.2, num_leapfrog=5)}[name]()
+            "HMC": lambda: HMC(step_size=0.2, num_leapfrog=5),
+            "ULA": lambda: ULA(step_size=0.05)}[name]()
 
 
 def _x0():
