@@ -4,8 +4,10 @@ Part 1 drives every sampler with the *exact* score of two Gaussian mixtures
 (the 2-D ring; the 16-D anisotropic mixture), so the error is the sampler's
 alone: reverse-SDE Euler–Maruyama, predictor–corrector, and the PF-ODE with
 Euler, Heun and dopri5, on the VP and VE SDEs, beside this project's DDPM,
-DDIM, DPM-Solver++(2M/3M) and the UniPC-type solver on the linear schedule, all on the same prior noise
-(paired seeds). Error is sliced W2 to an exact sample set; its noise floor is
+DDIM, DPM-Solver++(2M/3M) and the UniPC-type solver on the linear schedule, and,
+when diffusers is installed, its ``ScoreSdeVeScheduler`` (predictor alone and with
+one Langevin corrector, as its pipeline runs it) and ``ScoreSdeVpScheduler`` at
+equal NFE, all on the same prior noise (paired seeds). Error is sliced W2 to an exact sample set; its noise floor is
 SW2 between independent exact sets, repeated. Figures are medians over seeds
 with their range. Part 2 (full runs only) trains the VE and VP digits configs
 and reports the Fréchet digits distance against NFE and the PF-ODE bits/dim
@@ -13,6 +15,8 @@ with its Hutchinson standard error and the seconds it took.
 
     python scripts/benchmark.py score          # full: benchmarks/score.md, .json, .png
     python scripts/bench/score.py --quick      # small, into runs/bench-quick/score/
+    python scripts/bench/score.py --no-digits --mixtures ring2d --n 2500 --out runs/a
+    python scripts/bench/score.py --merge runs/a runs/b --out benchmarks   # join, render
 """
 
 from __future__ import annotations
