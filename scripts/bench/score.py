@@ -410,7 +410,8 @@ def _markdown(exact: dict, digits: dict | None, files: list[str], load: tuple) -
         top = max(exact["nfes"])
         lines += [f"### {mname} (noise floor {fl['mean']:.4f} ± {fl['sd']:.4f})", "",
                   "SW2 median (min-max over seeds) at each NFE; last column: median wall time at "
-                  f"NFE {top} (dopri5: at its own NFE, given in the name).", "",
+                  f"NFE {top} (dopri5: at its own NFE, given in the name). Predictor-corrector "
+                  "rows spend NFE in predictor + corrector pairs, so an odd NFE runs one fewer.", "",
                   "| method | " + " | ".join(f"NFE {k}" for k in exact["nfes"]) + " | wall s |",
                   "|---" * (len(exact["nfes"]) + 2) + "|"]
         for method in dict.fromkeys(r["method"] for r in rows):
