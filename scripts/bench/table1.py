@@ -164,9 +164,11 @@ def write(out_dir: Path, payload: dict) -> str:
         atomic_save_figure(fig, out_dir / name, dpi=100)
         made.append((name, caption))
     load = payload["load_average"]
-    env = "" if payload["size"] == "full" else f"DC_TABLE1_SIZE={payload['size']} "
+    command = {"full": "python scripts/benchmark.py table1",
+               "tiny": "python scripts/benchmark.py table1 --quick"}.get(
+        payload["size"], f"DC_TABLE1_SIZE={payload['size']} python scripts/benchmark.py table1")
     lines = ["## Table 1, measured", "",
-             f"`{env}python scripts/benchmark.py table1` (size `{payload['size']}`: "
+             f"`{command}` (size `{payload['size']}`: "
              f"d = {cfg['dims']}, {cfg['chains']} chains, {cfg['warmup']} warm-up iterations, "
              f"{cfg['draws']} draws, ring and two-mode runs of {cfg['ring_steps']} / "
              f"{cfg['mix_steps']} steps; torch {payload['torch']}, {payload['threads']} thread(s); "
