@@ -27,8 +27,10 @@ import torch
 
 from diffusion_course.atomic import atomic_save_figure, atomic_write_text
 from diffusion_course.demo.figcheck import check_figure
-from diffusion_course.demo.table1 import KERNELS, THEORY_EXPONENT, Table1Config, measure
+from diffusion_course.demo.table1 import (KERNELS, THEORY_EXPONENT, Table1Config, _efficiency,
+                                          autocorrelation, measure)
 from diffusion_course.demo.table1_report import HEADER, config_for, figures, table_rows
+from diffusion_course.samplers.targets import Gaussian
 
 FULL = Table1Config(dims=[2, 10, 100, 1000], chains=8, warmup=1000, draws=2000,
                     ring_steps=10000, separations=[2.0, 4.0, 6.0, 8.0], mix_steps=10000)
@@ -50,10 +52,27 @@ def run(out_dir: Path, quick: bool = False) -> str:
     load0 = os.getloadavg()[0]
     start = time.perf_counter()
     payload = measure(cfg)
+    fill_acf(payload, cfg)
     payload.update(size=size, wall_seconds=time.perf_counter() - start,
                    load_average=[load0, os.getloadavg()[0]], threads=torch.get_num_threads(),
                    torch=torch.__version__)
     return write(Path(out_dir), payload)
+
+
+def fill_acf(payload: dict, cfg: Table1Config) -> dict:
+    """Add the ACF and cost rows when ``cfg.acf_dim`` is not one of the swept ``cfg.dims``
+    (``measure`` takes them from the sweep's run at that d): the same isotropic run, with
+    the same seeds, at d = ``acf_dim``."""
+    if all(k in payload["acf"] for k in KERNELS):
+        return payload
+    dim = cfg.acf_dim
+    target = Gaussian(torch.zeros(dim, dtype=torch.float64), torch.eye(dim, dtype=torch.float64))
+    for k, name in enumerate(KERNELS):
+        row, res, _ = _efficiency(name, target, dim, cfg, 1.0, cfg.seed + 10 * k)
+        payload["acf"][name] = autocorrelation(res.samples, cfg.acf_lags)
+        payload["cost"][name] = {kk: row[kk] for kk in ("s_per_iter", "evals_per_iter",
+                                                        "step_size", "num_leapfrog")}
+    return payload
 
 
 def _slope(rows: list[dict], a: int, b: int) -> float:
@@ -82,7 +101,25 @@ def _exponent_lines(p: dict) -> list[str]:
     iso = p["efficiency"]["isotropic"]
     hmc_L = [r["num_leapfrog"] for r in iso["HMC"]]
     mh_acc = [r["accept"] for r in iso["MH"]]
-    lines += ["", "Why the fits can differ from theory:", "",
+    floor = [f"{k} at d = {r['dim']} ({t}: min-ESS {r['min_ess']:.0f}, R-hat {r['max_rhat']:.2f})"
+             for t, v in p["efficiency"].items() for k in KERNELS for r in v[k]
+             if r["max_rhat"] > 1.05 or r["min_ess"] < 5 * p["config"]["chains"]]
+    anti = [f"{k} at d = {r['dim']} ({r['ess_per_eval'] * r['evals_per_iter']:.2f} per iteration)"
+            for k in KERNELS for r in iso[k] if r["ess_per_eval"] * r["evals_per_iter"] > 1]
+    lines += ["", "Why the fits can differ from theory:", ""]
+    if floor:
+        lines.append("* Some chains did not mix within the draws, so their min-ESS sits at the "
+                     "estimator's floor (about one per chain) rather than measuring efficiency: "
+                     + "; ".join(floor) + ". A slope through such points is flattened (the "
+                     "true efficiency there is lower than shown); these runs need far more "
+                     "draws." + (" This is why random-walk MH's local slope is far from "
+                                 "its theory's here." if any(f.startswith("MH") for f in floor)
+                                 else ""))
+    if anti:
+        lines.append("* Short HMC trajectories can be antithetic, with more than one effective "
+                     "sample per iteration: " + "; ".join(anti) + ". This lifts the smallest-d "
+                     "point above the asymptotic line and steepens the all-d fit.")
+    lines += [
               "* The theory is asymptotic (d -> infinity, with the proposal variance scaled as "
               "d^(-1) for MH, the step as d^(-1/3) for MALA and d^(-1/4) for HMC at a fixed "
               f"integration time, each at its optimal acceptance rate). At d = {dims[0]} and "
@@ -174,7 +211,9 @@ def write(out_dir: Path, payload: dict) -> str:
              f"{cfg['mix_steps']} steps; torch {payload['torch']}, {payload['threads']} thread(s); "
              f"{payload['wall_seconds']:.0f} s on a shared 2-core machine, load average "
              f"{load[0]:.1f} at the start, {load[1]:.1f} at the end). One seed: per-second "
-             "numbers depend on the load, per-gradient numbers do not.", ""]
+             "numbers depend on the load, per-gradient numbers do not. The autocorrelation "
+             f"and cost-per-step rows, the far start and the tuning sweep run on the "
+             f"{cfg['acf_dim']}-dimensional isotropic Gaussian.", ""]
     if payload["size"] == "tiny":
         lines += ["This is the smoke-test size: too short for the numbers to mean much.", ""]
     elif payload["size"] != "full":
