@@ -22,7 +22,8 @@ from diffusion_course.render.loader import scene_from_dict
 from diffusion_course.render.pathtracer import path_dimension
 from diffusion_course.render.pss import KelemenMutation, PSSTarget, luminance, wrap_unit
 from diffusion_course.render.pss_kernels import MCMCOptions, Schedule
-from diffusion_course.render.pssmlt import bootstrap, run_chains
+from diffusion_course.render.pssmlt import (bootstrap, expected_value_weights, large_step_mis_weights,
+                                            run_chains)
 from diffusion_course.samplers import MetropolisHastings
 
 CORNELL = yaml.safe_load(open("configs/scenes/cornell_box.yaml"))
@@ -187,6 +188,45 @@ def test_pssmlt_image_mean_matches_path_tracing_fast():
     assert 0.2 < float(res.stats.acceptance.mean()) < 0.95
     assert res.stats.stuck_fraction < 0.05
     assert abs(res.stats.startup_z) < 5  # bootstrap starts: no visible start-up drift
+
+
+def test_large_step_mis_weights_partition_unity_on_fixed_numbers():
+    """At any u the chain's splat weight times its visit density b * c / b, plus the large
+    step's times its density b * p_large * 1, is 1 (balance heuristic): exact numbers."""
+    a = torch.tensor([0.0, 0.25, 1.0, 0.5], dtype=torch.float64)
+    c_x = torch.tensor([1.0, 2.0, 0.5, 8.0])
+    c_y = torch.tensor([3.0, 0.0, 0.5, 2.0])
+    large = torch.tensor([True, True, False, False])
+    b, p = 2.0, 0.25                                    # p b = 0.5
+    w_x, w_y = large_step_mis_weights(a, c_x, c_y, large, b, p)
+    assert torch.equal(w_x, torch.tensor([1 / 1.5, 0.75 / 2.5, 0.0, 0.5 / 8.5], dtype=torch.float64))
+    assert torch.equal(w_y, torch.tensor([1 / 3.5, 1.25 / 0.5, 1.0, 0.5 / 2.5], dtype=torch.float64))
+    # Per unit of acceptance: chain weight 1 / (c + p b) at density c, large 1 / (c + p b) at p b.
+    c = torch.tensor([0.0, 1e-3, 0.5, 3.0, 1e3], dtype=torch.float64)
+    one = torch.ones_like(c)
+    s_chain = large_step_mis_weights(one, c, c, torch.zeros_like(c, dtype=torch.bool), b, p)[1]
+    s_large = large_step_mis_weights(0 * one, c, c, torch.ones_like(c, dtype=torch.bool), b, p)[1]
+    assert torch.allclose(c * s_chain + p * b * s_large, one, rtol=1e-15, atol=0)
+    # p_large = 0: plain expected values.
+    ev = expected_value_weights(a, c_x, c_y)
+    mis = large_step_mis_weights(a, c_x, c_y, large, b, 0.0)
+    assert all(torch.equal(e, m) for e, m in zip(ev, mis))
+
+
+@pytest.mark.parametrize("name,p_large", [("pssmlt", 0.5), ("mala_pss", 0.3)])
+def test_large_step_mis_image_mean_matches_the_reference(name, p_large):
+    """The MIS-combined image is unbiased: its mean and its 4 x 4 cells against the reference
+    (4 se overall, 6 se on the cells as in the test above); with gradient steps in the cycle
+    the large steps' share is p_large / (gradient_steps + 1)."""
+    opts = MCMCOptions(chains=2048, bootstrap=1 << 17, p_large=p_large, large_step_mis=True,
+                       gradient_steps=2)
+    res = render(cornell(16), name, spp=256 if name == "pssmlt" else 48, seed=seed(18), options=opts)
+    m, _ = res.image_mean()
+    # The per-chain sums behind image_mean are the splats of the image itself.
+    assert torch.allclose(res.image.double().mean((0, 1)), m, rtol=1e-5)
+    if name != "pssmlt":
+        assert res.stats.iterations % 3 == 0    # whole cycles: the large steps' share is exact
+    _check_mean(res, max_rel_se=0.03, k_cells=6.0)
 
 
 @pytest.mark.parametrize("name", ["mala_pss", "hmc_pss"])

@@ -60,7 +60,9 @@ def plot_error_curves(path, curves: dict, title: str = "") -> None:
 
 
 def _setting(text: str):
-    """A ``--mcmc`` value: an int, else a float (``1e-4`` too), else the string."""
+    """A ``--mcmc`` value: ``true`` / ``false``, an int, else a float (``1e-4`` too), else the string."""
+    if text.lower() in ("true", "false"):
+        return text.lower() == "true"
     for kind in (int, float):
         try:
             return kind(text)

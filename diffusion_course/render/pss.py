@@ -37,7 +37,7 @@ import torch
 
 from .pathtracer import path_dimension, path_trace
 
-__all__ = ["LUMINANCE", "luminance", "wrap_unit", "PSSTarget", "KelemenMutation"]
+__all__ = ["LUMINANCE", "luminance", "wrap_unit", "PSSTarget", "KelemenMutation", "LargeStepRecord"]
 
 # Rec. 709 luminance weights: the scalar c(u) the chains target.
 LUMINANCE = (0.2126, 0.7152, 0.0722)
@@ -174,10 +174,26 @@ class KelemenMutation:
 
     def sample(self, u: torch.Tensor, generator=None) -> torch.Tensor:
         """A proposal for every chain: ``(chains, D) -> (chains, D)`` in ``[0, 1)^D``."""
+        return self.sample_and_large(u, generator)[0]
+
+    def sample_and_large(self, u: torch.Tensor, generator=None):
+        """``(y (chains, D), large (chains,) bool)``: the proposals and which were large steps."""
         small = self.small_step(u, generator)
         if self.p_large == 0.0:
-            return small
+            return small, torch.zeros(u.shape[0], dtype=torch.bool, device=u.device)
         large = torch.rand(u.shape[0], generator=generator, dtype=u.dtype, device=u.device) < self.p_large
         rows = large.nonzero().squeeze(1)       # fresh numbers only for the large steps
         fresh = torch.rand(rows.numel(), u.shape[1], generator=generator, dtype=u.dtype, device=u.device)
-        return small.index_copy(0, rows, fresh)
+        return small.index_copy(0, rows, fresh), large
+
+
+class LargeStepRecord:
+    """A :class:`KelemenMutation` that remembers which chains its last ``sample`` gave a large
+    step (``large (chains,)`` bool), for the large-step MIS splats of ``pssmlt.run_chains``."""
+
+    def __init__(self, mutation: KelemenMutation):
+        self.mutation, self.p_large, self.large = mutation, mutation.p_large, None
+
+    def sample(self, u: torch.Tensor, generator=None) -> torch.Tensor:
+        y, self.large = self.mutation.sample_and_large(u, generator)
+        return y

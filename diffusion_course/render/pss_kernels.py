@@ -69,7 +69,10 @@ class MCMCOptions:
     leapfrog steps); num_leapfrog: HMC's leapfrog steps;
     gradient_steps: gradient steps per Kelemen step (``mala_pss``, ``hmc_pss``);
     stuck_iterations: K, a chain that has not moved for K iterations counts as
-    stuck; max_iterations: a cap on iterations (0: none; the budget decides).
+    stuck; max_iterations: a cap on iterations (0: none; the budget decides);
+    large_step_mis: splat every large step's proposal also as an independent
+    path-tracing sample, combined with the chains' splats by MIS (Kelemen et
+    al. 2002, Sec. 5; ``pssmlt.large_step_mis_weights``); off: expected values only.
 
     Many chains by default because a call of the path tracer costs about the same
     for 1,000 rows as for 4,000 (torch's per-operation overhead): measured on the
@@ -88,6 +91,7 @@ class MCMCOptions:
     gradient_steps: int = 4
     stuck_iterations: int = 64
     max_iterations: int = 0
+    large_step_mis: bool = True
 
     def __post_init__(self):
         w = "render.mcmc"
@@ -107,6 +111,8 @@ class MCMCOptions:
         _positive_int(f"{w}.gradient_steps", self.gradient_steps)
         _positive_int(f"{w}.stuck_iterations", self.stuck_iterations)
         _positive_int(f"{w}.max_iterations", self.max_iterations, lo=0)
+        if not isinstance(self.large_step_mis, bool):
+            raise ValueError(f"{w}.large_step_mis: expected true or false, got {self.large_step_mis!r}")
 
     @classmethod
     def from_dict(cls, d, where: str = "render.mcmc") -> "MCMCOptions":

@@ -21,7 +21,10 @@ paths land on the film.
    ``(1 - a) h(x) + a h(y)`` with ``h(u) = value(u) / c(u)`` at its pixel. The
    image is ``b * num_pixels / M`` times the sum over the ``M = chains *
    iterations`` steps, so its luminance sums to ``b * num_pixels`` exactly and the
-   chains only distribute it over the film.
+   chains only distribute it over the film. With ``MCMCOptions.large_step_mis``
+   (the default) every large step's proposal is also splatted as an independent
+   path-tracing sample, and the two estimators are combined by multiple
+   importance sampling (Kelemen et al. 2002, Sec. 5; :func:`large_step_mis_weights`).
 4. *Diagnostics.* Per-chain acceptance, the fraction of chains that did not
    move for ``K`` consecutive iterations (``stuck_iterations``; the failure
    PSSMLT users meet on hard scenes), and start-up bias: the shift of the
@@ -46,12 +49,12 @@ import torch
 from diffusion_course.samplers import MetropolisHastings, State
 
 from .film import relative_mse, splat, stratified_film
-from .pss import PSSTarget, wrap_unit
+from .pss import KelemenMutation, LargeStepRecord, PSSTarget, wrap_unit
 from .pss_kernels import MCMCOptions, Schedule
 from .render import RenderResult, _cpu_seconds
 
 __all__ = ["Bootstrap", "ChainStats", "MarkovRenderResult", "normalisation", "bootstrap",
-           "expected_value_weights", "run_chains", "render_markov"]
+           "expected_value_weights", "large_step_mis_weights", "run_chains", "render_markov"]
 
 
 # -- bootstrap ----------------------------------------------------------------------
@@ -177,9 +180,62 @@ def expected_value_weights(a: torch.Tensor, c_x: torch.Tensor, c_y: torch.Tensor
     #: raise NotImplementedError("pssmlt.2")
 
 
+def large_step_mis_weights(a: torch.Tensor, c_x: torch.Tensor, c_y: torch.Tensor,
+                           large: torch.Tensor, b: float, p_large: float):
+    """Splat weights ``(w_x, w_y)``, each ``(chains,)`` float64, with large steps combined by MIS.
+
+    Two estimators of a pixel ``I = integral of f(u) du`` (``f``: the path's value
+    at that pixel) share every iteration. The *chain* visits ``u`` with density
+    ``c(u) / b``; its estimate is ``b f / c``, i.e. ``h = f / c`` scaled by b. The
+    *large steps* are uniform draws, ``p_large`` of them per iteration on average;
+    each is an independent path-tracing estimate ``f(y) / 1``. Over ``M``
+    iterations the balance heuristic (Veach 1997, Sec. 9.2) with sample counts
+    ``M`` (density ``c / b``) and ``p_large M`` (density 1) gives the weights
+
+        w_chain(u) = (c(u) / b) / (c(u) / b + p_large),
+        w_large(u) = p_large / (c(u) / b + p_large),     w_chain + w_large = 1,
+
+    and each sample, of either kind, then contributes
+    ``f(u) / (M (c(u) / b + p_large))``. In the units of ``h`` times ``b / M``
+    (the image's scale): the chain's state and proposal, with expected values,
+    weigh ``(1 - a) / (c(x) + p_large b)`` and ``a / (c(y) + p_large b)``, and a
+    large step's proposal adds ``1 / (c(y) + p_large b)``, so ``w_y = (a + large) /
+    (c(y) + p_large b)`` (Kelemen et al. 2002, Sec. 5). Unbiasedness: the large
+    part's mean is ``b * p_large * integral of f / (c + p_large b) du =
+    integral of w_large f``; the chain's, at stationarity, ``b * integral of
+    (c / b) f / (c + p_large b) du = integral of w_chain f``; they sum to ``I``
+    for any positive ``b`` used in the weights, so b's estimate only scales the
+    chain's part, as without MIS. ``p_large`` is large steps per iteration (with
+    gradient steps in the cycle: ``p_large`` times the share of Kelemen steps).
+    ``p_large = 0`` gives :func:`expected_value_weights`. ``large``: ``(chains,)``
+    bool, which proposals were large steps.
+    """
+    if p_large == 0.0:
+        return expected_value_weights(a, c_x, c_y)
+    pb = p_large * b
+    w_x = (1.0 - a) / (c_x.double() + pb)
+    w_y = (a + large.double()) / (c_y.double() + pb)
+    return w_x, w_y
+
+
+def _recording(cycle):
+    """The cycle with each Kelemen MH kernel's proposal recording its large steps, and the
+    mean number of large steps per iteration over the cycle."""
+    swap = {}
+    for k in cycle:
+        if (id(k) not in swap and isinstance(k, MetropolisHastings)
+                and isinstance(k.proposal, KelemenMutation) and k.proposal.p_large > 0):
+            swap[id(k)] = MetropolisHastings(LargeStepRecord(k.proposal))
+    new = [swap.get(id(k), k) for k in cycle]
+    p = sum(k.proposal.p_large for k in new if isinstance(getattr(k, "proposal", None),
+                                                           LargeStepRecord)) / len(new)
+    return new, p
+
+
 def run_chains(target: PSSTarget, schedule: Schedule, u0: torch.Tensor, generator: torch.Generator,
                iterations: int | None = None, deadline: float | None = None,
-               stuck_iterations: int = 64, callback=None, grid: int = 4):
+               stuck_iterations: int = 64, callback=None, grid: int = 4,
+               large_step_b: float | None = None):
     """Run all chains from ``u0 (chains, D)``; return ``(accum (H * W, 3) float64, ChainStats)``.
 
     ``accum`` holds the expected-value splats of ``h = value / c`` (not yet
@@ -188,6 +244,9 @@ def run_chains(target: PSSTarget, schedule: Schedule, u0: torch.Tensor, generato
     iteration). ``grid``: the cells of ``ChainStats.h_mean``.
     ``callback(accum, iteration, u)`` runs after every iteration
     (``u (chains, D)``: the chains' positions, in ``[0, 1)^D``).
+    ``large_step_b``: b, to combine the large steps of the schedule's Kelemen
+    kernels with the chains by MIS (:func:`large_step_mis_weights`); then the run
+    ends on whole cycles of the schedule (the large steps' share is exact).
     """
     if iterations is None and deadline is None:
         raise ValueError("run_chains: give iterations or a deadline")
@@ -195,6 +254,13 @@ def run_chains(target: PSSTarget, schedule: Schedule, u0: torch.Tensor, generato
     chains = u0.shape[0]
     accum = torch.zeros(cam.num_pixels, 3, dtype=torch.float64, device=u0.device)
     cycle = schedule.kernels()
+    p_eff = 0.0
+    if large_step_b is not None:
+        if not large_step_b > 0:
+            raise ValueError(f"large_step_b: expected b > 0, got {large_step_b!r}")
+        cycle, p_eff = _recording(cycle)
+        if iterations is not None:
+            iterations = math.ceil(iterations / len(cycle)) * len(cycle)
     with torch.no_grad():       # gradient kernels take their score in a local enable_grad
         state, current = None, None
         acc_sum = torch.zeros(chains, dtype=torch.float64, device=u0.device)
@@ -206,7 +272,8 @@ def run_chains(target: PSSTarget, schedule: Schedule, u0: torch.Tensor, generato
         it, prev = 0, None
         x = u0
         while (iterations is None or it < iterations) and (
-                it == 0 or deadline is None or time.perf_counter() < deadline):
+                it == 0 or deadline is None or time.perf_counter() < deadline
+                or (p_eff > 0 and it % len(cycle))):
             kernel = cycle[it % len(cycle)]
             if kernel is not prev:  # another kernel: its own cached values at the current x
                 if isinstance(kernel, MetropolisHastings) and state is not None:
@@ -226,7 +293,12 @@ def run_chains(target: PSSTarget, schedule: Schedule, u0: torch.Tensor, generato
                                    "proposal; the splats would be wrong")
             x = state.x
             c_film, c_value, c_c = current
-            w_x, w_y = expected_value_weights(a, c_c, y_c)
+            if p_eff > 0:
+                rec = getattr(kernel, "proposal", None)
+                large = rec.large if isinstance(rec, LargeStepRecord) else torch.zeros_like(accepted)
+                w_x, w_y = large_step_mis_weights(a, c_c, y_c, large, large_step_b, p_eff)
+            else:
+                w_x, w_y = expected_value_weights(a, c_c, y_c)
             h_x, h_y = c_value.double() * w_x[:, None], y_value.double() * w_y[:, None]
             films, hs = torch.cat([c_film, y_film]), torch.cat([h_x, h_y])
             splat(accum, cam, films, hs)
@@ -347,7 +419,8 @@ def render_markov(scene, integ, spp: int | None = None, seconds: float | None = 
 
     try:
         accum, stats = run_chains(target, integ.markov(opts), boot.u, gen, iterations, deadline,
-                                  opts.stuck_iterations, callback)
+                                  opts.stuck_iterations, callback,
+                                  large_step_b=boot.b if opts.large_step_mis else None)
     finally:
         if bar is not None:
             bar.close()

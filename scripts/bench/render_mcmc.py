@@ -12,6 +12,11 @@ error, acceptance, stuck chains, start-up z).
     python scripts/benchmark.py render_mcmc                 # the committed section
     python scripts/bench/render_mcmc.py --quick --out runs/bench-quick   # a smoke run
 
+``--seconds``, ``--seeds`` and ``--chains`` change the budget per run, the
+seeds and the chain count (a scratch run: write it with ``--out``);
+``--compare-mis`` adds ``pssmlt`` without the large-step MIS splats
+(``large_step_mis=False``) as the row ``pssmlt_ev``.
+
 The quick run renders at 32 x 32 against the reference averaged over 4 x 4
 pixel blocks (a box-filtered pixel is the mean over its film area), a few
 seconds per run, into a scratch folder.
@@ -57,23 +62,29 @@ def _scene_and_reference(res: int):
     return scene, ref
 
 
-def run(out_dir: Path, quick: bool = False) -> str:
+def run(out_dir: Path, quick: bool = False, seconds: float | None = None, seeds: int | None = None,
+        chains: int | None = None, compare_mis: bool = False) -> str:
     """Render every integrator for every seed; write ``render_mcmc.json`` / ``.png``; return Markdown."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(1)
-    res, seconds, seeds = (32, 4.0, 2) if quick else (128, 30.0, 5)
+    res, sec0, seeds0 = (32, 4.0, 2) if quick else (128, 30.0, 5)
+    seconds, seeds = seconds or sec0, seeds or seeds0
     scene, ref = _scene_and_reference(res)
+    base = MCMCOptions() if chains is None else MCMCOptions(chains=chains)
+    variants = {name: (name, None if chains is None else base) for name in INTEGRATORS}
+    if compare_mis:
+        variants["pssmlt_ev"] = ("pssmlt", base.replace(large_step_mis=False))
     load_before = os.getloadavg()[0]
-    runs = {name: [] for name in INTEGRATORS}
+    runs = {name: [] for name in variants}
     curves = {}
     for seed in range(seeds):               # integrators in turns: load bursts hit all alike
-        for name in INTEGRATORS:
-            r = render(scene, name, seconds=seconds, seed=seed, reference=ref,
-                       interval=seconds / 8, workers=1)
+        for name, (integ, opts) in variants.items():
+            r = render(scene, integ, seconds=seconds, seed=seed, reference=ref,
+                       interval=seconds / 8, workers=1, options=opts)
             entry = {"seed": seed, "seconds": r.seconds, "rel_mse": r.curve[-1]["rel_mse"],
                      "curve": r.curve}
-            if getattr(r, "stats", None) is not None:
+            if getattr(r, "bootstrap", None) is not None and r.stats is not None:
                 entry.update(b=r.bootstrap.b, b_se=r.bootstrap.b_se,
                              acceptance=float(r.stats.acceptance.mean()),
                              stuck_fraction=r.stats.stuck_fraction, startup_z=r.stats.startup_z,
@@ -84,6 +95,7 @@ def run(out_dir: Path, quick: bool = False) -> str:
             print(f"[render_mcmc] {name} seed {seed}: relMSE {entry['rel_mse']:.4g}", flush=True)
     load_after = os.getloadavg()[0]
     results = {"resolution": res, "seconds": seconds, "seeds": seeds, "threads": 1,
+               "chains": base.chains, "large_step_mis": base.large_step_mis,
                "load_average": [load_before, load_after], "runs": runs, "quick": quick}
     atomic_write_bytes(out_dir / "render_mcmc.json", json.dumps(results, indent=1).encode())
     plot_error_curves(out_dir / "render_mcmc_cornell_box.png", curves,
@@ -107,7 +119,9 @@ def markdown(results: dict) -> str:
     base = summary["path_mis"]
     md = ["## Rendering: Markov chains in primary sample space", "",
           f"Cornell box at {res} x {res}, depth 8, {seconds:g} s per run on 1 thread, {seeds} seeds, "
-          "integrators in turns, default settings; relMSE against the committed 1024-spp "
+          f"integrators in turns, default settings ({results.get('chains', 8192)} chains, large-step "
+          f"MIS {'on' if results.get('large_step_mis', False) else 'off'}"
+          f"{'; `pssmlt_ev`: without it' if 'pssmlt_ev' in runs else ''}); relMSE against the committed 1024-spp "
           "`path_mis` reference (its own relMSE about 2.6e-4). Load average "
           f"{load_before:.1f} before, {load_after:.1f} after, on this {os.cpu_count()}-CPU machine "
           "(this benchmark counts 1): absolute rates are depressed, the ratios of runs taken in "
@@ -146,6 +160,11 @@ def markdown(results: dict) -> str:
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--seconds", type=float, default=None, help="budget per run (scratch runs)")
+    ap.add_argument("--seeds", type=int, default=None)
+    ap.add_argument("--chains", type=int, default=None, help="chains of the Markov-chain runs")
+    ap.add_argument("--compare-mis", action="store_true",
+                    help="add pssmlt with large_step_mis=False (row pssmlt_ev)")
     ap.add_argument("--out", type=Path, default=ROOT / "runs/bench-quick")
     ap.add_argument("--markdown-only", action="store_true",
                     help="rewrite render_mcmc.md from the render_mcmc.json already in --out")
@@ -153,7 +172,8 @@ if __name__ == "__main__":
     if args.markdown_only:
         text = markdown(json.loads((args.out / "render_mcmc.json").read_text()))
     else:
-        text = run(args.out, quick=args.quick)
+        text = run(args.out, quick=args.quick, seconds=args.seconds, seeds=args.seeds,
+                   chains=args.chains, compare_mis=args.compare_mis)
     (args.out / "render_mcmc.md").write_text(text + "\n")
     print(text)
     sys.exit(0)
