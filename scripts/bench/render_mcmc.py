@@ -154,6 +154,12 @@ def markdown(results: dict) -> str:
            f"{100 * max(stuck):.1f} % of the chains stayed put {STUCK} iterations, and the "
            f"start-up z-scores stay within {max(zs):.2f} of 0.", "",
            "![relMSE against time](render_mcmc_cornell_box.png)", ""]
+    if "pssmlt_ev" in summary:
+        md[-3:-3] = ["", "Large-step MIS (Kelemen et al. 2002, Sec. 5: every large step's proposal "
+                     "also splatted as an independent path, the two estimators combined by the "
+                     "balance heuristic) against expected values alone: `pssmlt_ev` / `pssmlt` = "
+                     f"{summary['pssmlt_ev']['median_rel_mse'] / summary['pssmlt']['median_rel_mse']:.2f}x "
+                     "in median relMSE at equal time."]
     return "\n".join(md)
 
 
