@@ -227,7 +227,7 @@ def mis(ctx) -> ChapterResult:
 
 
 def markov_settings(ctx) -> dict:
-    """Small chain counts and bootstraps for short budgets: the defaults (8192 chains,
+    """Small chain counts and bootstraps for short budgets: the defaults (32768 chains,
     2^17 bootstrap paths for the primary-sample-space chains) cost seconds before the first
     mutation, more than a demo budget's whole render."""
     from ..render.pss_kernels import MCMCOptions

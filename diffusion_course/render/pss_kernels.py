@@ -76,10 +76,12 @@ class MCMCOptions:
 
     Many chains by default because a call of the path tracer costs about the same
     for 1,000 rows as for 4,000 (torch's per-operation overhead): measured on the
-    Cornell box, 6e3 chain steps/s with 1,024 chains, 5e4 with 16,384.
+    Cornell box, 6e3 chain steps/s with 1,024 chains, 5e4 with 16,384; at equal
+    time (10 s, 128 x 128, large-step MIS) 32,768 chains gave a median relMSE
+    0.69x that of 8,192.
     """
 
-    chains: int = 8192
+    chains: int = 32768
     bootstrap: int = 1 << 17
     p_large: float = 0.3
     mutation: str = "exponential"
