@@ -335,9 +335,12 @@ def test_pssmlt_image_mean_within_half_a_percent():
 
     Measured: the image mean's relative error is about 0.15 % (red; b 0.08 %, the chains
     0.13 %), so 3 se (one false alarm in ~120 runs over three channels) is under 0.5 %.
-    About 3 minutes on one core.
+    About 3 minutes on one core. Expected values alone: their luminance sums to b exactly, so
+    the image mean carries b's error and the chains' colour split only; the large-step MIS
+    splats add the large steps' own path-tracing spread to the mean (measured 0.20 %), while
+    lowering the per-pixel error (benchmarks/render_mcmc.md).
     """
-    opts = MCMCOptions(chains=32768, bootstrap=400 * 128 * 128)
+    opts = MCMCOptions(chains=32768, bootstrap=400 * 128 * 128, large_step_mis=False)
     res = render(cornell(128), "pssmlt", spp=128, seed=seed(16), options=opts)
     _check_mean(res, k=3.0, max_rel_se=0.005 / 3)
 
@@ -347,6 +350,7 @@ def test_pssmlt_image_mean_within_half_a_percent():
 def test_gradient_pss_image_mean_within_one_percent(name):
     """MALA / HMC in PSS: 16384 chains x 32 iterations, 3 se under 1 % (measured with 8192
     chains x 48: 0.4 %; the chains' part falls with their number). 1.5-3 minutes each."""
-    opts = MCMCOptions(chains=16384, bootstrap=64 * 128 * 128, gradient_steps=2)
+    opts = MCMCOptions(chains=16384, bootstrap=64 * 128 * 128, gradient_steps=2,
+                       large_step_mis=False)   # the measured error is the expected values' alone
     res = render(cornell(128), name, spp=32, seed=seed(17), options=opts)
     _check_mean(res, k=3.0, max_rel_se=0.01 / 3)
