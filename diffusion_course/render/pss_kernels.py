@@ -69,14 +69,19 @@ class MCMCOptions:
     leapfrog steps); num_leapfrog: HMC's leapfrog steps;
     gradient_steps: gradient steps per Kelemen step (``mala_pss``, ``hmc_pss``);
     stuck_iterations: K, a chain that has not moved for K iterations counts as
-    stuck; max_iterations: a cap on iterations (0: none; the budget decides).
+    stuck; max_iterations: a cap on iterations (0: none; the budget decides);
+    large_step_mis: splat every large step's proposal also as an independent
+    path-tracing sample, combined with the chains' splats by MIS (Kelemen et
+    al. 2002, Sec. 5; ``pssmlt.large_step_mis_weights``); off: expected values only.
 
     Many chains by default because a call of the path tracer costs about the same
     for 1,000 rows as for 4,000 (torch's per-operation overhead): measured on the
-    Cornell box, 6e3 chain steps/s with 1,024 chains, 5e4 with 16,384.
+    Cornell box, 6e3 chain steps/s with 1,024 chains, 5e4 with 16,384; at equal
+    time (10 s, 128 x 128, large-step MIS) 32,768 chains gave a median relMSE
+    0.69x that of 8,192.
     """
 
-    chains: int = 8192
+    chains: int = 32768
     bootstrap: int = 1 << 17
     p_large: float = 0.3
     mutation: str = "exponential"
@@ -88,6 +93,7 @@ class MCMCOptions:
     gradient_steps: int = 4
     stuck_iterations: int = 64
     max_iterations: int = 0
+    large_step_mis: bool = True
 
     def __post_init__(self):
         w = "render.mcmc"
@@ -107,6 +113,8 @@ class MCMCOptions:
         _positive_int(f"{w}.gradient_steps", self.gradient_steps)
         _positive_int(f"{w}.stuck_iterations", self.stuck_iterations)
         _positive_int(f"{w}.max_iterations", self.max_iterations, lo=0)
+        if not isinstance(self.large_step_mis, bool):
+            raise ValueError(f"{w}.large_step_mis: expected true or false, got {self.large_step_mis!r}")
 
     @classmethod
     def from_dict(cls, d, where: str = "render.mcmc") -> "MCMCOptions":
