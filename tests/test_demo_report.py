@@ -247,3 +247,11 @@ def test_fig7_mutations_keep_what_they_should():
     assert len(y) == len(x) - d + n and 0.0 <= a <= 1.0
     assert torch.equal(x[:l + 1], y[:l + 1])
     assert torch.equal(x[l + d + 1:], y[l + n + 1:])
+
+
+def test_every_chapter_names_an_exercise_that_exists():
+    from diffusion_course.exercises import catalog
+
+    names = set(catalog.load())
+    for c in CHAPTERS:
+        assert c.exercise is None or c.exercise in names, (c.name, c.exercise)
