@@ -154,7 +154,7 @@ def main(argv=None) -> str:
     procs = {k: _worker(path, comp, scenes) for k, (path, comp) in variants.items()}
     rows = {(s, k): [] for s in SCENES for k in variants}
     loads = []
-    for r in range(args.rounds):
+    for _ in range(args.rounds):
         loads.append(os.getloadavg()[0])
         for s in SCENES:
             for k, (p, _) in procs.items():

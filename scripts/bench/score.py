@@ -306,7 +306,7 @@ def _goal(exact: dict, k: float = 2.0) -> list[dict]:
             package = [r for r in at if not r["method"].startswith(("vp ", "ve ", "diffusers"))]
             if not ours or not theirs:
                 continue
-            best = lambda rs: min(rs, key=lambda r: r["sw2_median"])
+            best = lambda rs: min(rs, key=lambda row: row["sw2_median"])
             o, t = best(ours), best(theirs)
             rows.append({"mixture": mname, "nfe": nfe, "ours": o["method"], "ours_sw2": o["sw2_median"],
                          "diffusers": t["method"], "diffusers_sw2": t["sw2_median"],
