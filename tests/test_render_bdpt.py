@@ -259,8 +259,8 @@ def test_heuristic_and_inputs_are_validated():
 
 def test_cli_renders_bdpt_with_a_heuristic(tmp_path):
     from diffusion_course.render.cli import main
-    assert main(["--scene", "configs/scenes/cornell_box.yaml", "--integrator", "bdpt", "--heuristic",
-                 "balance", "--spp", "1", "--resolution", "8", "8", "--out", str(tmp_path)]) == 0
+    assert main(["--scene", "configs/scenes/cornell_box.yaml", "--integrator", "bdpt", "--option",
+                 "heuristic=balance", "--spp", "1", "--resolution", "8", "8", "--out", str(tmp_path)]) == 0
     assert (tmp_path / "cornell_box_bdpt.pfm").exists()
 
 

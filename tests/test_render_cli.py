@@ -43,9 +43,12 @@ def test_cli_rejects_bad_arguments(tmp_path):
     with pytest.raises(SystemExit):
         main(["--scene", "configs/scenes/cornell_box.yaml", "--spp", "1", "--integrator", "nope"])
     with pytest.raises(SystemExit):     # a heuristic for an integrator that has none
-        main(["--scene", "configs/scenes/cornell_box.yaml", "--spp", "1", "--heuristic", "power"])
+        main(["--scene", "configs/scenes/cornell_box.yaml", "--spp", "1", "--option", "heuristic=power"])
     with pytest.raises(SystemExit):
         main(["--scene", "configs/scenes/cornell_box.yaml", "--spp", "1", "--integrator", "bdpt",
-              "--heuristic", "cubic"])
+              "--option", "heuristic=cubic"])
+    with pytest.raises(SystemExit):
+        main(["--scene", "configs/scenes/cornell_box.yaml", "--spp", "1", "--integrator", "bdpt",
+              "--option", "heuristic"])
     with pytest.raises(SystemExit):
         main(["--scene", "configs/scenes/cornell_box.yaml", "--spp", "1", "--threads", "0"])

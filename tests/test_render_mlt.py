@@ -10,7 +10,7 @@ from test_render_bdpt import _luminance, _scene
 from test_render_helpers import form_factor_scene, path_totals
 
 from diffusion_course.render import render
-from diffusion_course.render.mlt import MLTConfig, _contribution, check_scene, mlt_bootstrap, mlt_step
+from diffusion_course.render.mlt import MLTOptions, _contribution, check_scene, mlt_bootstrap, mlt_step
 from diffusion_course.render.mlt_mutations import (
     bidirectional_log_t,
     bidirectional_mutation,
@@ -27,7 +27,7 @@ def _gen(seed):
 
 
 def _states(scene, chains, seed, bootstrap=4096):
-    return mlt_bootstrap(scene, MLTConfig(chains=chains, bootstrap=bootstrap), _gen(seed))
+    return mlt_bootstrap(scene, MLTOptions(chains=chains, bootstrap=bootstrap), _gen(seed))
 
 
 def test_bidirectional_density_contains_the_sampled_split():
@@ -66,7 +66,7 @@ def test_bidirectional_density_contains_the_sampled_split():
 def start():
     """4000 chains resampled from 2^16 BDPT paths of the 8 x 8 Cornell box (close to pi)."""
     scene = _scene("cornell_box", res=8)
-    cfg = MLTConfig(chains=4000, bootstrap=1 << 16)
+    cfg = MLTOptions(chains=4000, bootstrap=1 << 16)
     return scene, mlt_bootstrap(scene, cfg, _gen(5))[0]
 
 
@@ -74,7 +74,7 @@ def _stationarity(scene, state, kind_probs, steps, seed):
     """Change of the chains' means of a few statistics over ``steps`` steps from ``state``
     and its standard error (paired differences over independent chains): an invariant
     kernel keeps them."""
-    cfg = MLTConfig(chains=state.length.shape[0], **kind_probs)
+    cfg = MLTOptions(chains=state.length.shape[0], **kind_probs)
     g = _gen(seed)
 
     def stat(s):       # x_1, the length, and log p(x_1), which the lens perturbation's T holds
@@ -152,21 +152,21 @@ def test_lens_perturbation_keeps_the_rest_of_the_path():
 
 def test_config_and_scenes_are_validated():
     with pytest.raises(ValueError, match="chains"):
-        MLTConfig(chains=0)
+        MLTOptions(chains=0)
     with pytest.raises(ValueError, match="p_lens"):
-        MLTConfig(p_lens=-1.0)
+        MLTOptions(p_lens=-1.0)
     with pytest.raises(ValueError, match="p_bidirectional, p_lens"):
-        MLTConfig(p_bidirectional=0.0, p_lens=0.0, p_caustic=0.0, p_multichain=0.0)
+        MLTOptions(p_bidirectional=0.0, p_lens=0.0, p_caustic=0.0, p_multichain=0.0)
     with pytest.raises(ValueError, match="theta_min"):
-        MLTConfig(theta_min=0.2, theta_max=0.1)
+        MLTOptions(theta_min=0.2, theta_max=0.1)
     with pytest.raises(ValueError, match="no mutation"):        # only chain moves, no chains
-        MLTConfig(p_bidirectional=0.0, p_lens=0.0).mutations(specular=False)
+        MLTOptions(p_bidirectional=0.0, p_lens=0.0).mutations(specular=False)
     with pytest.raises(ValueError, match="lens_sigmaa"):
-        MLTConfig.from_dict({"lens_sigmaa": 1.0})
+        MLTOptions.from_dict({"lens_sigmaa": 1.0})
     check_scene(_scene("cornell_spheres", res=4))              # mirrors and glass are measured
     with pytest.raises(ValueError, match="sun"):
         check_scene(_scene("pool", res=4))
-    assert [k for k, _ in MLTConfig(p_lens=0.0).mutations()] == ["bidirectional"]
+    assert [k for k, _ in MLTOptions(p_lens=0.0).mutations()] == ["bidirectional"]
 
 
 def test_no_light_path_gives_a_black_image_and_a_message():
@@ -174,14 +174,14 @@ def test_no_light_path_gives_a_black_image_and_a_message():
     scene = form_factor_scene(res=4)
     scene.lights.prim_radiance.zero_()
     scene.lights.area_radiance.zero_()
-    res = render(scene, "mlt", spp=1, mlt_config={"chains": 8, "bootstrap": 256})
+    res = render(scene, "mlt", spp=1, options={"chains": 8, "bootstrap": 256})
     assert res.stats["b"] == 0 and "b = 0" in res.stats["message"]
     assert torch.equal(res.image, torch.zeros_like(res.image))
 
 
 def test_render_mlt_reports_its_statistics():
     scene = _scene("cornell_box", res=8)
-    res = render(scene, "mlt", spp=4, mlt_config={"chains": 64, "bootstrap": 1024})
+    res = render(scene, "mlt", spp=4, options={"chains": 64, "bootstrap": 1024})
     assert torch.isfinite(res.image).all() and res.image.mean() > 0
     assert set(res.stats["acceptance"]) == {"bidirectional", "lens"}
     assert 0 <= res.stats["never_moved"] <= 1 and res.stats["b_se"] > 0
@@ -204,7 +204,7 @@ def test_image_matches_path_tracing_within_half_a_percent():
     the film against BDPT's, within 3 joint standard errors (MLT's from the spread over
     its independent chains)."""
     scene = _scene("cornell_box", res=8)
-    cfg = MLTConfig(chains=4096, bootstrap=1 << 17)
+    cfg = MLTOptions(chains=4096, bootstrap=1 << 17)
     state, b, b_se = mlt_bootstrap(scene, cfg, _gen(13))
     lum = _luminance(path_totals(scene, "light", 400_000, seed=14 + SEED_OFFSET)[0])
     se = math.sqrt(b_se ** 2 + lum.var().item() / len(lum))
@@ -231,8 +231,11 @@ def test_cli_runs_mlt_with_settings(tmp_path, capsys):
                  "--resolution", "8", "8", "--out", str(tmp_path),
                  "--mlt", "chains=32", "bootstrap=512", "p_lens=0.25"]) == 0
     assert (tmp_path / "cornell_box_mlt.pfm").exists() and '"b":' in capsys.readouterr().out
-    with pytest.raises(ValueError, match="chainz"):
-        main(["--scene", "configs/scenes/cornell_box.yaml", "--integrator", "mlt", "--spp", "1",
-              "--out", str(tmp_path), "--mlt", "chainz=3"])
+    capsys.readouterr()
     with pytest.raises(SystemExit):
+        main(["--scene", "configs/scenes/cornell_box.yaml", "--integrator", "mlt", "--spp", "1",
+              "--out", str(tmp_path), "--option", "chainz=3"])
+    assert "--option: options.chainz: unknown setting (did you mean 'chains'?)" in capsys.readouterr().err
+    with pytest.raises(SystemExit):     # path_mis takes no settings
         main(["--scene", "configs/scenes/cornell_box.yaml", "--spp", "1", "--mlt", "chains=3"])
+    assert "path_mis takes no settings" in capsys.readouterr().err

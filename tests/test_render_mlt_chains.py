@@ -12,7 +12,7 @@ from test_render_bdpt import _luminance, _scene
 from diffusion_course.render import render
 from diffusion_course.render.geometry import offset_origin
 from diffusion_course.render.loader import load_scene
-from diffusion_course.render.mlt import MLTConfig, _contribution, has_specular, mlt_bootstrap, mlt_step
+from diffusion_course.render.mlt import MLTOptions, _contribution, has_specular, mlt_bootstrap, mlt_step
 from diffusion_course.render.mlt_chains import caustic_perturbation, path_structure
 from diffusion_course.render.path_specular import specular_step
 from diffusion_course.render.sampling import coordinate_frame
@@ -35,7 +35,7 @@ def test_caustic_ratio_against_the_chain_jacobian(monkeypatch):
     import diffusion_course.render.geometry as geometry
     monkeypatch.setattr(geometry, "RAY_EPSILON", 1e-10)
     scene = load_scene("configs/scenes/glass_table.yaml", dtype=torch.float64)
-    state, _, _ = mlt_bootstrap(scene, MLTConfig(chains=3000, bootstrap=1 << 13), _gen(1))
+    state, _, _ = mlt_bootstrap(scene, MLTOptions(chains=3000, bootstrap=1 << 13), _gen(1))
     yp, yq, ok, log_t = caustic_perturbation(scene, state.points, state.prims, state.length, _gen(2))
     f_y = _contribution(scene, yp, yq, state.length)
     use = (ok & (_luminance(f_y) > 0)).nonzero().squeeze(1)
@@ -105,7 +105,7 @@ def _fd_jacobian(scene, xs, prim_s, w, refl, steps, prims, eps=1e-6):
 def spheres_start():
     """4000 chains resampled from 2^16 BDPT paths of the 8 x 8 spheres scene (close to pi)."""
     scene = _scene("cornell_spheres", res=8)
-    return scene, mlt_bootstrap(scene, MLTConfig(chains=4000, bootstrap=1 << 16), _gen(5))[0]
+    return scene, mlt_bootstrap(scene, MLTOptions(chains=4000, bootstrap=1 << 16), _gen(5))[0]
 
 
 def _stats(scene, s):
@@ -118,7 +118,7 @@ def _stats(scene, s):
 def _shift(scene, state, kinds, steps, seed):
     """Change of the chains' mean statistics over ``steps`` steps from ``state``, and its
     standard error (paired differences over independent chains)."""
-    cfg = MLTConfig(chains=state.length.shape[0], **kinds)
+    cfg = MLTOptions(chains=state.length.shape[0], **kinds)
     g = _gen(seed)
     before = _stats(scene, state)
     moved = torch.zeros(len(before), dtype=torch.bool)
@@ -157,13 +157,13 @@ def test_chain_perturbations_are_skipped_without_a_specular_chain():
     """A diffuse-only scene runs neither the caustic nor the multi-chain perturbation: they are
     not among the mutations, not in the statistics, never picked by a chain."""
     box, spheres = _scene("cornell_box", res=4), _scene("cornell_spheres", res=4)
-    cfg = MLTConfig(chains=64, bootstrap=1024, p_caustic=5.0, p_multichain=5.0)
+    cfg = MLTOptions(chains=64, bootstrap=1024, p_caustic=5.0, p_multichain=5.0)
     assert not has_specular(box) and has_specular(spheres)
     assert [k for k, _ in cfg.mutations(has_specular(box))] == ["bidirectional", "lens"]
     assert [k for k, _ in cfg.mutations(True)] == ["bidirectional", "lens", "caustic", "multichain"]
-    res = render(box, "mlt", spp=2, mlt_config=cfg)
+    res = render(box, "mlt", spp=2, options=cfg)
     assert set(res.stats["acceptance"]) == {"bidirectional", "lens"}
-    res = render(spheres, "mlt", spp=2, mlt_config=cfg)
+    res = render(spheres, "mlt", spp=2, options=cfg)
     assert set(res.stats["acceptance"]) == {"bidirectional", "lens", "caustic", "multichain"}
     assert torch.isfinite(res.image).all() and res.image.mean() > 0
 
@@ -195,7 +195,7 @@ def test_image_with_specular_paths_matches_bdpt(name):
     target that keeps the geometry term after specular vertices fails the first."""
     from test_render_mlt import _block_fractions
     scene = _scene(name, res=8)
-    cfg = MLTConfig(chains=4096, bootstrap=1 << 17, lens_sigma=0.5)
+    cfg = MLTOptions(chains=4096, bootstrap=1 << 17, lens_sigma=0.5)
     state, b, _ = mlt_bootstrap(scene, cfg, _gen(13))
     g = _gen(15)
     share = torch.zeros(cfg.chains, 4, dtype=torch.float64)
@@ -235,7 +235,7 @@ def test_multichain_ratio_from_the_kernel_densities():
     from diffusion_course.render.mlt_chains import lens_chain_perturbation
     from diffusion_course.render.mlt_mutations import path_densities
     scene = _scene("cornell_spheres", res=8)
-    state, _, _ = mlt_bootstrap(scene, MLTConfig(chains=4000, bootstrap=1 << 14), _gen(3))
+    state, _, _ = mlt_bootstrap(scene, MLTOptions(chains=4000, bootstrap=1 << 14), _gen(3))
     sigma, th = 0.25, (1e-4, 0.1)
     yp, yq, ok, extra = lens_chain_perturbation(scene, state.points, state.prims, state.length,
                                                 _gen(4), sigma, True, th)

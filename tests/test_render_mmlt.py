@@ -92,7 +92,7 @@ def test_inputs_are_validated_by_name():
         target.trace(torch.rand(4, target.dim - 1))
     with pytest.raises(ValueError, match="technique"):
         bdpt_trace(scene, torch.rand(4, bdpt_dimension(3)), technique=torch.zeros(4, 3, dtype=torch.long))
-    with pytest.raises(ValueError, match="render.mcmc.p_large"):
+    with pytest.raises(ValueError, match="p_large"):
         render(scene, "mmlt", spp=1, options=MCMCOptions(p_large=1.5))
     integ = get_integrator("mmlt")
     assert integ.markov is not None and integ.dimension(scene) == target.dim

@@ -20,6 +20,7 @@ from diffusion_course.render import render
 from diffusion_course.render.film import Integrator, get_integrator
 from diffusion_course.render.imageio import read_pfm
 from diffusion_course.render.loader import scene_from_dict
+from diffusion_course.render.options import resolve_options
 from diffusion_course.render.pathtracer import path_dimension
 from diffusion_course.render.pss import KelemenMutation, PSSTarget, luminance, wrap_unit
 from diffusion_course.render.pss_kernels import MCMCOptions, Schedule
@@ -41,7 +42,7 @@ def cornell(res=16, max_depth=8, radiance_scale=1.0, dtype=torch.float32, mcmc=N
         if "emission" in shape:
             shape["emission"] = [e * radiance_scale for e in shape["emission"]]
     if mcmc is not None:
-        d["render"]["mcmc"] = mcmc
+        d["render"]["options"] = {"pssmlt": mcmc}
     return scene_from_dict(d, dtype=dtype, name="cornell_box")
 
 
@@ -93,12 +94,19 @@ def test_settings_are_validated_with_named_errors():
                          (dict(s1=0.1, s2=0.01), "s1"), (dict(sigma=0.0), "sigma")):
         with pytest.raises(ValueError, match=name):
             KelemenMutation(**kwargs)
-    for d, name in (({"p_large": -0.1}, "render.mcmc.p_large"), ({"chains": 0}, "render.mcmc.chains"),
-                    ({"chain": 8}, "render.mcmc.chain"), ({"mutation": "x"}, "render.mcmc.mutation"),
-                    ({"step_size": 2.0}, "render.mcmc.step_size"), ({"bootstrap": 1.5}, "bootstrap")):
+    w = r"render\.options\.pssmlt\."
+    for d, name in (({"p_large": -0.1}, w + "p_large"), ({"chains": 0}, w + "chains"),
+                    ({"chain": 8}, w + r"chain: unknown setting \(did you mean 'chains'\?\)"),
+                    ({"mutation": "x"}, w + "mutation"), ({"bootstrap": 1.5}, "bootstrap"),
+                    ({"step_size": 0.1}, w + "step_size: a setting of mala_pss and hmc_pss, not of pssmlt")):
         with pytest.raises(ValueError, match=name):
             cornell(8, mcmc=d)
-    assert cornell(8, mcmc={"p_large": 0.5}).mcmc_options.p_large == 0.5
+    scene = cornell(8, mcmc={"p_large": 0.5})
+    assert resolve_options(get_integrator("pssmlt"), None, scene).p_large == 0.5
+    assert resolve_options(get_integrator("pssmlt"), {"chains": 8}, scene) == MCMCOptions(p_large=0.5, chains=8)
+    assert resolve_options(get_integrator("mala_pss"), None, scene) == MCMCOptions()   # its own entry
+    with pytest.raises(ValueError, match="step_size"):
+        resolve_options(get_integrator("mala_pss"), {"step_size": 2.0}, scene)
     with pytest.raises(ValueError, match="integrator"):
         get_integrator("pss")
 

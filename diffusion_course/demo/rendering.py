@@ -2,7 +2,7 @@
 sampling (course Sections 3.1-3.3; Metropolis light transport, 3.4, is ``rendering_mlt.py``).
 
 Everything is rendered by ``diffusion_course.render``; integrators are taken
-by name from its registry (``render.INTEGRATORS``, plus path-space ``mlt``), so an
+by name from its registry (``render.INTEGRATORS``, path-space ``mlt`` included), so an
 integrator registered later appears in Fig. 6 without a change.
 """
 
@@ -227,13 +227,14 @@ def mis(ctx) -> ChapterResult:
 
 
 def markov_settings(ctx) -> dict:
-    """Small chain counts and bootstraps for short budgets: the defaults (32768 chains,
-    2^17 bootstrap paths for the primary-sample-space chains) cost seconds before the first
-    mutation, more than a demo budget's whole render."""
-    from ..render.pss_kernels import MCMCOptions
+    """``{integrator: options}`` (``render``'s ``options``) with small chain counts and
+    bootstraps for short budgets: the defaults (32768 chains, 2^17 bootstrap paths for the
+    primary-sample-space chains) cost seconds before the first mutation, more than a demo
+    budget's whole render."""
     chains, boot = ctx.size(256, 1024, 8192), ctx.size(1 << 12, 1 << 14, 1 << 17)
-    return {"options": MCMCOptions(chains=chains, bootstrap=boot),
-            "mlt_config": {"chains": ctx.size(128, 256, 512), "bootstrap": boot // 4}}
+    pss = {"chains": chains, "bootstrap": boot}
+    return {**{name: pss for name in ("pssmlt", "mala_pss", "hmc_pss", "mmlt")},
+            "mlt": {"chains": ctx.size(128, 256, 512), "bootstrap": boot // 4}}
 
 
 def refusal(scene, name: str) -> str | None:
@@ -257,7 +258,7 @@ def _pool_at_equal_time(ctx, names: list[str], fname: str, caption: str):
     axes = list(axes.flat) if hasattr(axes, "flat") else list(axes)
     numbers, settings = [], markov_settings(ctx)
     for ax, name in zip(axes, names):
-        r = render(scene, name, seconds=seconds, seed=0, **settings)
+        r = render(scene, name, seconds=seconds, seed=0, options=settings.get(name))
         lit = float((_lum(r.image) > 0).double().mean())
         numbers.append(Measure(f"{name}: paths per second ({r.spp} spp)", r.paths_per_second, "",
                                r.seconds))
@@ -275,7 +276,7 @@ def path_limits(ctx) -> ChapterResult:
     time (the Markov-chain ones included); the ones that refuse it are named with the reason."""
     scene = _scene("pool", 8)
     names, absent = [], []
-    for name in list(INTEGRATORS) + ["mlt"]:
+    for name in INTEGRATORS:
         why = refusal(scene, name)
         (names.append(name) if why is None else absent.append(f"{name} is absent: {why}."))
     fig, numbers = _pool_at_equal_time(ctx, names, "pool_equal_time.png",

@@ -15,7 +15,7 @@ import torch
 
 from ..render import render
 from ..render.film import relative_mse
-from ..render.mlt import MLTConfig, luminance, mlt_bootstrap
+from ..render.mlt import MLTOptions, luminance, mlt_bootstrap
 from ..render.mlt_mutations import (bidirectional_log_t, bidirectional_mutation, by_length,
                                      lens_perturbation, path_pdfs)
 from ..render.path_space import Path as LightPath, measurement_contribution
@@ -52,7 +52,7 @@ def mutation_examples(scene, seed: int = 0, chains: int = 256, bootstrap: int = 
     the delta (glass) surfaces, the longest such path for the bidirectional mutation.
     """
     g = torch.Generator().manual_seed(seed)
-    cfg = MLTConfig(chains=chains, bootstrap=bootstrap)
+    cfg = MLTOptions(chains=chains, bootstrap=bootstrap)
     state, _, _ = mlt_bootstrap(scene, cfg, g)
     if state is None:
         raise RuntimeError("mutation_examples: the bootstrap found no path carrying light")
@@ -146,7 +146,7 @@ def mlt(ctx) -> ChapterResult:
     numbers = [Measure("Fig. 7: bootstrap and the two mutations", len(ex), "examples", c7.seconds),
                Measure(f"reference: path_mis for {ref_factor}x the time", ref_factor, "", cr.seconds)]
     for ax, name in zip(axes, names):
-        r = render(box, name, seconds=seconds, seed=0, **settings)
+        r = render(box, name, seconds=seconds, seed=0, options=settings.get(name))
         err = relative_mse(r.image, ref)
         numbers.append(Measure(f"{name}: relative MSE at equal time", err, "", r.seconds))
         _labelled_image(ax, r.image, f"{name}: {r.seconds:.1f} s\nrel. MSE {err:.3g}")

@@ -21,13 +21,15 @@ Layers, bottom up (PBRT's, typed like Mitsuba's):
   ``hmc_pss`` integrators.
 """
 
-from .bdpt import bdpt_dimension, bdpt_trace
+from .bdpt import BDPTOptions, bdpt_dimension, bdpt_trace
 from .camera import PinholeCamera
 from .film import INTEGRATORS, get_integrator, relative_mse
 from .lighttracer import light_dimension, light_trace
 from .loader import load_scene, scene_from_dict
-from .mlt import MLTConfig, mlt_render
+from .mlt import MLTOptions, mlt_render
 from .mis import mis_weights
+from .mmlt import MMLTOptions
+from .options import IntegratorOptions
 from .path_space import Path, measurement_contribution, path_mis_weights, technique_pdfs
 from .pathtracer import path_dimension, path_trace
 from .pss import KelemenMutation, PSSTarget
@@ -36,9 +38,9 @@ from .render import RenderResult, render
 from .scene import Features, Scene
 
 __all__ = [
-    "bdpt_trace", "bdpt_dimension", "MLTConfig", "mlt_render", "PinholeCamera", "INTEGRATORS", "get_integrator", "relative_mse", "light_trace",
+    "bdpt_trace", "bdpt_dimension", "MLTOptions", "mlt_render", "PinholeCamera", "INTEGRATORS", "get_integrator", "relative_mse", "light_trace",
     "light_dimension", "load_scene", "scene_from_dict", "mis_weights", "Path",
     "measurement_contribution", "path_mis_weights", "technique_pdfs", "path_trace",
     "path_dimension", "RenderResult", "render", "Features", "Scene", "PSSTarget",
-    "KelemenMutation", "MCMCOptions",
+    "KelemenMutation", "MCMCOptions", "MMLTOptions", "BDPTOptions", "IntegratorOptions",
 ]

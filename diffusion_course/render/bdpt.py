@@ -41,17 +41,19 @@ integrator (``film.py``).
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import torch
 
 from .geometry import offset_origin, shadow_ray
 from .lights import AREA, POINT, SUN
 from .lighttracer import _shading_fix, light_dimension
+from .options import IntegratorOptions, choice
 from .path_space import area_density, bsdf_area_pdf, bsdf_pdf, strategy_weights
 from .pathtracer import path_dimension, sample_direction
 from .sampling import coordinate_frame, dot, norm, to_local
 
-__all__ = ["bdpt_trace", "bdpt_dimension", "bdpt_options", "HEURISTICS"]
+__all__ = ["bdpt_trace", "bdpt_dimension", "bdpt_options", "BDPTOptions", "HEURISTICS"]
 
 HEURISTICS = ("balance", "power")
 
@@ -61,11 +63,21 @@ def bdpt_dimension(max_depth: int) -> int:
     return path_dimension(max_depth, False) + light_dimension(max_depth)
 
 
+@dataclass(frozen=True)
+class BDPTOptions(IntegratorOptions):
+    """Settings of ``bdpt`` (scene file ``render.options.bdpt``, ``--option`` on the command
+    line): ``heuristic``, the MIS weights over the techniques of a path, ``"power"``
+    (exponent 2, Veach's recommendation) or ``"balance"``."""
+
+    heuristic: str = "power"
+
+    def __post_init__(self):
+        choice("heuristic", self.heuristic, HEURISTICS)
+
+
 def bdpt_options(heuristic: str = "power") -> dict:
     """Validated keyword arguments of :func:`bdpt_trace` for the integrator registry."""
-    if heuristic not in HEURISTICS:
-        raise ValueError(f"heuristic: expected one of {HEURISTICS}, got {heuristic!r}")
-    return {"heuristic": heuristic}
+    return {"heuristic": BDPTOptions(heuristic).heuristic}
 
 
 # -- subpaths as padded tensors ------------------------------------------------------

@@ -3,9 +3,13 @@
     dcourse render --scene configs/scenes/cornell_box.yaml --integrator path_mis --spp 64
     dcourse render --scene ... --time 30 --reference benchmarks/render_ref_cornell_box.pfm
     dcourse render --scene ... --spp 64 --threads 2      # two waves at a time (two cores)
-    dcourse render --scene ... --integrator bdpt --heuristic balance --spp 16
-    dcourse render --scene ... --integrator mlt --mlt chains=1024 p_lens=0.3 --time 60
-    dcourse render --scene ... --integrator pssmlt --time 30 --mcmc p_large=0.5 --mcmc chains=4096
+    dcourse render --scene ... --integrator bdpt --option heuristic=balance --spp 16
+    dcourse render --scene ... --integrator mlt --option chains=1024 p_lens=0.3 --time 60
+    dcourse render --scene ... --integrator pssmlt --time 30 --option p_large=0.5 --option chains=4096
+
+``--option KEY=VALUE`` sets the chosen integrator's settings over the scene file's
+``render.options.<integrator>`` (``options.py``; ``--mcmc`` and ``--mlt`` are other
+spellings of it). Unknown keys are errors with the nearest known key.
 
 Writes ``<out>/<scene>_<integrator>.pfm`` (float32 HDR), ``.png`` (tonemapped)
 and, with ``--reference``, ``_error.json`` and ``_error.png`` (relative MSE
@@ -19,14 +23,14 @@ import json
 from pathlib import Path
 
 import torch
-import yaml
 
-from .bdpt import HEURISTICS
-from .film import INTEGRATORS, bdpt_integrator
 from diffusion_course.atomic import atomic_save_figure
+
+from .film import INTEGRATORS, get_integrator
 
 from .imageio import atomic_write_bytes, read_pfm, write_pfm, write_png
 from .loader import load_scene
+from .options import parse_items, resolve_options
 from .render import render
 
 __all__ = ["main", "plot_error_curves"]
@@ -59,27 +63,20 @@ def plot_error_curves(path, curves: dict, title: str = "") -> None:
     atomic_save_figure(fig, path, dpi=110)
 
 
-def _setting(text: str):
-    """A ``--mcmc`` value: ``true`` / ``false``, an int, else a float (``1e-4`` too), else the string."""
-    if text.lower() in ("true", "false"):
-        return text.lower() == "true"
-    for kind in (int, float):
-        try:
-            return kind(text)
-        except ValueError:
-            pass
-    return text
-
-
 def main(argv: list[str] | None = None) -> int:
     """Parse arguments, render, write the files; returns the exit status."""
     ap = argparse.ArgumentParser(prog="dcourse render", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--scene", required=True, type=Path)
-    ap.add_argument("--integrator", default="path_mis", choices=sorted(INTEGRATORS) + ["mlt"])
-    ap.add_argument("--heuristic", choices=HEURISTICS, help="bdpt's MIS heuristic (default power)")
-    ap.add_argument("--mlt", nargs="+", metavar="KEY=VALUE", default=[],
-                    help="mlt settings (MLTConfig), e.g. chains=1024 p_lens=0.3")
+    ap.add_argument("--integrator", default="path_mis", choices=sorted(INTEGRATORS))
+    ap.add_argument("--option", "--mcmc", "--mlt", dest="option", action="extend", nargs="+",
+                    default=[], metavar="KEY=VALUE",
+                    help="a setting of the integrator, over the scene's render.options.<integrator>: "
+                         "bdpt: heuristic; pssmlt, mala_pss, hmc_pss: chains, bootstrap, p_large, "
+                         "mutation, s1, s2, sigma, step_size, num_leapfrog, gradient_steps, "
+                         "stuck_iterations, max_iterations, large_step_mis; mmlt: those of pssmlt "
+                         "and heuristic; mlt: chains, bootstrap, p_bidirectional, p_lens, p_caustic, "
+                         "p_multichain, max_delete, lens_sigma, theta_min, theta_max")
     budget = ap.add_mutually_exclusive_group(required=True)
     budget.add_argument("--spp", type=int, help="samples (paths) per pixel")
     budget.add_argument("--time", type=float, help="wall-clock budget in seconds")
@@ -94,10 +91,6 @@ def main(argv: list[str] | None = None) -> int:
                     help="compile the dense ray searches with torch.compile (Geometry.compile)")
     ap.add_argument("--threads", type=int,
                     help="workers rendering waves at a time (default: torch's thread count)")
-    ap.add_argument("--mcmc", action="append", default=[], metavar="KEY=VALUE",
-                    help="a setting of the Markov-chain integrators (pssmlt, mala_pss, hmc_pss, mmlt), "
-                         "over the scene's render.mcmc: chains, bootstrap, p_large, mutation, s1, "
-                         "s2, sigma, step_size, num_leapfrog, gradient_steps, stuck_iterations")
     args = ap.parse_args(argv)
     if args.spp is not None and args.spp < 1:
         ap.error("--spp: expected a positive integer")
@@ -119,35 +112,15 @@ def main(argv: list[str] | None = None) -> int:
                                      cam.up.tolist(), 2 * torch.rad2deg(torch.atan(
                                          torch.tensor(cam.tan_x))).item(), args.resolution,
                                      device=scene.device)
-    overrides = {}
-    for item in args.mcmc:
-        key, sep, value = item.partition("=")
-        if not sep:
-            ap.error(f"--mcmc: expected KEY=VALUE, got {item!r}")
-        overrides[key.strip()] = _setting(value.strip())
+    integ = get_integrator(args.integrator)
     try:
-        options = scene.mcmc_options.replace(**overrides)
-    except (TypeError, ValueError) as err:
-        ap.error(f"--mcmc: {err}")
+        options = resolve_options(integ, parse_items(args.option), scene)
+    except ValueError as err:
+        ap.error(f"--option: {err}")
     ref = read_pfm(args.reference) if args.reference else None
-    integ = args.integrator
-    if args.heuristic is not None:
-        if integ != "bdpt":
-            ap.error(f"--heuristic: only bdpt takes it, not {integ}")
-        integ = bdpt_integrator(args.heuristic)
-    mlt_config = None
-    if args.mlt:
-        if integ != "mlt":
-            ap.error(f"--mlt: only mlt takes it, not {integ}")
-        mlt_config = {}
-        for item in args.mlt:
-            key, sep, value = item.partition("=")
-            if not sep:
-                ap.error(f"--mlt: expected KEY=VALUE, got {item!r}")
-            mlt_config[key] = yaml.safe_load(value)
     res = render(scene, integ, spp=args.spp, seconds=args.time, seed=args.seed,
                  reference=ref, interval=args.interval, progress=True, workers=args.threads,
-                 mlt_config=mlt_config, options=options)
+                 options=options)
     stem = args.out / f"{scene.name}_{args.integrator}"
     write_pfm(stem.with_suffix(".pfm"), res.image)
     write_png(stem.with_suffix(".png"), res.image)

@@ -15,8 +15,9 @@ The only place where names map to constructors. A scene file has the keys
     obj / ply: ``filename`` (relative to the scene file; + ``to_world``), read by ``meshio.py``);
 ``lights`` (optional): ``{type: point, position, intensity}`` or
     ``{type: sun, direction (of travel), irradiance, angular_diameter (degrees)}``;
-``render`` (optional): ``max_depth`` (path segments), ``rr_depth``, ``mcmc`` (settings of
-    the Markov-chain integrators, ``pss_kernels.MCMCOptions``).
+``render`` (optional): ``max_depth`` (path segments), ``rr_depth``, ``options`` (a mapping
+    from integrator names to their settings, ``options.py``: e.g. ``{bdpt: {heuristic:
+    balance}, pssmlt: {chains: 8192}, mlt: {p_lens: 0.3}}``).
 
 ``to_world`` is a list of ``{translate: [x, y, z]}``, ``{rotate: {axis, angle}}``,
 ``{scale: s or [sx, sy, sz]}``, ``{matrix: [16 numbers, row-major]}`` composed left to right as matrices (so the last
@@ -40,7 +41,7 @@ from .geometry import Geometry
 from .lights import Lights
 from .materials import KINDS, MaterialTable
 from .meshio import read_mesh
-from .pss_kernels import MCMCOptions
+from .options import scene_options
 from .scene import NormalWaves, Scene
 
 __all__ = ["load_scene", "scene_from_dict"]
@@ -486,14 +487,15 @@ def scene_from_dict(d: dict, device=None, dtype=torch.float32, name: str = "scen
     fov = _horizontal_fov(cam.get("fov_axis", "x"), fov, *res)
     camera = PinholeCamera(pos, tgt, up, fov, res, **kw)
     rend = d.get("render", {}) or {}
-    _keys("render", rend, ("max_depth", "rr_depth", "mcmc"))
+    _keys("render", rend, ("max_depth", "rr_depth", "options"))
     max_depth = rend.get("max_depth", 8)
     rr_depth = rend.get("rr_depth", 5)
     for key, v in (("max_depth", max_depth), ("rr_depth", rr_depth)):
         if not isinstance(v, int) or isinstance(v, bool) or v < 1:
             raise ValueError(f"render.{key}: expected a positive integer, got {v!r}")
     scene = Scene(geom, table, prim_material, lights, camera, waves, max_depth, rr_depth, name)
-    scene.mcmc_options = MCMCOptions.from_dict(rend.get("mcmc"), "render.mcmc")
+    from .film import INTEGRATORS          # the registry names each integrator's settings class
+    scene.options = scene_options(rend.get("options"), INTEGRATORS)
     return scene
 
 

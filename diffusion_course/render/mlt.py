@@ -11,7 +11,7 @@ states that land in it. Phases, as in Veach's Fig. 11.3:
   weight for its path, so ``b`` is their mean (reported with its standard error)
   and the chains start from paths resampled in proportion to ``lum(w_s C_s)``;
 * **mutate** -- each chain picks a mutation with the probabilities of
-  :class:`MLTConfig` (``mlt_mutations.py``: bidirectional mutation, lens
+  :class:`MLTOptions` (``mlt_mutations.py``: bidirectional mutation, lens
   perturbation; ``mlt_chains.py``: lens, caustic and multi-chain perturbations
   through specular chains), the Metropolis test and the per-chain select are the
   core's (``samplers.rules``);
@@ -30,12 +30,13 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import torch
 
 from ..samplers.rules import metropolis_accept, metropolis_log_ratio, select
 from .bdpt import bdpt_dimension, bdpt_trace
+from .options import IntegratorOptions
 from .mlt_chains import caustic_perturbation, lens_chain_perturbation
 from .mlt_mutations import (
     bidirectional_log_t,
@@ -48,7 +49,7 @@ from .mlt_mutations import (
 from .path_space import Path, measurement_contribution
 from .path_specular import generalized_contribution
 
-__all__ = ["MLTConfig", "check_scene", "has_specular", "mlt_bootstrap", "mlt_step", "mlt_render", "luminance"]
+__all__ = ["MLTOptions", "check_scene", "has_specular", "mlt_bootstrap", "mlt_step", "mlt_render", "luminance"]
 
 _LUM = (0.2126, 0.7152, 0.0722)
 
@@ -58,9 +59,10 @@ def luminance(rgb: torch.Tensor) -> torch.Tensor:
     return rgb @ torch.tensor(_LUM, dtype=rgb.dtype, device=rgb.device)
 
 
-@dataclass
-class MLTConfig:
-    """Settings of ``mlt``: ``chains``; ``bootstrap`` BDPT paths for the start and ``b``;
+@dataclass(frozen=True)
+class MLTOptions(IntegratorOptions):
+    """Settings of ``mlt`` (scene file ``render.options.mlt``, ``--option`` on the command
+    line): ``chains``; ``bootstrap`` BDPT paths for the start and ``b``;
     mutation probabilities (normalized; a zero leaves the mutation out); ``max_delete``
     the most vertices a bidirectional mutation deletes or inserts; ``lens_sigma`` the lens
     (and multi-chain) perturbation's step in pixels; ``theta_min, theta_max`` the range of
@@ -95,15 +97,6 @@ class MLTConfig:
         if not 0 < self.theta_min < self.theta_max <= math.pi / 2:
             raise ValueError(f"theta_min, theta_max: expected 0 < theta_min < theta_max <= pi / 2, "
                              f"got {self.theta_min!r}, {self.theta_max!r}")
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "MLTConfig":
-        """Build from a mapping; unknown keys are errors that name the key."""
-        known = {f.name for f in fields(cls)}
-        for key in d:
-            if key not in known:
-                raise ValueError(f"mlt: unknown setting {key!r} (expected one of {sorted(known)})")
-        return cls(**d)
 
     def mutations(self, specular: bool = False) -> list[tuple[str, float]]:
         """``[(name, probability)]`` of the mutations run; ``specular`` whether the scene has
@@ -164,7 +157,7 @@ def _log_lum(f):
     return torch.where(lum > 0, torch.log(lum.clamp_min(1e-300)), -math.inf)
 
 
-def mlt_bootstrap(scene, config: MLTConfig, gen: torch.Generator):
+def mlt_bootstrap(scene, config: MLTOptions, gen: torch.Generator):
     """Start states and ``b``: returns ``(state, b, b_se)``; ``state`` is ``None`` when no
     bootstrap path carries light (``b = 0``)."""
     kmax = scene.max_depth
@@ -210,7 +203,7 @@ def mlt_bootstrap(scene, config: MLTConfig, gen: torch.Generator):
     return ChainState(points, prims, length, f, log_lum, pc, pl, conn), b, b_se
 
 
-def mlt_step(scene, state: ChainState, config: MLTConfig, gen: torch.Generator):
+def mlt_step(scene, state: ChainState, config: MLTOptions, gen: torch.Generator):
     """One Metropolis–Hastings step of every chain. Returns ``(state, proposal, info)``:
     ``proposal`` the proposed :class:`ChainState` (for the expected-value splat), ``info``
     per chain ``accept_prob``, ``accepted`` and ``kind`` (index into ``config.mutations()``)."""
@@ -293,7 +286,7 @@ def _splat(accum, scene, state, weight):
 
 
 def mlt_render(scene, spp: int | None = None, seconds: float | None = None, seed: int = 0,
-               config: MLTConfig | dict | None = None, reference: torch.Tensor | None = None,
+               options: MLTOptions | dict | None = None, reference: torch.Tensor | None = None,
                interval: float = 1.0, progress: bool = False):
     """Render with path-space MLT: ``spp`` mutations per pixel, or ``seconds`` of wall time.
 
@@ -310,7 +303,7 @@ def mlt_render(scene, spp: int | None = None, seconds: float | None = None, seed
         raise ValueError(f"spp: expected a positive integer, got {spp!r}")
     if seconds is not None and not seconds > 0:
         raise ValueError(f"seconds: expected a positive number, got {seconds!r}")
-    cfg = MLTConfig.from_dict(config) if isinstance(config, dict) else (config or MLTConfig())
+    cfg = MLTOptions.from_dict(options) if isinstance(options, dict) else (options or MLTOptions())
     check_scene(scene)
     cam = scene.camera
     npix = cam.num_pixels

@@ -46,12 +46,29 @@ interface, and the ``mmlt`` integrator (``film.py``) hands it to
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 
-from .bdpt import bdpt_dimension, bdpt_options, bdpt_trace
+from .bdpt import HEURISTICS, bdpt_dimension, bdpt_options, bdpt_trace
+from .options import choice
 from .pss import PSSTarget, luminance, wrap_unit
+from .pss_kernels import MCMCOptions
 
-__all__ = ["techniques", "mmlt_dimension", "MMLTTarget", "mmlt_trace"]
+__all__ = ["techniques", "mmlt_dimension", "MMLTOptions", "MMLTTarget", "mmlt_trace"]
+
+
+@dataclass(frozen=True)
+class MMLTOptions(MCMCOptions):
+    """Settings of ``mmlt``: the chains' (:class:`~.pss_kernels.MCMCOptions`, without the
+    gradient kernels' ``step_size``, ``gradient_steps``, ``num_leapfrog``) and ``heuristic``,
+    BDPT's MIS heuristic in the target (``"power"`` or ``"balance"``)."""
+
+    heuristic: str = "power"
+
+    def __post_init__(self):
+        super().__post_init__()
+        choice("heuristic", self.heuristic, HEURISTICS)
 
 
 def techniques(max_depth: int, device=None) -> torch.Tensor:

@@ -26,17 +26,17 @@ with integer shifts of ``u``, so their Metropolis corrections are exact on the
 torus as on the plane.
 
 :class:`MCMCOptions` are the integrators' settings, from a scene file's
-``render.mcmc`` mapping or the command line, validated with errors naming the
-key.
+``render.options.<integrator>`` mapping or ``--option`` on the command line
+(``options.py``), validated with errors naming the key.
 """
 
 from __future__ import annotations
 
-import dataclasses
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 from diffusion_course.samplers import HMC, MALA, MetropolisHastings
 
+from .options import IntegratorOptions, boolean, choice, number, positive_int
 from .pss import KelemenMutation
 
 __all__ = ["MCMCOptions", "Schedule", "pssmlt_schedule", "mala_schedule", "hmc_schedule"]
@@ -44,20 +44,8 @@ __all__ = ["MCMCOptions", "Schedule", "pssmlt_schedule", "mala_schedule", "hmc_s
 MALA_STEP, HMC_STEP = 1e-3, 1e-2   # default steps h in primary sample space (MCMCOptions)
 
 
-def _positive_int(where, v, lo=1):
-    if not isinstance(v, int) or isinstance(v, bool) or v < lo:
-        raise ValueError(f"{where}: expected an integer >= {lo}, got {v!r}")
-
-
-def _number(where, v, lo, hi, lo_open=True):
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not (
-            (lo < v if lo_open else lo <= v) and v <= hi):
-        raise ValueError(f"{where}: expected a number in {'(' if lo_open else '['}{lo}, {hi}], "
-                         f"got {v!r}")
-
-
 @dataclass(frozen=True)
-class MCMCOptions:
+class MCMCOptions(IntegratorOptions):
     """Settings of the primary-sample-space MCMC integrators (defaults work on any scene).
 
     chains: Markov chains run together (a tensor dimension); bootstrap: paths
@@ -95,43 +83,26 @@ class MCMCOptions:
     max_iterations: int = 0
     large_step_mis: bool = True
 
+    ONLY = {"step_size": ("mala_pss", "hmc_pss"), "gradient_steps": ("mala_pss", "hmc_pss"),
+            "num_leapfrog": ("hmc_pss",)}
+
     def __post_init__(self):
-        w = "render.mcmc"
-        _positive_int(f"{w}.chains", self.chains)
-        _positive_int(f"{w}.bootstrap", self.bootstrap)
-        _number(f"{w}.p_large", self.p_large, 0.0, 1.0, lo_open=False)
-        if self.mutation not in ("exponential", "gaussian"):
-            raise ValueError(f"{w}.mutation: expected 'exponential' or 'gaussian', got {self.mutation!r}")
-        _number(f"{w}.s1", self.s1, 0.0, 0.5)
-        _number(f"{w}.s2", self.s2, 0.0, 0.5)
+        positive_int("chains", self.chains)
+        positive_int("bootstrap", self.bootstrap)
+        number("p_large", self.p_large, 0.0, 1.0, lo_open=False)
+        choice("mutation", self.mutation, ("exponential", "gaussian"))
+        number("s1", self.s1, 0.0, 0.5)
+        number("s2", self.s2, 0.0, 0.5)
         if not self.s1 < self.s2:
-            raise ValueError(f"{w}.s1: expected s1 < s2, got s1={self.s1!r}, s2={self.s2!r}")
-        _number(f"{w}.sigma", self.sigma, 0.0, 1.0)
+            raise ValueError(f"s1: expected s1 < s2, got s1={self.s1!r}, s2={self.s2!r}")
+        number("sigma", self.sigma, 0.0, 1.0)
         if self.step_size is not None:
-            _number(f"{w}.step_size", self.step_size, 0.0, 1.0)
-        _positive_int(f"{w}.num_leapfrog", self.num_leapfrog)
-        _positive_int(f"{w}.gradient_steps", self.gradient_steps)
-        _positive_int(f"{w}.stuck_iterations", self.stuck_iterations)
-        _positive_int(f"{w}.max_iterations", self.max_iterations, lo=0)
-        if not isinstance(self.large_step_mis, bool):
-            raise ValueError(f"{w}.large_step_mis: expected true or false, got {self.large_step_mis!r}")
-
-    @classmethod
-    def from_dict(cls, d, where: str = "render.mcmc") -> "MCMCOptions":
-        """Options from a mapping; unknown keys are errors naming ``where.key``."""
-        if d is None:
-            return cls()
-        if not isinstance(d, dict):
-            raise ValueError(f"{where}: expected a mapping of settings, got {type(d).__name__}")
-        names = {f.name for f in fields(cls)}
-        unknown = sorted(set(d) - names)
-        if unknown:
-            raise ValueError(f"{where}.{unknown[0]}: unknown setting; expected one of {sorted(names)}")
-        return cls(**d)
-
-    def replace(self, **changes) -> "MCMCOptions":
-        """A copy with ``changes`` (validated), e.g. command-line overrides."""
-        return self.from_dict({**dataclasses.asdict(self), **changes})
+            number("step_size", self.step_size, 0.0, 1.0)
+        positive_int("num_leapfrog", self.num_leapfrog)
+        positive_int("gradient_steps", self.gradient_steps)
+        positive_int("stuck_iterations", self.stuck_iterations)
+        positive_int("max_iterations", self.max_iterations, lo=0)
+        boolean("large_step_mis", self.large_step_mis)
 
     def mutation_proposal(self) -> KelemenMutation:
         return KelemenMutation(self.p_large, self.mutation, self.s1, self.s2, self.sigma)

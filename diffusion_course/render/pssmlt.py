@@ -50,6 +50,7 @@ from diffusion_course.samplers import MetropolisHastings, State
 
 from .film import relative_mse, splat, stratified_film
 from .pss import KelemenMutation, LargeStepRecord, PSSTarget, wrap_unit
+from .options import resolve_options
 from .pss_kernels import MCMCOptions, Schedule
 from .render import RenderResult, _cpu_seconds
 
@@ -366,18 +367,12 @@ def render_markov(scene, integ, spp: int | None = None, seconds: float | None = 
 
     ``spp``: chain steps per pixel (``spp * num_pixels`` steps in all, rounded
     up to whole iterations of all chains); ``seconds``: a wall-clock budget,
-    bootstrap included. ``options``: default the scene's ``render.mcmc``
-    settings, else :class:`MCMCOptions` defaults; a mapping is read as
-    ``MCMCOptions``). Runs in this process (the
-    chains are one batch); ``workers`` of ``render`` does not apply.
+    bootstrap included. ``options``: an :class:`MCMCOptions` object, used as it is, or as
+    ``render``'s (``options.resolve_options``: the scene's ``render.options.<integrator>``
+    by default). Runs in this process (the chains are one batch); ``workers`` of
+    ``render`` does not apply.
     """
-    if options is None:
-        options = getattr(scene, "mcmc_options", None) or MCMCOptions()
-    elif isinstance(options, dict):
-        options = MCMCOptions.from_dict(options, "options")
-    elif not isinstance(options, MCMCOptions):
-        raise ValueError(f"options: expected MCMCOptions or a mapping, got {type(options).__name__}")
-    opts = options
+    opts = options if isinstance(options, MCMCOptions) else resolve_options(integ, options, scene)
     cam, npix = scene.camera, scene.camera.num_pixels
     start, cpu0 = time.perf_counter(), _cpu_seconds()
     deadline = None if seconds is None else start + seconds

@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 import torch
 
 from .film import get_integrator, relative_mse
+from .options import resolve_options
 from .waves import render_wave, waves_in_order
 
 __all__ = ["RenderResult", "render"]
@@ -75,8 +76,7 @@ def _point(accum, done, cam, reference, elapsed) -> dict:
 def render(scene, integrator: str = "path_mis", spp: int | None = None,
            seconds: float | None = None, seed: int = 0, reference: torch.Tensor | None = None,
            interval: float = 1.0, batch_paths: int = 1 << 16, features=None,
-           progress: bool = False, workers: int | None = None, options=None,
-           mlt_config=None) -> RenderResult:
+           progress: bool = False, workers: int | None = None, options=None) -> RenderResult:
     """Render ``scene`` with ``integrator`` for ``spp`` passes or ``seconds`` of wall time.
 
     ``reference (H, W, 3)``: if given, the relative MSE is recorded every
@@ -88,15 +88,23 @@ def render(scene, integrator: str = "path_mis", spp: int | None = None,
     restored afterwards. CPU seconds include the forked workers'.
     Deterministic for a given ``seed`` and ``spp``, whatever ``workers`` is.
 
+    ``options``: the integrator's settings (``options.py``): ``None`` for the scene file's
+    ``render.options.<integrator>`` (else the defaults), a mapping of overrides over those, or
+    a settings object (``bdpt``: ``BDPTOptions``; ``pssmlt``, ``mala_pss``, ``hmc_pss``:
+    ``MCMCOptions``; ``mmlt``: ``MMLTOptions``; ``mlt``: ``MLTOptions``). An integrator
+    without settings (``path``, ``path_mis``, ``light``) refuses any.
+
     Markov-chain integrators in primary sample space (``pssmlt``, ``mala_pss``, ``hmc_pss``, ``mmlt``)
-    run in ``pssmlt.render_markov`` (one process, ``workers`` ignored) with ``options``
-    (``pss_kernels.MCMCOptions``; default the scene's ``render.mcmc``).
-    ``integrator="mlt"`` runs path-space Metropolis light transport (``mlt.py``) with
-    ``mlt_config`` (an ``MLTConfig`` or a dict of its settings), ``spp`` mutations per pixel.
+    run in ``pssmlt.render_markov`` (one process, ``workers`` ignored);
+    ``integrator="mlt"`` runs path-space Metropolis light transport (``mlt.py``), ``spp``
+    mutations per pixel.
     """
-    if integrator == "mlt":             # Markov chains: their own loop (mlt.py)
-        from .mlt import mlt_render
-        return mlt_render(scene, spp=spp, seconds=seconds, seed=seed, config=mlt_config,
+    integ = get_integrator(integrator)
+    opts = resolve_options(integ, options, scene)
+    if integ.bind is not None:
+        integ = integ.bind(opts)
+    if integ.loop is not None:             # Markov chains in path space: their own loop (mlt.py)
+        return integ.loop(scene, spp=spp, seconds=seconds, seed=seed, options=opts,
                           reference=reference, interval=interval, progress=progress)
     if (spp is None) == (seconds is None):
         raise ValueError("render: give exactly one of spp or seconds")
@@ -111,11 +119,10 @@ def render(scene, integrator: str = "path_mis", spp: int | None = None,
         workers = torch.get_num_threads() if cpu else 1
     if not isinstance(workers, int) or isinstance(workers, bool) or workers < 1:
         raise ValueError(f"workers: expected a positive integer, got {workers!r}")
-    integ = get_integrator(integrator)
     if integ.markov is not None:                 # chains splat where they land: their own loop
         from .pssmlt import render_markov
         return render_markov(scene, integ, spp, seconds, seed, reference, interval, batch_paths,
-                             features, progress, options)
+                             features, progress, opts)
     cam = scene.camera
     npix = cam.num_pixels
     accum = torch.zeros(npix, 3, dtype=torch.float64, device=scene.device)

@@ -84,7 +84,9 @@ class Scene:
     (:class:`~.materials.MaterialTable`), ``prim_material (P,)`` material id per
     primitive, ``lights`` (:class:`~.lights.Lights`), ``camera``
     (:class:`~.camera.PinholeCamera`), ``waves`` (:class:`NormalWaves` or None),
-    ``features`` (:class:`Features`), ``max_depth``, ``rr_depth``, ``name``.
+    ``features`` (:class:`Features`), ``max_depth``, ``rr_depth``, ``name``, ``options``
+    (``{integrator: settings object}`` from the scene file's ``render.options``; empty: the
+    integrators' defaults).
     """
 
     def __init__(self, geometry, materials, prim_material, lights, camera, waves=None,
@@ -92,6 +94,7 @@ class Scene:
         self.geometry, self.materials, self.prim_material = geometry, materials, prim_material
         self.lights, self.camera, self.waves = lights, camera, waves
         self.max_depth, self.rr_depth, self.name = max_depth, rr_depth, name
+        self.options = {}
         if waves is None:     # flat everywhere: only a forced run ever evaluates it
             m = prim_material.max().item() + 1 if prim_material.numel() else 1
             z = torch.zeros(m, 1, dtype=geometry.origin.dtype, device=geometry.origin.device)
