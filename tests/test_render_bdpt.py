@@ -7,7 +7,7 @@ import pathlib
 
 import pytest
 import torch
-from test_render_helpers import furnace_scene
+from test_render_helpers import furnace_scene, light_variant_scene
 from test_render_helpers import path_totals as _path_totals
 
 from diffusion_course.render import render
@@ -74,15 +74,26 @@ def _se(x):
 
 # -- the weights are path_space's, the values f / p ------------------------------------------
 
-@pytest.mark.parametrize("heuristic", ["balance", "power"])
-def test_weights_and_values_are_those_of_path_space(heuristic):
+@pytest.mark.parametrize("heuristic,light", [("balance", "area"), ("power", "area"),
+                                             ("power", "point"), ("power", "sun"), ("balance", "two_sided")])
+def test_weights_and_values_are_those_of_path_space(heuristic, light):
     """On the traced paths, every technique's weight equals path_space.strategy_weights from
     scratch, its unweighted value equals f(x) / p_s(x), and the weights of all techniques
-    of a path sum to one."""
-    scene = _scene("cornell_box", rr_depth=100)
+    of a path sum to one: with an area light, a point light (a delta in position), the sun
+    (its direction measured in solid angle) and a two-sided area light (whose side a light
+    subpath picks by a coin flip: half the emission density, on both faces)."""
+    if light == "area":
+        scene = _scene("cornell_box", rr_depth=100)
+    else:
+        scene = light_variant_scene(light, res=12, max_depth=5)
     rec = []
     bdpt_trace(scene, _u(1500, bdpt_dimension(5), 1), heuristic=heuristic, max_depth=5, record=rec)
-    assert {(r["s"], r["t"]) for r in rec} == {(s, k + 1 - s) for k in range(1, 6) for s in range(k + 1)}
+    if light in ("area", "two_sided"):
+        assert {(r["s"], r["t"]) for r in rec} == {(s, k + 1 - s) for k in range(1, 6) for s in range(k + 1)}
+    else:      # a point light and the sun are never seen by the pinhole (t = 1, s = 1)
+        assert {(r["s"], r["t"]) for r in rec if r["s"] > 0} == {
+            (s, k + 1 - s) for k in range(1, 6) for s in range(1, k + 1)} - {(1, 1)}
+        assert all(bool((r["prims"][:, -1] < 0).all()) for r in rec)
     for r in rec:
         live = r["value"].amax(-1) > 0
         path = Path(r["points"][live], r["prims"][live])
@@ -135,12 +146,15 @@ def test_weights_sum_to_one_on_random_paths_with_delta_vertices():
 
 # -- unbiased -------------------------------------------------------------------------------
 
-def test_each_technique_alone_is_unbiased():
+@pytest.mark.parametrize("name", ["cornell_box", "two_sided"])
+def test_each_technique_alone_is_unbiased(name):
     """Cornell box (diffuse: every technique makes every path), depth 3, no roulette: each
     (s, t) alone, unweighted, against path tracing's paths of the same length, within 3
-    joint standard errors of the luminance image mean."""
+    joint standard errors of the luminance image mean; also with the light lowered to mid-height
+    and emitting from both faces (a light subpath picks a face by a coin flip)."""
     depth = 3
-    scene = _scene("cornell_box", rr_depth=100)
+    scene = _scene("cornell_box", rr_depth=100) if name == "cornell_box" else \
+        light_variant_scene(name, res=12, max_depth=depth)
     n = 12000
     rec = []
     bdpt_trace(scene, _u(n, bdpt_dimension(depth), 11), max_depth=depth, record=rec)
@@ -153,13 +167,13 @@ def test_each_technique_alone_is_unbiased():
         assert abs(est.mean().item() - ref[k - 1].mean().item()) < 3 * se, (r["s"], r["t"])
 
 
-@pytest.mark.parametrize("name", SCENES)
+@pytest.mark.parametrize("name", SCENES + ["two_sided", "point", "sun"])
 def test_weighted_techniques_add_up_to_path_tracing_per_length(name):
     """The MIS-weighted techniques of each length k <= 3 sum to path tracing's length-k image
     mean (3 joint standard errors; on the spheres scene glass and mirrors leave some paths
-    to one technique)."""
+    to one technique); also with a two-sided light, a point light and the sun."""
     depth = 3
-    scene = _scene(name, rr_depth=100)
+    scene = _scene(name, rr_depth=100) if name in SCENES else light_variant_scene(name, res=12, max_depth=depth)
     n = 12000
     rec = []
     bdpt_trace(scene, _u(n, bdpt_dimension(depth), 21), max_depth=depth, record=rec)
@@ -169,7 +183,7 @@ def test_weighted_techniques_add_up_to_path_tracing_per_length(name):
         est[r["s"] + r["t"] - 2].index_add_(0, r["rows"], _luminance((r["value"] * r["weight"][:, None]).double()))
     for k in range(depth):
         se = math.sqrt(_se(est[k]) ** 2 + _se(ref[k]) ** 2)
-        assert abs(est[k].mean().item() - ref[k].mean().item()) < 3 * se, k + 1
+        assert abs(est[k].mean().item() - ref[k].mean().item()) <= 3 * se, k + 1
 
 
 @pytest.mark.parametrize("name", SCENES)

@@ -94,3 +94,35 @@ def dark_scene():
             {"type": "rectangle", "material": "white", "emission": 5.0,          # faces up (+y)
              "origin": [-0.3, 1.0, 0.3], "edge1": [0.6, 0, 0], "edge2": [0, 0, -0.6]}],
         "render": {"max_depth": 4}})
+
+
+def light_variant_scene(kind, res=8, max_depth=4, glass=False):
+    """The Cornell box lit otherwise: ``"point"`` a point light under the ceiling instead of the
+    area light; ``"sun"`` the box without its ceiling under a sun of 2 degrees; ``"two_sided"``
+    the area light lowered to mid-height and emitting from both faces. ``glass``: the small box
+    made of glass (specular paths)."""
+    import copy
+
+    import yaml
+    with open("configs/scenes/cornell_box.yaml") as fh:
+        d = copy.deepcopy(yaml.safe_load(fh))
+    d["camera"]["resolution"] = [res, res]
+    d["render"] = {"max_depth": max_depth, "rr_depth": 100}
+    light = next(s for s in d["shapes"] if s.get("name") == "light")
+    if kind == "point":
+        del light["emission"]
+        d["shapes"].remove(light)
+        d["lights"] = [{"type": "point", "position": [0.1, 0.7, 0.2], "intensity": [1.5, 1.2, 0.8]}]
+    elif kind == "sun":
+        d["shapes"] = [s for s in d["shapes"] if s.get("name") not in ("light", "ceiling")]
+        d["lights"] = [{"type": "sun", "direction": [-0.3, -1.0, -0.25], "irradiance": [2.0, 1.8, 1.5],
+                        "angular_diameter": 2.0}]
+    elif kind == "two_sided":
+        light["to_world"][0] = {"translate": [0.0, 0.3, 0.01]}
+        light["two_sided"] = True
+    else:
+        raise ValueError(f"kind: expected point, sun or two_sided, got {kind!r}")
+    if glass:
+        d["materials"]["glass"] = {"type": "dielectric", "ior": 1.5}
+        next(s for s in d["shapes"] if s.get("name") == "small_box")["material"] = "glass"
+    return scene_from_dict(d, name=f"cornell_{kind}")

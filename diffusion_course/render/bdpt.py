@@ -250,12 +250,27 @@ def _light_subpaths(scene, feats, u, max_depth):
 
 
 def _light_prims(scene, feats, u):
-    """The emitter primitive of each light subpath's ``y_0`` (area lights; 0 elsewhere)."""
+    """The primitive of each light subpath's ``y_0``: the emitter's primitive on area lights,
+    ``-1 - e`` for a point light or the sun ``e`` (``path_space.light_ends``)."""
     lights = scene.lights
     e, u0 = lights._choose(u[:, 0])
+    if lights.n_area == 0:
+        return -1 - e
     loc = lights.local[e].clamp(max=max(lights.n_area - 1, 0))
     prim, _, _ = lights._area_point(loc.to(u.dtype), u0, u[:, 1:3], feats.spheres)
-    return torch.where(lights.kind[e] == AREA, prim, 0)
+    return torch.where(lights.kind[e] == AREA, prim, -1 - e)
+
+
+def _sun_emitter(lights, w):
+    """The emitter index ``(N,)`` of the sun whose cone holds each direction ``w (N, 3)``
+    (the first sun where none does)."""
+    e = torch.full((w.shape[0],), lights.n_area + lights.n_point, dtype=torch.long, device=w.device)
+    for i in range(lights.n_sun - 1, -1, -1):       # suns are few: a loop over lights
+        to_sun = -lights.sun_direction[i]
+        cr = torch.linalg.cross(w, to_sun.expand_as(w), dim=-1)
+        inside = (dot(w, to_sun) > 0) & (dot(cr, cr) <= lights.sun_sin2[i])
+        e = torch.where(inside, lights.n_area + lights.n_point + i, e)
+    return e
 
 
 def _densities(scene, sub, first, last_to_light=None):
@@ -286,9 +301,11 @@ def _densities(scene, sub, first, last_to_light=None):
 class _Join:
     """Light-vertex conversions for one scene (only the emitter kinds it has)."""
 
-    def __init__(self, scene, feats, kind):
+    def __init__(self, scene, feats, kind, prim0=None):
         self.feats, self.kind = feats, kind
         self.radius2 = scene.lights.bounds[1] ** 2
+        # Two-sided area lights pick their side by a coin flip: half the cosine density.
+        self.half = None if prim0 is None else scene.lights.prim_two_sided[prim0.clamp(min=0)] & (prim0 >= 0)
 
     def to_light_vertex(self, pdf_w, z, y0, ny0, rows):
         """Density of ``y_0`` sampled by the BSDF at ``z`` (solid angle ``pdf_w``): area on area
@@ -305,7 +322,10 @@ class _Join:
         """Area density of ``x`` as the first vertex after ``y_0``: cosine-weighted emission,
         uniform for points, ``|cos| / (pi R^2)`` for the sun."""
         w, _ = _unit(x - y0)
-        a = area_density(dot(ny0, w).clamp_min(0) / math.pi, y0, x, nx)
+        cos = dot(ny0, w)
+        if self.half is not None:     # either face, each with probability 1/2
+            cos = torch.where(self.half[rows], 0.5 * cos.abs(), cos)
+        a = area_density(cos.clamp_min(0) / math.pi, y0, x, nx)
         k = self.kind[rows]
         if "point" in self.feats.emitters:
             a = torch.where(k == POINT, area_density(torch.full_like(a, 0.25 / math.pi), y0, x, nx), a)
@@ -343,8 +363,9 @@ def bdpt_trace(scene, u: torch.Tensor, heuristic: str = "power", max_depth: int 
         features: override the scene's features.
         only: ``(s, t)`` runs that technique alone, unweighted (a test of each technique).
         record: a list that receives one dict per technique (``s, t, rows (n,), weight (n,),
-            value (n, 3)`` unweighted, ``points (n, k, 3), prims (n, k)`` of ``x_1 .. x_k``;
-            sun escapes are left out).
+            value (n, 3)`` unweighted, ``points (n, k, 3), prims (n, k)`` of ``x_1 .. x_k``; a
+            point light or the sun as ``x_k`` has primitive ``-1 - e`` and, for the sun, the
+            direction towards it as its point: ``path_space.light_ends``).
         technique: ``(N, 2)`` integer ``(s, t)`` per row: each row runs that one technique,
             MIS-weighted (multiplexed MLT's target, ``mmlt.py``); a row makes at most one splat.
     Returns:
@@ -367,7 +388,10 @@ def bdpt_trace(scene, u: torch.Tensor, heuristic: str = "power", max_depth: int 
     dc = path_dimension(max_depth, False)
     cam, esc = _camera_subpaths(scene, feats, u, max_depth)
     lgt, kind, le0 = _light_subpaths(scene, feats, u[:, dc:], max_depth)
-    join = _Join(scene, feats, kind)
+    two = lights.two_sided and "area" in feats.emitters
+    if record is not None or two:
+        lgt.prim[0] = _light_prims(scene, feats, u[:, dc:])
+    join = _Join(scene, feats, kind, lgt.prim[0] if two else None)
     camera = scene.camera
     _densities(scene, cam, lambda r: area_density(
         camera.importance(dot(_unit(cam.at("p", 1, r) - camera.position)[0], camera.forward).clamp_min(1e-30)),
@@ -375,16 +399,23 @@ def bdpt_trace(scene, u: torch.Tensor, heuristic: str = "power", max_depth: int 
     _densities(scene, lgt, lambda r: join.from_light_vertex(lgt.at("p", 0, r), lgt.at("ng", 0, r), lgt.at("wo", 0, r),
                                                            lgt.at("p", 1, r), lgt.at("ng", 1, r), r),
                lambda pw, y1, r: join.to_light_vertex(pw, y1, lgt.at("p", 0, r), lgt.at("ng", 0, r), r))
+    rec_p = None
     if record is not None:
-        lgt.prim[0] = _light_prims(scene, feats, u[:, dc:])
+        # Recorded paths store the sun's direction (towards it) as its vertex, not the disk point.
+        rec_p = lgt.p
+        if sun:
+            rec_p = lgt.p.clone()
+            rec_p[0] = torch.where((kind == SUN)[:, None], -lgt.wo[0], lgt.p[0])
     films, values, paths = [], [], []
 
-    def emit(rows, film, val, s, t, w, rec=True):
+    def emit(rows, film, val, s, t, w, rec=True, end=None):
         if record is not None and rec:
-            pts = torch.cat([cam.span("p", 1, t, rows), lgt.span("p", 0, s, rows).flip(1)], 1)
-            prm = torch.cat([cam.span("prim", 1, t, rows), lgt.span("prim", 0, s, rows).flip(1)], 1)
+            lp = rec_p[0:s].index_select(1, rows).transpose(0, 1)
+            pts = [cam.span("p", 1, t, rows), lp.flip(1)] + ([end[0][:, None]] if end else [])
+            prm = [cam.span("prim", 1, t, rows), lgt.span("prim", 0, s, rows).flip(1)] + (
+                [end[1][:, None]] if end else [])
             record.append({"s": s, "t": t, "rows": rows, "weight": w, "value": val,
-                           "points": pts, "prims": prm})
+                           "points": torch.cat(pts, 1), "prims": torch.cat(prm, 1)})
         v = val if only is not None else val * w[:, None]
         live = (v.amax(-1) > 0).nonzero().squeeze(1)
         films.append(film[live])
@@ -405,7 +436,7 @@ def bdpt_trace(scene, u: torch.Tensor, heuristic: str = "power", max_depth: int 
                 if cam.le is not None:
                     _emission(cam, lights, u, k, heuristic, emit, pick)
                 if sun:
-                    _sun_escape(cam, esc, u, k, heuristic, emit, join.radius2, pick)
+                    _sun_escape(cam, esc, u, k, heuristic, emit, join.radius2, pick, lights)
                 continue
             ok = (cam.length >= t) & (lgt.length >= s)
             if pick is not None:
@@ -435,7 +466,10 @@ def _emission(cam, lights, u, k, heuristic, emit, pick=None):
         return
     xk, nk, xp, np_ = cam.at("p", k, rows), cam.at("ng", k, rows), cam.at("p", k - 1, rows), cam.at("ng", k - 1, rows)
     w_back, _ = _unit(xp - xk)
-    emit_pdf = area_density(dot(nk, w_back).clamp_min(0) / math.pi, xk, xp, np_)
+    cos = dot(nk, w_back)
+    if lights.two_sided:       # a two-sided light emits on the side a coin flip chose: half
+        cos = torch.where(lights.prim_two_sided[cam.at("prim", k, rows)], 0.5 * cos.abs(), cos)
+    emit_pdf = area_density(cos.clamp_min(0) / math.pi, xk, xp, np_)
     one = torch.ones_like(rows, dtype=torch.bool)[:, None]
     w = _mis([cam.span("pfwd", 0, k + 1, rows)],
              [cam.span("prev", 0, k - 1, rows), _col(emit_pdf), _col(lights.prim_pdf_area[cam.at("prim", k, rows)])],
@@ -443,24 +477,26 @@ def _emission(cam, lights, u, k, heuristic, emit, pick=None):
     emit(rows, u[rows, :2], cam.at("alpha", k, rows) * cam.at("le", k, rows), 0, k + 1, w)
 
 
-def _sun_escape(cam, esc, u, k, heuristic, emit, radius2, pick=None):
+def _sun_escape(cam, esc, u, k, heuristic, emit, radius2, pick=None, lights=None):
     """Technique ``s = 0`` for the sun: camera rays that leave the scene after ``x_{k-1}``
-    (the sun "vertex" ``x_k`` is a direction, its densities solid-angle ones)."""
+    (the sun "vertex" ``x_k`` is a direction, its densities solid-angle ones; recorded as the
+    direction with primitive ``-1 - e``)."""
     ok = (esc["slot"] == k) & (esc["le"].amax(-1) > 0)
     rows = (ok if pick is None else ok & pick).nonzero().squeeze(1)
     if rows.numel() == 0:
         return
     val = esc["alpha"][rows] * esc["le"][rows]
-    if k == 1:                 # the pinhole cannot be joined to the sun: the only technique
-        emit(rows, u[rows, :2], val, 0, 1, torch.ones_like(val[:, 0]), rec=False)
-        return
     w_sun = esc["w"][rows]
+    end = (w_sun, -1 - _sun_emitter(lights, w_sun))
+    if k == 1:                 # the pinhole cannot be joined to the sun: the only technique
+        emit(rows, u[rows, :2], val, 0, 1, torch.ones_like(val[:, 0]), end=end)
+        return
     one = torch.ones_like(rows, dtype=torch.bool)[:, None]
     disk = dot(cam.at("ng", k - 1, rows), w_sun).abs() / (math.pi * radius2)
     w = _mis([cam.span("pfwd", 0, k, rows), _col(esc["pdf_w"][rows])],
              [cam.span("prev", 0, k - 1, rows), _col(disk), _col(esc["pdf_sun"][rows])],
              [one, ~cam.span("delta", 1, k, rows), one], 0, heuristic)
-    emit(rows, u[rows, :2], val, 0, k, w, rec=False)
+    emit(rows, u[rows, :2], val, 0, k, w, end=end)
 
 
 def _connect(scene, feats, active, cam, lgt, join, le0, u, rows, s, t, heuristic, emit, spheres, sun):
@@ -507,8 +543,10 @@ def _connect(scene, feats, active, cam, lgt, join, le0, u, rows, s, t, heuristic
         # -- y_0 on the light: its emission towards z -------------------------------------
         w_yz = -w_zy
         f_l = le0[rows] * lgt.at("alpha", 0, rows)
-        cos_y = dot(ny, w_yz).clamp_min(0)
-        geo = cos_y / (d * d).clamp_min(1e-30)
+        cos_y = dot(ny, w_yz)
+        if join.half is not None:     # a two-sided light emits towards z from either face
+            cos_y = torch.where(join.half[rows], cos_y.abs(), cos_y)
+        geo = cos_y.clamp_min(0) / (d * d).clamp_min(1e-30)
         if "point" in feats.emitters:
             geo = torch.where(kind == POINT, 1.0 / (d * d).clamp_min(1e-30), geo)
         if sun:

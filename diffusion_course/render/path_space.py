@@ -57,10 +57,12 @@ from dataclasses import dataclass
 import torch
 
 from .geometry import shadow_ray
+from .lights import POINT, SUN
 from .mis import mis_weights
 from .sampling import coordinate_frame, dot, norm, to_local
 
-__all__ = ["Path", "measurement_contribution", "technique_pdfs", "path_mis_weights",
+__all__ = ["Path", "measurement_contribution", "technique_pdfs", "path_mis_weights", "light_ends",
+           "shading_normals", "emission", "emission_pdf", "light_vertex_pdf",
            "area_density", "bsdf_pdf", "bsdf_area_pdf", "vertex_pdfs", "strategy_pdfs", "strategy_weights"]
 
 
@@ -78,20 +80,52 @@ def _unit(v):
     return v / d.clamp_min(1e-30)[..., None], d
 
 
+def light_ends(scene, prims_last):
+    """What ends each path: ``point (N,)``, ``sun (N,)`` bools and the emitter index ``e (N,)``
+    (into ``scene.lights``) of the delta and distant lights, stored as primitive ``-1 - e``;
+    rows with a primitive (``prims_last >= 0``) end on an area light."""
+    lights = scene.lights
+    neg = prims_last < 0
+    e = (-1 - prims_last).clamp(0, max(lights.count - 1, 0))
+    kind = lights.kind[e]
+    return neg & (kind == POINT), neg & (kind == SUN), e
+
+
+def shading_normals(scene, points, prims, ng):
+    """The normals BSDFs are evaluated about, ``(N, 3)``: perturbed by the scene's normal waves
+    as the path and light tracers do, else the geometric ``ng``."""
+    if not scene.features.normal_waves:
+        return ng
+    return scene.waves.shading_normal(scene.prim_material[prims.clamp(min=0)], points, ng)
+
+
 def _frames(scene, path):
-    """Per-vertex geometric normal and material id, ``(N, k, 3)`` and ``(N, k)``."""
+    """Per vertex: geometric and shading normals ``(N, k, 3)`` (zero at a point or sun end),
+    the material id ``(N, k)`` and whether the vertex is specular ``(N, k)``."""
     n, k, _ = path.points.shape
     flat_p, flat_prim = path.points.reshape(-1, 3), path.prims.reshape(-1)
-    ng = scene.geometry.normal(flat_p, flat_prim).reshape(n, k, 3)
-    return ng, scene.prim_material[path.prims]
+    surf = flat_prim >= 0
+    prim = flat_prim.clamp(min=0)
+    ng = torch.where(surf[:, None], scene.geometry.normal(flat_p, prim), 0.0)
+    ns = torch.where(surf[:, None], shading_normals(scene, flat_p, prim, ng), 0.0)
+    mat = scene.prim_material[prim]
+    delta = scene.materials.delta[mat] & surf
+    return ng.reshape(n, k, 3), ns.reshape(n, k, 3), mat.reshape(n, k), delta.reshape(n, k)
 
 
-def _bsdf(scene, mat, ng, w_a, w_b, what):
-    """``eval`` (``f |cos w_b|``) or ``pdf`` at vertices with normal ``ng`` for ``wo = w_a``, ``wi = w_b``."""
-    s, t = coordinate_frame(ng)
-    wa, wb = to_local(w_a, s, t, ng), to_local(w_b, s, t, ng)
+def _bsdf(scene, mat, n, w_a, w_b, what, ng=None):
+    """``eval`` (``f |cos w_b|``) or ``pdf`` at vertices with shading normal ``n`` for ``wo = w_a``,
+    ``wi = w_b``. With the geometric normal ``ng`` (perturbed shading normals), ``eval`` is zero
+    where ``w_b`` leaves on another geometric side than the shading frame says, as the path
+    tracer's weight is (``pathtracer.sample_direction``)."""
+    s, t = coordinate_frame(n)
+    wa, wb = to_local(w_a, s, t, n), to_local(w_b, s, t, n)
     if what == "eval":
-        return scene.materials.eval(mat, wa, wb)
+        f = scene.materials.eval(mat, wa, wb)
+        if ng is not None:
+            same = (dot(w_b, ng) * dot(w_a, ng) > 0) == (wa[:, 2] * wb[:, 2] > 0)
+            f = torch.where(same[:, None], f, 0.0)
+        return f
     return scene.materials.pdf(mat, wa, wb)
 
 
@@ -101,28 +135,101 @@ def _visible(scene, a, na, b, nb):
     return ~scene.geometry.occluded(o, sd, tmax)
 
 
-def measurement_contribution(scene, path: Path) -> torch.Tensor:
-    """``f(x)`` (Eq. 15) of every path, ``(N, 3)``, visibility included."""
+def _edge(scene, a, na, b, nb, point, sun):
+    """The edge from ``a`` to the next vertex ``b``: unit direction ``w (N, 3)``, the factor
+    ``|cos_b| / d^2`` (``1 / d^2`` at a point light, 1 towards the sun, where ``b`` is the
+    direction to it) and visibility ``(N,)`` float."""
+    w, d = _unit(b - a)
+    w = torch.where(sun[:, None], b, w)
+    d = torch.where(sun, torch.inf, d)
+    g = torch.where(point, 1.0 / (d * d).clamp_min(1e-30), dot(nb, -w).abs() / (d * d).clamp_min(1e-30))
+    g = torch.where(sun, 1.0, g)
+    o, sd, tmax = shadow_ray(a, na, torch.where(sun[:, None], a, b), nb, w, d,
+                             unbounded=bool(sun.any()), extent=scene.geometry.extent)
+    return w, g, (~scene.geometry.occluded(o, sd, tmax)).to(a.dtype)
+
+
+def _sun_radiance(lights, e, w):
+    """Radiance ``(N, 3)`` of sun emitters ``e (N,)`` seen along directions ``w (N, 3)`` (zero
+    outside their cones)."""
+    si = (lights.local[e]).clamp(0, max(lights.n_sun - 1, 0))
+    to_sun = -lights.sun_direction[si]
+    cr = torch.linalg.cross(w, to_sun, dim=-1)
+    inside = (dot(w, to_sun) > 0) & (dot(cr, cr) <= lights.sun_sin2[si])
+    return lights.sun_radiance[si] * inside[:, None]
+
+
+def emission(scene, path: Path, x_prev: torch.Tensor, ng_last: torch.Tensor):
+    """What the last vertex sends back along the path, ``(N, 3)``: radiance towards ``x_prev``
+    (area lights; two-sided ones on both sides), the intensity ``I`` of a point light, the
+    sun's radiance along the stored direction."""
+    lights = scene.lights
+    last, prim = path.points[:, -1], path.prims[:, -1]
+    point, sun, e = light_ends(scene, prim)
+    w_back, _ = _unit(x_prev - last)
+    le = lights.emitted(prim.clamp(min=0), ng_last, w_back)
+    if lights.n_point:
+        li = lights.local[e].clamp(0, lights.n_point - 1)
+        le = torch.where(point[:, None], lights.point_intensity[li], le)
+    if lights.n_sun:
+        le = torch.where(sun[:, None], _sun_radiance(lights, e, last), le)
+    return le
+
+
+def _contribution(scene, path: Path, delta_terms=None) -> torch.Tensor:
+    """``f`` of every path, ``(N, 3)``: Eq. 15, or with ``delta_terms(mat, ns, w_prev, w_next) ->
+    (rho, lobe)`` the generalized contribution of ``path_specular.py`` (delta weights at
+    specular vertices, no geometry term after them, zero where a specular vertex is followed by
+    a point light: that vertex would have to be determined onto the light's position)."""
     pts = path.points
     n, k, _ = pts.shape
-    ng, mat = _frames(scene, path)
+    ng, ns, mat, delta = _frames(scene, path)
+    point, sun, _ = light_ends(scene, path.prims[:, -1])
+    none = torch.zeros_like(point)
+    waves = scene.features.normal_waves
     cam = scene.camera
     x0 = cam.position.expand(n, 3)
-    film, visible, dcam, dist0, cos_cam = cam.project(pts[:, 0])
-    cos1 = dot(ng[:, 0], -dcam).abs()
-    f = (visible & _visible(scene, pts[:, 0], ng[:, 0], x0, torch.zeros_like(x0))).to(pts.dtype)
-    f = (f * cam.importance(cos_cam.clamp_min(1e-30)) * cos1 / dist0 ** 2)[:, None].expand(n, 3)
+    first = pts[:, 0]
+    sun1 = sun if k == 1 else none
+    film, visible, dcam, dist0, cos_cam = cam.project(torch.where(sun1[:, None], x0 + first, first))
+    _, g0, vis0 = _edge(scene, first, ng[:, 0], x0, torch.zeros_like(x0), none, none)
+    g0 = torch.where(sun1, 1.0, dot(ng[:, 0], -dcam).abs() / (dist0 * dist0).clamp_min(1e-30))
+    if k == 1 and bool(sun.any()):     # the pinhole sees the sun: visibility along the ray
+        _, _, vs = _edge(scene, x0, torch.zeros_like(x0), first, ng[:, 0], none, sun)
+        vis0 = torch.where(sun, vs, vis0)
+    f = (visible.to(pts.dtype) * vis0 * cam.importance(cos_cam.clamp_min(1e-30)) * g0)[:, None].expand(n, 3)
     prev = x0
     for i in range(k - 1):            # vertex x_{i+1} (index i), scattering towards x_{i+2}
+        end = i == k - 2
         w_prev, _ = _unit(prev - pts[:, i])
-        w_next, d = _unit(pts[:, i + 1] - pts[:, i])
-        fs_cos = _bsdf(scene, mat[:, i], ng[:, i], w_prev, w_next, "eval")     # f_s |cos_i|
-        cos_next = dot(ng[:, i + 1], -w_next).abs()
-        vis = _visible(scene, pts[:, i], ng[:, i], pts[:, i + 1], ng[:, i + 1]).to(pts.dtype)
-        f = f * fs_cos * (vis * cos_next / d ** 2)[:, None]
+        w_next, g, vis = _edge(scene, pts[:, i], ng[:, i], pts[:, i + 1], ng[:, i + 1],
+                               point if end else none, sun if end else none)
+        fs = _bsdf(scene, mat[:, i], ns[:, i], w_prev, w_next, "eval", ng[:, i] if waves else None)
+        if delta_terms is not None and bool(delta[:, i].any()):
+            rows = delta[:, i].nonzero().squeeze(1)
+            rho, _ = delta_terms(scene, mat[rows, i], ns[rows, i], w_prev[rows], w_next[rows])
+            if waves:            # the shading frame's side must be the geometric one (as above)
+                a_, b_, n_, m_ = w_prev[rows], w_next[rows], ng[rows, i], ns[rows, i]
+                same = (dot(a_, n_) * dot(b_, n_) > 0) == (dot(a_, m_) * dot(b_, m_) > 0)
+                rho = torch.where(same[:, None], rho, 0.0)
+            fs = fs.clone()
+            fs[rows] = rho
+            g = torch.where(delta[:, i], vis, g * vis)   # no geometry term after a specular vertex
+            if end:
+                g = torch.where(delta[:, i] & point, 0.0, g)
+        else:
+            g = g * vis
+        f = f * fs * g[:, None]
         prev = pts[:, i]
-    w_back, _ = _unit(prev - pts[:, -1])
-    return f * scene.lights.emitted(path.prims[:, -1], ng[:, -1], w_back)
+    return f * emission(scene, path, prev, ng[:, -1])
+
+
+def measurement_contribution(scene, path: Path) -> torch.Tensor:
+    """``f(x)`` (Eq. 15) of every path, ``(N, 3)``, visibility included. The last vertex is on
+    an area light, or is a point light (primitive ``-1 - e``, its position stored) or the sun
+    (the direction towards it stored; the sun "vertex" is measured in solid angle at ``x_{k-1}``).
+    BSDFs are evaluated about the shading normals, as the path tracer does."""
+    return _contribution(scene, path)
 
 
 def area_density(pdf_w, x_from, x_to, n_to):
@@ -148,40 +255,85 @@ def bsdf_area_pdf(scene, mat, n, x, x_prev, x_next, n_next, delta):
     return torch.where(delta, p, area_density(p, x, x_next, n_next))
 
 
+def emission_pdf(scene, prims, x_light, n_light, x, n_x):
+    """Area density at ``x`` (normal ``n_x``) of the first vertex after the light vertex
+    ``x_light`` (normal ``n_light``, primitive ``prims``): cosine-weighted emission from an area
+    light -- half of it on each side of a two-sided one, whose side is a coin flip
+    (``Lights.sample_emission``) -- uniform directions from a point light, and from the sun
+    (``x_light`` its direction) a point uniform on a disk of the scene's bounding radius,
+    ``|cos| / (pi R^2)``. ``(N,)``."""
+    lights = scene.lights
+    point, sun, _ = light_ends(scene, prims)
+    w, _ = _unit(x - x_light)
+    cos = dot(n_light, w)
+    if lights.two_sided:
+        two = lights.prim_two_sided[prims.clamp(min=0)] & (prims >= 0)
+        cos = torch.where(two, 0.5 * cos.abs(), cos)
+    p = area_density(cos.clamp_min(0) / math.pi, x_light, x, n_x)
+    if lights.n_point:
+        p = torch.where(point, area_density(torch.full_like(p, 0.25 / math.pi), x_light, x, n_x), p)
+    if lights.n_sun:
+        p = torch.where(sun, dot(n_x, x_light).abs() / (math.pi * lights.bounds[1] ** 2), p)
+    return p
+
+
+def light_vertex_pdf(scene, prims):
+    """Density ``(N,)`` of the light vertex as a light subpath starts: by area on area lights
+    (``P(emitter) / area``), ``P(emitter)`` for a point light (a delta in position), and
+    ``P(emitter) / (2 pi (1 - cos alpha))`` in solid angle for the sun's direction."""
+    lights = scene.lights
+    point, sun, e = light_ends(scene, prims)
+    p = lights.prim_pdf_area[prims.clamp(min=0)]
+    if lights.n_point:
+        p = torch.where(point, lights.select_pdf[e], p)
+    if lights.n_sun:
+        si = lights.local[e].clamp(0, lights.n_sun - 1)
+        p = torch.where(sun, lights.select_pdf[e] / (2.0 * math.pi * lights.sun_h[si]), p)
+    return p
+
+
 def vertex_pdfs(scene, path: Path):
-    """Both densities of every vertex ``x_0 .. x_k`` of paths ending on an area light.
+    """Both densities of every vertex ``x_0 .. x_k`` of paths ending on a light.
 
     Returns ``p_cam, p_light, connectible``, each ``(N, k + 1)``: ``p_cam[:, i]`` the area
     density of ``x_i`` sampled from the camera side (``x_0``, the pinhole, has 1),
-    ``p_light[:, i]`` from the light side (``x_k`` by area on the emitters, ``x_{k-1}`` by
-    cosine-weighted emission; ``x_0`` has 0: a pinhole cannot be hit), ``connectible``
-    false at delta vertices (the pinhole and the light vertex are connectible).
+    ``p_light[:, i]`` from the light side (``x_k`` by :func:`light_vertex_pdf`, ``x_{k-1}`` by
+    :func:`emission_pdf`; ``x_0`` has 0: a pinhole cannot be hit), ``connectible``
+    false at delta vertices (the pinhole and the light vertex are connectible). A point light
+    cannot be hit (``p_cam`` 0); the sun's direction is hit with the BSDF's solid-angle density.
+    BSDF densities are about the shading normals, area conversions about the geometric ones.
     """
     pts = path.points
     n, k, _ = pts.shape
-    ng, mat = _frames(scene, path)
-    delta = scene.materials.delta[mat]                                     # (N, k)
+    ng, ns, mat, delta = _frames(scene, path)
+    point, sun, _ = light_ends(scene, path.prims[:, -1])
     cam = scene.camera
     x0 = cam.position.expand(n, 3)
     one, zero = torch.ones(n, dtype=pts.dtype, device=pts.device), torch.zeros(n, dtype=pts.dtype, device=pts.device)
     xs = [x0] + [pts[:, i] for i in range(k)]                              # x_0 .. x_k
-    ns = [torch.zeros_like(x0)] + [ng[:, i] for i in range(k)]
+    # Towards the sun the BSDF only needs a direction: a point one unit along it.
+    xs_dir = xs[:k] + [torch.where(sun[:, None], xs[k - 1] + pts[:, -1], xs[k])]
+    gs = [torch.zeros_like(x0)] + [ng[:, i] for i in range(k)]
+    sh = [torch.zeros_like(x0)] + [ns[:, i] for i in range(k)]
     dl = [torch.zeros_like(one, dtype=torch.bool)] + [delta[:, i] for i in range(k)]
-    _, visible, _, _, cos_cam = cam.project(pts[:, 0])
-    p_cam = [one, visible.to(pts.dtype) * area_density(cam.importance(cos_cam.clamp_min(1e-30)),
-                                                     x0, xs[1], ns[1])]
+    sun1 = sun if k == 1 else torch.zeros_like(sun)
+    _, visible, _, _, cos_cam = cam.project(torch.where(sun1[:, None], x0 + pts[:, 0], pts[:, 0]))
+    imp = cam.importance(cos_cam.clamp_min(1e-30))
+    p_cam = [one, visible.to(pts.dtype) * torch.where(sun1, imp, area_density(imp, x0, xs[1], gs[1]))]
     for i in range(2, k + 1):          # x_i by BSDF sampling at x_{i-1}, arrived from x_{i-2}
-        p_cam.append(bsdf_area_pdf(scene, mat[:, i - 2], ns[i - 1], xs[i - 1], xs[i - 2], xs[i],
-                                   ns[i], dl[i - 1]))
+        p = bsdf_area_pdf(scene, mat[:, i - 2], sh[i - 1], xs[i - 1], xs[i - 2], xs_dir[i], gs[i], dl[i - 1])
+        if i == k:
+            p = torch.where(point, 0.0, torch.where(
+                sun, bsdf_pdf(scene, mat[:, i - 2], sh[i - 1], xs[i - 1], xs[i - 2], xs_dir[i], dl[i - 1]), p))
+        p_cam.append(p)
     p_light = [None] * (k + 1)
-    p_light[k] = scene.lights.prim_pdf_area[path.prims[:, -1]]
+    p_light[k] = light_vertex_pdf(scene, path.prims[:, -1])
     p_light[0] = zero
     if k >= 2:
-        w, _ = _unit(xs[k - 1] - xs[k])
-        p_light[k - 1] = area_density(dot(ns[k], w).clamp_min(0) / math.pi, xs[k], xs[k - 1], ns[k - 1])
+        p_light[k - 1] = emission_pdf(scene, path.prims[:, -1], xs[k], gs[k], xs[k - 1], gs[k - 1])
     for i in range(k - 2, 0, -1):      # x_i by BSDF sampling at x_{i+1}, arrived from x_{i+2}
-        p_light[i] = bsdf_area_pdf(scene, mat[:, i], ns[i + 1], xs[i + 1], xs[i + 2], xs[i],
-                                   ns[i], dl[i + 1])
+        p_light[i] = bsdf_area_pdf(scene, mat[:, i], sh[i + 1], xs[i + 1], xs_dir[i + 2], xs[i],
+                                   gs[i], dl[i + 1])
     conn = torch.stack([~d for d in dl], 1)
     conn[:, k] = True
     return torch.stack(p_cam, 1), torch.stack(p_light, 1), conn
@@ -221,7 +373,7 @@ def technique_pdfs(scene, path: Path) -> dict[str, torch.Tensor]:
     if k >= 2:
         # NEE picks x_k with the light's own sampling (solid angle for spheres seen from
         # outside), not by area as a light subpath starts: its x_k density differs.
-        pts, ng = path.points, _frames(scene, path)[0]
+        pts, ng = path.points, _frames(scene, path)[0]     # (area lights: NEE's own density)
         p_light = p_light.clone()
         p_light[:, k] = scene.lights.pdf_nee_area(pts[:, -2], pts[:, -1], ng[:, -1], path.prims[:, -1])
         p_nee = strategy_pdfs(p_cam, p_light, conn)[:, 1].to(pts.dtype)

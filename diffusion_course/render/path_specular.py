@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import torch
 
-from .path_space import Path, _bsdf, _frames, _unit, _visible, vertex_pdfs
+from .path_space import Path, _contribution, _frames, _unit, light_ends, vertex_pdfs
 from .sampling import coordinate_frame, dot, to_local, to_world
 
 __all__ = ["specular_step", "generalized_contribution", "generalized_vertex_pdfs", "branch"]
@@ -77,35 +77,9 @@ def _delta_terms(scene, mat, ng, w_prev, w_next):
 
 
 def generalized_contribution(scene, path: Path) -> torch.Tensor:
-    """``f~(x)`` (module docstring) of every path, ``(N, 3)``, visibility included."""
-    pts = path.points
-    n, k, _ = pts.shape
-    ng, mat = _frames(scene, path)
-    delta = scene.materials.delta[mat]
-    cam = scene.camera
-    x0 = cam.position.expand(n, 3)
-    _, visible, dcam, dist0, cos_cam = cam.project(pts[:, 0])
-    cos1 = dot(ng[:, 0], -dcam).abs()
-    f = (visible & _visible(scene, pts[:, 0], ng[:, 0], x0, torch.zeros_like(x0))).to(pts.dtype)
-    f = (f * cam.importance(cos_cam.clamp_min(1e-30)) * cos1 / dist0 ** 2)[:, None].expand(n, 3)
-    prev = x0
-    for i in range(k - 1):
-        w_prev, _ = _unit(prev - pts[:, i])
-        w_next, d = _unit(pts[:, i + 1] - pts[:, i])
-        vis = _visible(scene, pts[:, i], ng[:, i], pts[:, i + 1], ng[:, i + 1]).to(pts.dtype)
-        g = vis * dot(ng[:, i + 1], -w_next).abs() / d ** 2
-        fs = _bsdf(scene, mat[:, i], ng[:, i], w_prev, w_next, "eval")        # f_s |cos_i|
-        dm = delta[:, i]
-        if dm.any():
-            rows = dm.nonzero().squeeze(1)
-            rho, _ = _delta_terms(scene, mat[rows, i], ng[rows, i], w_prev[rows], w_next[rows])
-            fs = fs.clone()
-            fs[rows] = rho
-            g = torch.where(dm, vis, g)          # no geometry term after a specular vertex
-        f = f * fs * g[:, None]
-        prev = pts[:, i]
-    w_back, _ = _unit(prev - pts[:, -1])
-    return f * scene.lights.emitted(path.prims[:, -1], ng[:, -1], w_back)
+    """``f~(x)`` (module docstring) of every path, ``(N, 3)``, visibility included
+    (``path_space._contribution`` with the delta weights of :func:`specular_step`)."""
+    return _contribution(scene, path, _delta_terms)
 
 
 def generalized_vertex_pdfs(scene, path: Path):
@@ -115,11 +89,14 @@ def generalized_vertex_pdfs(scene, path: Path):
     pc, pl, conn = vertex_pdfs(scene, path)
     if not bool(scene.materials.delta.any()):           # no specular vertex anywhere
         return pc, pl, conn
-    ng, mat = _frames(scene, path)
-    delta = scene.materials.delta[mat]
+    _, ng, mat, delta = _frames(scene, path)            # ng: the shading normals here
     n, k, _ = path.points.shape
     x0 = scene.camera.position.expand(n, 3)
-    xs = torch.cat([x0[:, None], path.points], 1)
+    _, sun, _ = light_ends(scene, path.prims[:, -1])
+    pts = path.points.clone()
+    if k >= 2:                                          # the sun: a point along its direction
+        pts[:, -1] = torch.where(sun[:, None], pts[:, -2] + path.points[:, -1], pts[:, -1])
+    xs = torch.cat([x0[:, None], pts], 1)
     pc = pc.clone()
     for i in range(1, k):                 # x_i specular: x_{i+1}'s density is the branch's
         rows = delta[:, i - 1].nonzero().squeeze(1)
