@@ -74,21 +74,25 @@ def _se(x):
 
 # -- the weights are path_space's, the values f / p ------------------------------------------
 
-@pytest.mark.parametrize("heuristic,light", [("balance", "area"), ("power", "area"),
+@pytest.mark.parametrize("heuristic,light", [("balance", "area"), ("power", "area"), ("power", "waves"),
                                              ("power", "point"), ("power", "sun"), ("balance", "two_sided")])
 def test_weights_and_values_are_those_of_path_space(heuristic, light):
     """On the traced paths, every technique's weight equals path_space.strategy_weights from
     scratch, its unweighted value equals f(x) / p_s(x), and the weights of all techniques
     of a path sum to one: with an area light, a point light (a delta in position), the sun
     (its direction measured in solid angle) and a two-sided area light (whose side a light
-    subpath picks by a coin flip: half the emission density, on both faces)."""
+    subpath picks by a coin flip: half the emission density, on both faces), and with
+    perturbed shading normals on a diffuse wall (BSDFs about them, the light side's adjoint
+    correction: both integrators measure the path tracer's f)."""
     if light == "area":
         scene = _scene("cornell_box", rr_depth=100)
+    elif light == "waves":
+        scene = light_variant_scene("area", res=12, max_depth=5, waves=True)
     else:
         scene = light_variant_scene(light, res=12, max_depth=5)
     rec = []
     bdpt_trace(scene, _u(1500, bdpt_dimension(5), 1), heuristic=heuristic, max_depth=5, record=rec)
-    if light in ("area", "two_sided"):
+    if light in ("area", "two_sided", "waves"):
         assert {(r["s"], r["t"]) for r in rec} == {(s, k + 1 - s) for k in range(1, 6) for s in range(k + 1)}
     else:      # a point light and the sun are never seen by the pinhole (t = 1, s = 1)
         assert {(r["s"], r["t"]) for r in rec if r["s"] > 0} == {
@@ -102,8 +106,12 @@ def test_weights_and_values_are_those_of_path_space(heuristic, light):
         torch.testing.assert_close(w[:, r["s"]], r["weight"][live], rtol=1e-4, atol=1e-6)
         torch.testing.assert_close(w.sum(1), torch.ones(len(w)), rtol=1e-5, atol=1e-5)
         ref = measurement_contribution(scene, path) / strategy_pdfs(pc, pl, conn)[:, r["s"], None].float()
-        # A few paths graze an edge, where the two visibility tests may disagree.
-        close = ((ref - r["value"][live]).abs() <= 1e-3 * ref.abs() + 1e-7).all(-1)
+        # A few paths graze an edge, where the two visibility tests may disagree. Light
+        # subpaths carry the adjoint correction of the directions they traced (from offset
+        # ray origins), f that of the directions between the vertices: with perturbed
+        # normals the two differ by up to 0.5 % (measured), hence the wider tolerance there.
+        rtol = 1e-2 if light == "waves" else 1e-3
+        close = ((ref - r["value"][live]).abs() <= rtol * ref.abs() + 1e-7).all(-1)
         assert close.float().mean() > 0.99, (r["s"], r["t"])
 
 
