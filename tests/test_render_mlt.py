@@ -10,7 +10,7 @@ from test_render_bdpt import _luminance, _scene
 from test_render_helpers import form_factor_scene, path_totals
 
 from diffusion_course.render import render
-from diffusion_course.render.mlt import MLTOptions, _contribution, check_scene, mlt_bootstrap, mlt_step
+from diffusion_course.render.mlt import MLTOptions, _contribution, mlt_bootstrap, mlt_step
 from diffusion_course.render.mlt_mutations import (
     bidirectional_log_t,
     bidirectional_mutation,
@@ -150,7 +150,7 @@ def test_lens_perturbation_keeps_the_rest_of_the_path():
     assert torch.equal(yp[:, 1:], state.points[:, 1:]) and torch.equal(yq[:, 1:], state.prims[:, 1:])
 
 
-def test_config_and_scenes_are_validated():
+def test_config_is_validated():
     with pytest.raises(ValueError, match="chains"):
         MLTOptions(chains=0)
     with pytest.raises(ValueError, match="p_lens"):
@@ -163,9 +163,6 @@ def test_config_and_scenes_are_validated():
         MLTOptions(p_bidirectional=0.0, p_lens=0.0).mutations(specular=False)
     with pytest.raises(ValueError, match="lens_sigmaa"):
         MLTOptions.from_dict({"lens_sigmaa": 1.0})
-    check_scene(_scene("cornell_spheres", res=4))              # mirrors and glass are measured
-    with pytest.raises(ValueError, match="sun"):
-        check_scene(_scene("pool", res=4))
     assert [k for k, _ in MLTOptions(p_lens=0.0).mutations()] == ["bidirectional"]
 
 

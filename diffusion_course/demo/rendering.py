@@ -23,7 +23,7 @@ from ..render.sampling import coordinate_frame, square_to_cosine_hemisphere, to_
 from .plotting import figure, log_ticks
 from .results import ChapterResult, Measure, Table
 
-__all__ = ["path_space", "mis", "path_limits", "markov_settings", "refusal"]
+__all__ = ["path_space", "mis", "path_limits", "markov_settings"]
 
 ROOT = Path(__file__).resolve().parents[2]
 SCENES = ROOT / "configs" / "scenes"
@@ -237,18 +237,6 @@ def markov_settings(ctx) -> dict:
             "mlt": {"chains": ctx.size(128, 256, 512), "bootstrap": boot // 4}}
 
 
-def refusal(scene, name: str) -> str | None:
-    """Why integrator ``name`` refuses ``scene`` (``None``: it accepts it)."""
-    if name != "mlt":
-        return None
-    from ..render.mlt import check_scene
-    try:
-        check_scene(scene)
-    except ValueError as e:
-        return str(e)
-    return None
-
-
 def _pool_at_equal_time(ctx, names: list[str], fname: str, caption: str):
     res_px, seconds = ctx.size(16, 32, 96), ctx.size(0.1, 0.4, 15.0)
     scene = _scene("pool", res_px)
@@ -272,13 +260,9 @@ def _pool_at_equal_time(ctx, names: list[str], fname: str, caption: str):
 
 @_one_thread
 def path_limits(ctx) -> ChapterResult:
-    """Fig. 6: the pool's caustics with every registered integrator that accepts it, at equal
-    time (the Markov-chain ones included); the ones that refuse it are named with the reason."""
-    scene = _scene("pool", 8)
-    names, absent = [], []
-    for name in INTEGRATORS:
-        why = refusal(scene, name)
-        (names.append(name) if why is None else absent.append(f"{name} is absent: {why}."))
+    """Fig. 6: the pool's caustics with every registered integrator at equal time (the
+    Markov-chain ones included)."""
+    names = list(INTEGRATORS)
     fig, numbers = _pool_at_equal_time(ctx, names, "pool_equal_time.png",
                                        "Fig. 6: the pool rendered with " + ", ".join(names) +
                                        " for the same wall time (each stops at the first whole "
@@ -295,7 +279,8 @@ def path_limits(ctx) -> ChapterResult:
               "explore it, and their bootstrap takes part of the short budget. At equal time "
               "every panel leaves the caustics dark or speckled: no sampler here converges in "
               "reasonable time, so the pool has no reference image.",
-              "Path-space MLT (mlt) is not shown: its mutations move paths without delta "
-              "vertices, and the pool's water and sun are delta surfaces and a delta light."],
+              "Path-space MLT (mlt) starts its chains from bidirectional paths and moves them "
+              "through the water with the multi-chain perturbation, which rotates the direction "
+              "at the floor and re-traces it through the rippled surface to the sun."],
         equation=["P(hit the sun) ≈ solid angle / 2π ≈ 6·10⁻⁵ / 6.28 ≈ 10⁻⁵ per bounce"],
-        figures=[fig], numbers=numbers, warnings=absent)
+        figures=[fig], numbers=numbers)

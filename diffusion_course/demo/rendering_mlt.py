@@ -165,9 +165,8 @@ def mlt(ctx) -> ChapterResult:
               "mlt bootstrap in the glass-on-table scene. The bidirectional mutation deletes d "
               "vertices after x_l and inserts n new ones, traced from both ends and joined; the "
               "lens perturbation moves the film point of the camera ray and re-traces it. Both "
-              "paths shown keep off the glass: the mutations here move paths without delta "
-              "vertices, which is why mlt itself refuses this scene and the pool (the caustic "
-              "perturbation that would move paths through the glass is not part of this build).",
+              "paths shown keep off the glass; paths through it are moved by the caustic and "
+              "multi-chain perturbations (render.mlt_chains).",
               "The comparison uses the Cornell box, which every integrator accepts. Its reference "
               f"is a path_mis render {ref_factor} times as long with another seed, so about "
               f"1/{ref_factor} of path_mis's own variance is in each error; pssmlt (Kelemen "

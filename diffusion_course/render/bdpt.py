@@ -414,7 +414,8 @@ def bdpt_trace(scene, u: torch.Tensor, heuristic: str = "power", max_depth: int 
             pts = [cam.span("p", 1, t, rows), lp.flip(1)] + ([end[0][:, None]] if end else [])
             prm = [cam.span("prim", 1, t, rows), lgt.span("prim", 0, s, rows).flip(1)] + (
                 [end[1][:, None]] if end else [])
-            record.append({"s": s, "t": t, "rows": rows, "weight": w, "value": val,
+            # (A sun escape's direction is the camera subpath's last vertex: t counts it.)
+            record.append({"s": s, "t": t + (end is not None), "rows": rows, "weight": w, "value": val,
                            "points": torch.cat(pts, 1), "prims": torch.cat(prm, 1)})
         v = val if only is not None else val * w[:, None]
         live = (v.amax(-1) > 0).nonzero().squeeze(1)

@@ -22,8 +22,21 @@ Chains are a tensor dimension; the only Python loops run over mutation kinds,
 path lengths and vertices. Mirrors and glass are measured as ``path_specular.py``
 says; on a scene without them the caustic and multi-chain perturbations are not
 run (they need a specular chain) and the lens perturbation is ``mlt_mutations``'s.
-Point lights, the sun and perturbed shading normals are refused by
-:func:`check_scene`, by name.
+
+Lights and normals. A path ends on an area light, a point light or the sun
+(``path_space.light_ends``: a point light's vertex is its position, a delta
+in position, the sun's the direction towards it, in solid angle). The
+bidirectional mutation regenerates a deleted light end as a light subpath
+starts (a point light with its selection probability, the sun's direction
+in its cone, then the vertex after it by emission); no perturbation moves a
+point light, and the lens and caustic perturbations keep the light end
+where it is; a perturbation re-traced through a specular chain towards the
+sun ends on the direction it leaves the scene in. Paths ending on a point
+light right after a specular vertex are outside the chains' space (as they
+are outside path tracing's): ``_outside_measure`` says why. Perturbed
+shading normals are handled as the path tracer does: BSDFs are sampled and
+evaluated about them, with the zero weight where the shading and geometric
+sides disagree (``path_space._bsdf``).
 """
 
 from __future__ import annotations
@@ -46,10 +59,10 @@ from .mlt_mutations import (
     path_densities,
     split_allowed,
 )
-from .path_space import Path, measurement_contribution
+from .path_space import Path, light_ends, measurement_contribution
 from .path_specular import generalized_contribution
 
-__all__ = ["MLTOptions", "check_scene", "has_specular", "mlt_bootstrap", "mlt_step", "mlt_render", "luminance"]
+__all__ = ["MLTOptions", "has_specular", "mlt_bootstrap", "mlt_step", "mlt_render", "luminance"]
 
 _LUM = (0.2126, 0.7152, 0.0722)
 
@@ -116,14 +129,18 @@ def has_specular(scene) -> bool:
     return any(k in scene.features.materials for k in ("mirror", "dielectric"))
 
 
-def check_scene(scene):
-    """Refuse what path-space MLT here cannot mutate: delta or distant lights, shading normals."""
-    feats = scene.features
-    for kind in ("point", "sun"):
-        if kind in feats.emitters:
-            raise ValueError(f"mlt: the scene {scene.name!r} has a {kind} light; only area lights")
-    if feats.normal_waves:
-        raise ValueError(f"mlt: the scene {scene.name!r} perturbs shading normals")
+def _outside_measure(scene, prims, length):
+    """``(C,)``: paths that end on a point light right after a specular vertex. In the measure
+    of ``path_specular.py`` (free vertices after non-specular ones) such a light vertex would
+    be determined by the chain, and a determined vertex lands on a given point with
+    probability zero: these paths (a point light seen in a mirror, its caustics) are outside
+    the chains' space, as they are outside path tracing's; only light tracing renders them."""
+    k = length.clamp(min=1)
+    last = prims.gather(1, (k - 1)[:, None]).squeeze(1)
+    point, _, _ = light_ends(scene, last)
+    before = prims.gather(1, (k - 2).clamp(min=0)[:, None]).squeeze(1)
+    spec = scene.materials.delta[scene.prim_material[before.clamp(min=0)]] & (before >= 0) & (length >= 2)
+    return point & spec
 
 
 def _contribution(scene, points, prims, length):
@@ -167,9 +184,12 @@ def mlt_bootstrap(scene, config: MLTOptions, gen: torch.Generator):
     bdpt_trace(scene, u, record=rec)
     pts, prm, lens, wts = [], [], [], []
     per_path = torch.zeros(n, dtype=torch.float64, device=scene.device)
+    point_spec = "point" in scene.features.emitters and has_specular(scene)
     for r in rec:
         k = r["s"] + r["t"] - 1
         w = luminance((r["value"] * r["weight"][:, None]).double())
+        if point_spec:      # not in the chains' space: left out of b too (_outside_measure)
+            w = torch.where(_outside_measure(scene, r["prims"], torch.full_like(r["rows"], k)), 0.0, w)
         keep = (w > 0).nonzero().squeeze(1)
         per_path.index_add_(0, r["rows"][keep], w[keep])
         p = r["points"].new_zeros(len(keep), kmax, 3)
@@ -278,8 +298,12 @@ def mlt_step(scene, state: ChainState, config: MLTOptions, gen: torch.Generator)
 
 
 def _splat(accum, scene, state, weight):
-    """Add ``weight * f / lum(f)`` at each path's film point (``weight (C,)``)."""
-    film, vis, _, _, _ = scene.camera.project(state.points[:, 0])
+    """Add ``weight * f / lum(f)`` at each path's film point (``weight (C,)``); a path that is
+    the sun seen directly stores the direction to it as ``x_1``."""
+    x1 = state.points[:, 0]
+    if "sun" in scene.features.emitters:
+        x1 = torch.where((state.prims[:, 0] < 0)[:, None], scene.camera.position + x1, x1)
+    film, vis, _, _, _ = scene.camera.project(x1)
     lum = luminance(state.f.double())
     w = torch.where((lum > 0) & vis, weight / lum.clamp_min(1e-300), 0.0)
     accum.index_add_(0, scene.camera.pixel_index(film), state.f.double() * w[:, None])
@@ -304,7 +328,6 @@ def mlt_render(scene, spp: int | None = None, seconds: float | None = None, seed
     if seconds is not None and not seconds > 0:
         raise ValueError(f"seconds: expected a positive number, got {seconds!r}")
     cfg = MLTOptions.from_dict(options) if isinstance(options, dict) else (options or MLTOptions())
-    check_scene(scene)
     cam = scene.camera
     npix = cam.num_pixels
     start, cpu0 = time.perf_counter(), time.process_time()

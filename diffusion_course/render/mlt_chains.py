@@ -46,6 +46,7 @@ import math
 import torch
 
 from .geometry import offset_origin
+from .path_space import light_ends, shading_normals
 from .path_specular import branch, specular_step
 from .sampling import coordinate_frame, dot, norm
 
@@ -58,17 +59,25 @@ def _unit(v):
 
 
 def path_structure(scene, points, prims, length):
-    """Per vertex ``x_1 .. x_K``: ``delta (C, K)`` (specular, false past the end), ``reflect
-    (C, K)`` (the branch of specular vertices) and normals ``(C, K, 3)``."""
+    """Per vertex ``x_1 .. x_K``: ``delta (C, K)`` (specular, false past the end and at a point
+    or sun end), ``reflect (C, K)`` (the branch of specular vertices, about the shading normal)
+    and geometric normals ``(C, K, 3)``."""
     c, kmax = prims.shape
     live = torch.arange(kmax, device=prims.device)[None, :] < length[:, None]
-    delta = scene.materials.delta[scene.prim_material[prims]] & live
-    ng = scene.geometry.normal(points.reshape(-1, 3), prims.reshape(-1)).reshape(c, kmax, 3)
+    surf = prims >= 0
+    pr = prims.clamp(min=0)
+    delta = scene.materials.delta[scene.prim_material[pr]] & live & surf
+    ng = scene.geometry.normal(points.reshape(-1, 3), pr.reshape(-1)).reshape(c, kmax, 3)
+    ns = shading_normals(scene, points.reshape(-1, 3), pr.reshape(-1), ng.reshape(-1, 3)).reshape(c, kmax, 3)
     x0 = scene.camera.position.expand(c, 1, 3)
     xs = torch.cat([x0, points], 1)
     nxt = torch.cat([points[:, 1:], points[:, -1:]], 1)
-    refl = branch(ng.reshape(-1, 3), (xs[:, :-1] - points).reshape(-1, 3),
-                  (nxt - points).reshape(-1, 3)).reshape(c, kmax)
+    # Towards a sun end the stored vertex is a direction.
+    _, sun, _ = light_ends(scene, prims.gather(1, (length - 1).clamp(min=0)[:, None]).squeeze(1))
+    last = torch.arange(kmax, device=prims.device)[None, :] == (length - 2)[:, None]
+    to_next = torch.where((last & sun[:, None])[..., None], nxt, nxt - points)
+    refl = branch(ns.reshape(-1, 3), (xs[:, :-1] - points).reshape(-1, 3),
+                  to_next.reshape(-1, 3)).reshape(c, kmax)
     return delta, refl, ng
 
 
@@ -125,14 +134,20 @@ def lens_chain_perturbation(scene, points, prims, length, gen, sigma_pixels: flo
     out_p, out_prim = points.clone(), prims.clone()
     extra = torch.zeros(c, dtype=torch.float64, device=dev)
     pending = torch.zeros(c, dtype=torch.bool, device=dev)          # last direction was rotated
+    _, sun_end, _ = light_ends(scene, prims.gather(1, (length - 1).clamp(min=0)[:, None]).squeeze(1))
     active = valid.clone()
     for i in range(kmax):
         rows = active.nonzero().squeeze(1)
         if rows.numel() == 0:
             break
         q, qprim, ok = _hit(scene, o[rows], n_o[rows], d[rows])
-        nq = scene.geometry.normal(q, qprim, scene.features.spheres)
-        spec = scene.materials.delta[scene.prim_material[qprim]]
+        # The sun ends the path: the ray must leave the scene (its direction the new vertex).
+        to_sun = sun_end[rows] & (i == length[rows] - 1)
+        q = torch.where(to_sun[:, None], d[rows], q)
+        qprim = torch.where(to_sun, prims[rows, i], qprim)
+        ok = torch.where(to_sun, ~ok, ok & (qprim >= 0))
+        nq = scene.geometry.normal(q, qprim.clamp(min=0), scene.features.spheres)
+        spec = scene.materials.delta[scene.prim_material[qprim.clamp(min=0)]] & ~to_sun
         ok = ok & (spec == delta[rows, i]) & (i < length[rows])
         out_p[rows, i], out_prim[rows, i] = q, qprim
         pr = pending[rows]
@@ -145,7 +160,8 @@ def lens_chain_perturbation(scene, points, prims, length, gen, sigma_pixels: flo
         go_on = ok & spec
         s_rows = rows[go_on]
         if s_rows.numel():                # through a specular vertex, on x's branch
-            w, _, _, okw = specular_step(scene, scene.prim_material[out_prim[s_rows, i]], nq[go_on],
+            w, _, _, okw = specular_step(scene, scene.prim_material[out_prim[s_rows, i]],
+                                         shading_normals(scene, q[go_on], qprim[go_on], nq[go_on]),
                                          -d[s_rows], refl[s_rows, i])
             valid[s_rows] &= okw
             o[s_rows], n_o[s_rows], d[s_rows] = q[go_on], nq[go_on], w
@@ -174,7 +190,9 @@ def caustic_perturbation(scene, points, prims, length, gen, theta=(1e-4, 0.1)):
     ar = torch.arange(kmax, device=dev)
     later_free = ~delta & (ar[None, :] >= 1) & (ar[None, :] < length[:, None])
     s = torch.where(later_free, ar[None, :], kmax).amin(1)         # index of x_s
-    applies = (length >= 3) & ~delta[:, 0] & delta[:, 1] & (s < length)
+    # x_s kept as a point with a normal: not a point light or the sun.
+    applies = (length >= 3) & ~delta[:, 0] & delta[:, 1] & (s < length) & (
+        prims.gather(1, s.clamp(max=kmax - 1)[:, None]).squeeze(1) >= 0)
     rows_all = torch.arange(c, device=dev)
     sc = s.clamp(max=kmax - 1)
     xs, ns = points[rows_all, sc], ng[rows_all, sc]
@@ -197,7 +215,8 @@ def caustic_perturbation(scene, points, prims, length, gen, theta=(1e-4, 0.1)):
         go = ok & spec
         g_rows = rows[go]
         if g_rows.numel():
-            w, _, _, okw = specular_step(scene, scene.prim_material[qprim[go]], nq[go], -d[g_rows],
+            w, _, _, okw = specular_step(scene, scene.prim_material[qprim[go]],
+                                         shading_normals(scene, q[go], qprim[go], nq[go]), -d[g_rows],
                                          refl[g_rows, i])
             valid[g_rows] &= okw
             o[g_rows], n_o[g_rows], d[g_rows] = q[go], nq[go], w
@@ -210,6 +229,6 @@ def caustic_perturbation(scene, points, prims, length, gen, theta=(1e-4, 0.1)):
         w_s, _ = _unit(p[rows_all, (sc - 1).clamp(min=0)] - p[rows_all, sc])
         cos_s = dot(n[rows_all, sc], w_s).abs()
         return torch.log(cos_s.double().clamp_min(1e-300)) - torch.log(g.double().clamp_min(1e-300))
-    ny = scene.geometry.normal(out_p.reshape(-1, 3), out_prim.reshape(-1)).reshape(c, kmax, 3)
+    ny = scene.geometry.normal(out_p.reshape(-1, 3), out_prim.reshape(-1).clamp(min=0)).reshape(c, kmax, 3)
     log_t = ratio_term(out_p, ny) - ratio_term(points, ng)
     return out_p, out_prim, valid, torch.where(valid, log_t, 0.0)

@@ -37,11 +37,20 @@ import math
 
 import torch
 
-from .bdpt import _light_prims
+from .bdpt import _light_prims, _sun_emitter
 from .geometry import offset_origin
-from .path_space import Path
+from .path_space import Path, emission_pdf, light_ends, light_vertex_pdf, shading_normals
 from .path_specular import generalized_vertex_pdfs
-from .sampling import coordinate_frame, dot, norm, square_to_cosine_hemisphere, to_local, to_world
+from .sampling import (
+    coordinate_frame,
+    dot,
+    norm,
+    square_to_cosine_hemisphere,
+    square_to_uniform_sphere,
+    to_local,
+    to_world,
+    vec3,
+)
 
 __all__ = ["by_length", "path_pdfs", "path_densities", "split_allowed", "bidirectional_mutation", "bidirectional_log_t",
            "lens_perturbation"]
@@ -144,22 +153,65 @@ def _trace(scene, o, d):
     return o + t[:, None] * d, prim.clamp(min=0), ok
 
 
-def _bsdf_step(scene, p, prim, w_from, u):
-    """Sample a direction at surface points ``p`` (arrived along ``-w_from``) and trace it."""
+def _bsdf_step(scene, p, prim, w_from, u, to_sun=None):
+    """Sample a direction at surface points ``p`` (arrived along ``-w_from``) about the shading
+    normal, as the path tracer does, and trace it. ``to_sun (m,)``: rows whose ray may leave
+    the scene, ending the path on the sun (the vertex is then the direction, its primitive
+    ``-1 - e``). Returns ``q, qprim, ok, pdf_w, wi, escaped``."""
+    prim = prim.clamp(min=0)             # a light end is never scattered from (those rows are invalid)
     ng = scene.geometry.normal(p, prim, scene.features.spheres)
-    s, t = coordinate_frame(ng)
+    ns = shading_normals(scene, p, prim, ng)
+    s, t = coordinate_frame(ns)
     mat = scene.prim_material[prim]
-    bs = scene.materials.sample(mat, to_local(w_from, s, t, ng), u, "radiance")
-    wi = to_world(bs.wi, s, t, ng)
+    bs = scene.materials.sample(mat, to_local(w_from, s, t, ns), u, "radiance")
+    wi = to_world(bs.wi, s, t, ns)
     wi = wi / norm(wi).clamp_min(1e-30)[:, None]
     q, qprim, ok = _trace(scene, offset_origin(p, ng, wi, scene.geometry.extent), wi)
-    return q, qprim, ok & (bs.pdf > 0), bs.pdf, wi
+    escaped = torch.zeros_like(ok)
+    if to_sun is not None:
+        escaped = to_sun & ~ok
+        q = torch.where(escaped[:, None], wi, q)
+        qprim = torch.where(escaped, -1 - _sun_emitter(scene.lights, wi), qprim)
+        ok = ok | escaped
+    return q, qprim, ok & (bs.pdf > 0), bs.pdf, wi, escaped
 
 
 def _area(pdf_w, p, q, qprim, scene):
-    nq = scene.geometry.normal(q, qprim, scene.features.spheres)
+    nq = scene.geometry.normal(q, qprim.clamp(min=0), scene.features.spheres)
     w, dist = _unit(q - p)
     return pdf_w * dot(nq, w).abs() / (dist * dist).clamp_min(1e-30)
+
+
+def _emit_from(scene, y, yprim, u):
+    """The vertex after a light vertex ``y`` (primitive ``yprim``; for the sun ``y`` is its
+    direction), as a light subpath draws it from ``u (m, 5)``: cosine-weighted from an area
+    light (on a face chosen by ``u[:, 2]`` if the light is two-sided), uniform directions from
+    a point light, parallel rays through a disk of the scene's bounding radius from the sun.
+    Returns ``q, qprim, ok`` and its area density (``path_space.emission_pdf``)."""
+    lights = scene.lights
+    point, sun, _ = light_ends(scene, yprim)
+    surf = yprim >= 0
+    ny = torch.where(surf[:, None], scene.geometry.normal(y, yprim.clamp(min=0), scene.features.spheres), 0.0)
+    if lights.two_sided:
+        back = lights.prim_two_sided[yprim.clamp(min=0)] & surf & (u[:, 2] < 0.5)
+        ny = torch.where(back[:, None], -ny, ny)
+    s_, t_ = coordinate_frame(ny)
+    w = to_world(square_to_cosine_hemisphere(u[:, 3:5]), s_, t_, ny)
+    o = offset_origin(y, ny, w, scene.geometry.extent)
+    if lights.n_point:
+        w = torch.where(point[:, None], square_to_uniform_sphere(u[:, 3:5]), w)
+        o = torch.where(point[:, None], y, o)
+    if lights.n_sun:
+        center, radius = lights.bounds
+        fs, ft = coordinate_frame(y)
+        r = radius * torch.sqrt(u[:, 3])
+        phi = 2.0 * math.pi * u[:, 4]
+        disk = to_world(vec3(r * torch.cos(phi), r * torch.sin(phi), torch.full_like(r, radius)), fs, ft, y)
+        w = torch.where(sun[:, None], -y, w)
+        o = torch.where(sun[:, None], disk + center, o)
+    q, qprim, ok = _trace(scene, o, w)
+    nq = scene.geometry.normal(q, qprim, scene.features.spheres)
+    return q, qprim, ok, emission_pdf(scene, yprim, y, ny, q, nq).double()
 
 
 def bidirectional_mutation(scene, points, prims, length, gen, max_delete: int, max_depth: int):
@@ -193,6 +245,12 @@ def bidirectional_mutation(scene, points, prims, length, gen, max_delete: int, m
     valid = torch.ones(c, dtype=torch.bool, device=dev)
     log_gen = torch.zeros(c, dtype=torch.float64, device=dev)
     x0 = cam.position.expand(c, 3)
+    point_end, sun_end, _ = light_ends(scene, prims.gather(1, (k - 1).clamp(min=0)[:, None]).squeeze(1))
+    # Nothing is inserted after a point light or the sun: they end every path.
+    valid &= ~((l == k) & (point_end | sun_end))
+    # With a sun, the camera side's last new vertex may leave the scene towards it when it
+    # ends y (no kept suffix and no light side).
+    sun_last = (m > k) & (sc == 0) if "sun" in scene.features.emitters else None
 
     def vertex(i):          # x_i of the current paths (x_0 the pinhole), (C, 3) and prims
         ii = (i - 1).clamp(0, kmax - 1)
@@ -214,17 +272,25 @@ def bidirectional_mutation(scene, points, prims, length, gen, max_delete: int, m
         okj = torch.zeros(len(rows), dtype=torch.bool, device=dev)
         pa = torch.zeros(len(rows), dtype=torch.float64, device=dev)
         a = pin.nonzero().squeeze(1)
+        ends = None if sun_last is None else sun_last[rows] & (tc[rows] == j)
         if a.numel():                                     # a camera ray through a uniform film point
             o, dirs = cam.generate_ray(uj[a, :2])
             qa, pra, oka = _trace(scene, o, dirs)
             imp = cam.importance(dot(dirs, cam.forward).clamp_min(1e-30))
-            q[a], qprim[a], okj[a], pa[a] = qa, pra, oka, _area(imp, o, qa, pra, scene).double()
+            pa_a = _area(imp, o, qa, pra, scene).double()
+            if ends is not None:                          # the pinhole sees the sun
+                esc = ends[a] & ~oka
+                qa = torch.where(esc[:, None], dirs, qa)
+                pra = torch.where(esc, -1 - _sun_emitter(scene.lights, dirs), pra)
+                oka, pa_a = oka | esc, torch.where(esc, imp.double(), pa_a)
+            q[a], qprim[a], okj[a], pa[a] = qa, pra, oka, pa_a
         b = (~pin).nonzero().squeeze(1)
         if b.numel():
             w_from, _ = _unit(prev[rows[b]] - cur[rows[b]])
-            qb, prb, okb, pdf_w, _ = _bsdf_step(scene, cur[rows[b]], cur_prim[rows[b]], w_from, uj[b, 2:5])
+            qb, prb, okb, pdf_w, _, esc = _bsdf_step(scene, cur[rows[b]], cur_prim[rows[b]], w_from,
+                                                     uj[b, 2:5], None if ends is None else ends[b])
             q[b], qprim[b], okj[b] = qb, prb, okb
-            pa[b] = _area(pdf_w, cur[rows[b]], qb, prb, scene).double()
+            pa[b] = torch.where(esc, pdf_w.double(), _area(pdf_w, cur[rows[b]], qb, prb, scene).double())
         new_p[rows, j], new_prim[rows, j] = q, qprim
         valid[rows] &= okj
         log_gen[rows] += torch.log(pa)
@@ -233,7 +299,7 @@ def bidirectional_mutation(scene, points, prims, length, gen, max_delete: int, m
 
     # -- light side: s' vertices before x_m, traced backwards ---------------------------
     cur, cur_prim = vertex(m.clamp(max=kmax))
-    nxt, _ = vertex((m + 1).clamp(max=kmax))
+    nxt, nxt_prim = vertex((m + 1).clamp(max=kmax))
     empty = m > k                                     # no suffix: start on a new light vertex
     on_light = (m == k) & ~empty                      # x_m is the light vertex: emit from it
     for j in range(1, width + 1):
@@ -248,31 +314,29 @@ def bidirectional_mutation(scene, points, prims, length, gen, max_delete: int, m
         pa = torch.zeros(len(rows), dtype=torch.float64, device=dev)
         e = empty[rows]
         a = e.nonzero().squeeze(1)
-        if a.numel():                                     # a point on the lights, by area
-            y, ny, _, _, _, _ = lights.sample_emission(uj[a], scene.features.emitters, scene.features.spheres)
+        if a.numel():                 # a new light vertex, as a light subpath starts (by area on area lights)
+            y, _, w0, _, _, _ = lights.sample_emission(uj[a], scene.features.emitters, scene.features.spheres)
             pr = _light_prims(scene, scene.features, uj[a])
-            q[a], qprim[a], pa[a] = y, pr, lights.prim_pdf_area[pr].double()
+            _, sun_a, _ = light_ends(scene, pr)
+            y = torch.where(sun_a[:, None], -w0, y)       # the sun's vertex: the direction to it
+            q[a], qprim[a], pa[a] = y, pr, light_vertex_pdf(scene, pr).double()
         em = on_light[rows] & ~e
         b = em.nonzero().squeeze(1)
-        if b.numel():                                     # cosine-weighted emission from x_m
-            pb, prb = cur[rows[b]], cur_prim[rows[b]]
-            nb = scene.geometry.normal(pb, prb, scene.features.spheres)
-            s_, t_ = coordinate_frame(nb)
-            wl = square_to_cosine_hemisphere(uj[b, 3:5])
-            w = to_world(wl, s_, t_, nb)
-            qb, qpb, okb = _trace(scene, offset_origin(pb, nb, w, scene.geometry.extent), w)
-            q[b], qprim[b], okj[b] = qb, qpb, okb
-            pa[b] = _area(wl[:, 2].clamp_min(0) / math.pi, pb, qb, qpb, scene).double()
+        if b.numel():                                     # emission from the light vertex x_m
+            qb, qpb, okb, pab = _emit_from(scene, cur[rows[b]], cur_prim[rows[b]], uj[b])
+            q[b], qprim[b], okj[b], pa[b] = qb, qpb, okb, pab
         g = (~em & ~e).nonzero().squeeze(1)
         if g.numel():                                     # BSDF sampling at x_m, arrived from x_{m+1}
-            w_from, _ = _unit(nxt[rows[g]] - cur[rows[g]])
-            qg, prg, okg, pdf_w, _ = _bsdf_step(scene, cur[rows[g]], cur_prim[rows[g]], w_from, uj[g, 2:5])
+            _, sun_g, _ = light_ends(scene, nxt_prim[rows[g]])
+            w_from = torch.where(sun_g[:, None], nxt[rows[g]], _unit(nxt[rows[g]] - cur[rows[g]])[0])
+            qg, prg, okg, pdf_w, _, _ = _bsdf_step(scene, cur[rows[g]], cur_prim[rows[g]], w_from, uj[g, 2:5])
             q[g], qprim[g], okj[g] = qg, prg, okg
             pa[g] = _area(pdf_w, cur[rows[g]], qg, prg, scene).double()
         new_p[rows, slot], new_prim[rows, slot] = q, qprim
         valid[rows] &= okj
         log_gen[rows] += torch.log(pa)
-        nxt[rows], cur[rows], cur_prim[rows] = cur[rows], q, qprim
+        nxt[rows], nxt_prim[rows] = cur[rows], cur_prim[rows]
+        cur[rows], cur_prim[rows] = q, qprim
         on_light[rows] = e                  # after a new light vertex: emission from it
         empty[rows] = False
 
@@ -310,4 +374,4 @@ def lens_perturbation(scene, points, prims, length, gen, sigma_pixels: float):
     q, qprim, ok = _trace(scene, o, d)
     out_p, out_prim = points.clone(), prims.clone()
     out_p[:, 0], out_prim[:, 0] = q, qprim
-    return out_p, out_prim, inside & ok & (length >= 1)
+    return out_p, out_prim, inside & ok & (length >= 1) & (prims[:, 0] >= 0)
