@@ -197,7 +197,9 @@ def _contribution(scene, path: Path, delta_terms=None) -> torch.Tensor:
     if k == 1 and bool(sun.any()):     # the pinhole sees the sun: visibility along the ray
         _, _, vs = _edge(scene, x0, torch.zeros_like(x0), first, ng[:, 0], none, sun)
         vis0 = torch.where(sun, vs, vis0)
-    f = (visible.to(pts.dtype) * vis0 * cam.importance(cos_cam.clamp_min(1e-30)) * g0)[:, None].expand(n, 3)
+    # Off the film the importance is zero (not evaluated: behind the pinhole it overflows).
+    imp = torch.where(visible, cam.importance(cos_cam.clamp_min(1e-6)), 0.0)
+    f = (vis0 * imp * g0)[:, None].expand(n, 3)
     prev = x0
     for i in range(k - 1):            # vertex x_{i+1} (index i), scattering towards x_{i+2}
         end = i == k - 2
@@ -318,8 +320,8 @@ def vertex_pdfs(scene, path: Path):
     dl = [torch.zeros_like(one, dtype=torch.bool)] + [delta[:, i] for i in range(k)]
     sun1 = sun if k == 1 else torch.zeros_like(sun)
     _, visible, _, _, cos_cam = cam.project(torch.where(sun1[:, None], x0 + pts[:, 0], pts[:, 0]))
-    imp = cam.importance(cos_cam.clamp_min(1e-30))
-    p_cam = [one, visible.to(pts.dtype) * torch.where(sun1, imp, area_density(imp, x0, xs[1], gs[1]))]
+    imp = torch.where(visible, cam.importance(cos_cam.clamp_min(1e-6)), 0.0)
+    p_cam = [one, torch.where(sun1, imp, area_density(imp, x0, xs[1], gs[1]))]
     for i in range(2, k + 1):          # x_i by BSDF sampling at x_{i-1}, arrived from x_{i-2}
         p = bsdf_area_pdf(scene, mat[:, i - 2], sh[i - 1], xs[i - 1], xs[i - 2], xs_dir[i], gs[i], dl[i - 1])
         if i == k:

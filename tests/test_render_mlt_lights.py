@@ -1,0 +1,209 @@
+"""Path-space MLT with point lights, the sun, two-sided lights and perturbed shading normals.
+
+The transition density of the bidirectional mutation two ways (the densities it multiplies
+while it traces, against path_space's vertex densities of the path it made), including the
+moves that regenerate a point light or the sun; the mutations' invariance of the target
+(started at pi, paired changes of the chains' statistics); no perturbation moves a point
+light; b and the image against path tracing; the pool (sun, rippled water) renders.
+"""
+
+import math
+import os
+
+import pytest
+import torch
+from test_render_bdpt import _luminance, _scene
+from test_render_helpers import light_variant_scene, path_totals
+
+from diffusion_course.render import render
+from diffusion_course.render.mlt import MLTOptions, _contribution, mlt_bootstrap, mlt_step
+from diffusion_course.render.mlt_mutations import bidirectional_log_t, bidirectional_mutation, path_pdfs
+from diffusion_course.render.path_space import light_ends
+
+SEED_OFFSET = int(os.environ.get("DC_SEED_OFFSET", "0"))
+LIGHTS = ["point", "sun", "two_sided"]
+
+
+def _gen(seed):
+    return torch.Generator().manual_seed(seed + SEED_OFFSET)
+
+
+def _variant(kind, res=8):
+    scene = light_variant_scene(kind, res=res, max_depth=5)
+    scene.rr_depth = 100
+    return scene
+
+
+@pytest.fixture(scope="module")
+def starts():
+    """Chains resampled from 2^15 BDPT paths of each variant (close to pi)."""
+    out = {}
+    for kind in LIGHTS:
+        scene = _variant(kind)
+        out[kind] = (scene, mlt_bootstrap(scene, MLTOptions(chains=3000, bootstrap=1 << 15), _gen(5)))
+    return out
+
+
+@pytest.mark.parametrize("kind", LIGHTS)
+def test_bidirectional_density_two_ways(kind, starts):
+    """For every proposal that carries light: the log density of the vertices the mutation
+    generated, as it multiplied it while tracing (light vertex by its selection probability,
+    the sun's direction in its cone, the vertex after a light by emission -- half the cosine
+    on each face of a two-sided light), equals path_space's vertex densities of the new path
+    for the split it took; that term is one of those bidirectional_log_t sums; and moves that
+    regenerate the light end are among them."""
+    scene, (state, _, _) = starts[kind]
+    yp, yq, yk, ok, (l, d, n, tc), log_gen = bidirectional_mutation(
+        scene, state.points, state.prims, state.length, _gen(2), 2, scene.max_depth)
+    f = _contribution(scene, yp, yq, yk)
+    use = ok & (_luminance(f.double()) > 0)
+    pc, pl = path_pdfs(scene, yp, yq, yk)
+    rows = use.nonzero().squeeze(1)
+    term = torch.zeros(len(rows), dtype=torch.float64)
+    for i, r in enumerate(rows.tolist()):
+        li, ni, ti = int(l[r]), int(n[r]), int(tc[r])
+        parts = [pc[r, li + j] for j in range(1, ti + 1)] + [pl[r, li + j] for j in range(ti + 1, ni + 1)]
+        term[i] = sum(torch.log(x) for x in parts) if parts else 0.0
+    # Offset ray origins: about 1e-3 relative between the sampled and the evaluated density.
+    err = (term - log_gen[rows]).abs()
+    assert err.median() < 2e-3 and (err < 0.05).float().mean() > 0.99, err.max()
+    new_light = (l + d == state.length) & (n > tc)       # the light end deleted, drawn anew
+    assert int(new_light[rows].sum()) >= 50
+    if kind != "two_sided":
+        assert bool((yq[rows, yk[rows] - 1] < 0).all())     # every such path ends on the delta light
+    log_t = bidirectional_log_t(pc, pl, state.length, l, d, n, 2, scene.max_depth)[rows]
+    k = state.length[rows].double()
+    dmax = torch.clamp(k - l[rows], max=2).double()
+    log_choice = -torch.log(k + 1) - torch.log(dmax + 1) - torch.log(n[rows].double() + 1)
+    assert (log_t >= log_choice + term - math.log(3) - 1e-6).all()
+
+
+def _stat(s):
+    """x_1, the length and log p(x_1) per chain."""
+    return torch.cat([s.points[:, 0].double(), s.length[:, None].double(), torch.log(s.pc[:, 1:2])], 1)
+
+
+@pytest.mark.parametrize("kind", LIGHTS)
+@pytest.mark.parametrize("mutation", ["p_bidirectional", "p_lens"])
+def test_each_mutation_leaves_the_target_invariant(kind, mutation, starts):
+    """Started (approximately) at pi, 4 steps of one mutation keep the means of x_1, the path
+    length and log p(x_1) within 4 standard errors of the paired change (a wrong T moves them:
+    tests/test_render_mlt.py::test_a_wrong_transition_density_is_detected), and move chains.
+    The lens perturbation keeps every later vertex, a point light's position included."""
+    scene, (state, _, _) = starts[kind]
+    cfg = MLTOptions(chains=state.length.shape[0], p_bidirectional=float(mutation == "p_bidirectional"),
+                     p_lens=float(mutation == "p_lens"))
+    g = _gen(6)
+    s, moved = state, torch.zeros(state.length.shape[0], dtype=torch.bool)
+    for _ in range(4):
+        prev = s
+        s, prop, info = mlt_step(scene, s, cfg, g)
+        moved |= info["accepted"]
+        if mutation == "p_lens":
+            assert torch.equal(prop.points[:, 1:], prev.points[:, 1:])
+    shift = _stat(s).mean(0) - _stat(state).mean(0)
+    se = (_stat(s) - _stat(state)).std(0) / math.sqrt(state.length.shape[0])
+    assert ((shift.abs() < 4 * se) | (se == 0)).all(), (shift, se)
+    assert moved.float().mean() > 0.1
+
+
+@pytest.mark.parametrize("kind", LIGHTS)
+def test_normalization_b_against_path_tracing(kind, starts):
+    """b (MLT's image mean) from the bootstrap against path_mis's image luminance, 3 joint SE."""
+    scene, (_, b, b_se) = starts[kind]
+    lum = _luminance(path_totals(scene, "path_mis", 60_000, seed=8 + SEED_OFFSET)[0])
+    se = math.sqrt(b_se ** 2 + lum.var().item() / len(lum))
+    assert se < 0.02 * b and abs(b - lum.mean().item()) < 3 * se, (b, lum.mean().item(), se)
+
+
+def test_point_light_after_a_specular_vertex_is_outside_the_chains_space():
+    """With a glass box under the point light, no chain holds a path whose point light follows
+    a specular vertex (f~ is zero there, and b leaves those paths out: light tracing alone
+    renders them); the others still agree with path tracing, which misses them too."""
+    scene = light_variant_scene("point", res=8, max_depth=4, glass=True)
+    state, b, b_se = mlt_bootstrap(scene, MLTOptions(chains=2000, bootstrap=1 << 14), _gen(11))
+    g = _gen(12)
+    for _ in range(3):
+        state, _, _ = mlt_step(scene, state, MLTOptions(chains=2000), g)
+    k = state.length
+    before = state.prims.gather(1, (k - 2).clamp(min=0)[:, None]).squeeze(1)
+    spec = scene.materials.delta[scene.prim_material[before.clamp(min=0)]] & (k >= 2)
+    assert not bool(spec.any())
+    lum = _luminance(path_totals(scene, "path_mis", 60_000, seed=13 + SEED_OFFSET)[0])
+    se = math.sqrt(b_se ** 2 + lum.var().item() / len(lum))
+    assert abs(b - lum.mean().item()) < 3 * se, (b, lum.mean().item(), se)
+
+
+def _block_shares(scene, state, weight):
+    """Each chain's ``weight`` put in the 2 x 2 block of the film its path lands in, ``(C, 4)``."""
+    x1 = state.points[:, 0]
+    x1 = torch.where((state.prims[:, 0] < 0)[:, None], scene.camera.position + x1, x1)
+    film, vis, _, _, _ = scene.camera.project(x1)
+    block = (film[:, 0] * 2).long().clamp(0, 1) + 2 * (film[:, 1] * 2).long().clamp(0, 1)
+    out = torch.zeros(len(block), 4, dtype=torch.float64)
+    out[torch.arange(len(block)), block] = weight.double() * vis
+    return out
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", LIGHTS)
+def test_image_matches_path_tracing(kind):
+    """The image's luminance: its mean b within 1 % of path_mis's (3 joint SE, < 0.4 %), and the
+    share in each 2 x 2 block of the film against BDPT's within 3 joint standard errors (MLT's
+    from the spread over its independent chains) plus 0.003."""
+    scene = _variant(kind)
+    cfg = MLTOptions(chains=4096, bootstrap=1 << 17)
+    state, b, b_se = mlt_bootstrap(scene, cfg, _gen(13))
+    lum = _luminance(path_totals(scene, "path_mis", 400_000, seed=14 + SEED_OFFSET)[0])
+    se = math.sqrt(b_se ** 2 + lum.var().item() / len(lum))
+    assert se < 0.004 * b and abs(b / lum.mean().item() - 1) < max(0.01, 3 * se / b)
+    g = _gen(15)
+    share = torch.zeros(cfg.chains, 4, dtype=torch.float64)
+    steps = 60
+    for _ in range(steps):
+        old = state
+        state, prop, info = mlt_step(scene, state, cfg, g)
+        a = info["accept_prob"]
+        share += _block_shares(scene, old, 1 - a) + _block_shares(scene, prop, a)
+    share /= steps
+    mean, se = share.mean(0), share.std(0) / math.sqrt(cfg.chains)
+    ref_img = render(scene, "bdpt", spp=3000, seed=16 + SEED_OFFSET, workers=1).image.double()
+    ref = _luminance(ref_img).reshape(2, 4, 2, 4).sum((1, 3)).reshape(4)
+    ref = ref / ref.sum()
+    assert ((mean - ref).abs() < 3 * se + 0.003).all(), (mean, ref, se)
+
+
+@pytest.fixture(scope="module")
+def pool_start():
+    scene = _scene("pool", res=8)
+    scene.max_depth = 5
+    return scene, mlt_bootstrap(scene, MLTOptions(chains=3000, bootstrap=1 << 14), _gen(21))[0]
+
+
+@pytest.mark.parametrize("mutation", ["p_bidirectional", "p_multichain"])
+def test_pool_mutations_leave_the_target_invariant(mutation, pool_start):
+    """The pool: the sun as the light end and the rippled water's shading normals (BSDFs about
+    them, as the path tracer). Started at pi, 4 steps keep the chains' statistics within 4
+    standard errors and move chains; the multi-chain perturbation re-traces the floor's paths
+    through the water to the sun."""
+    scene, state = pool_start
+    assert bool((light_ends(scene, state.prims.gather(1, (state.length - 1)[:, None]).squeeze(1))[1]).all())
+    cfg = MLTOptions(chains=state.length.shape[0], p_bidirectional=float(mutation == "p_bidirectional"),
+                     p_lens=0.0, p_caustic=0.0, p_multichain=float(mutation == "p_multichain"),
+                     lens_sigma=0.25)
+    g = _gen(22)
+    s, moved = state, torch.zeros(state.length.shape[0], dtype=torch.bool)
+    for _ in range(4):
+        s, _, info = mlt_step(scene, s, cfg, g)
+        moved |= info["accepted"]
+    shift = _stat(s).mean(0) - _stat(state).mean(0)
+    se = (_stat(s) - _stat(state)).std(0) / math.sqrt(state.length.shape[0])
+    assert ((shift.abs() < 4 * se) | (se == 0)).all(), (shift, se)
+    assert int(moved.sum()) >= 10
+
+
+def test_mlt_renders_the_pool():
+    """No refusal: the pool (sun, rippled water) renders with mlt, b > 0, a finite image."""
+    scene = _scene("pool", res=8)
+    res = render(scene, "mlt", spp=2, options={"chains": 64, "bootstrap": 2048})
+    assert res.stats["b"] > 0 and torch.isfinite(res.image).all() and float(res.image.sum()) > 0
