@@ -153,17 +153,24 @@ def test_each_mutation_leaves_the_target_invariant_with_specular_paths(name, sph
     assert moved.sum() >= 10
 
 
-def test_chain_perturbations_are_skipped_without_a_specular_chain():
-    """A diffuse-only scene runs neither the caustic nor the multi-chain perturbation: they are
-    not among the mutations, not in the statistics, never picked by a chain."""
+def test_chain_perturbations_are_skipped_without_a_specular_chain(monkeypatch):
+    """A diffuse-only scene runs neither the caustic nor the multi-chain perturbation (nor the
+    lens perturbation through specular chains): they are not among the mutations, not in the
+    statistics, never called; on the glass-and-mirror scene they run."""
+    import diffusion_course.render.mlt as mlt
     box, spheres = _scene("cornell_box", res=4), _scene("cornell_spheres", res=4)
     cfg = MLTOptions(chains=64, bootstrap=1024, p_caustic=5.0, p_multichain=5.0)
     assert not has_specular(box) and has_specular(spheres)
     assert [k for k, _ in cfg.mutations(has_specular(box))] == ["bidirectional", "lens"]
     assert [k for k, _ in cfg.mutations(True)] == ["bidirectional", "lens", "caustic", "multichain"]
+    calls = []
+    for name in ("caustic_perturbation", "lens_chain_perturbation"):
+        real = getattr(mlt, name)
+        monkeypatch.setattr(mlt, name, lambda *a, _real=real, _name=name, **k: calls.append(_name) or _real(*a, **k))
     res = render(box, "mlt", spp=2, options=cfg)
-    assert set(res.stats["acceptance"]) == {"bidirectional", "lens"}
+    assert set(res.stats["acceptance"]) == {"bidirectional", "lens"} and calls == []
     res = render(spheres, "mlt", spp=2, options=cfg)
+    assert {"caustic_perturbation", "lens_chain_perturbation"} <= set(calls)
     assert set(res.stats["acceptance"]) == {"bidirectional", "lens", "caustic", "multichain"}
     assert torch.isfinite(res.image).all() and res.image.mean() > 0
 

@@ -1,7 +1,8 @@
 """Path-space mutations of Metropolis light transport, with their transition densities.
 
 Veach & Guibas 1997 (the course's Fig. 7). A chain's state is a path
-``x_1 .. x_k`` (``x_0`` the pinhole, ``x_k`` on an area light) stored padded:
+``x_1 .. x_k`` (``x_0`` the pinhole, ``x_k`` on a light: an area light, or a point
+light or the sun as ``path_space.light_ends`` stores them) stored padded:
 ``points (C, K, 3)``, ``prims (C, K)``, ``length (C,)``. Each mutation returns
 the proposed paths and ``log T(y -> x) - log T(x -> y)``, so that the
 Metropolis ratio ``f(y) T(y -> x) / (f(x) T(x -> y))`` is exact; all
@@ -15,7 +16,12 @@ densities are in the area-product measure and come from
   ``0 .. k``, ``d`` uniform in ``0 .. min(D, k - l)``, ``n`` uniform over
   ``{d - 1, d, d + 1}`` within the depth limits (never ``d = n = 0``, never above
   ``D``) and ``t'`` uniform in ``0 .. n``. ``T(x -> y)`` sums the densities of
-  every split ``t'`` that makes ``y`` (Veach 1997, Sec. 11.4.2).
+  every split ``t'`` that makes ``y`` (Veach 1997, Sec. 11.4.2). A new light vertex
+  is drawn as a light subpath starts (by area on area lights, a point light with its
+  selection probability, the sun's direction in its cone) and the vertex after it by
+  emission (``path_space.emission_pdf``); nothing is inserted after a point light or
+  the sun, and a camera-side step that ends ``y`` may leave the scene towards the sun.
+  Directions are sampled about the shading normals, as the path tracer does.
 * **Lens perturbation.** Move ``x_1``'s film point by a Gaussian step of
   ``sigma`` pixels and re-trace the camera ray; the rest is kept. The step is
   symmetric on the film, so ``T(y -> x) / T(x -> y) = p_1(x_1) / p_1(y_1)`` with

@@ -47,6 +47,25 @@ light-tracing technique's density: it is the same technique). ``mis_weights``
 (``mis.py``) turns them into balance or power weights that sum to one. This
 module evaluates given paths, it does not trace them; ``measurement_contribution``
 is zero on paths with delta vertices (their ``f`` is a distribution).
+
+Lights. ``x_k`` lies on an area light, or is a point light or the sun, stored
+with primitive ``-1 - e`` (``e`` the emitter's index, :func:`light_ends`): a
+point light's position is a delta in position (its ``p_light`` is the
+probability of choosing it, its ``p_cam`` zero: no ray hits it, and ``f`` has
+``I / d^2`` with no cosine at the light); the sun's vertex is the direction
+towards it, measured in solid angle at ``x_{k-1}`` (``f`` has its radiance and
+no ``1 / d^2``; ``p_light`` its cone's density, ``p_cam`` the BSDF's solid-angle
+density, and the vertex after it a point on a disk of the scene's bounding
+radius, as light tracing draws it). A two-sided area light emits on both faces;
+a light subpath picks the face by a coin flip, so its emission density is half
+the cosine density on either face (:func:`emission_pdf`).
+
+Shading normals. Where a scene perturbs normals (normal waves), BSDFs are
+evaluated and their densities taken about the shading normal, geometry terms
+and area conversions about the geometric one, and ``f`` is zero where the
+shading frame puts a direction on the other geometric side: the path tracer's
+``f`` exactly (``pathtracer.sample_direction``). BDPT's light subpaths carry
+Veach's adjoint correction so that they estimate the same ``f``.
 """
 
 from __future__ import annotations
