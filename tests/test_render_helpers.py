@@ -96,12 +96,12 @@ def dark_scene():
         "render": {"max_depth": 4}})
 
 
-def light_variant_scene(kind, res=8, max_depth=4, glass=False, waves=False):
+def light_variant_scene(kind, res=8, max_depth=4, glass=False, waves=False, bare=False):
     """The Cornell box lit otherwise: ``"area"`` as it is; ``"point"`` a point light under the
     ceiling instead of the area light; ``"sun"`` the box without its ceiling under a sun of 2
     degrees; ``"two_sided"`` the area light lowered to mid-height and emitting from both faces.
     ``glass``: the small box made of glass (specular paths); ``waves``: the green wall's
-    shading normals perturbed by normal waves."""
+    shading normals perturbed by normal waves; ``bare``: only the floor (area 4) and the light."""
     import copy
 
     import yaml
@@ -127,6 +127,9 @@ def light_variant_scene(kind, res=8, max_depth=4, glass=False, waves=False):
         d["materials"]["green"]["normal_waves"] = [
             {"amplitude": 0.05, "wavelength": 0.3, "direction": [0.0, 1.0, 0.2], "phase": 0.0},
             {"amplitude": 0.03, "wavelength": 0.17, "direction": [0.0, 0.3, 1.0], "phase": 0.7}]
+    if bare:
+        d["shapes"] = [s for s in d["shapes"] if s.get("name") in ("floor", "light") and
+                       (s.get("name") == "floor" or "emission" in s)]
     if glass:
         d["materials"]["glass"] = {"type": "dielectric", "ior": 1.5}
         next(s for s in d["shapes"] if s.get("name") == "small_box")["material"] = "glass"

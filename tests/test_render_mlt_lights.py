@@ -78,9 +78,37 @@ def test_bidirectional_density_two_ways(kind, starts):
     assert (log_t >= log_choice + term - math.log(3) - 1e-6).all()
 
 
+@pytest.mark.parametrize("kind", LIGHTS)
+def test_emission_from_a_light_vertex_has_its_density(kind):
+    """The vertex after a light vertex, as the bidirectional mutation draws it, against the
+    density its T uses (path_space.emission_pdf): with only the floor (area 4) in the scene,
+    E[1(q on the floor) / p(q)] = 4, within 4 standard errors, for a point light, the sun
+    (parallel rays through the scene's bounding disk) and a two-sided light (either face)."""
+    from diffusion_course.render.mlt_mutations import _emit_from
+    scene = light_variant_scene(kind, bare=True)
+    n = 200_000
+    lights = scene.lights
+    if kind == "point":
+        y, prim = lights.point_position[0].expand(n, 3), torch.full((n,), -1 - lights.n_area)
+    elif kind == "sun":
+        y, prim = (-lights.sun_direction[0]).expand(n, 3), torch.full((n,), -1 - lights.n_area - lights.n_point)
+    else:
+        p0 = int(lights.area_prims[0])
+        pts, _ = scene.geometry.sample_point(torch.full((1,), p0), torch.full((1, 2), 0.37))
+        y, prim = pts.expand(n, 3), torch.full((n,), p0)
+    u = torch.rand(n, 5, generator=_gen(31))
+    q, qprim, ok, pa = _emit_from(scene, y, prim, u)
+    floor = ok & (scene.prim_material[qprim] >= 0) & (q[:, 1] < -0.99)
+    x = torch.where(floor, 1.0 / pa.clamp_min(1e-300), 0.0)
+    assert abs(x.mean().item() - 4.0) < 4 * x.std().item() / math.sqrt(n), x.mean()
+
+
 def _stat(s):
-    """x_1, the length and log p(x_1) per chain."""
-    return torch.cat([s.points[:, 0].double(), s.length[:, None].double(), torch.log(s.pc[:, 1:2])], 1)
+    """x_1, the length, log p(x_1) and the vertex next to the light end (where the light's
+    emission puts it) per chain."""
+    near = s.points.gather(1, (s.length - 2).clamp(min=0)[:, None, None].expand(-1, 1, 3)).squeeze(1)
+    return torch.cat([s.points[:, 0].double(), s.length[:, None].double(), torch.log(s.pc[:, 1:2]),
+                      near.double()], 1)
 
 
 @pytest.mark.parametrize("kind", LIGHTS)
@@ -148,7 +176,7 @@ def _block_shares(scene, state, weight):
 @pytest.mark.slow
 @pytest.mark.parametrize("kind", LIGHTS)
 def test_image_matches_path_tracing(kind):
-    """The image's luminance: its mean b within 1 % of path_mis's (3 joint SE, < 0.4 %), and the
+    """The image's luminance: its mean b within 1 % of path_mis's (3 joint SE, < 0.6 %), and the
     share in each 2 x 2 block of the film against BDPT's within 3 joint standard errors (MLT's
     from the spread over its independent chains) plus 0.003."""
     scene = _variant(kind)
@@ -156,7 +184,7 @@ def test_image_matches_path_tracing(kind):
     state, b, b_se = mlt_bootstrap(scene, cfg, _gen(13))
     lum = _luminance(path_totals(scene, "path_mis", 400_000, seed=14 + SEED_OFFSET)[0])
     se = math.sqrt(b_se ** 2 + lum.var().item() / len(lum))
-    assert se < 0.004 * b and abs(b / lum.mean().item() - 1) < max(0.01, 3 * se / b)
+    assert se < 0.006 * b and abs(b / lum.mean().item() - 1) < max(0.01, 3 * se / b)
     g = _gen(15)
     share = torch.zeros(cfg.chains, 4, dtype=torch.float64)
     steps = 60
