@@ -82,6 +82,8 @@ def test_named_errors_with_the_nearest_key():
         scene_from_dict({**copy.deepcopy(CORNELL), "render": {"option": {}}})
     with pytest.raises(ValueError, match="path_mis takes no settings"):
         render(cornell(), "path_mis", spp=1, options={"chains": 4})
+    # A settings object is for the integrators of its class; the others ignore it.
+    assert resolve_options(get_integrator("path_mis"), MCMCOptions(chains=4)) is None
     with pytest.raises(ValueError, match="expected MLTOptions or a mapping"):
         render(cornell(), "mlt", spp=1, options=MCMCOptions())
 

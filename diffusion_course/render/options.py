@@ -136,12 +136,17 @@ def resolve_options(integ, given=None, scene=None):
 
     ``given``: ``None`` (the scene's ``render.options`` entry, else the defaults), a mapping
     of overrides over that, or a settings object (an object of a parent class, e.g.
-    ``MCMCOptions`` for ``mmlt``, is extended with the defaults of the rest).
+    ``MCMCOptions`` for ``mmlt``, is extended with the defaults of the rest). An integrator
+    that takes no settings ignores a settings object and refuses a non-empty mapping.
     """
     cls = integ.options
     if cls is None:
-        if given:
+        # A settings object is ignored here (one object may go to a loop over integrators);
+        # settings given by name are an error: they would silently do nothing.
+        if isinstance(given, dict) and given:
             raise ValueError(f"options: the integrator {integ.name} takes no settings")
+        if given is not None and not isinstance(given, (dict, IntegratorOptions)):
+            raise ValueError(f"options: expected a mapping or a settings object, got {type(given).__name__}")
         return None
     base = (getattr(scene, "options", None) or {}).get(integ.name)
     if given is None:

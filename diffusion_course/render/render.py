@@ -92,7 +92,8 @@ def render(scene, integrator: str = "path_mis", spp: int | None = None,
     ``render.options.<integrator>`` (else the defaults), a mapping of overrides over those, or
     a settings object (``bdpt``: ``BDPTOptions``; ``pssmlt``, ``mala_pss``, ``hmc_pss``:
     ``MCMCOptions``; ``mmlt``: ``MMLTOptions``; ``mlt``: ``MLTOptions``). An integrator
-    without settings (``path``, ``path_mis``, ``light``) refuses any.
+    without settings (``path``, ``path_mis``, ``light``) ignores a settings object and
+    refuses settings given by name.
 
     Markov-chain integrators in primary sample space (``pssmlt``, ``mala_pss``, ``hmc_pss``, ``mmlt``)
     run in ``pssmlt.render_markov`` (one process, ``workers`` ignored);
