@@ -213,7 +213,7 @@ def _contribution(scene, path: Path, delta_terms=None) -> torch.Tensor:
     film, visible, dcam, dist0, cos_cam = cam.project(torch.where(sun1[:, None], x0 + first, first))
     _, g0, vis0 = _edge(scene, first, ng[:, 0], x0, torch.zeros_like(x0), none, none)
     g0 = torch.where(sun1, 1.0, dot(ng[:, 0], -dcam).abs() / (dist0 * dist0).clamp_min(1e-30))
-    if k == 1 and bool(sun.any()):     # the pinhole sees the sun: visibility along the ray
+    if k == 1 and scene.lights.n_sun and bool(sun.any()):   # the pinhole sees the sun: along the ray
         _, _, vs = _edge(scene, x0, torch.zeros_like(x0), first, ng[:, 0], none, sun)
         vis0 = torch.where(sun, vs, vis0)
     # Off the film the importance is zero (not evaluated: behind the pinhole it overflows).
@@ -343,7 +343,7 @@ def vertex_pdfs(scene, path: Path):
     p_cam = [one, torch.where(sun1, imp, area_density(imp, x0, xs[1], gs[1]))]
     for i in range(2, k + 1):          # x_i by BSDF sampling at x_{i-1}, arrived from x_{i-2}
         p = bsdf_area_pdf(scene, mat[:, i - 2], sh[i - 1], xs[i - 1], xs[i - 2], xs_dir[i], gs[i], dl[i - 1])
-        if i == k:
+        if i == k and (scene.lights.n_point or scene.lights.n_sun):     # only where the scene has them
             p = torch.where(point, 0.0, torch.where(
                 sun, bsdf_pdf(scene, mat[:, i - 2], sh[i - 1], xs[i - 1], xs[i - 2], xs_dir[i], dl[i - 1]), p))
         p_cam.append(p)
