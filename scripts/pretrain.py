@@ -44,6 +44,10 @@ def _configs(out: str) -> dict:
             "train.steps=3000", "train.eval_every=1000", "train.fid_samples=0",
             "train.batch_size=64", "model.channels=[16,32]", "train.checkpoint_every=3000",
             "train.ema_decay=0.995", "train.progress=false", f"out_dir={out}/ddpm"]),
+        "vdm_digits": lambda: load_config(ROOT / "configs" / "vdm_digits.yaml", [
+            "train.steps=3000", "train.eval_every=500", "train.fid_samples=0",
+            "train.batch_size=64", "model.channels=[16,32]", "train.checkpoint_every=3000",
+            "train.ema_decay=0.995", "train.progress=false", f"out_dir={out}/vdm"]),
         "ebm_toy2d": lambda: load_config(ROOT / "configs" / "ebm_toy2d.yaml", [
             "train.steps=1500", "train.eval_every=300", "train.checkpoint_every=1500",
             "model.grid_resolution=100", "train.progress=false", f"out_dir={out}/ebm"]),

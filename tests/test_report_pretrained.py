@@ -48,11 +48,26 @@ def test_chapter_trains_its_own_model_where_none_is_shipped(tmp_path, monkeypatc
     assert (tmp_path / "vae" / "vae.png").exists()
 
 
-def test_sample_command_takes_a_shipped_model(tmp_path):
+def test_the_digits_vdm_is_shipped_and_named_by_its_short_name():
+    assert "vdm_digits" in pretrained.names()
+    assert pretrained.resolve("vdm") == "vdm_digits" == pretrained.resolve("vdm_digits")
+    meta = pretrained.info("vdm")
+    assert meta["config"]["model"]["name"] == "vdm" and meta["metric"] == "bpd"
+    # Its learned schedule moved away from the line it started on (the ELBO trains its ends).
+    model, _ = pretrained.load("vdm")
+    with torch.no_grad():
+        g0 = float(model.schedule.gamma(torch.tensor([0.0])))
+    assert abs(g0 - meta["config"]["model"]["gamma_min"]) > 1.0
+    with pytest.raises(ValueError, match="pretrained: expected one of"):
+        pretrained.resolve("vd")
+
+
+@pytest.mark.parametrize("name", ["vdm", "ddpm_digits"])
+def test_sample_command_takes_a_shipped_model(tmp_path, name):
     from diffusion_course.train.sample import main as sample_main
 
-    name = pretrained.names()[0]
     out = tmp_path / "s.pt"
     assert sample_main(["--pretrained", name, "--num", "5", "--out", str(out)]) == 0
-    assert torch.load(out, weights_only=True).shape[0] == 5
+    x = torch.load(out, weights_only=True)
+    assert x.shape == (5, 1, 8, 8) and torch.isfinite(x).all()
     assert sample_main(["--pretrained", "no_such_model", "--out", str(tmp_path / "x.pt")]) == 2

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import torch
 
-__all__ = ["PRETRAINED", "names", "path", "load", "info", "metric"]
+__all__ = ["PRETRAINED", "names", "resolve", "path", "load", "info", "metric"]
 
 HERE = Path(__file__).resolve().parent
 
@@ -25,6 +25,8 @@ PRETRAINED: dict[str, tuple[str, str]] = {
     "vae_digits": ("elbo", "test ELBO (nats per image), binarized digits test set, seed 0"),
     "hvae_digits": ("elbo", "test ELBO (nats per image), binarized digits test set, seed 0"),
     "ddpm_digits": ("bpd", "test bits per dimension (ELBO, 17 levels), digits test set, seed 0"),
+    "vdm_digits": ("bpd", "test bits per dimension (continuous-time ELBO, 17 levels), digits "
+                   "test set, seed 0"),
     "ebm_toy2d": ("grid_kl", "KL(true || model) on a 100x100 grid over [-4, 4]^2"),
     "score_toy2d": ("dsm", "held-out denoising score-matching loss (weighting sigma^2) per "
                     "example, eight-Gaussians test set, seed 0"),
@@ -36,17 +38,29 @@ def names() -> list[str]:
     return [n for n in PRETRAINED if (HERE / f"{n}.pt").exists()]
 
 
+def resolve(name: str) -> str:
+    """The shipped model's full name: ``name`` itself, or the one shipped model whose name
+    starts with ``name + "_"`` (``"vdm"`` -> ``"vdm_digits"``); ``ValueError`` naming the
+    choices otherwise."""
+    shipped = names()
+    if name in shipped:
+        return name
+    short = [n for n in shipped if n.startswith(f"{name}_")]
+    if len(short) == 1:
+        return short[0]
+    raise ValueError(f"pretrained: expected one of {shipped} (or a unique prefix before '_', "
+                     f"such as {shipped[0].split('_')[0]!r}), got {name!r}" if shipped else
+                     f"pretrained: no model is shipped in this build, got {name!r}")
+
+
 def path(name: str) -> Path:
-    """The checkpoint file of ``name``; ``ValueError`` naming the choices otherwise."""
-    if name not in PRETRAINED or not (HERE / f"{name}.pt").exists():
-        raise ValueError(f"pretrained: expected one of {names()}, got {name!r}")
-    return HERE / f"{name}.pt"
+    """The checkpoint file of ``name`` (full or short, see ``resolve``)."""
+    return HERE / f"{resolve(name)}.pt"
 
 
 def info(name: str) -> dict:
     """How ``name`` was made and what it measured (its JSON file)."""
-    path(name)
-    return json.loads((HERE / f"{name}.json").read_text())
+    return json.loads((HERE / f"{resolve(name)}.json").read_text())
 
 
 def load(name: str, device: str = "cpu"):
@@ -74,5 +88,5 @@ def metric(name: str, model, cfg: dict, seed: int = 0) -> float:
     """
     from ..train.loop import evaluate_model
 
-    key = PRETRAINED[name][0]
+    key = PRETRAINED[resolve(name)][0]
     return float(evaluate_model(model, _held_out(cfg), seed=seed)[key])

@@ -118,8 +118,11 @@ def _sample(argv: list[str]) -> int:
     parser = command_parser("dcourse sample", __doc__)
     source = parser.add_mutually_exclusive_group(required=True)
     source.add_argument("--checkpoint")
+    from diffusion_course import pretrained
+
     source.add_argument("--pretrained", metavar="NAME", help="a model shipped in the package "
-                        "(diffusion_course.pretrained): vae_digits, hvae_digits, ddpm_digits, ebm_toy2d")
+                        f"(diffusion_course.pretrained): {', '.join(pretrained.names())}, or "
+                        "the part before '_' (vdm for vdm_digits)")
     parser.add_argument("--num", type=int, default=64)
     parser.add_argument("--out", required=True, help="FILE.png (grid/scatter) or FILE.pt")
     parser.add_argument("--seed", type=int, default=0)
@@ -135,8 +138,6 @@ def _sample(argv: list[str]) -> int:
     if out.suffix not in (".png", ".pt"):
         raise ValueError(f"--out must end in .png or .pt, got {args.out!r}")
     if args.pretrained:
-        from diffusion_course import pretrained
-
         args.checkpoint = pretrained.path(args.pretrained)
     model, cfg = load_trained(args.checkpoint, args.device)
     kwargs = _sample_kwargs(model, args.sampler, args.nfe)
