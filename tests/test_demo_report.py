@@ -12,8 +12,6 @@ import html.parser
 import json
 import shutil
 import subprocess
-import sys
-import types
 from pathlib import Path
 
 import pytest
@@ -107,27 +105,8 @@ def test_one_chapter_rebuilds_and_the_others_are_reused(report, capsys):
     assert capsys.readouterr().out.strip() == (report / "index.html").resolve().as_uri()
 
 
-def test_a_segment_of_the_list_contract_and_an_absent_one(tmp_path, monkeypatch):
-    """A ``run(out_dir) -> list[str]`` segment becomes text and figures; an absent one says so."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    def run(out_dir):
-        out_dir.mkdir(parents=True, exist_ok=True)
-        fig, ax = plt.subplots()
-        ax.plot([0, 1], [0, 1])
-        fig.savefig(out_dir / "line.png")
-        plt.close(fig)
-        return [f"{out_dir / 'line.png'}: a line", "a plain sentence"]
-
-    module = types.ModuleType("diffusion_course.demo._listed")
-    module.run = run
-    monkeypatch.setitem(sys.modules, "diffusion_course.demo._listed", module)
-    listed = Chapter("listed", "Theory", "9", "Listed", "_listed:run", "README.md", "README.md")
-    res = run_chapter(listed, tmp_path, budget="tiny")
-    assert [f.path for f in res.figures] == ["listed/line.png"] and len(res.text) == 2
+def test_an_absent_segment_says_so(tmp_path):
+    """A chapter whose module is not in this build is shown as not built."""
     absent = Chapter("absent", "Theory", "9", "Absent", "_no_such_segment:run", "x", "y")
     res = run_chapter(absent, tmp_path, budget="tiny")
     assert res.warnings and not res.figures
@@ -180,6 +159,34 @@ def test_figure_check_passes_a_labelled_plot_and_catches_each_defect():
     ax.set_title("a picture")
     assert check_figure(fig) == []
     plt.close(fig)
+
+
+def test_log_ticks_on_a_tiny_runs_short_times_do_not_overprint(monkeypatch):
+    """The score chapter's error-against-time panel at the tiny budget: 0.008 to 0.05 s on a
+    log axis of a 3.6-inch panel printed 0.008 over 0.01; labels spaced by at least a
+    factor 1.4 (of two closer ones the shorter stays) read."""
+    from diffusion_course.demo import plotting
+    from diffusion_course.demo.plotting import figure, log_ticks
+
+    fig, axes = figure(3, width=3.6, height=3.6)
+    for ax in axes[:2]:
+        ax.plot([0, 1], [0, 1])
+        ax.set(xlabel="x", ylabel="y")
+    ax = axes[2]
+    ax.loglog([0.00795, 0.0134, 0.0484], [6.6, 0.42, 0.26], "o-")
+    ax.set(xlabel="wall-clock seconds", ylabel="sliced W2", title="error against time")
+    with monkeypatch.context() as m:
+        m.setattr(plotting, "_spaced", lambda values: values)  # planted: no spacing
+        log_ticks(ax)
+        assert any("x tick labels printed over each other" in p for p in check_figure(fig))
+    log_ticks(ax)
+    assert check_figure(fig) == []
+    log_ticks(ax, num=3)
+    log_ticks(ax, [0.26, 0.42, 6.6], axis="y")
+    assert check_figure(fig) == []
+    log_ticks(ax, [0.09, 0.1, 0.2], axis="y")
+    assert list(ax.yaxis.get_majorticklocs()) == [0.1, 0.2]
+    fig.clf()
 
 
 # ---------------------------------------------------------------------------

@@ -57,6 +57,20 @@ def test_unmixed_chains_warn_about_rhat():
     assert any("R-hat" in c for c in caught)
 
 
+def test_chains_that_never_move_say_rhat_is_undefined_not_a_huge_number():
+    """A random walk with a step of 1e6 rejects every proposal: each chain repeats its start,
+    R-hat is 0/0 or x/0. It was printed as 'max R-hat 1.8e+308' (inf through nan_to_num)."""
+    from diffusion_course.samplers import RandomWalkMH
+
+    res, caught = sample_warned(RandomWalkMH(1e6), Gaussian([0.0, 0.0], torch.eye(2)),
+                                start_points(8, 2, seed=9), 40, adapt=None, seed=10)
+    assert res.accept_rate == 0.0
+    (msg,) = [c for c in caught if "R-hat" in c]
+    assert msg.startswith("R-hat undefined") and "8 of 8 chains did not move" in msg, msg
+    assert "e+308" not in msg and "e+308" not in res.summary_line
+    assert "R-hat undefined" in res.summary_line
+
+
 def test_a_short_run_warns_about_tail_ess():
     res, caught = sample_warned(MALA(0.05), STD, start_points(2, 1, seed=8), 50, adapt=None, seed=9)
     assert any("tail ESS" in c for c in caught)

@@ -2,10 +2,8 @@
 
 A chapter names its segment as ``"module:function"`` inside
 ``diffusion_course.demo``; the function takes a ``Context`` and returns a
-``ChapterResult`` (``results.py``). A segment written to the older tour
-contract, ``run(out_dir) -> list[str]``, also works: its lines become the
-chapter's text and the PNG files it names become its figures. A chapter whose
-module is not part of this build shows as such on the page.
+``ChapterResult`` (``results.py``). A chapter whose module is not part of this
+build shows as such on the page.
 
 ``module`` and ``test`` are paths in the repository; ``exercise`` is the name
 given to ``dcourse exercise start NAME`` (``None``: no exercise for it yet).

@@ -86,9 +86,24 @@ def log_ticks(ax, values=None, axis: str = "x", num: int = 4) -> None:
             values = [v for v in values if view[0] <= v <= view[1]]
             if len(values) >= 2:
                 break
+    values = _spaced(sorted(values))
     a.set_major_locator(mt.FixedLocator(list(values)))
     a.set_major_formatter(mt.FixedFormatter([f"{v:g}" for v in values]))
     a.set_minor_formatter(mt.NullFormatter())
+
+
+def _spaced(values: list[float], ratio: float = 1.4) -> list[float]:
+    """``values`` (sorted, positive) without neighbours closer than ``ratio`` on a log axis,
+    whose labels would touch (0.09 beside 0.1): of two such, the shorter label stays.
+    Never fewer than two values."""
+    out: list[float] = []
+    for v in values:
+        if out and 0 < out[-1] and v < ratio * out[-1]:
+            if len(f"{v:g}") < len(f"{out[-1]:g}"):
+                out[-1] = v
+            continue
+        out.append(v)
+    return out if len(out) >= 2 else values
 
 
 def fit_slope(x, y) -> float:

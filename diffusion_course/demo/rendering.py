@@ -229,9 +229,13 @@ def mis(ctx) -> ChapterResult:
 def markov_settings(ctx) -> dict:
     """Small chain counts and bootstraps for short budgets: the defaults (32768 chains,
     2^17 bootstrap paths for the primary-sample-space chains) cost seconds before the first
-    mutation, more than a demo budget's whole render."""
+    mutation, more than a demo budget's whole render. The full budget (10 to 15 s a render)
+    keeps the defaults: on its 64x64 Cornell box, pssmlt for 10 s with 32768 chains had
+    0.58 to 0.69 times the relative MSE of 8192 chains (equal wall time, three seeds)."""
     from ..render.pss_kernels import MCMCOptions
-    chains, boot = ctx.size(256, 1024, 8192), ctx.size(1 << 12, 1 << 14, 1 << 17)
+    default = MCMCOptions()
+    chains = ctx.size(256, 1024, default.chains)
+    boot = ctx.size(1 << 12, 1 << 14, default.bootstrap)
     return {"options": MCMCOptions(chains=chains, bootstrap=boot),
             "mlt_config": {"chains": ctx.size(128, 256, 512), "bootstrap": boot // 4}}
 

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import datetime
 import importlib
-import inspect
 import json
 import os
 import platform
@@ -23,7 +22,7 @@ import torch
 
 from ..atomic import atomic_write_text
 from .chapters import CHAPTERS, PARTS, Chapter
-from .results import ChapterResult, Context, Figure
+from .results import ChapterResult, Context
 
 __all__ = ["run_chapter", "load_result", "build_page", "ROOT"]
 
@@ -38,22 +37,6 @@ def _absent(chapter: Chapter) -> ChapterResult:
                          warnings=["not built: its module is absent"])
 
 
-def _from_lines(lines: list[str], ctx: Context) -> ChapterResult:
-    """Adapt a segment of the ``run(out_dir) -> list[str]`` contract: its PNGs become figures."""
-    figures = []
-    for line in lines:
-        head = line.split(":", 1)[0].strip()
-        head = head if " " not in head else ""
-        named = re.search(r"(\S+\.png)\b", line)      # "PATH.png: caption" or "wrote PATH.png"
-        path = Path(head if head.endswith(".png") else named.group(1) if named else head)
-        if path.suffix == ".png" and path.exists():
-            rel = Path(os.path.relpath(path.resolve(), ctx.root.resolve())).as_posix()
-            caption = (line.split(":", 1)[1].strip() if head.endswith(".png") and ":" in line
-                       else path.stem.replace("_", " "))
-            figures.append(Figure(rel, caption))
-    return ChapterResult(text=[re.sub(r"^\S+/", "", line) for line in lines], figures=figures)
-
-
 def _segment(chapter: Chapter):
     module_name, _, func = chapter.segment.partition(":")
     full = f"diffusion_course.demo.{module_name}"
@@ -63,7 +46,7 @@ def _segment(chapter: Chapter):
         if err.name != full:
             raise
         return None
-    return getattr(module, func or "run")
+    return getattr(module, func)
 
 
 def run_chapter(chapter: Chapter, root: Path, budget: str = "demo", strict: bool = False,
@@ -81,11 +64,7 @@ def run_chapter(chapter: Chapter, root: Path, budget: str = "demo", strict: bool
         result = _absent(chapter)
     else:
         torch.manual_seed(seed)
-        params = list(inspect.signature(fn).parameters)
-        if params and params[0] == "out_dir":
-            result = _from_lines(fn(ctx.out_dir), ctx)
-        else:
-            result = fn(ctx)
+        result = fn(ctx)
         result.warnings += [f"figure check: {p}" for p in ctx.figure_problems]
     result.seconds = time.perf_counter() - start
     result.budget = budget

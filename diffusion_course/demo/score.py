@@ -94,7 +94,10 @@ def _flow(ctx, mix, sde, ref, n, floor):
     for ti, ei, k in curve:
         axes[2].annotate(f"{k} NFE", (ti, ei), textcoords="offset points", xytext=(4, 4), fontsize=8)
     axes[2].set(xlabel="wall-clock seconds", ylabel="sliced W2 to the data", title="error against time")
-    log_ticks(axes[2])
+    # Three time labels: four spread over the short times of a tiny run (0.008 to 0.05 s)
+    # print over each other in this 3.6-inch panel. The errors are labelled at their values.
+    log_ticks(axes[2], num=3)
+    log_ticks(axes[2], sorted({float(f"{v:.2g}") for v in e}), axis="y")
     fig_ = ctx.figure(fig, "pf_ode.png", "The probability-flow ODE of the VE SDE integrated by "
                       "Heun's method from prior draws: 200 trajectories, the samples, and the "
                       "sliced W2 against wall time for a few step counts.")

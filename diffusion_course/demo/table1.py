@@ -122,7 +122,9 @@ def _efficiency(name, target, dim, cfg, sd_max, seed):
             "min_ess": min_ess, "ess_per_eval": min_ess / evals, "ess_per_s": min_ess / secs,
             "seconds": secs, "warmup_seconds": warm_s, "evals": evals,
             "s_per_iter": secs / cfg.draws, "evals_per_iter": evals / (cfg.draws * cfg.chains),
-            "max_rhat": float(rhat(res.samples).max())}, res, kernel
+            # NaN R-hat (non-finite or frozen chains) counts as infinite, so the report flags it.
+            "max_rhat": float(torch.nan_to_num(rhat(res.samples), nan=math.inf,
+                                               posinf=math.inf).max())}, res, kernel
 
 
 def _fit(xs, ys) -> float:

@@ -101,8 +101,13 @@ def diagnose(result, kernel) -> tuple[list[str], dict]:
     draws = result.samples
     if draws is not None and draws.shape[0] >= 4 and draws.numel() <= _MAX_DIAGNOSED:
         r = rhat(draws)
-        stats["max_rhat"] = float(torch.nan_to_num(r, nan=float("inf")).max())
-        if stats["max_rhat"] > RHAT_LIMIT:
+        # NaN (a non-finite draw, or chains that never moved: 0/0) counts as infinite; no
+        # nan_to_num here, which would turn inf into the largest float (1.8e308).
+        r = torch.where(torch.isnan(r), torch.inf, r)
+        stats["max_rhat"] = float(r.max())
+        if stats["max_rhat"] == float("inf"):
+            problems.append(_undefined_rhat(draws, r))
+        elif stats["max_rhat"] > RHAT_LIMIT:
             problems.append(f"max R-hat {stats['max_rhat']:.3g} > {RHAT_LIMIT}: the chains have "
                             "not mixed; run longer or check for multiple modes")
         t = ess(draws, "tail")
@@ -111,6 +116,25 @@ def diagnose(result, kernel) -> tuple[list[str], dict]:
             problems.append(f"min tail ESS {stats['min_tail_ess']:.0f} < {TAIL_ESS_LIMIT}: "
                             "quantiles and intervals are unreliable; run longer")
     return problems, stats
+
+
+def _undefined_rhat(draws: torch.Tensor, r: torch.Tensor) -> str:
+    """Why R-hat is infinite or undefined in some dims of ``draws`` ``(n, chains, dim)``:
+    non-finite draws, or chains that repeat one value (zero within-chain variance)."""
+    dims = r.numel()
+    nonfinite = ~torch.isfinite(draws).flatten(0, 1).all(0)
+    frozen = (draws.amax(0) == draws.amin(0)) & ~nonfinite[None]
+    stuck = int(frozen.any(0).sum())
+    parts = []
+    if int(nonfinite.sum()):
+        parts.append(f"{int(nonfinite.sum())} of {dims} dims have non-finite draws (the chains "
+                     "diverged)")
+    if stuck:
+        parts.append(f"in {stuck} of {dims} dims {int(frozen.any(1).sum())} of "
+                     f"{draws.shape[1]} chains did not move (every draw the same)")
+    why = "; ".join(parts) or "a chain has no within-chain variance"
+    return (f"R-hat undefined: {why}. The chains did not converge; lower the step size "
+            "or check the start")
 
 
 def summary_line(result, kernel, stats: dict) -> str:
@@ -125,7 +149,8 @@ def summary_line(result, kernel, stats: dict) -> str:
     if "min_ebfmi" in stats:
         parts.append(f"min E-BFMI {stats['min_ebfmi']:.2f}")
     if "max_rhat" in stats:
-        parts.append(f"max R-hat {stats['max_rhat']:.3f}")
+        parts.append(f"max R-hat {stats['max_rhat']:.3f}" if stats["max_rhat"] < float("inf")
+                     else "R-hat undefined (chains did not move or diverged)")
         parts.append(f"min tail ESS {stats['min_tail_ess']:.0f}")
     else:
         parts.append("R-hat/ESS not computed")
