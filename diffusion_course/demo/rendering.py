@@ -230,8 +230,13 @@ def markov_settings(ctx) -> dict:
     """``{integrator: options}`` (``render``'s ``options``) with small chain counts and
     bootstraps for short budgets: the defaults (32768 chains, 2^17 bootstrap paths for the
     primary-sample-space chains) cost seconds before the first mutation, more than a demo
-    budget's whole render."""
-    chains, boot = ctx.size(256, 1024, 8192), ctx.size(1 << 12, 1 << 14, 1 << 17)
+    budget's whole render. The full budget (10 to 15 s a render) keeps the defaults: on its
+    64x64 Cornell box, pssmlt for 10 s with 32768 chains had 0.58 to 0.69 times the relative
+    MSE of 8192 chains (equal wall time, three seeds)."""
+    from ..render.pss_kernels import MCMCOptions
+    default = MCMCOptions()
+    chains = ctx.size(256, 1024, default.chains)
+    boot = ctx.size(1 << 12, 1 << 14, default.bootstrap)
     pss = {"chains": chains, "bootstrap": boot}
     return {**{name: pss for name in ("pssmlt", "mala_pss", "hmc_pss", "mmlt")},
             "mlt": {"chains": ctx.size(128, 256, 512), "bootstrap": boot // 4}}
