@@ -30,23 +30,28 @@ __all__ = ["IntegratorOptions", "parse_value", "parse_items", "scene_options", "
 # -- validation helpers (messages name the key) ---------------------------------------------
 
 def positive_int(key, v, lo=1):
+    """Raise a ``ValueError`` naming ``key`` unless ``v`` is an integer ``>= lo`` (not a bool)."""
     if not isinstance(v, int) or isinstance(v, bool) or v < lo:
         raise ValueError(f"{key}: expected an integer >= {lo}, got {v!r}")
 
 
 def number(key, v, lo, hi, lo_open=True):
+    """Raise a ``ValueError`` naming ``key`` unless ``v`` is a number in ``(lo, hi]`` (``[lo, hi]``
+    when not ``lo_open``)."""
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not (
             (lo < v if lo_open else lo <= v) and v <= hi):
         raise ValueError(f"{key}: expected a number in {'(' if lo_open else '['}{lo}, {hi}], got {v!r}")
 
 
 def choice(key, v, allowed):
+    """Raise a ``ValueError`` naming ``key`` (and the nearest allowed word) unless ``v`` is allowed."""
     if v not in allowed:
         raise ValueError(f"{key}: expected one of {', '.join(map(repr, allowed))}, got {v!r}"
                          f"{did_you_mean(v, allowed) if isinstance(v, str) else ''}")
 
 
 def boolean(key, v):
+    """Raise a ``ValueError`` naming ``key`` unless ``v`` is ``True`` or ``False``."""
     if not isinstance(v, bool):
         raise ValueError(f"{key}: expected true or false, got {v!r}")
 
