@@ -50,3 +50,28 @@ def test_quick_section_reports_every_row_and_its_figures(tmp_path):
     for k, theory in (("MH", "-1.00"), ("MALA", "-0.33"), ("HMC", "-0.25")):
         fit = payload["exponents"]["isotropic"][k]
         assert f"| {k} | {theory} | {fit:.2f} |" in text
+
+
+def test_a_sweep_without_the_acf_dimension_still_measures_every_row():
+    """The report's full budget sweeps d = 2, 10, 100, 1000 and takes the autocorrelation and
+    cost rows at d = 32: ``measure`` runs that d itself (the page failed with 'missing key
+    MH' before). Here: the tiny sizes with the sweep moved off d = 16."""
+    from dataclasses import replace
+
+    from diffusion_course.demo.table1 import KERNELS, measure
+    from diffusion_course.demo.table1_report import config_for, figures
+
+    full = config_for("full")
+    assert full.acf_dim not in full.dims                  # the case this test stands for
+    cfg = replace(config_for("tiny"), dims=[2, 4])
+    payload = measure(cfg, log=lambda s: None)
+    assert set(payload["acf"]) == set(payload["cost"]) == set(KERNELS)
+    for name in KERNELS:                                  # lags 0..acf_lags, 1 at lag 0
+        assert len(payload["acf"][name]) == cfg.acf_lags + 1
+        assert payload["acf"][name][0] == pytest.approx(1.0)
+    made = figures(payload)
+    assert len(made) >= 2
+    import matplotlib.pyplot as plt
+
+    for _, fig, _ in made:
+        plt.close(fig)

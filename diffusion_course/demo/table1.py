@@ -198,6 +198,17 @@ def measure(cfg: Table1Config, log=print) -> dict:
                     out["cost"][name] = {kk: row[kk] for kk in ("s_per_iter", "evals_per_iter",
                                                                 "step_size", "num_leapfrog")}
         log(f"[table1] efficiency, {tname}: {time.perf_counter() - start:.1f} s")
+    if not all(name in out["acf"] for name in KERNELS):
+        # The sweep skipped d = acf_dim (the full budget sweeps 2, 10, 100, 1000): run the same
+        # isotropic rows, same seeds, at that d for the autocorrelation and cost rows.
+        dim = cfg.acf_dim
+        target = Gaussian(torch.zeros(dim, dtype=torch.float64), torch.eye(dim, dtype=torch.float64))
+        for k, name in enumerate(KERNELS):
+            row, res, _ = _efficiency(name, target, dim, cfg, 1.0, cfg.seed + 10 * k)
+            out["acf"][name] = autocorrelation(res.samples, cfg.acf_lags)
+            out["cost"][name] = {kk: row[kk] for kk in ("s_per_iter", "evals_per_iter",
+                                                        "step_size", "num_leapfrog")}
+        log(f"[table1] autocorrelation and cost at d = {dim}: {time.perf_counter() - start:.1f} s")
     out["exponents"] = {t: {k: _fit([r["dim"] for r in rows], [r["ess_per_eval"] for r in rows])
                             for k, rows in v.items()} for t, v in out["efficiency"].items()}
     # Convergence from a far start: ensemble-mean error against wall time, tuned kernels.
