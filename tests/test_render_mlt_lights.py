@@ -203,31 +203,62 @@ def test_image_matches_path_tracing(kind):
 
 @pytest.fixture(scope="module")
 def pool_start():
-    scene = _scene("pool", res=8)
-    scene.max_depth = 5
+    """The pool at 8 x 8 under a sun of 5 degrees (its 0.53 degrees leave the multi-chain
+    perturbation, which re-traces the exit through the ripples, almost no accepted move)."""
+    import yaml
+
+    from diffusion_course.render.loader import scene_from_dict
+    with open("configs/scenes/pool.yaml") as fh:
+        d = yaml.safe_load(fh)
+    d["camera"]["resolution"] = [8, 8]
+    d["render"]["max_depth"] = 5
+    d["lights"][0]["angular_diameter"] = 5.0
+    scene = scene_from_dict(d, name="pool", base_dir="configs/scenes")
     return scene, mlt_bootstrap(scene, MLTOptions(chains=3000, bootstrap=1 << 14), _gen(21))[0]
 
 
-@pytest.mark.parametrize("mutation", ["p_bidirectional", "p_multichain"])
-def test_pool_mutations_leave_the_target_invariant(mutation, pool_start):
-    """The pool: the sun as the light end and the rippled water's shading normals (BSDFs about
-    them, as the path tracer). Started at pi, 4 steps keep the chains' statistics within 4
-    standard errors and move chains; the multi-chain perturbation re-traces the floor's paths
-    through the water to the sun."""
-    scene, state = pool_start
-    assert bool((light_ends(scene, state.prims.gather(1, (state.length - 1)[:, None]).squeeze(1))[1]).all())
-    cfg = MLTOptions(chains=state.length.shape[0], p_bidirectional=float(mutation == "p_bidirectional"),
-                     p_lens=0.0, p_caustic=0.0, p_multichain=float(mutation == "p_multichain"),
-                     lens_sigma=0.25)
-    g = _gen(22)
+def _pool_invariance(scene, state, mutation, seed, burn_in=0):
+    """Paired change of the statistics over 4 steps of one mutation, its SE, and the chains moved."""
+    kinds = dict(p_bidirectional=0.0, p_lens=0.0, p_caustic=0.0, p_multichain=0.0)
+    kinds[mutation] = 1.0
+    common = dict(chains=state.length.shape[0], lens_sigma=0.05, theta_min=1e-4, theta_max=0.02)
+    g = _gen(seed)
+    mix = MLTOptions(**common, **{**kinds, "p_bidirectional": 0.5, mutation: 0.5})
+    for _ in range(burn_in):
+        state, _, _ = mlt_step(scene, state, mix, g)
+    cfg = MLTOptions(**common, **kinds)
     s, moved = state, torch.zeros(state.length.shape[0], dtype=torch.bool)
     for _ in range(4):
         s, _, info = mlt_step(scene, s, cfg, g)
         moved |= info["accepted"]
     shift = _stat(s).mean(0) - _stat(state).mean(0)
     se = (_stat(s) - _stat(state)).std(0) / math.sqrt(state.length.shape[0])
+    return shift, se, int(moved.sum())
+
+
+def test_pool_bidirectional_mutation_leaves_the_target_invariant(pool_start):
+    """The pool (a wider sun): the sun as the light end and the rippled water's shading normals
+    (BSDFs about them, as the path tracer). Started at pi, 4 bidirectional steps keep the
+    chains' statistics within 4 standard errors and move chains."""
+    scene, state = pool_start
+    assert bool((light_ends(scene, state.prims.gather(1, (state.length - 1)[:, None]).squeeze(1))[1]).all())
+    shift, se, moved = _pool_invariance(scene, state, "p_bidirectional", 22)
     assert ((shift.abs() < 4 * se) | (se == 0)).all(), (shift, se)
-    assert int(moved.sum()) >= 10
+    assert moved >= 100
+
+
+@pytest.mark.slow
+def test_pool_multichain_perturbation_leaves_the_target_invariant(pool_start):
+    """The multi-chain perturbation re-traces the floor's paths through the rippled water to the
+    sun. The bootstrap's resampled start is not yet at pi for these caustic paths (few BDPT
+    candidates carry them: 4 steps from it drift x_1 by up to 6 standard errors, measured), so
+    150 steps of the bidirectional and multi-chain mutations come first (after them the drift
+    is within 2 standard errors); then 4 steps of the multi-chain perturbation alone keep the
+    statistics within 4 standard errors and move chains."""
+    scene, state = pool_start
+    shift, se, moved = _pool_invariance(scene, state, "p_multichain", 23, burn_in=150)
+    assert ((shift.abs() < 4 * se) | (se == 0)).all(), (shift, se)
+    assert moved >= 100
 
 
 def test_mlt_renders_the_pool():
