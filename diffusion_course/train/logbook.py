@@ -117,15 +117,15 @@ def _panel(ax, name: str, pts: list[tuple[float, float]]) -> None:
     ax.xaxis.set_major_locator(mt.MaxNLocator(5))
     ax.grid(alpha=0.3)
     if not pts:
-        ax.set_title(f"{name} (not logged)")
+        ax.set_title(f"{name}, not logged")
         return
     ys = [p[1] for p in pts]
     scale, kw = _y_scale(ys)
     ax.set_yscale(scale, **kw)
     ax.plot(*zip(*pts), marker="o", ms=3)
-    title = name if scale == "linear" else f"{name} ({scale} scale)"
+    title = name if scale == "linear" else f"{name}, {scale} scale"
     if len(pts) > 1 and min(ys) == max(ys):
-        title = f"{name} (constant {ys[0]:.4g})"
+        title = f"{name}, constant {ys[0]:.4g}"
     limits = _limits(ys, scale)
     if limits is not None:
         ax.set_ylim(*limits)
@@ -136,8 +136,9 @@ def _panel(ax, name: str, pts: list[tuple[float, float]]) -> None:
             edge = limits[1] if above else limits[0]
             ax.plot([pts[0][0]], [edge], marker="^" if above else "v", ms=8, color="C3",
                     clip_on=False, linestyle="none")
-            ax.annotate(f"first: {first:.4g}", (pts[0][0], edge), xytext=(8, -12 if above else 4),
-                        textcoords="offset points", color="C3", fontsize=8)
+            # Its value goes in the title: text beside the marker would sit on the steep
+            # segment that leaves it.
+            title = f"{title}, first {first:.4g} off scale"
     if scale == "linear":
         ax.ticklabel_format(axis="y", useOffset=False)
     elif scale == "log":
