@@ -119,3 +119,34 @@ def test_invalid_workers_and_batch_paths():
             render(scene, "path", spp=1, workers=bad)
     with pytest.raises(ValueError, match="batch_paths"):
         render(scene, "path", spp=1, batch_paths=0)
+
+
+def test_streamed_samples_estimate_the_image_of_up_front_samples():
+    """``path_mis`` reads its samples from a ``SampleStream`` (each vertex's block drawn for
+    the paths still alive); the same integrator fed the whole ``u`` up front must estimate
+    the same image. Glass, a mirror, Russian roulette (cornell_spheres, 12 x 12): per channel
+    the image means differ by less than 4 standard errors (from 8 seeds of each), and the
+    per-pixel z^2 averages 1 within 4 of its standard errors (sqrt(2 / 432)) plus 0.15 for
+    the heavy tails of the caustics. A stream giving every column of a block the same number
+    fails."""
+    import yaml
+
+    from diffusion_course.render.loader import scene_from_dict
+    with open("configs/scenes/cornell_spheres.yaml") as f:
+        spec = yaml.safe_load(f)
+    spec["camera"]["resolution"] = [12, 12]
+    scene = scene_from_dict(spec)
+    streamed = get_integrator("path_mis")
+    assert streamed.streams
+    up_front = Integrator("path_mis", streamed.trace, streamed.dimension, True)
+
+    def images(integ):
+        return torch.stack([render(scene, integ, spp=128, seed=SEED + 100 * s, workers=1).image.double()
+                            for s in range(8)]).reshape(8, -1, 3)
+    a, b = images(streamed), images(up_front)
+    diff = a.mean(0) - b.mean(0)
+    var = (a.var(0) + b.var(0)) / 8
+    total = diff.sum(0).abs() / var.sum(0).sqrt()
+    z2 = (diff ** 2 / var.clamp_min(1e-20)).mean()
+    assert (total < 4).all(), total
+    assert abs(z2 - 1) < 4 * (2 / diff.numel()) ** 0.5 + 0.15, z2

@@ -35,7 +35,8 @@ class Integrator:
     ``markov``, for the Markov-chain integrators, maps ``pss_kernels.MCMCOptions`` to the
     schedule of core kernels that chooses ``u`` (``pssmlt.py`` runs it; they splat where
     their chains land instead of filling passes of independent ``u``); their ``trace`` is
-    the integrand the chains sample, ``path_mis``'s."""
+    the integrand the chains sample, ``path_mis``'s. ``streams``: ``trace`` also takes a
+    :class:`~.samples.SampleStream` (blocks of ``u`` drawn as the paths read them)."""
 
     name: str
     trace: Callable
@@ -43,12 +44,13 @@ class Integrator:
     camera: bool
     markov: Callable | None = None
     target: Callable | None = None   # (scene, features) -> the chains' target; None: PSSTarget
+    streams: bool = False
 
 
 def _pt(nee):
     def trace(scene, u, features=None):
         film, value = path_trace(scene, u, nee=nee, features=features)
-        return film, value, torch.arange(u.shape[0], device=u.device)
+        return film, value, torch.arange(u.shape[0], device=film.device)
     return trace
 
 
@@ -62,8 +64,10 @@ def bdpt_integrator(heuristic: str = "power") -> Integrator:
 
 
 INTEGRATORS = {
-    "path": Integrator("path", _pt(False), lambda s: path_dimension(s.max_depth, False), True),
-    "path_mis": Integrator("path_mis", _pt(True), lambda s: path_dimension(s.max_depth, True), True),
+    "path": Integrator("path", _pt(False), lambda s: path_dimension(s.max_depth, False), True,
+                       streams=True),
+    "path_mis": Integrator("path_mis", _pt(True), lambda s: path_dimension(s.max_depth, True), True,
+                           streams=True),
     "light": Integrator("light", lambda s, u, features=None: light_trace(s, u, features=features),
                         lambda s: light_dimension(s.max_depth), False),
     "bdpt": bdpt_integrator(),

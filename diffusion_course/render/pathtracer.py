@@ -29,6 +29,7 @@ import torch
 
 from .geometry import offset_origin, shadow_ray
 from .mis import balance_heuristic, power_heuristic
+from .samples import film_samples, sample_block
 from .sampling import coordinate_frame, dot, norm, take, to_local, to_world
 
 __all__ = ["path_trace", "path_dimension", "sample_direction", "russian_roulette"]
@@ -84,6 +85,9 @@ def path_trace(scene, u: torch.Tensor, nee: bool = True, max_depth: int | None =
                rr_depth: int | None = None, heuristic: str = "power", features=None):
     """Trace one camera path per row of ``u (N, D)``.
 
+    ``u`` may also be a :class:`~.samples.SampleStream`, which draws each vertex's
+    block only for the paths still alive (``render`` does, for independent samples).
+
     Args:
         scene: a :class:`~.scene.Scene`.
         nee: next-event estimation combined with BSDF sampling by MIS
@@ -109,7 +113,7 @@ def path_trace(scene, u: torch.Tensor, nee: bool = True, max_depth: int | None =
 
     # -- ray generation ------------------------------------------------------
     n = u.shape[0]
-    film = u[:, :2]
+    film = film_samples(u)
     o, d = scene.camera.generate_ray(film)
     # Accumulated as (3, N), the layout of ``sampling.vec3``, returned as its (N, 3) view.
     value_t = torch.zeros(3, n, dtype=u.dtype, device=u.device)
@@ -161,9 +165,8 @@ def path_trace(scene, u: torch.Tensor, nee: bool = True, max_depth: int | None =
         ns = scene.waves.shading_normal(mat, p, ng) if feats.normal_waves else ng
         fs, ft = coordinate_frame(ns)
         wo = to_local(wo_w, fs, ft, ns)
-        ub = u.narrow(1, 2 + (depth - 1) * block, block)
-        if depth > 1:                            # (rows of u follow the surviving paths)
-            ub = ub.index_select(0, idx)
+        # (rows of u follow the surviving paths)
+        ub = sample_block(u, 2 + (depth - 1) * block, block, idx if depth > 1 else None)
 
         # -- next-event estimation -----------------------------------------------
         if nee:

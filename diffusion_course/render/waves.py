@@ -42,6 +42,7 @@ from concurrent.futures import ThreadPoolExecutor
 import torch
 
 from .film import splat, stratified_film
+from .samples import SampleStream
 
 __all__ = ["wave_seed", "render_wave", "waves_in_order"]
 
@@ -75,16 +76,27 @@ def render_wave(scene, integ, wave: int, passes: int, seed: int, batch_paths: in
                 features=None) -> torch.Tensor:
     """Film ``(num_pixels, 3)`` float64: the sum of the path values of wave ``wave``,
     ``passes * num_pixels`` paths with primary samples from ``wave_seed(seed, wave)``.
-    The integrator is called on chunks of at most ``batch_paths`` rows."""
+    The integrator is called on chunks of at most ``batch_paths`` rows; one that takes
+    streams (``integ.streams``) gets a :class:`~.samples.SampleStream` per chunk, which
+    draws the samples past the film point only for the paths that read them."""
     cam = scene.camera
     dev, dt = scene.device, scene.dtype
     with torch.no_grad():                    # (grad mode is per thread: set it here)
         gen = torch.Generator(device=dev).manual_seed(wave_seed(seed, wave))
-        u = torch.rand(passes * cam.num_pixels, integ.dimension(scene), generator=gen,
-                       device=dev, dtype=dt)
+        accum = torch.zeros(cam.num_pixels, 3, dtype=torch.float64, device=dev)
+        dim = integ.dimension(scene)
+        if integ.streams:
+            film = stratified_film(cam, passes, gen, dev, dt)
+            for k, chunk in enumerate(film.split(batch_paths)):
+                # One stream per chunk, its seed drawn from the wave's generator.
+                stream = SampleStream(chunk, dim, int(torch.randint(
+                    0, 2 ** 31 - 1, (), generator=gen, device=dev)))
+                film_c, value, _ = integ.trace(scene, stream, features=features)
+                splat(accum, cam, film_c, value.to(accum.dtype))
+            return accum
+        u = torch.rand(passes * cam.num_pixels, dim, generator=gen, device=dev, dtype=dt)
         if integ.camera:
             u[:, :2] = stratified_film(cam, passes, gen, dev, dt)
-        accum = torch.zeros(cam.num_pixels, 3, dtype=torch.float64, device=dev)
         for chunk in u.split(batch_paths):
             film, value, _ = integ.trace(scene, chunk, features=features)
             splat(accum, cam, film, value.to(accum.dtype))
