@@ -93,10 +93,12 @@ def get_integrator(name) -> Integrator:
 def stratified_film(camera, spp: int, generator: torch.Generator, device=None, dtype=torch.float32):
     """Film points ``(spp * num_pixels, 2)``: ``spp`` jittered samples in every pixel."""
     w, h = camera.width, camera.height
-    pix = torch.arange(w * h, device=device).repeat(spp)
-    jitter = torch.rand(pix.shape[0], 2, generator=generator, device=device, dtype=dtype)
-    s = ((pix % w).to(dtype) + jitter[:, 0]) / w
-    t = ((pix // w).to(dtype) + jitter[:, 1]) / h
+    jitter = torch.rand(spp * w * h, 2, generator=generator, device=device, dtype=dtype)
+    # Pixel (x, y) of row k is (k % w, (k // w) % h): broadcast, not integer division.
+    x = torch.arange(w, device=device, dtype=dtype)
+    y = torch.arange(h, device=device, dtype=dtype)[:, None]
+    s = ((x + jitter[:, 0].view(spp, h, w)) / w).reshape(-1)
+    t = ((y + jitter[:, 1].view(spp, h, w)) / h).reshape(-1)
     return torch.stack([s, t.clamp(max=1.0 - 1e-7)], -1).clamp(max=1.0 - 1e-7)
 
 

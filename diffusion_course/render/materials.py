@@ -236,9 +236,9 @@ class MaterialTable:
         self.delta = torch.tensor([KINDS[int(k)].is_delta for k in kind_of.tolist()],
                                   dtype=torch.bool, device=kind_of.device)
 
-    def _run(self, method, mat, args, active, n_rows):
+    def _run(self, method, mat, args, active, n_rows, exact=False):
         active = self.used if active is None else active
-        if len(active) == 1 and active == self.used:
+        if len(active) == 1 and (exact or active == self.used):
             fn = getattr(self.kinds[active[0]], method)
             return fn(take(self.index_of, mat), *args)
         parts, kind = [], take(self.kind_of, mat)
@@ -268,7 +268,8 @@ class MaterialTable:
         res = self._run("pdf", mat, (wo, wi), active, wo.shape[0])
         return res if isinstance(res, torch.Tensor) else _scatter(wo.shape[0], res, wo)[0]
 
-    def eval_pdf(self, mat, wo, wi, mode="radiance", active=None):
-        """``eval`` and ``pdf`` together (they share masks and densities): ``(N, 3), (N,)``."""
-        res = self._run("eval_pdf", mat, (wo, wi, mode), active, wo.shape[0])
+    def eval_pdf(self, mat, wo, wi, mode="radiance", active=None, exact=False):
+        """``eval`` and ``pdf`` together (they share masks and densities): ``(N, 3), (N,)``.
+        ``exact``: every row's kind is in ``active`` (with one kind: no dispatch at all)."""
+        res = self._run("eval_pdf", mat, (wo, wi, mode), active, wo.shape[0], exact)
         return res if isinstance(res, tuple) else tuple(_scatter(wo.shape[0], res, wo))

@@ -170,16 +170,18 @@ def path_trace(scene, u: torch.Tensor, nee: bool = True, max_depth: int | None =
 
         # -- next-event estimation -----------------------------------------------
         if nee:
-            sel = None
+            sel, nee_kinds = None, active_kinds
             if any(mats.kinds[k].is_delta for k in mats.used) or feats.forced:
                 sel = (~take(mats.delta, mat)).nonzero().squeeze(1)
+                if not feats.forced:     # the rows left have the scene's non-delta kinds only
+                    nee_kinds = [k for k in mats.used if not mats.kinds[k].is_delta]
             def ii(x, sel=sel):
                 return x if sel is None else take(x, sel)
             pp, ngg, mm = ii(p), ii(ng), ii(mat)
             ls = lights.sample_li(pp, ii(ub[:, 4:7]), feats.emitters, spheres)
             wi_l = to_local(ls.wi, ii(fs), ii(ft), ii(ns))
             wo_l = ii(wo)
-            f, pdf_bsdf = mats.eval_pdf(mm, wo_l, wi_l, "radiance", active_kinds)
+            f, pdf_bsdf = mats.eval_pdf(mm, wo_l, wi_l, "radiance", nee_kinds, exact=sel is not None)
             w = mis(ls.pdf, pdf_bsdf)
             if "point" in feats.emitters:      # a point light is reached by NEE only
                 w = torch.where(ls.delta, 1.0, w)
