@@ -57,3 +57,22 @@ def test_cornell_box_matches_mitsuba():
            f"mean z^2 {(z ** 2).mean().item():.3f}")
     assert (total < 4).all(), msg                                # image means: 4 standard errors
     assert abs((z ** 2).mean().item() - 1) < 4 * math.sqrt(2 / z.numel()) + 0.1, msg
+
+
+@pytest.mark.parametrize("name", ["cornell_box", "caustic"])
+def test_scene_files_render_the_image_mean_of_mitsuba(name):
+    """The benchmark's scene files (``configs/scenes/<name>.xml``), loaded by each renderer,
+    are the same scene: over 8 seeds of 8 spp at 128 x 128 the image means agree per channel
+    within 4 standard errors (from the spread over seeds; the caustic's fireflies make its
+    errors the larger)."""
+    from diffusion_course.render.render import render
+    path = f"configs/scenes/{name}.xml"
+    ours = load_scene(path)
+    _mitsuba_scene(12)                       # picks a usable variant
+    scene = mi.load_file(path)
+    a = torch.stack([render(ours, "path_mis", spp=8, seed=s, workers=1).image.double().mean((0, 1))
+                     for s in range(8)])
+    b = torch.stack([torch.tensor(mi.render(scene, spp=8, seed=s).numpy())[..., :3].double().mean((0, 1))
+                     for s in range(8)])
+    z = (a.mean(0) - b.mean(0)) / ((a.var(0) + b.var(0)) / 8).sqrt()
+    assert (z.abs() < 4).all(), (a.mean(0).tolist(), b.mean(0).tolist(), z.tolist())

@@ -163,8 +163,6 @@ class Geometry:
         self._has_tri = bool(self.is_triangle[rows].any())
         self._tri = self.is_triangle[rows].to(self.origin.dtype)[:, None]     # (F, 1)
         self._free_rows = rows
-        self._is_free = torch.zeros(self.num_primitives, dtype=torch.bool, device=dev)
-        self._is_free[rows] = True
         # Many free planar primitives (a mesh): they leave the dense search for a BVH.
         if self.accel not in ("auto", "dense", "bvh"):
             raise ValueError(f"accel: expected 'auto', 'dense' or 'bvh', got {self.accel!r}")
@@ -217,13 +215,26 @@ class Geometry:
         t, hit = self._planar_hits(o, d)
         return torch.where(hit, t, torch.inf)
 
+    @staticmethod
+    def _affine(m, x):
+        """``m @ x`` for ``m (R, K)``, ``x (K, N)``, ``K`` of 3 or 4. Inside a compiled kernel
+        as a sum of ``K`` products, which fuses into the kernel's loop (a matrix product is a
+        library call there, one more pass over memory); eagerly, one matrix product."""
+        if torch.compiler.is_compiling():
+            acc = m[:, 0:1] * x[0]
+            for k in range(1, m.shape[1]):
+                acc = acc + m[:, k:k + 1] * x[k]
+            return acc
+        return torch.mm(m, x)
+
     def _planar_hits(self, o, d):
         """Plane distances ``t (F, N)`` and whether each is a hit (inside, ``t > 0``)."""
         oh = torch.cat([o.T, torch.ones_like(o[:, 0])[None]], 0)    # (4, N)
         dt = d.T                                                     # (3, N)
-        t = torch.mm(self._o_n, oh).div_(torch.mm(self._d_n, dt))  # plane: n.(o + t d - q) = 0
-        a = torch.mm(self._o_a, oh).addcmul_(t, torch.mm(self._d_a, dt))
-        b = torch.mm(self._o_b, oh).addcmul_(t, torch.mm(self._d_b, dt))
+        aff = self._affine
+        t = aff(self._o_n, oh).div_(aff(self._d_n, dt))  # plane: n.(o + t d - q) = 0
+        a = aff(self._o_a, oh).addcmul_(t, aff(self._d_a, dt))
+        b = aff(self._o_b, oh).addcmul_(t, aff(self._d_b, dt))
         # Inside test: a, b >= 0 and (a + b <= 1 for triangles, a <= 1 and b <= 1
         # for parallelograms); NaN from rays parallel to a plane fails every test.
         if self._has_tri:
@@ -264,7 +275,7 @@ class Geometry:
         """Ray origins and directions in every box's frame: two ``(B, 3, N)``."""
         oh = torch.cat([o.T, torch.ones_like(o[:, 0])[None]], 0)
         b = self._num_boxes
-        return torch.mm(self._box_o, oh).view(b, 3, -1), torch.mm(self._box_d, d.T).view(b, 3, -1)
+        return self._affine(self._box_o, oh).view(b, 3, -1), self._affine(self._box_d, d.T).view(b, 3, -1)
 
     def _box_t(self, ol, dl):
         """Hit distances ``(B, N)`` against the boxes, given the rays in their frames
@@ -387,11 +398,12 @@ class Geometry:
                 sph = hit & (prim >= self.num_planar)
                 t = torch.where(sph, self._sphere_hit_t(o, d, (prim - self.num_planar).clamp(
                     0, self.num_spheres - 1)), t)
-            if self._num_free or self._bvh is not None:
-                # The distance to a free planar primitive, recomputed by one formula
-                # whichever search found it (so both give bitwise-equal images).
-                free = take(self._is_free, prim.clamp(min=0)) & hit
-                t = torch.where(free, self._planar_distance(o, d, prim.clamp(min=0)), t)
+            if self.num_planar:
+                # The distance to a planar primitive (a box's face too), recomputed by one
+                # formula whichever search found it and however it was compiled (so all
+                # give bitwise-equal images).
+                planar = hit & (prim < self.num_planar)
+                t = torch.where(planar, self._planar_distance(o, d, prim.clamp(min=0)), t)
         if torch.is_grad_enabled() and (o.requires_grad or d.requires_grad):
             t = torch.where(hit, self._distance(o, d, prim.clamp(min=0), t, spheres), t)
         return t, prim

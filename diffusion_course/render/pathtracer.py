@@ -34,6 +34,10 @@ from .sampling import coordinate_frame, dot, norm, take, to_local, to_world
 
 __all__ = ["path_trace", "path_dimension", "sample_direction", "russian_roulette"]
 
+# Missed rays are dropped right after the intersection when fewer than this
+# fraction of the rows hit something (else at the end of the bounce with the rest).
+COMPACT_HITS = 0.9
+
 
 
 def sample_direction(mats, mat, wo, u, mode, active_kinds, frame, wo_w, ng, normal_waves: bool,
@@ -122,6 +126,7 @@ def path_trace(scene, u: torch.Tensor, nee: bool = True, max_depth: int | None =
     eta = torch.ones_like(d[:, 0])
     prev_pdf = torch.ones_like(eta)
     prev_delta = torch.ones(n, dtype=torch.bool, device=u.device)   # the camera ray: no MIS
+    all_rows = True                              # row i is still path i (none dropped yet)
 
     for depth in range(1, max_depth + 1):       # tracing segment number `depth`
         # -- intersect ----------------------------------------------------------
@@ -134,11 +139,24 @@ def path_trace(scene, u: torch.Tensor, nee: bool = True, max_depth: int | None =
             if nee:
                 w = torch.where(prev_delta[miss], w, mis(prev_pdf[miss], pdf_l))
             value_t.index_add_(1, idx[miss], (beta[miss] * le * w[:, None]).T)
-        # Missed rays are not compacted away here but carried with zero weight
-        # to the single compaction at the end of the bounce (one gather, not two).
-        beta = beta * hit[:, None]              # (finite values: a product is a cheap mask)
-        prim = prim.clamp(min=0)
-        t = torch.where(hit, t, 0.0)
+        # A few missed rays are carried with zero weight to the single compaction at
+        # the end of the bounce (one gather, not two); many (an open scene) are dropped
+        # here, so that the rest of the bounce runs on the hits only. Either way each
+        # path's arithmetic is the same: only the rows that carry nothing go.
+        hits = int(hit.sum())
+        if hits == 0:
+            break
+        if hits < COMPACT_HITS * hit.numel():
+            keep = hit.nonzero().squeeze(1)
+            o, d, t, prim, idx, beta, eta, prev_pdf, prev_delta = (
+                take(x, keep) for x in (o, d, t, prim, idx, beta, eta, prev_pdf, prev_delta))
+            all_rows, hit = False, None
+        elif hits < hit.numel():
+            beta = beta * hit[:, None]          # (finite values: a product is a cheap mask)
+            prim = prim.clamp(min=0)
+            t = torch.where(hit, t, 0.0)
+        else:
+            hit = None                          # (every row hit)
         p = o + t[:, None] * d
         ng = geom.normal(p, prim, spheres)
         wo_w = -d
@@ -146,7 +164,8 @@ def path_trace(scene, u: torch.Tensor, nee: bool = True, max_depth: int | None =
         # -- emission (emitters found by BSDF sampling) ------------------------------
         if area:
             # Only the few rows that hit an emitter can see emission: work on those.
-            em = (take(lights.emits, prim) & hit).nonzero().squeeze(1)
+            em = take(lights.emits, prim)
+            em = (em if hit is None else em & hit).nonzero().squeeze(1)
             if em.numel():
                 p_e, ng_e, prim_e = take(p, em), take(ng, em), take(prim, em)
                 le = lights.emitted(prim_e, ng_e, take(wo_w, em))
@@ -166,7 +185,7 @@ def path_trace(scene, u: torch.Tensor, nee: bool = True, max_depth: int | None =
         fs, ft = coordinate_frame(ns)
         wo = to_local(wo_w, fs, ft, ns)
         # (rows of u follow the surviving paths)
-        ub = sample_block(u, 2 + (depth - 1) * block, block, idx if depth > 1 else None)
+        ub = sample_block(u, 2 + (depth - 1) * block, block, None if all_rows else idx)
 
         # -- next-event estimation -----------------------------------------------
         if nee:
@@ -190,8 +209,19 @@ def path_trace(scene, u: torch.Tensor, nee: bool = True, max_depth: int | None =
                 # A light behind the geometric surface is not reachable by reflection.
                 contrib = torch.where((dot(ls.wi, ngg) * dot(ii(wo_w), ngg) > 0)[:, None],
                                       contrib, torch.zeros_like(contrib))
-            live = (contrib.amax(-1) > 0).nonzero().squeeze(1)
-            if live.numel():
+            # Shadow rays for the rows that carry light: gathered when many carry none,
+            # else traced for all rows and the rest masked (the same sums, fewer gathers).
+            live = contrib.amax(-1) > 0
+            n_live = int(live.sum())
+            if n_live >= COMPACT_HITS * live.numel():
+                origin, sd, tmax = shadow_ray(pp, ngg, ls.point, ls.normal, ls.wi, ls.dist,
+                                              unbounded=sun, extent=geom.extent)
+                lit = ~geom.occluded(origin, sd, tmax, spheres)
+                if n_live < live.numel():
+                    lit = lit & live
+                value_t.index_add_(1, ii(idx), torch.where(lit[:, None], contrib, 0.0).T)
+            elif n_live:
+                live = live.nonzero().squeeze(1)
                 origin, sd, tmax = shadow_ray(*(take(x, live) for x in (
                     pp, ngg, ls.point, ls.normal, ls.wi, ls.dist)), unbounded=sun, extent=geom.extent)
                 blocked = geom.occluded(origin, sd, tmax, spheres)
@@ -210,10 +240,14 @@ def path_trace(scene, u: torch.Tensor, nee: bool = True, max_depth: int | None =
         if depth >= rr_depth:
             survive, beta = russian_roulette(beta, eta, ub[:, 3])
             alive = alive & survive
-        keep = alive.nonzero().squeeze(1)
-        if keep.numel() == 0:
+        n_alive = int(alive.sum())
+        if n_alive == 0:
             break
-        p, ng, d, idx, beta, eta, prev_pdf, prev_delta = (
-            take(x, keep) for x in (p, ng, wi_w, idx, beta, eta, prev_pdf, prev_delta))
+        d = wi_w
+        if n_alive < alive.numel():
+            keep = alive.nonzero().squeeze(1)
+            p, ng, d, idx, beta, eta, prev_pdf, prev_delta = (
+                take(x, keep) for x in (p, ng, d, idx, beta, eta, prev_pdf, prev_delta))
+            all_rows = False
         o = offset_origin(p, ng, d, geom.extent)
     return film, value_t.T

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 import time
 from pathlib import Path
 
@@ -26,6 +27,9 @@ from diffusion_course.render.imageio import atomic_write_bytes, read_pfm, tonema
 from diffusion_course.render.loader import load_scene
 from diffusion_course.render.render import render
 from diffusion_course.render.scene import Features
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import _render_mitsuba as mitsuba_cmp  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 SCENES = ["cornell_box", "cornell_spheres", "pool"]
@@ -114,132 +118,43 @@ def _median(xs):
     return 0.5 * (xs[(len(xs) - 1) // 2] + xs[len(xs) // 2])
 
 
-def _mitsuba(spp: int, ref, thread_counts=(1, 2), reps: int = 5):
-    """Our ``path_mis`` and Mitsuba 3's path tracer side by side on the Cornell box, if installed.
-
-    Mitsuba renders its own ``cornell_box()`` (the same scene: ``tests/test_render_mitsuba.py``)
-    at 128 x 128, box filter, max depth 8, RR from depth 5; ours renders
-    ``configs/scenes/cornell_box.yaml``. For each thread count (ours: ``workers=n``, n
-    workers each rendering whole waves with torch's intra-op count 1, ``waves.py``;
-    Mitsuba: ``drjit.set_thread_count``)
-    the renderers take turns, ``reps`` rounds (ours,
-    ``scalar_rgb``, ``llvm_ad_rgb``, ours, ...), so a burst of load from other jobs
-    hits all of them alike; every round's rate is kept, and each side reports its
-    best and its median round. Thread counts above 1 run only at a quiet moment
-    (:func:`_busy_reason`); otherwise they are recorded as skipped, with the reason.
-    Each Mitsuba variant renders once untimed at the same spp first (the LLVM variant
-    compiles its kernel per spp); ``.numpy()`` waits for the result. relMSE is against our
-    reference. ``llvm_ad_rgb`` needs libLLVM, found through ``DRJIT_LIBLLVM_PATH``.
-    Returns ``{"ours": ..., variant: {"threads": {n: {"paths_per_second" (best),
-    "median_paths_per_second", "rounds"}}, "rel_mse_x_spp", "mean"} or {"error"},
-    "skipped": {n: reason}}``; None when mitsuba is not importable.
-    """
-    try:
-        import drjit as dr
-        import mitsuba as mi
-    except ImportError:
-        return None
-    from diffusion_course.render.film import relative_mse
-    scenes, out = {}, {"version": getattr(mi, "__version__", ""), "spp": spp, "reps": reps,
-                       "statistic": "best and median of the rounds", "skipped": {},
-                       "load_average_before": os.getloadavg()[0]}
-    for variant in ("scalar_rgb", "llvm_ad_rgb"):
-        try:
-            mi.set_variant(variant)
-            d = mi.cornell_box()
-            d["sensor"]["film"].update(width=128, height=128, rfilter={"type": "box"})
-            d["integrator"].update(max_depth=8, rr_depth=5)
-            scenes[variant] = mi.load_dict(d)
-            mi.render(scenes[variant], spp=spp, seed=0).numpy()       # warm-up / kernel compile
-            out[variant] = {"threads": {}}
-        except Exception as err:                          # variant not built / no LLVM
-            msg = str(err).strip()
-            out[variant] = {"error": msg.splitlines()[0][:200] if msg else repr(err)}
-    ours_scene = load_scene(ROOT / "configs/scenes/cornell_box.yaml")
-    ours = out["ours"] = {"threads": {}}
-    rounds = {}
-    for threads in thread_counts:
-        if (reason := _busy_reason(threads)) is not None:
-            out["skipped"][threads] = reason
-            continue
-        torch.set_num_threads(threads)
-        dr.set_thread_count(threads)
-        render(ours_scene, "path_mis", spp=1, seed=3, workers=threads)     # warm-up
-        for _ in range(reps):
-            r = render(ours_scene, "path_mis", spp=spp, seed=3, reference=ref, interval=1e9,
-                       workers=threads)
-            rounds.setdefault(("ours", threads), []).append(r.paths_per_second)
-            ours["rel_mse_x_spp"] = r.curve[-1]["rel_mse"] * spp
-            for variant, sc in scenes.items():
-                mi.set_variant(variant)
-                t0 = time.perf_counter()
-                img = torch.tensor(mi.render(sc, spp=spp, seed=3).numpy())
-                rounds.setdefault((variant, threads), []).append(128 * 128 * spp / (time.perf_counter() - t0))
-                out[variant]["rel_mse_x_spp"] = relative_mse(img.to(ref), ref) * spp
-                out[variant]["mean"] = img.double().mean((0, 1)).tolist()
-    torch.set_num_threads(1)
-    for (name, threads), rates in rounds.items():
-        out[name]["threads"][threads] = {"paths_per_second": max(rates),
-                                         "median_paths_per_second": _median(rates), "rounds": rates}
-    out["load_average_after"] = os.getloadavg()[0]
-    return out
+def _mitsuba(spp: int, ref):
+    """Mitsuba 3 beside ours on the Cornell box and the caustic scene (``_render_mitsuba.py``),
+    with the goals stated; ``(None, [])`` when mitsuba is not importable."""
+    m = mitsuba_cmp.compare(spp, refs={"cornell_box": ref})
+    if m is None:
+        return None, []
+    return m, mitsuba_cmp.markdown(m) + _goals(m)
 
 
-def _mitsuba_md(mitsuba) -> list[str]:
-    """The Markdown comparing our ``path_mis`` with Mitsuba at equal thread counts."""
-    ours = mitsuba["ours"]
-    md = ["#### Against Mitsuba 3", "",
-          f"Mitsuba {mitsuba['version']} and ours measured in turns on the same machine in the same "
-          f"run ({mitsuba['reps']} rounds, each round ours then each Mitsuba variant; best and "
-          f"median round per renderer), same scene (Mitsuba's `cornell_box()`, "
-          f"128 x 128, box filter, depth 8, RR from depth 5), {mitsuba['spp']} spp, the same thread "
-          "count on both sides (ours: `render(..., workers=n)`, n workers -- the caller and "
-          "n - 1 forked processes -- each rendering whole waves of 65k paths with torch's "
-          "intra-op threading at 1; Mitsuba: `drjit.set_thread_count`); load "
-          f"average {mitsuba['load_average_before']:.1f} before, {mitsuba['load_average_after']:.1f} "
-          "after (this benchmark's own thread counts as 1). The ratios compare best with best, "
-          "median with median, and, least sensitive to load that drifts during the run, the "
-          "median of the per-round ratios (each round's two renders are seconds apart). relMSE "
-          "is against our reference; Mitsuba's `path` is BSDF sampling + NEE with MIS, like our "
-          "`path_mis`.", "",
-          "| renderer | threads | paths/s, best (wall) | paths/s, median | ours / this, best | "
-          "ours / this, median | ours / this, median round | relMSE x spp | "
-          "ours / this (relMSE x spp) |",
-          "|---|---|---|---|---|---|---|---|---|"]
-    for threads, t in ours["threads"].items():
-        md.append(f"| ours `path_mis` | {threads} | {t['paths_per_second']:.3g} | "
-                  f"{t['median_paths_per_second']:.3g} | 1 | 1 | 1 | {ours['rel_mse_x_spp']:.3g} | 1 |")
-    for variant in ("scalar_rgb", "llvm_ad_rgb"):
-        r = mitsuba.get(variant)
-        if r is None:
-            continue
-        if "error" in r:
-            md.append(f"| Mitsuba `{variant}` | - | unavailable: {r['error']} | | | | | |")
-            continue
-        for threads, t in r["threads"].items():
-            mine = ours["threads"][threads]
-            per_round = _median([a / b for a, b in zip(mine["rounds"], t["rounds"])])
-            md.append(f"| Mitsuba `{variant}` | {threads} | {t['paths_per_second']:.3g} | "
-                      f"{t['median_paths_per_second']:.3g} | "
-                      f"{mine['paths_per_second'] / t['paths_per_second']:.2f} | "
-                      f"{mine['median_paths_per_second'] / t['median_paths_per_second']:.2f} | "
-                      f"{per_round:.2f} | {r['rel_mse_x_spp']:.3g} | "
-                      f"{ours['rel_mse_x_spp'] / r['rel_mse_x_spp']:.2f} |")
-    for threads, why in mitsuba.get("skipped", {}).items():
-        md += ["", f"The {threads}-thread rows were skipped: {why} just before they were due, "
-               f"and {threads} threads need the machine to themselves (a job on a core slows "
-               "whatever shares it, so the rate would measure the contention, not the "
-               "renderers)."]
-    md.append("")
-    return md
+def _goals(m) -> list[str]:
+    """Each throughput goal, met or not, with the measured number."""
+    def ratio(scene, variant):
+        res = m["scenes"][scene]
+        if "error" in res.get(variant, {"error": ""}):
+            return float("nan")
+        return _median([a / b for a, b in zip(res["ours_compiled"]["cpu_rates"],
+                                              res[variant]["cpu_rates"])])
+    md = ["Goals (1 thread, per CPU-second, ours with the compiled searches):", ""]
+    for scene in mitsuba_cmp.SCENES:
+        for variant, goal in (("scalar_rgb", 1.0), ("llvm_ad_rgb", 0.4)):
+            r = ratio(scene, variant)
+            md.append(f"- {scene}: ours / `{variant}` >= {goal}: "
+                      f"{'met' if r >= goal else 'not met'} ({r:.2f}).")
+    for scene in mitsuba_cmp.SCENES:
+        rows = m["threads"][scene]
+        r = _median([a / b for a, b in zip(rows[2]["wall_rates"], rows[1]["wall_rates"])])
+        md.append(f"- {scene}: 2 workers >= 1.7x 1 worker (wall-clock): "
+                  f"{'met' if r >= 1.7 else 'not met'} ({r:.2f}, load average "
+                  f"{m['threads']['load_average_before']:.1f}-{m['threads']['load_average_after']:.1f}).")
+    return md + [""]
 
 
 def run_only_mitsuba(out_dir: Path = ROOT / "benchmarks") -> None:
     """Re-measure only the side-by-side Mitsuba comparison and merge it into the saved
     ``render.json`` / ``render.md`` (the rest of the section is left as it was)."""
-    spp = 16
     ref, _ = _reference(out_dir, "cornell_box", quick=False)
-    mitsuba = _mitsuba(spp, ref)
+    mitsuba, mitsuba_md = _mitsuba(16, ref)
     if mitsuba is None:
         raise SystemExit("mitsuba is not importable")
     results = json.loads((out_dir / "render.json").read_text())
@@ -251,7 +166,7 @@ def run_only_mitsuba(out_dir: Path = ROOT / "benchmarks") -> None:
             md = md[:md.index(marker)].rstrip() + "\n"
             break
     atomic_write_bytes(out_dir / "render.md",
-                       (md + "\n" + "\n".join(_mitsuba_md(mitsuba)).strip() + "\n").encode())
+                       (md + "\n" + "\n".join(mitsuba_md).strip() + "\n").encode())
 
 
 def _labelled_strip(path: Path, images: dict, title: str) -> None:
@@ -412,18 +327,13 @@ def run(out_dir: Path, quick: bool = False) -> str:
            f"to what the scene needs is {tp['pruning_speedup']:.2f}x faster per CPU-second (1 thread). "
            f"relMSE x spp of `path_mis` on the Cornell box: {tp['rel_mse_x_spp']:.3g}.", ""]
     tp["path_mis_paths_per_cpu_second"] = t1["path_mis"]["paths_per_cpu_second"]
-    mitsuba = _mitsuba(spp, ref)
+    mitsuba, mitsuba_md = _mitsuba(16, ref) if not quick else (None, [])
     if mitsuba is None:
-        md += ["Mitsuba 3 is not installed here (`pip install mitsuba`, the `compare` extra): "
-               "the issue's figures for this machine kind (2 threads) are 1.3 M paths/s "
-               "(`scalar_rgb`), 4.1 M paths/s (`llvm_ad_rgb`) and relMSE x spp about 0.27. "
-               "Against those, per CPU-second (1.3 M / 2 = 0.65 M for `scalar_rgb`), our "
-               f"`path_mis` reaches {tp['path_mis_paths_per_cpu_second'] / 0.65e6:.2f} of "
-               f"`scalar_rgb` (goal 0.5) and a relMSE x spp ratio of "
-               f"{tp['rel_mse_x_spp'] / 0.27:.2f} (goal <= 1.2).", ""]
+        md += ["Mitsuba 3 is not installed here (`pip install mitsuba`, the `compare` extra), "
+               "or this was a quick run: the side-by-side comparison was skipped.", ""]
     else:
         results["mitsuba"] = mitsuba
-        md += _mitsuba_md(mitsuba)
+        md += mitsuba_md
     atomic_write_bytes(out_dir / "render.json", json.dumps(results, indent=1).encode())
     return "\n".join(md)
 

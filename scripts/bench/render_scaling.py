@@ -5,7 +5,9 @@ rectangle light, rendered with ``path_mis`` (64 x 64, depth 4) at one worker:
 paths per CPU-second with the scene's own choice (the dense test up to
 ``BVH_MIN_PRIMITIVES`` free planar primitives, the BVH above) and with the
 dense test forced where it finishes in reasonable time, the BVH's build time
-apart, and Mitsuba 3 (``scalar_rgb``) on the same meshes when it is installed.
+apart, and Mitsuba 3 (``scalar_rgb`` and ``llvm_ad_rgb``, one thread, the same
+scene built with ``mitsuba.load_dict``) on the same meshes when it is installed,
+with the image means of both as a check that the scenes agree.
 Each figure is the median of ``reps`` runs taken in turns, with the load
 average recorded beside it.
 
@@ -36,6 +38,7 @@ from diffusion_course.render.loader import scene_from_dict
 from diffusion_course.render.render import render
 
 ROOT = Path(__file__).resolve().parents[2]
+MITSUBA = {"mitsuba": "scalar_rgb", "mitsuba_llvm": "llvm_ad_rgb"}   # result key: variant
 
 
 def uv_sphere(nu: int, nv: int, r: float = 0.6, y: float = -0.2):
@@ -74,20 +77,23 @@ def scene_dict(ply: Path, res: int) -> dict:
             "render": {"max_depth": 4, "rr_depth": 4}}
 
 
-def _ours(scene, spp):
-    res = render(scene, "path_mis", spp=spp, seed=0, workers=1)
-    return res.paths / max(res.cpu_seconds, 1e-9), res.paths / res.seconds
+def _ours(scene, spp, seed=0):
+    res = render(scene, "path_mis", spp=spp, seed=seed, workers=1)
+    return (res.paths / max(res.cpu_seconds, 1e-9), res.paths / res.seconds,
+            float(res.image.double().mean()))
 
 
-def _mitsuba_scene(ply: Path, res: int):
+def _mitsuba_scene(ply: Path, res: int, variant: str, spp: int):
+    """``(mitsuba, scene, variant)`` for the same scene in Mitsuba 3, rendered once (the
+    LLVM variant compiles its kernels then); None where that variant cannot run."""
     try:
         import mitsuba as mi
-        mi.set_variant("scalar_rgb")
+        mi.set_variant(variant)
     except (ImportError, AttributeError, ValueError):
         return None
     t = mi.ScalarTransform4f
     white = {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.7] * 3}}
-    return mi, mi.load_dict({
+    scene = mi.load_dict({
         "type": "scene", "integrator": {"type": "path", "max_depth": 4, "rr_depth": 4},
         "sensor": {"type": "perspective", "fov": 40,
                    "to_world": t().look_at(origin=[0, 0.6, 3.2], target=[0, -0.2, 0], up=[0, 1, 0]),
@@ -99,16 +105,23 @@ def _mitsuba_scene(ply: Path, res: int):
         "floor": {"type": "rectangle", "bsdf": white,
                   "to_world": t().translate([0, -0.8, 0]).rotate([1, 0, 0], -90).scale(3)},
         "mesh": {"type": "ply", "filename": str(ply), "bsdf": white}})
+    try:
+        mi.render(scene, spp=spp).numpy()
+    except Exception:                              # e.g. no usable libLLVM
+        return None
+    return mi, scene, variant
 
 
-def _theirs(ms, spp, res):
-    mi, scene = ms
+def _theirs(ms, spp, res, seed=0):
+    mi, scene, variant = ms
     import drjit as dr
+    mi.set_variant(variant)
     dr.set_thread_count(1)
     start, cpu = time.perf_counter(), time.process_time()
-    mi.render(scene, spp=spp)
+    img = mi.render(scene, spp=spp, seed=seed).numpy()          # (.numpy() waits for the kernels)
     paths = spp * res * res
-    return paths / max(time.process_time() - cpu, 1e-9), paths / (time.perf_counter() - start)
+    return (paths / max(time.process_time() - cpu, 1e-9), paths / (time.perf_counter() - start),
+            float(img[..., :3].mean()))
 
 
 def run(out_dir: Path, quick: bool = False) -> str:
@@ -139,22 +152,24 @@ def run(out_dir: Path, quick: bool = False) -> str:
         if not row["uses_bvh"]:
             bvh = copy.copy(scene)
             bvh.geometry = _with_accel(scene.geometry, "bvh")
-        ms = _mitsuba_scene(ply, res)
-        got = {"auto": [], "dense": [], "bvh": [], "mitsuba": []}
-        for _ in range(reps):          # in turns, so a burst of load hits every variant alike
-            got["auto"].append(_ours(scene, spp))
+        ms = {key: _mitsuba_scene(ply, res, variant, spp) for key, variant in MITSUBA.items()}
+        got = {"auto": [], "dense": [], "bvh": [], **{key: [] for key in MITSUBA}}
+        for k in range(reps):          # in turns, so a burst of load hits every variant alike
+            got["auto"].append(_ours(scene, spp, k))
             if dense is not None:
-                got["dense"].append(_ours(dense, spp))
+                got["dense"].append(_ours(dense, spp, k))
             if bvh is not None:
-                got["bvh"].append(_ours(bvh, spp))
-            if ms is not None:
-                got["mitsuba"].append(_theirs(ms, spp, res))
+                got["bvh"].append(_ours(bvh, spp, k))
+            for key, m in ms.items():
+                if m is not None:
+                    got[key].append(_theirs(m, spp, res, k))
         for key, vals in got.items():
             if vals:
                 per_cpu = [x[0] for x in vals]
                 row[key] = {"paths_per_cpu_second": statistics.median(per_cpu),
                             "spread": [min(per_cpu), max(per_cpu)],
-                            "paths_per_second": statistics.median(x[1] for x in vals)}
+                            "paths_per_second": statistics.median(x[1] for x in vals),
+                            "image_mean": statistics.fmean(x[2] for x in vals)}
         rows.append(row)
         print(json.dumps(row), flush=True)
     tmp.cleanup()
@@ -175,7 +190,8 @@ def plot(out, path: Path) -> None:
     from diffusion_course.atomic import atomic_save_figure
     fig, ax = plt.subplots(figsize=(5.5, 3.8))
     for key, label in (("auto", "ours (scene's choice)"), ("dense", "ours, dense forced"),
-                       ("bvh", "ours, BVH forced"), ("mitsuba", "Mitsuba 3 scalar_rgb")):
+                       ("bvh", "ours, BVH forced"), ("mitsuba", "Mitsuba 3 scalar_rgb"),
+                       ("mitsuba_llvm", "Mitsuba 3 llvm_ad_rgb")):
         pts = [(r["triangles"], r[key]["paths_per_cpu_second"]) for r in out["rows"] if key in r]
         if pts:
             ax.loglog(*zip(*pts), "o-", label=label)
@@ -203,12 +219,17 @@ def _markdown(out) -> str:
              f"{out['cpus']} CPUs. `auto` is the scene's own choice (the BVH beyond "
              f"{out['bvh_min_primitives']} free planar primitives).", "",
              "![paths per CPU-second against triangles](render_scaling.png)", "",
-             "| triangles | auto | dense | BVH forced | Mitsuba 3 scalar_rgb | load + BVH build (s) |",
-             "|---:|---:|---:|---:|---:|---:|"]
+             "| triangles | auto | dense | BVH forced | Mitsuba 3 scalar_rgb | Mitsuba 3 llvm_ad_rgb | "
+             "auto / scalar_rgb | image mean, ours / scalar_rgb | load + BVH build (s) |",
+             "|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for r in out["rows"]:
+        rel = mean = "—"
+        if "mitsuba" in r:
+            rel = f"{r['auto']['paths_per_cpu_second'] / r['mitsuba']['paths_per_cpu_second']:.2f}"
+            mean = f"{r['auto']['image_mean'] / r['mitsuba']['image_mean']:.3f}"
         lines.append(f"| {r['triangles']} | {cell(r, 'auto')}{' (BVH)' if r['uses_bvh'] else ''} | "
                      f"{cell(r, 'dense')} | {cell(r, 'bvh')} | {cell(r, 'mitsuba')} | "
-                     f"{r['load_seconds']:.2f} |")
+                     f"{cell(r, 'mitsuba_llvm')} | {rel} | {mean} | {r['load_seconds']:.2f} |")
     if not any("mitsuba" in r for r in out["rows"]):
         lines += ["", "Mitsuba 3 was not installed for this run (`pip install -e .[compare]`): "
                   "its column is empty."]
