@@ -83,7 +83,8 @@ def compare(spp: int = 16, reps: int = 5, refs: dict | None = None, threads_reps
             try:
                 mi.set_variant(variant)
                 mscenes[variant] = mi.load_file(str(path))
-                mi.render(mscenes[variant], spp=spp, seed=0).numpy()   # warm-up / kernel compile
+                for seed in (0, 1):            # warm-up: the LLVM variant compiles its kernels
+                    mi.render(mscenes[variant], spp=spp, seed=seed).numpy()
                 res[variant] = {}
             except Exception as err:                                  # variant not built / no LLVM
                 msg = str(err).strip()

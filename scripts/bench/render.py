@@ -334,8 +334,34 @@ def run(out_dir: Path, quick: bool = False) -> str:
     else:
         results["mitsuba"] = mitsuba
         md += mitsuba_md
+    md += _scaling_md(out_dir)
     atomic_write_bytes(out_dir / "render.json", json.dumps(results, indent=1).encode())
     return "\n".join(md)
+
+
+def _scaling_md(out_dir: Path) -> list[str]:
+    """The primitive-count scaling figure of the ``render_scaling`` section, with its numbers."""
+    path = out_dir / "render_scaling.json"
+    if not path.exists():
+        return []
+    sc = json.loads(path.read_text())
+    md = ["#### Throughput against the primitive count", "",
+          "![paths per CPU-second against triangles](render_scaling.png)", "",
+          f"Figure (from `python scripts/benchmark.py render_scaling`, section below): paths per "
+          f"CPU-second of `path_mis` against the triangle count of a UV-sphere mesh over a floor "
+          f"under a rectangle light ({sc['resolution']} x {sc['resolution']}, {sc['spp']} spp, "
+          f"depth {sc['max_depth']}, one thread; load average {sc['load_average_before']:.1f} to "
+          f"{sc['load_average_after']:.1f}), log-log: ours with the scene's own choice of search "
+          "(dense up to 128 free planar primitives, the BVH above), the dense test and the BVH "
+          "forced where they finish, and Mitsuba 3 (`scalar_rgb`, `llvm_ad_rgb`, one thread) on "
+          "the same meshes. Ours over `scalar_rgb`, per CPU-second:", ""]
+    rows = [r for r in sc["rows"] if "mitsuba" in r]
+    if rows:
+        md.append(", ".join(f"{r['triangles']} triangles {r['auto']['paths_per_cpu_second'] / r['mitsuba']['paths_per_cpu_second']:.2f}"
+                            for r in rows) + ".")
+    else:
+        md.append("(Mitsuba was not installed for that run.)")
+    return md + [""]
 
 
 if __name__ == "__main__":

@@ -106,7 +106,8 @@ def _mitsuba_scene(ply: Path, res: int, variant: str, spp: int):
                   "to_world": t().translate([0, -0.8, 0]).rotate([1, 0, 0], -90).scale(3)},
         "mesh": {"type": "ply", "filename": str(ply), "bsdf": white}})
     try:
-        mi.render(scene, spp=spp).numpy()
+        for seed in (0, 1):
+            mi.render(scene, spp=spp, seed=seed).numpy()
     except Exception:                              # e.g. no usable libLLVM
         return None
     return mi, scene, variant
