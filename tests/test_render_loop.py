@@ -150,3 +150,21 @@ def test_streamed_samples_estimate_the_image_of_up_front_samples():
     z2 = (diff ** 2 / var.clamp_min(1e-20)).mean()
     assert (total < 4).all(), total
     assert abs(z2 - 1) < 4 * (2 / diff.numel()) ** 0.5 + 0.15, z2
+
+
+def test_sample_stream_blocks_are_fixed_numbers():
+    """A block of a ``SampleStream`` depends on (seed, start) only: read in any order, for
+    any rows, row i is the same number (common random numbers across scenes); other
+    starts and seeds give other numbers; a film point array of the wrong shape is refused."""
+    from diffusion_course.render.samples import SampleStream, sample_block
+    film = torch.rand(100, 2)
+    a, b = SampleStream(film, 23, 7), SampleStream(film, 23, 7)
+    x = a.block(9, 7).clone()
+    rows = torch.tensor([3, 50, 99])
+    b.block(2, 7)                                   # another block read first
+    assert torch.equal(sample_block(b, 9, 7, rows), x[rows])
+    assert x.shape == (100, 7) and not torch.equal(x, a.block(2, 7))
+    assert not torch.equal(x, SampleStream(film, 23, 8).block(9, 7))
+    assert 0 <= float(x.min()) and float(x.max()) < 1
+    with pytest.raises(ValueError, match="film"):
+        SampleStream(torch.rand(10, 3), 23, 1)
