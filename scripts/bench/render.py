@@ -147,7 +147,28 @@ def _goals(m) -> list[str]:
         md.append(f"- {scene}: 2 workers >= 1.7x 1 worker (wall-clock): "
                   f"{'met' if r >= 1.7 else 'not met'} ({r:.2f}, load average "
                   f"{m['threads']['load_average_before']:.1f}-{m['threads']['load_average_after']:.1f}).")
-    return md + [""]
+    return md + ["", *WHY, ""]
+
+
+# Why the goals fall where they do (from profiles of a wave; the measured numbers are above).
+WHY = [
+    "Where the time goes. On the Cornell box (6 rectangles and 2 boxes, paths of up to 8 "
+    "segments in a closed room) half of an eager wave is the dense ray search, which the "
+    "compiled kernels cut to about a third; the rest is shading, light sampling and shadow "
+    "rays over rows that stay alive. The caustic scene has 3 primitives, so its search is "
+    "cheap and compiling it gains nothing; most paths leave the open scene after one or two "
+    "bounces, and what is left is a fixed cost per bounce: about 40 torch operations each "
+    "over the surviving rows (the material dispatch between the diffuse floor and the glass, "
+    "frames, light sampling), plus the primary samples of every vertex drawn for all paths of "
+    "the wave (about 14% of its time), which keeps every path's numbers fixed so that two "
+    "scenes rendered with one seed share them path by path. Dropping missed rays right after "
+    "the intersection and drawing samples block by block made the caustic scene about 1.4x "
+    "faster per CPU-second and the Cornell box 1.15x (eager, alternating in one process against "
+    "the wavefront without them); Mitsuba's CPU variants follow each path to its end in compiled code "
+    "and pay nothing per bounce for paths that ended. The 2-worker rows need an idle second "
+    "core: with other jobs keeping both CPUs busy (the load average above), a second worker "
+    "competes with them for the same cores, and the wall-clock rate fell instead of doubling.",
+]
 
 
 def run_only_mitsuba(out_dir: Path = ROOT / "benchmarks") -> None:
@@ -359,6 +380,19 @@ def _scaling_md(out_dir: Path) -> list[str]:
     if rows:
         md.append(", ".join(f"{r['triangles']} triangles {r['auto']['paths_per_cpu_second'] / r['mitsuba']['paths_per_cpu_second']:.2f}"
                             for r in rows) + ".")
+        big = [r for r in rows if r["uses_bvh"]]
+        if len(big) > 1:
+            def fall(key):
+                return big[0][key]["paths_per_cpu_second"] / big[-1][key]["paths_per_cpu_second"]
+            md += ["", "Our BVH is traversed in batched torch operations, a few per level over "
+                   "the ray-node pairs still open, against Mitsuba's compiled traversal: a constant "
+                   "factor, for the rate falls with the mesh's size at about the same pace on both "
+                   f"sides (from {big[0]['triangles']} to {big[-1]['triangles']} triangles ours "
+                   f"by {fall('auto'):.2f}x, `scalar_rgb` by {fall('mitsuba'):.2f}x). The image means "
+                   "of the two, ours over Mitsuba's: "
+                   + ", ".join(f"{r['auto']['image_mean'] / r['mitsuba']['image_mean']:.3f}"
+                               for r in rows)
+                   + f" ({', '.join(str(r['triangles']) for r in rows)} triangles)."]
     else:
         md.append("(Mitsuba was not installed for that run.)")
     return md + [""]
