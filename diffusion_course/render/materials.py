@@ -235,6 +235,11 @@ class MaterialTable:
         self.used = [k for i, k in enumerate(self.order) if i in used]
         self.delta = torch.tensor([KINDS[int(k)].is_delta for k in kind_of.tolist()],
                                   dtype=torch.bool, device=kind_of.device)
+        # Row of every material in the first used kind's table (0 for the other kinds'
+        # materials): that kind samples every row, the others overwrite theirs (:meth:`sample`).
+        if self.used:
+            first = self.order.index(self.used[0])
+            self._first_index = torch.where(kind_of == first, index_of, 0)
 
     def _run(self, method, mat, args, active, n_rows, exact=False):
         active = self.used if active is None else active
@@ -253,10 +258,32 @@ class MaterialTable:
 
     def sample(self, mat, wo, u, mode="radiance", active=None) -> BSDFSample:
         """Sample every row's material. ``mat (N,)`` ids, ``wo (N, 3)``, ``u (N, 3)``."""
+        if active is None and len(self.used) > 1:
+            return self._sample_first_everywhere(mat, wo, u, mode)
         res = self._run("sample", mat, (wo, u, mode), active, wo.shape[0])
         if isinstance(res, BSDFSample):
             return res
         return BSDFSample(*_scatter(wo.shape[0], res, wo))
+
+    def _sample_first_everywhere(self, mat, wo, u, mode):
+        """Several kinds: the first (in :data:`KINDS` order; diffuse where there is one, the
+        cheapest and usually the commonest) samples every row, and each other kind samples
+        its own rows and writes them over. Cheaper than gathering and scattering every kind
+        (one gather, selection and scatter fewer), and each row's result is the same: its
+        kind's arithmetic on its own row (sampling is elementwise)."""
+        out = list(self.kinds[self.used[0]].sample(take(self._first_index, mat), wo, u, mode).fields())
+        kind = take(self.kind_of, mat)
+        for name in self.used[1:]:
+            rows = (kind == self.order.index(name)).nonzero().squeeze(1)
+            if rows.numel() == 0:
+                continue
+            res = self.kinds[name].sample(take(self.index_of, take(mat, rows)), take(wo, rows),
+                                          take(u, rows), mode).fields()
+            # Written along the rays' axis (vectors are (N, 3) views of (3, N), ``sampling.vec3``);
+            # out of place, so that autograd sees plain operations.
+            out = [o.movedim(0, -1).index_copy(o.dim() - 1, rows, v.to(o.dtype).movedim(0, -1)).movedim(-1, 0)
+                   for o, v in zip(out, res)]
+        return BSDFSample(*out)
 
     def eval(self, mat, wo, wi, mode="radiance", active=None) -> torch.Tensor:
         """``f |cos wi|`` per row, ``(N, 3)``."""
