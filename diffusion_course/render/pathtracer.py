@@ -14,7 +14,10 @@ differentiable in ``u``, for the primary-sample-space integrators built on top.
 Layered like PBRT: ray generation, then per bounce the labelled phases
 *intersect*, *emission*, *next-event estimation*, *BSDF sampling*, *Russian
 roulette*, with all paths of a batch advanced together; finished paths are
-compacted away so later bounces cost only what is still alive. The scene's
+compacted away so later bounces cost only what is still alive (rays that
+missed everything right after the intersection, when many did: an open
+scene). The primary samples may come as a :class:`~.samples.SampleStream`,
+drawn a vertex's block at a time. The scene's
 :class:`~.scene.Features` decide which phases exist at all.
 
 Conventions (Mitsuba's ``path`` integrator): ``max_depth`` counts path
