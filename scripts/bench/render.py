@@ -118,10 +118,10 @@ def _median(xs):
     return 0.5 * (xs[(len(xs) - 1) // 2] + xs[len(xs) // 2])
 
 
-def _mitsuba(spp: int, ref):
+def _mitsuba(spp: int, ref, reps: int = 5):
     """Mitsuba 3 beside ours on the Cornell box and the caustic scene (``_render_mitsuba.py``),
     with the goals stated; ``(None, [])`` when mitsuba is not importable."""
-    m = mitsuba_cmp.compare(spp, refs={"cornell_box": ref})
+    m = mitsuba_cmp.compare(spp, reps=reps, refs={"cornell_box": ref})
     if m is None:
         return None, []
     return m, mitsuba_cmp.markdown(m) + _goals(m)
@@ -129,18 +129,25 @@ def _mitsuba(spp: int, ref):
 
 def _goals(m) -> list[str]:
     """Each throughput goal, met or not, with the measured number."""
+    def best(scene):
+        """Ours eager or compiled, whichever has the higher median rate on ``scene``."""
+        res = m["scenes"][scene]
+        return max(("ours", "ours_compiled"), key=lambda k: _median(res[k]["cpu_rates"]))
+
     def ratio(scene, variant):
         res = m["scenes"][scene]
         if "error" in res.get(variant, {"error": ""}):
-            return float("nan")
-        return _median([a / b for a, b in zip(res["ours_compiled"]["cpu_rates"],
-                                              res[variant]["cpu_rates"])])
-    md = ["Goals (1 thread, per CPU-second, ours with the compiled searches):", ""]
+            return float("nan"), (float("nan"),) * 2
+        r = [a / b for a, b in zip(res[best(scene)]["cpu_rates"], res[variant]["cpu_rates"])]
+        return _median(r), (min(r), max(r))
+    md = ["Goals (1 thread, per CPU-second, ours in its faster setting on each scene, median "
+          "round and range):", ""]
     for scene in mitsuba_cmp.SCENES:
+        label = {"ours": "eager", "ours_compiled": "compiled searches"}[best(scene)]
         for variant, goal in (("scalar_rgb", 1.0), ("llvm_ad_rgb", 0.4)):
-            r = ratio(scene, variant)
-            md.append(f"- {scene}: ours / `{variant}` >= {goal}: "
-                      f"{'met' if r >= goal else 'not met'} ({r:.2f}).")
+            r, (lo, hi) = ratio(scene, variant)
+            md.append(f"- {scene}: ours ({label}) / `{variant}` >= {goal}: "
+                      f"{'met' if r >= goal else 'not met'} ({r:.2f}, rounds {lo:.2f}-{hi:.2f}).")
     for scene in mitsuba_cmp.SCENES:
         rows = m["threads"][scene]
         r = _median([a / b for a, b in zip(rows[2]["wall_rates"], rows[1]["wall_rates"])])
@@ -171,11 +178,11 @@ WHY = [
 ]
 
 
-def run_only_mitsuba(out_dir: Path = ROOT / "benchmarks") -> None:
-    """Re-measure only the side-by-side Mitsuba comparison and merge it into the saved
-    ``render.json`` / ``render.md`` (the rest of the section is left as it was)."""
+def run_only_mitsuba(out_dir: Path = ROOT / "benchmarks", reps: int = 5) -> None:
+    """Re-measure only the side-by-side Mitsuba comparison (``reps`` rounds) and merge it into
+    the saved ``render.json`` / ``render.md`` (the rest of the section is left as it was)."""
     ref, _ = _reference(out_dir, "cornell_box", quick=False)
-    mitsuba, mitsuba_md = _mitsuba(16, ref)
+    mitsuba, mitsuba_md = _mitsuba(16, ref, reps)
     if mitsuba is None:
         raise SystemExit("mitsuba is not importable")
     results = json.loads((out_dir / "render.json").read_text())
@@ -186,8 +193,8 @@ def run_only_mitsuba(out_dir: Path = ROOT / "benchmarks") -> None:
         if marker in md:
             md = md[:md.index(marker)].rstrip() + "\n"
             break
-    atomic_write_bytes(out_dir / "render.md",
-                       (md + "\n" + "\n".join(mitsuba_md).strip() + "\n").encode())
+    tail = "\n".join(mitsuba_md + _scaling_md(out_dir)).strip()
+    atomic_write_bytes(out_dir / "render.md", (md + "\n" + tail + "\n").encode())
 
 
 def _labelled_strip(path: Path, images: dict, title: str) -> None:
@@ -399,9 +406,8 @@ def _scaling_md(out_dir: Path) -> list[str]:
 
 
 if __name__ == "__main__":
-    # ``python scripts/bench/render.py --only-mitsuba``: just the Mitsuba comparison, merged in.
-    import sys
-    if sys.argv[1:] != ["--only-mitsuba"]:
-        raise SystemExit("usage: python scripts/bench/render.py --only-mitsuba "
+    # ``python scripts/bench/render.py --only-mitsuba [REPS]``: just the Mitsuba comparison, merged in.
+    if sys.argv[1:2] != ["--only-mitsuba"] or len(sys.argv) > 3:
+        raise SystemExit("usage: python scripts/bench/render.py --only-mitsuba [REPS] "
                          "(the full section: python scripts/benchmark.py render)")
-    run_only_mitsuba()
+    run_only_mitsuba(reps=int(sys.argv[2]) if len(sys.argv) == 3 else 5)
