@@ -174,7 +174,9 @@ WHY = [
     "the wavefront without them); Mitsuba's CPU variants follow each path to its end in compiled code "
     "and pay nothing per bounce for paths that ended. The 2-worker rows need an idle second "
     "core: with other jobs keeping both CPUs busy (the load average above), a second worker "
-    "competes with them for the same cores, and the wall-clock rate fell instead of doubling.",
+    "competes with them for the same cores, and the wall-clock rate stayed near one worker's "
+    "instead of doubling. A ratio near a goal with rounds on both sides of it (the ranges "
+    "above) is at the threshold, not past it: at this load a round's ratio moves by 10-30%.",
 ]
 
 
