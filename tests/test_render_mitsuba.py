@@ -59,7 +59,7 @@ def test_cornell_box_matches_mitsuba():
     assert abs((z ** 2).mean().item() - 1) < 4 * math.sqrt(2 / z.numel()) + 0.1, msg
 
 
-@pytest.mark.parametrize("name", ["cornell_box", "caustic"])
+@pytest.mark.parametrize("name", ["cornell_box", "caustic_sphere"])
 def test_scene_files_render_the_image_mean_of_mitsuba(name):
     """The benchmark's scene files (``configs/scenes/<name>.xml``), loaded by each renderer,
     are the same scene: over 8 seeds of 8 spp at 128 x 128 the image means agree per channel

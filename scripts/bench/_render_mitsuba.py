@@ -33,7 +33,7 @@ from diffusion_course.render.loader import load_scene
 from diffusion_course.render.render import render
 
 ROOT = Path(__file__).resolve().parents[2]
-SCENES = ("cornell_box", "caustic")
+SCENES = ("cornell_box", "caustic_sphere")
 VARIANTS = ("scalar_rgb", "llvm_ad_rgb")
 
 
@@ -138,7 +138,7 @@ def markdown(m) -> list[str]:
     """The section's Markdown for a :func:`compare` result."""
     md = ["#### Against Mitsuba 3, per CPU-second", "",
           f"Mitsuba {m['version']} and ours on the same scene files "
-          "(`configs/scenes/cornell_box.xml`, `configs/scenes/caustic.xml`: both renderers "
+          "(`configs/scenes/cornell_box.xml`, `configs/scenes/caustic_sphere.xml`: both renderers "
           f"load the file), 128 x 128, depth 8, RR from depth 5, {m['spp']} spp, "
           f"{m['reps']} alternating rounds in one process (ours, ours compiled, `scalar_rgb`, "
           "`llvm_ad_rgb`, again), one thread on each side. Rates are paths per CPU-second "

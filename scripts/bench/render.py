@@ -162,7 +162,7 @@ WHY = [
     "Where the time goes. On the Cornell box (6 rectangles and 2 boxes, paths of up to 8 "
     "segments in a closed room) half of an eager wave is the dense ray search, which the "
     "compiled kernels cut to about a third; the rest is shading, light sampling and shadow "
-    "rays over rows that stay alive. The caustic scene has 3 primitives, so its search is "
+    "rays over rows that stay alive. The caustic scene has 4 primitives, so its search is "
     "cheap and compiling it gains nothing; most paths leave the open scene after one or two "
     "bounces, and what is left is a fixed cost per bounce: about 40 torch operations each "
     "over the surviving rows (the material dispatch between the diffuse floor and the glass, "
