@@ -149,6 +149,10 @@ def markdown(m) -> list[str]:
           "(`dcourse render --compile`): the dense ray searches as `torch.compile` kernels, "
           "same images as eager. `llvm_ad_rgb` ran with libLLVM "
           f"`{Path(m['libllvm']).name or 'unset'}`.", "",
+          "The image means (red channel, with the standard error from the spread of the "
+          "rounds) check that the two renderers draw the same scene; the caustic's fireflies "
+          "make a few rounds' standard error a rough one (`tests/test_render_mitsuba.py` "
+          "compares both files' means over 8 seeds).", "",
           "| scene | renderer | paths per CPU-s (median) | ours compiled / this (median round, range) "
           "| compile s | image mean (R) +- s.e. | relMSE x spp |",
           "|---|---|---|---|---|---|---|"]
