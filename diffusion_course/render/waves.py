@@ -87,7 +87,7 @@ def render_wave(scene, integ, wave: int, passes: int, seed: int, batch_paths: in
         dim = integ.dimension(scene)
         if integ.streams:
             film = stratified_film(cam, passes, gen, dev, dt)
-            for k, chunk in enumerate(film.split(batch_paths)):
+            for chunk in film.split(batch_paths):
                 # One stream per chunk, its seed drawn from the wave's generator.
                 stream = SampleStream(chunk, dim, int(torch.randint(
                     0, 2 ** 31 - 1, (), generator=gen, device=dev)))
