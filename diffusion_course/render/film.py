@@ -45,7 +45,8 @@ class Integrator:
     (``options.py``; ``None``: it takes none); ``bind(options)``: the integrator that uses
     them (``None``: ``markov`` or ``loop`` take them); ``loop``: an integrator with a render
     loop of its own (path-space MLT), called as ``loop(scene, spp=, seconds=, seed=,
-    options=, reference=, interval=, progress=)``."""
+    options=, reference=, interval=, progress=)``. ``streams``: ``trace`` also takes a
+    :class:`~.samples.SampleStream` (blocks of ``u`` drawn as the paths read them)."""
 
     name: str
     trace: Callable
@@ -56,12 +57,13 @@ class Integrator:
     options: type | None = None
     bind: Callable | None = None
     loop: Callable | None = None
+    streams: bool = False
 
 
 def _pt(nee):
     def trace(scene, u, features=None):
         film, value = path_trace(scene, u, nee=nee, features=features)
-        return film, value, torch.arange(u.shape[0], device=u.device)
+        return film, value, torch.arange(u.shape[0], device=film.device)
     return trace
 
 
@@ -84,8 +86,10 @@ def _mmlt_integrator(heuristic: str = "power") -> Integrator:
 
 
 INTEGRATORS = {
-    "path": Integrator("path", _pt(False), lambda s: path_dimension(s.max_depth, False), True),
-    "path_mis": Integrator("path_mis", _pt(True), lambda s: path_dimension(s.max_depth, True), True),
+    "path": Integrator("path", _pt(False), lambda s: path_dimension(s.max_depth, False), True,
+                       streams=True),
+    "path_mis": Integrator("path_mis", _pt(True), lambda s: path_dimension(s.max_depth, True), True,
+                           streams=True),
     "light": Integrator("light", lambda s, u, features=None: light_trace(s, u, features=features),
                         lambda s: light_dimension(s.max_depth), False),
     "bdpt": replace(bdpt_integrator(), bind=lambda o: replace(bdpt_integrator(o.heuristic), bind=None)),
@@ -116,10 +120,12 @@ def get_integrator(name) -> Integrator:
 def stratified_film(camera, spp: int, generator: torch.Generator, device=None, dtype=torch.float32):
     """Film points ``(spp * num_pixels, 2)``: ``spp`` jittered samples in every pixel."""
     w, h = camera.width, camera.height
-    pix = torch.arange(w * h, device=device).repeat(spp)
-    jitter = torch.rand(pix.shape[0], 2, generator=generator, device=device, dtype=dtype)
-    s = ((pix % w).to(dtype) + jitter[:, 0]) / w
-    t = ((pix // w).to(dtype) + jitter[:, 1]) / h
+    jitter = torch.rand(spp * w * h, 2, generator=generator, device=device, dtype=dtype)
+    # Pixel (x, y) of row k is (k % w, (k // w) % h): broadcast, not integer division.
+    x = torch.arange(w, device=device, dtype=dtype)
+    y = torch.arange(h, device=device, dtype=dtype)[:, None]
+    s = ((x + jitter[:, 0].view(spp, h, w)) / w).reshape(-1)
+    t = ((y + jitter[:, 1].view(spp, h, w)) / h).reshape(-1)
     return torch.stack([s, t.clamp(max=1.0 - 1e-7)], -1).clamp(max=1.0 - 1e-7)
 
 
