@@ -22,7 +22,7 @@ import torch
 __all__ = [
     "mean_error", "cov_error", "sliced_wasserstein2", "wasserstein2_1d", "mmd",
     "median_bandwidth", "density_grid", "histogram_grid", "grid_kl",
-    "grid_total_variation", "ErrorCurve", "error_curve",
+    "grid_total_variation", "grid_mode_mass", "ErrorCurve", "error_curve",
 ]
 
 # ---------------------------------------------------------------------------
@@ -305,6 +305,35 @@ def density_grid(log_prob_fn: Callable, box=(-4.0, 4.0, -4.0, 4.0), resolution: 
     if bool((log_p == -math.inf).all()):
         raise ValueError("log_prob_fn is -inf on every cell of the box")
     return torch.softmax(log_p.detach().reshape(-1), 0).reshape(resolution, resolution)
+
+
+def grid_mode_mass(p, centres, radius: float, box=(-4.0, 4.0, -4.0, 4.0)) -> torch.Tensor:
+    """Mass of a 2-D grid density within ``radius`` of each of ``centres``.
+
+    Says whether a density holds the modes it should: a model that learns a
+    ring where the truth has separate blobs keeps its KL moderate yet puts
+    little mass in the disks around the true centres.
+
+    Args:
+        p: ``(resolution, resolution)`` cell probabilities in ``[ix, iy]`` order
+            (``density_grid`` or ``histogram_grid``).
+        centres: ``(K, 2)`` disk centres.
+        radius: disk radius (> 0); a cell counts when its centre lies inside.
+        box: the grid's ``(xmin, xmax, ymin, ymax)``.
+    Returns:
+        ``(K,)`` float64 masses (disks that overlap share their cells' mass).
+    """
+    p = torch.as_tensor(p)
+    if p.ndim != 2 or p.shape[0] != p.shape[1]:
+        raise ValueError(f"p must be a square (resolution, resolution) grid, got {tuple(p.shape)}")
+    centres = torch.as_tensor(centres, dtype=torch.float64)
+    if centres.ndim != 2 or centres.shape[1] != 2:
+        raise ValueError(f"centres must have shape (K, 2), got {tuple(centres.shape)}")
+    if not (math.isfinite(radius) and radius > 0):
+        raise ValueError(f"radius must be > 0, got {radius}")
+    cells = _cell_centres(_box(box), p.shape[0], torch.float64, p.device)
+    inside = (cells[:, :, None, :] - centres.to(p.device)).norm(dim=-1) < radius  # (r, r, K)
+    return (inside * p.double()[:, :, None]).sum((0, 1))
 
 
 def histogram_grid(samples, box=(-4.0, 4.0, -4.0, 4.0), resolution: int = 180,

@@ -5,7 +5,13 @@ mixtures (a 2-D ring of 8 modes; 16-D, 5 anisotropic modes with condition
 number 100 and weights 1:2:3:4:5), so the error is the sampler's alone. When
 diffusers is importable, its schedulers run beside ours on the same exact
 model. Part 2 trains DDPM and VDM briefly on digits and reports bits/dim and the
-shared digits Fréchet distance against sampling NFE.
+shared digits Fréchet distance against sampling NFE, over ``DIGIT_SEEDS``
+training seeds.
+
+Part 1 is deterministic (fixed seeds for data, noise and projections), so a
+run may take it from an earlier run's JSON instead of recomputing it: set
+``DCOURSE_DIFFUSION_EXACT_FROM=benchmarks/diffusion.json``. The Markdown then
+says so, and its wall-time columns are that earlier run's.
 """
 
 from __future__ import annotations
@@ -13,6 +19,8 @@ from __future__ import annotations
 import json
 import math
 import os
+import statistics
+import sys
 import time
 from pathlib import Path
 
@@ -31,6 +39,10 @@ from diffusion_course.models.diffusion import (
     linear_schedule,
     ring_mixture,
 )
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _headline import fmt_spread, over_seeds  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 NFES = [5, 10, 20, 50, 100, 1000]
@@ -210,7 +222,20 @@ def stress_cases(theirs, n: int) -> list[dict]:
 # Part 2: digits
 
 
+DIGIT_SEEDS = 5  # training seeds of each digits model; headline statistics need at least five
+# (sampler, NFEs) rows of the digits study; the costliest ones run on seed 0's model only
+DIGIT_ROWS = (("dpmpp_2m", [5, 10, 20, 50]), ("ddim", [10, 50, 200]), ("ddpm", [50, 200, 1000]))
+SEED0_ONLY = {("ddim", 200), ("ddpm", 200), ("ddpm", 1000)}
+
+
 def digits_study(quick: bool) -> dict:
+    """Train DDPM and VDM on digits with ``DIGIT_SEEDS`` seeds; FD of 500 samples per row.
+
+    Each seed trains its own model (``train.seed``) and samples with its own
+    generator, so a row's spread over seeds covers training and sampling. Rows
+    in ``SEED0_ONLY`` are sampled from seed 0's model alone (each costs more
+    than the rest of a seed's rows together).
+    """
     from diffusion_course.data import DataConfig, load_dataset
     from diffusion_course.fid import frechet_digits_distance, frechet_floor
     from diffusion_course.train.config import load_config
@@ -219,28 +244,51 @@ def digits_study(quick: bool) -> dict:
     steps = 100 if quick else 1000
     _, test = load_dataset(DataConfig(name="digits", pixel_range="signed"))
     unit_test = (test + 1) / 2
-    out = {"steps": steps, "floor_fd": frechet_floor(), "models": {}}
+    out = {"steps": steps, "seeds": DIGIT_SEEDS, "floor_fd": frechet_floor(), "models": {}}
+    runs_dir = ROOT / "runs" / ("bench-quick" if quick else "bench")
     for name in ("ddpm_digits", "vdm_digits"):
-        cfg = load_config(ROOT / "configs" / f"{name}.yaml",
-                          [f"train.steps={steps}", "train.eval_every=250", "train.fid_samples=0",
-                           f"out_dir={ROOT / 'runs' / 'bench' / name}", "train.progress=false"])
-        start = time.perf_counter()
-        result = train(cfg, resume=True)
-        model = result.model.eval()
-        rows = []
-        for sampler, nfes in (("dpmpp_2m", [5, 10, 20, 50]), ("ddim", [10, 50, 200]),
-                              ("ddpm", [50, 200] + ([1000] if name.startswith("ddpm") else []))):
-            for nfe in nfes if not quick else nfes[:1]:
-                g = torch.Generator().manual_seed(5)
-                t0 = time.perf_counter()
-                with torch.no_grad():
-                    x = model.sample(500, generator=g, nfe=nfe, sampler=sampler)
-                wall = time.perf_counter() - t0
-                fd = frechet_digits_distance(((x + 1) / 2).clamp(0, 1), unit_test)
-                rows.append({"sampler": sampler, "nfe": nfe, "fd": fd, "wall_s": wall})
-                print(f"  {name} {sampler} nfe={nfe} fd={fd:.2f}", flush=True)
-        out["models"][name] = {"records": result.records, "sampling": rows,
-                               "train_wall_s": time.perf_counter() - start}
+        seeds = []
+        for seed in range(DIGIT_SEEDS):
+            cfg = load_config(ROOT / "configs" / f"{name}.yaml",
+                              [f"train.steps={steps}", "train.eval_every=250", "train.fid_samples=0",
+                               f"train.seed={seed}", f"out_dir={runs_dir / f'{name}-seed{seed}'}",
+                               "train.progress=false"])
+            start = time.perf_counter()
+            result = train(cfg, resume=True)
+            model = result.model.eval()
+            rows = []
+            for sampler, nfes in DIGIT_ROWS:
+                for nfe in nfes if not quick else nfes[:1]:
+                    if name.startswith("vdm") and (sampler, nfe) == ("ddpm", 1000):
+                        continue
+                    if seed and (sampler, nfe) in SEED0_ONLY:
+                        continue
+                    g = torch.Generator().manual_seed(5 + seed)
+                    t0 = time.perf_counter()
+                    with torch.no_grad():
+                        x = model.sample(500, generator=g, nfe=nfe, sampler=sampler)
+                    wall = time.perf_counter() - t0
+                    fd = frechet_digits_distance(((x + 1) / 2).clamp(0, 1), unit_test)
+                    rows.append({"sampler": sampler, "nfe": nfe, "fd": fd, "wall_s": wall})
+            bpd = [r["bpd"] for r in result.records if r.get("bpd") is not None]
+            seeds.append({"seed": seed, "records": result.records, "sampling": rows,
+                          "final_bpd": bpd[-1] if bpd else None,
+                          "train_wall_s": result.records[-1].get("wall_time") if result.records else None,
+                          "total_s": time.perf_counter() - start})
+            print(f"  {name} seed {seed}: bpd {seeds[-1]['final_bpd']}, "
+                  + ", ".join(f"{r['sampler']}@{r['nfe']} {r['fd']:.2f}" for r in rows)
+                  + f" ({seeds[-1]['total_s']:.0f} s)", flush=True)
+        summary = []
+        for row in seeds[0]["sampling"]:
+            key = (row["sampler"], row["nfe"])
+            hits = [r for s in seeds for r in s["sampling"] if (r["sampler"], r["nfe"]) == key]
+            summary.append({"sampler": key[0], "nfe": key[1],
+                            "fd": over_seeds([r["fd"] for r in hits]),
+                            "wall_s": statistics.median(r["wall_s"] for r in hits)})
+        out["models"][name] = {
+            "seeds": seeds, "summary": summary,
+            "final_bpd": over_seeds([s["final_bpd"] for s in seeds]),
+            "train_wall_s": over_seeds([s["train_wall_s"] for s in seeds])}
     return out
 
 
@@ -278,21 +326,32 @@ def _plot(exact: dict, digits: dict | None, out_dir: Path) -> list[str]:
     files.append("diffusion_exact_nfe.png")
     if digits:
         fig, axes = plt.subplots(1, 3, figsize=(15, 4))
-        for name, m in digits["models"].items():
-            recs = [r for r in m["records"] if r.get("bpd") is not None]
-            wall = [r.get("wall_time", r.get("wall", r.get("time", 0.0))) for r in recs]
-            axes[0].plot(wall, [r["bpd"] for r in recs], "-o", label=name)
-            trecs = [r for r in m["records"] if r.get("train_loss") is not None]
-            axes[1].plot([r.get("wall_time", r.get("wall", r.get("time", 0.0))) for r in trecs],
-                         [r["train_loss"] for r in trecs], "-o", label=name)
-            for sampler in ("dpmpp_2m", "ddim", "ddpm"):
-                pts = [(r["nfe"], r["fd"]) for r in m["sampling"] if r["sampler"] == sampler]
-                if pts:
-                    axes[2].loglog(*zip(*pts), "-o", label=f"{name} {sampler}")
+        for color, (name, m) in zip(("C0", "C3"), digits["models"].items()):
+            for seed in m["seeds"]:
+                faint = {"alpha": 0.3, "lw": 0.8} if seed["seed"] else {"marker": "o", "ms": 3}
+                label = {"label": f"{name} (seed 0)"} if not seed["seed"] else {}
+                recs = [r for r in seed["records"] if r.get("bpd") is not None]
+                axes[0].plot([r["wall_time"] for r in recs], [r["bpd"] for r in recs],
+                             color=color, **faint, **label)
+                trecs = [r for r in seed["records"] if r.get("train_loss") is not None]
+                axes[1].plot([r["wall_time"] for r in trecs], [r["train_loss"] for r in trecs],
+                             color=color, **faint, **label)
+            for sampler, style in (("dpmpp_2m", "-o"), ("ddim", "--s"), ("ddpm", ":^")):
+                rows = [r for r in m["summary"] if r["sampler"] == sampler]
+                if rows:
+                    nfe = [r["nfe"] for r in rows]
+                    med = [r["fd"]["median"] for r in rows]
+                    err = [[r["fd"]["median"] - r["fd"]["min"] for r in rows],
+                           [r["fd"]["max"] - r["fd"]["median"] for r in rows]]
+                    axes[2].errorbar(nfe, med, yerr=err, fmt=style, color=color, ms=4, capsize=3,
+                                     label=f"{name} {sampler}")
+        axes[2].set_xscale("log")
+        axes[2].set_yscale("log")
         axes[2].axhline(digits["floor_fd"], color="gray", ls=":", label="floor (test vs train)")
         axes[0].set(xlabel="wall time (s)", ylabel="test bits/dim", title="held-out bits/dim")
         axes[1].set(xlabel="wall time (s)", ylabel="training loss", title="training loss")
-        axes[2].set(xlabel="NFE", ylabel="digits Fréchet distance", title="FD vs sampling NFE")
+        axes[2].set(xlabel="NFE", ylabel="digits Fréchet distance",
+                    title="FD vs sampling NFE (median, min-max over seeds)")
         for ax in axes:
             ax.legend(fontsize=7)
         fig.tight_layout()
@@ -311,7 +370,10 @@ def _markdown(exact: dict, digits: dict | None, files: list[str]) -> str:
     lines += ["Exact eps-model of two Gaussian mixtures (samples per set: " +
               ", ".join(f"{k} {v}" for k, v in exact["n"].items()) + "; sliced W2 with "
               "256 fixed projections; mode TV = total variation between assigned and true mode "
-              "weights). diffusers: " + (exact["diffusers"] or "not installed, its rows absent") + ".",
+              "weights). diffusers: " + (exact["diffusers"] or "not installed, its rows absent") + "."
+              + (" This part is deterministic (fixed seeds) and was taken from an earlier run's "
+                 f"`{Path(exact['reused_from']).name}` rather than recomputed; its wall times are "
+                 "that run's." if exact.get("reused_from") else ""),
               "", "Noise floors (two exact sample sets of the same size): " +
               "; ".join(f"{m}: SW2 {f['sw2_mean']:.3f} ± {f['sw2_sd']:.3f}, mode TV "
                         f"{f['mode_tv_mean']:.3f}" for m, f in exact["floors"].items()), ""]
@@ -370,36 +432,73 @@ def _markdown(exact: dict, digits: dict | None, files: list[str]) -> str:
               "noise-floor band in gray. Where a curve flattens onto the band the sampler is exact "
               "to the metric's resolution.", ""]
     if digits:
-        lines += [f"**Digits** ({digits['steps']} training steps each on CPU; the Fréchet floor "
-                  f"test-vs-train is {digits['floor_fd']:.2f}, computed with all 1438 train images while "
-                  "each model row uses 500 samples against the gray [0, 1] test split, so values "
-                  "near or below the floor are ties; one sampling seed per row)", "",
+        n = digits["seeds"]
+        lines += [f"**Digits** ({digits['steps']} training steps each on CPU, {n} training seeds "
+                  "per model; the Fréchet floor test-vs-train is "
+                  f"{digits['floor_fd']:.2f}, computed with all 1438 train images while each model "
+                  "row uses 500 samples against the gray [0, 1] test split, so values near or below "
+                  "the floor are ties). Every seed trains its own model and samples with its own "
+                  "generator, so the spread covers both; FD, bits/dim and times are the median "
+                  "[min, max] over seeds. Rows marked n = 1 (DDIM at 200 steps, DDPM at 200 and "
+                  "1000) were sampled from seed 0's model only, for time.", "",
                   "| model | final test bpd | training wall time (s) | sampler | NFE | FD | sampling time (s) |",
                   "|---|---|---|---|---|---|---|"]
         for name, m in digits["models"].items():
-            bpd = [r["bpd"] for r in m["records"] if r.get("bpd") is not None]
-            wall = m["records"][-1].get("wall_time", float("nan")) if m["records"] else float("nan")
-            for r in m["sampling"]:
-                lines.append(f"| {name} | {bpd[-1] if bpd else float('nan'):.3f} | "
-                             f"{wall:.0f} | {r['sampler']} | {r['nfe']} | "
-                             f"{r['fd']:.2f} | {r['wall_s']:.2f} |")
+            for r in m["summary"]:
+                lines.append(f"| {name} | {fmt_spread(m['final_bpd'])} | "
+                             f"{m['train_wall_s']['median']:.0f} | {r['sampler']} | {r['nfe']} | "
+                             f"{_fd_cell(r['fd'])} | {r['wall_s']:.2f} |")
+        lines += ["", _digits_reading(digits)]
         vae = ROOT / "benchmarks" / "vae.json"
         if vae.exists():
             info = json.loads(vae.read_text())
+            head = info.get("headline")
             lines += ["", f"VAE section rows on the same Fréchet metric (its own protocol: "
                       f"{info.get('fd_samples')} samples against the *binarized* test split, floor "
                       f"{info.get('fd_floor', float('nan')):.2f}; Bernoulli likelihood, so no bits/dim "
-                      "comparable with the 17-level bound above):", "",
+                      "comparable with the 17-level bound above"
+                      + (f"; {head['what']}" if head else "") + "):", "",
                       "| model | final FD | final test ELBO (nats/image) |", "|---|---|---|"]
             for name, run in info.get("runs", {}).items():
+                if head and name in head["models"]:
+                    h = head["models"][name]
+                    lines.append(f"| {name} | {fmt_spread(h['fd'], 2)} | {fmt_spread(h['elbo'], 2)} |")
+                    continue
                 recs = [r for r in run.get("records", []) if r.get("fd") is not None]
                 if recs:
-                    lines.append(f"| {name} | {recs[-1]['fd']:.2f} | {recs[-1].get('elbo', float('nan')):.2f} |")
+                    lines.append(f"| {name} | {recs[-1]['fd']:.2f} (one run) | "
+                                 f"{recs[-1].get('elbo', float('nan')):.2f} |")
         lines += ["", "`diffusion_digits.png`: left, held-out bits/dim (discretised decoder over "
                   "the 17 levels) against wall time; middle, training loss against wall time; "
-                  "right, the digits Fréchet distance against sampling NFE for each sampler, with "
-                  "the test-vs-train floor dotted.", ""]
+                  "right, the digits Fréchet distance against sampling NFE for each sampler "
+                  "(median over seeds, bars min to max), with the test-vs-train floor dotted. "
+                  "The left and middle panels mark seed 0 and draw the other seeds faint.", ""]
     return "\n".join(lines)
+
+
+def _fd_cell(s: dict) -> str:
+    """``median [min, max] (n = k)``, or the single value of a seed-0-only row."""
+    return f"{s['median']:.2f} (n = 1, seed 0)" if s["n"] == 1 else fmt_spread(s, 2)
+
+
+def _digits_reading(digits: dict) -> str:
+    """One sentence per model: its best row by median FD, and how wide the seeds spread."""
+    parts = []
+    for name, m in digits["models"].items():
+        rows = [r for r in m["summary"] if r["fd"]["n"] > 1]
+        if not rows:
+            continue
+        best = min(rows, key=lambda r: r["fd"]["median"])
+        widest = max(rows, key=lambda r: r["fd"]["max"] - r["fd"]["min"])
+        parts.append(f"{name}: lowest median FD {best['fd']['median']:.2f} "
+                     f"[{best['fd']['min']:.2f}, {best['fd']['max']:.2f}] with {best['sampler']} at "
+                     f"NFE {best['nfe']}; widest spread over seeds {widest['fd']['min']:.2f} to "
+                     f"{widest['fd']['max']:.2f} ({widest['sampler']}, NFE {widest['nfe']})")
+    floor = digits["floor_fd"]
+    return ("Reading, over the rows with several seeds: " + "; ".join(parts)
+            + f". Rows whose range straddles another's are not told apart at this size; the "
+            f"floor ({floor:.2f}) is the distance of real train images, so a median near it is "
+            "as good as the metric can tell.")
 
 
 def crosscheck() -> str:
@@ -425,7 +524,15 @@ def run(out_dir: Path, quick: bool = False) -> str:
     torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "1")))
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    exact = exact_study(quick)
+    reuse = os.environ.get("DCOURSE_DIFFUSION_EXACT_FROM")
+    if reuse:
+        path = Path(reuse)
+        if not path.is_file():
+            raise FileNotFoundError(f"DCOURSE_DIFFUSION_EXACT_FROM: no file {path}")
+        exact = json.loads(path.read_text())["exact"]
+        exact["reused_from"] = exact.get("reused_from") or str(path)
+    else:
+        exact = exact_study(quick)
     digits = digits_study(quick)
     check = crosscheck()
     files = _plot(exact, digits, out_dir)

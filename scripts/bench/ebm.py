@@ -2,17 +2,21 @@
 
 Part 1, 8 Gaussians: the committed ``configs/ebm_toy2d.yaml`` run through the
 shared training loop for each negative sampler (ULA, MALA, random-walk MH,
-each at its config step size) and each of ``SEEDS`` seeds. Every evaluation
-logs KL(true || model) on the 180 x 180 grid over [-4, 4]^2 against training
-wall time. The KL swings from one evaluation to the next, so a run's headline
-is the median of its last five evaluations (of the second half of training),
-and the table reports the median
-over seeds with its range (``_headline.py``). Figures: the curves; the true density beside the three learned ones;
-samples of each model.
+each at its config step size, persistent chains in the replay buffer) and,
+as the baseline, plain contrastive divergence (CD-10: ULA chains restarted
+from the data batch at every step), each with ``SEEDS`` training seeds.
+Every evaluation logs KL(true || model) on the 180 x 180 grid over [-4, 4]^2
+against training wall time. The KL swings from one evaluation to the next,
+so a run's headline is the median of its last ``TAIL`` evaluations (of the
+second half of training), and the table reports the median over seeds with
+its range (``_headline.py``). Figures: the curves; the true density beside the
+learned ones; samples of each model.
 
-Part 2, digits: ``configs/ebm_digits.yaml`` through the same loop; the Fréchet
-digits distance (``diffusion_course.fid``) of its samples against the test
-split, beside the metric's floor (test vs train split); a sample grid.
+Part 2, digits: ``configs/ebm_digits.yaml`` through the same loop with
+``SEEDS`` training seeds; per seed the Fréchet digits distance
+(``diffusion_course.fid``) of 500 samples against the test split, reported as
+the median over seeds with its range, beside the metric's floor (test vs
+train split); a sample grid of seed 0.
 
 Writes ``ebm_toy2d.json``, ``ebm_digits.json``, ``ebm_kl_vs_time.png``,
 ``ebm_density.png``, ``ebm_samples_toy2d.png``, ``ebm_samples_digits.png``.
@@ -33,7 +37,7 @@ import sys
 import torch
 
 from diffusion_course.data import toy_density
-from diffusion_course.metrics import density_grid
+from diffusion_course.metrics import density_grid, grid_mode_mass
 from diffusion_course.train import load_config, train
 from diffusion_course.atomic import atomic_save_figure
 from diffusion_course.train.checkpoint import atomic_write_text
@@ -50,15 +54,34 @@ SAMPLERS = {  # name -> overrides; step sizes are each kernel's own scale (see t
     "ULA": ["model.sampler=ula", "model.step_size=0.02"],
     "MALA": ["model.sampler=mala", "model.step_size=0.05"],
     "MH": ["model.sampler=mh", "model.step_size=0.3"],
+    # the baseline: short ULA chains from the data batch, no buffer (Hinton's CD-k)
+    "CD-10 (ULA from data)": ["model.sampler=ula", "model.step_size=0.02", "model.init=data"],
 }
+BASELINE = "CD-10 (ULA from data)"
+
+
+def _modes(grid: torch.Tensor) -> dict:
+    """How much of a learned 8-Gaussians grid ``(180, 180)`` sits on the true modes.
+
+    Per mode, the mass within two standard deviations of its centre, where the
+    true density holds (1 - e^-2)/8 = 0.108; a mode counts as held when the
+    model puts at least three quarters of that there. A ring of the modes'
+    width puts 0.068 in each disk (0.54 in all, against 0.86): no mode held.
+    """
+    truth = toy_density("eight_gaussians")
+    mass = grid_mode_mass(grid, truth.centers(dtype=torch.float64), 2 * truth.std)
+    target = (1 - math.exp(-2.0)) / 8
+    return {"held": int((mass >= 0.75 * target).sum()), "disk_mass": float(mass.sum()),
+            "true_disk_mass": 8 * target}
 
 
 def _run(config: str, overrides: list[str], tmp: str):
     cfg = load_config(ROOT / "configs" / config, [f"out_dir={tmp}", "train.progress=false", *overrides])
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", RuntimeWarning)
         result = train(cfg)
+    result.cpu_seconds = time.process_time() - cpu  # the machine is shared: wall time is not ours
     return result, time.perf_counter() - start, sorted({str(w.message)[:120] for w in caught})
 
 
@@ -72,7 +95,10 @@ def _toy(out_dir: Path, quick: bool) -> tuple[str, dict]:
                 result, seconds, notes = _run("ebm_toy2d.yaml", [f"train.steps={steps}",
                                                                  f"train.seed={seed}", *overrides], tmp)
             records = result.records
-            per_seed.append({"seed": seed, "total_seconds": seconds, "warnings": notes,
+            modes = _modes(result.model.density_grid(180))
+            per_seed.append({"seed": seed, "modes_held": modes["held"],
+                             "cpu_seconds": result.cpu_seconds,
+                             "mode_disk_mass": modes["disk_mass"], "total_seconds": seconds, "warnings": notes,
                              "wall_time": [r["wall_time"] for r in records],
                              "step": [r["step"] for r in records],
                              "grid_kl": [r["grid_kl"] for r in records],
@@ -83,17 +109,21 @@ def _toy(out_dir: Path, quick: bool) -> tuple[str, dict]:
                                  [r["grid_kl"] for r in records if r["step"] >= steps / 2], TAIL),
                              "seconds_per_step": records[-1]["wall_time"] / max(records[-1]["step"], 1)})
             print(f"  ebm {name} seed {seed}: KL median of last {TAIL} evaluations "
-                  f"{per_seed[-1]['tail_median_grid_kl']:.3f}", flush=True)
+                  f"{per_seed[-1]['tail_median_grid_kl']:.3f}, final {records[-1]['grid_kl']:.3f}, "
+                  f"modes held {modes['held']}/8, {seconds:.0f} s", flush=True)
             if seed == 0:
                 models[name] = result.model
         first = per_seed[0]
         runs[name] = {"overrides": overrides, "seeds": per_seed,
                       "headline_grid_kl": over_seeds([r["tail_median_grid_kl"] for r in per_seed]),
                       "final_grid_kl_over_seeds": over_seeds([r["final_grid_kl"] for r in per_seed]),
+                      "modes_held": over_seeds([r["modes_held"] for r in per_seed]),
+                      "mode_disk_mass": over_seeds([r["mode_disk_mass"] for r in per_seed]),
                       # seed 0's curve, for the figures
                       "wall_time": first["wall_time"], "grid_kl": first["grid_kl"],
                       "final_grid_kl": first["final_grid_kl"],
-                      "seconds_per_step": sum(r["seconds_per_step"] for r in per_seed) / SEEDS}
+                      "seconds_per_step": sum(r["seconds_per_step"] for r in per_seed) / SEEDS,
+                      "cpu_seconds_per_step": sum(r["cpu_seconds"] for r in per_seed) / (SEEDS * steps)}
     atomic_write_text(out_dir / "ebm_toy2d.json", json.dumps(
         {"steps": steps, "seeds": SEEDS, "tail": TAIL, "runs": runs}, indent=1))
 
@@ -122,7 +152,9 @@ def _toy(out_dir: Path, quick: bool) -> tuple[str, dict]:
     fig, axes = plt.subplots(1, len(panels), figsize=(3.0 * len(panels), 3.4), layout="constrained")
     for ax, (name, grid) in zip(axes, panels):
         ax.imshow(grid.T.numpy(), origin="lower", extent=box, cmap="viridis")  # [ix, iy] -> rows y
-        kl = "" if name == "true" else f"\nKL {runs[name]['final_grid_kl']:.3f} (seed 0)"
+        kl = ("" if name == "true" else
+              f"\nseed 0: KL {runs[name]['seeds'][0]['tail_median_grid_kl']:.3f} (last {TAIL}), "
+              f"{runs[name]['seeds'][0]['modes_held']}/8 modes")
         ax.set_title(f"{name}{kl}", fontsize=9)
         ax.set_xticks([])
         ax.set_yticks([])
@@ -141,60 +173,120 @@ def _toy(out_dir: Path, quick: bool) -> tuple[str, dict]:
 
     rows = "\n".join(
         f"| {n} | {' '.join(r['overrides'])} | {fmt_spread(r['headline_grid_kl'])} | "
-        f"{fmt_spread(r['final_grid_kl_over_seeds'])} | {1e3 * r['seconds_per_step']:.1f} |"
+        f"{fmt_spread(r['final_grid_kl_over_seeds'])} | {fmt_spread(r['modes_held'], 0)} | "
+        f"{fmt_spread(r['mode_disk_mass'], 2)} | {1e3 * r['seconds_per_step']:.1f} | "
+        f"{1e3 * r['cpu_seconds_per_step']:.1f} |"
         for n, r in runs.items())
+    per_seed_rows = "\n".join(
+        f"| {n} | " + " | ".join(f"{s['tail_median_grid_kl']:.3f} ({s['final_grid_kl']:.3f})"
+                                 for s in r["seeds"]) + " |" for n, r in runs.items())
     text = (f"### 8 Gaussians, {steps} CD steps per sampler, {SEEDS} seeds\n\n"
-            f"KL(true || model) on the grid. Headline: per run the median of its last {TAIL} "
-            "evaluations in the second half of training (the KL swings between evaluations), then the median over seeds "
-            "[min, max]; beside it the same statistics of the single final evaluation.\n\n"
+            f"KL(true || model) on the grid, evaluated every {runs[BASELINE]['seeds'][0]['step'][1]} "
+            f"steps. Headline: per run the median of its last {TAIL} evaluations in the second "
+            "half of training (the KL swings between evaluations), then the median over seeds "
+            "[min, max]; beside it the same statistics of the single final evaluation. Modes held: "
+            "of the 8 true modes, how many carry at least 3/4 of their true mass within two "
+            "standard deviations of the centre (final model); disk mass: the model's total mass in "
+            f"those 8 disks (true: {_modes_true():.2f}).\n\n"
             f"| negatives | overrides of configs/ebm_toy2d.yaml | KL, median of last {TAIL} evals | "
-            "final KL | ms / step |\n|---|---|---|---|---|\n" + rows + "\n\n"
+            "final KL | modes held | disk mass | wall ms / step | CPU ms / step |\n"
+            "|---|---|---|---|---|---|---|---|\n" + rows
+            + "\n\n" + _compare(runs) + "\n\n"
+            f"Per seed, KL median of the last {TAIL} evaluations (final evaluation):\n\n"
+            "| negatives | " + " | ".join(f"seed {i}" for i in range(SEEDS)) + " |\n"
+            + "|---" * (SEEDS + 1) + "|\n" + per_seed_rows + "\n\n"
             "![KL against wall time](ebm_kl_vs_time.png)\n\n"
             "`ebm_kl_vs_time.png`: KL(true || model) on the grid (log scale) against training "
             "wall time, seed 0 marked and the other seeds faint, one colour per negative "
             "sampler. `ebm_density.png`: the true density, then each learned exp(f) (seed 0) "
-            "normalized on the same cells. `ebm_samples_toy2d.png`: 1000 samples of each seed-0 "
-            "model, chains from uniform noise.\n")
+            "normalized on the same cells, titled with seed 0's headline KL and modes held. "
+            "`ebm_samples_toy2d.png`: 1000 samples of each seed-0 model, chains from uniform "
+            "noise. Times: wall ms per training step (evaluations included) and CPU ms of this "
+            "process per step, means over seeds; the machine is shared, so the CPU column is the "
+            "one to compare.\n")
     return text, runs
 
 
+def _modes_true() -> float:
+    """Mass of the true 8-Gaussians density in the disks of ``_modes``."""
+    return 1 - math.exp(-2.0)
+
+
+def _compare(runs: dict) -> str:
+    """One sentence per persistent-chain sampler: its headline against the plain-CD baseline."""
+    base = runs[BASELINE]["headline_grid_kl"]
+    parts = []
+    for name, r in runs.items():
+        if name == BASELINE:
+            continue
+        h = r["headline_grid_kl"]
+        if not (h["n"] and base["n"]):
+            continue
+        if h["max"] < base["min"]:
+            verdict = "below the baseline on every seed (the ranges do not overlap)"
+        elif h["median"] < base["median"]:
+            verdict = (f"median {base['median'] - h['median']:.3f} below the baseline's, but the "
+                       "ranges overlap")
+        else:
+            verdict = f"median {h['median'] - base['median']:.3f} above the baseline's"
+        parts.append(f"{name}: {verdict}")
+    return (f"Against plain CD ({BASELINE}, median {base['median']:.3f} "
+            f"[{base['min']:.3f}, {base['max']:.3f}]): " + "; ".join(parts) + ".")
+
+
 def _digits(out_dir: Path, quick: bool) -> str:
+    from diffusion_course.data import DataConfig, load_dataset
     from diffusion_course.fid import frechet_digits_distance, frechet_floor
 
     steps = 100 if quick else 2000
-    with tempfile.TemporaryDirectory() as tmp:
-        result, seconds, notes = _run("ebm_digits.yaml", [f"train.steps={steps}"], tmp)
-    model = result.model
-    from diffusion_course.data import DataConfig, load_dataset
-
     _, test = load_dataset(DataConfig(name="digits"))
-    samples = model.sample(500, generator=torch.Generator().manual_seed(1))
-    fd = frechet_digits_distance(samples, test)
+    per_seed, model0, samples0 = [], None, None
+    for seed in range(SEEDS):
+        with tempfile.TemporaryDirectory() as tmp:
+            result, seconds, notes = _run("ebm_digits.yaml", [f"train.steps={steps}",
+                                                               f"train.seed={seed}"], tmp)
+        samples = result.model.sample(500, generator=torch.Generator().manual_seed(1))
+        fd = frechet_digits_distance(samples, test)
+        curve = [(r["wall_time"], r.get("fd")) for r in result.records]
+        per_seed.append({"seed": seed, "fd": fd, "total_seconds": seconds,
+                         "train_seconds": result.records[-1]["wall_time"],
+                         "tail_median_fd": tail_median([f for _, f in curve], 3),
+                         "fd_vs_wall_time": curve, "warnings": notes})
+        print(f"  ebm digits seed {seed}: FD {fd:.3f}, {seconds:.0f} s", flush=True)
+        if seed == 0:
+            model0, samples0 = result.model, samples
     floor = frechet_floor()
-    curve = [(r["wall_time"], r.get("fd")) for r in result.records]
+    fd_stats = over_seeds([r["fd"] for r in per_seed])
+    tail_stats = over_seeds([r["tail_median_fd"] for r in per_seed])
     atomic_write_text(out_dir / "ebm_digits.json", json.dumps(
-        {"steps": steps, "fd": fd, "fd_floor": floor, "total_seconds": seconds,
-         "fd_vs_wall_time": curve, "warnings": notes}, indent=1))
+        {"steps": steps, "seeds": SEEDS, "fd": fd_stats, "tail_median_fd": tail_stats,
+         "fd_floor": floor, "runs": per_seed}, indent=1))
 
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    grid = image_grid(samples[:64])
+    grid = image_grid(samples0[:64])
     fig, ax = plt.subplots(figsize=(4, 4))
     ax.imshow(grid[0].numpy(), cmap="gray", vmin=0, vmax=1, interpolation="nearest")
     ax.axis("off")
-    ax.set_title(f"EBM digits, FD {fd:.2f} (floor {floor:.2f})", fontsize=9)
+    ax.set_title(f"EBM digits (seed 0), FD {per_seed[0]['fd']:.2f} (floor {floor:.2f})", fontsize=9)
     fig.tight_layout()
     atomic_save_figure(fig, out_dir / "ebm_samples_digits.png", dpi=100)
-    return (f"### Digits, {steps} CD steps (configs/ebm_digits.yaml)\n\n"
-            f"Fréchet digits distance of 500 samples to the test split: **{fd:.3f}** "
-            f"(the metric's floor, test vs train split: {floor:.3f}); training took "
-            f"{result.records[-1]['wall_time']:.0f} s; negatives by `{model.cfg.sampler}` "
-            f"(step {model.cfg.step_size:g}, noise {model.cfg.noise_scale:g}). "
-            f"`ebm_samples_digits.png`: 64 of the samples ({model.cfg.sample_steps} steps from "
-            f"{model.cfg.sample_from}, clamped to [0, 1]).\n")
+    cfg = model0.cfg
+    train_s = over_seeds([r["train_seconds"] for r in per_seed])
+    return (f"### Digits, {steps} CD steps (configs/ebm_digits.yaml), {SEEDS} seeds\n\n"
+            f"Fréchet digits distance of 500 samples to the test split, one model per training "
+            f"seed (the spread covers training and sampling): **{fmt_spread(fd_stats)}**, median "
+            f"[min, max] over seeds (the metric's floor, test vs train split: {floor:.3f}). The "
+            f"median of each run's last 3 logged evaluations (500 samples each, during "
+            f"training): {fmt_spread(tail_stats)}. Per seed: "
+            + ", ".join(f"{r['fd']:.2f}" for r in per_seed)
+            + f". Training took {train_s['median']:.0f} s per seed (median); negatives by "
+            f"`{cfg.sampler}` (step {cfg.step_size:g}, noise {cfg.noise_scale:g}). "
+            f"`ebm_samples_digits.png`: 64 samples of the seed-0 model ({cfg.sample_steps} steps "
+            f"from {cfg.sample_from}, clamped to [0, 1]).\n")
 
 
 def run(out_dir: Path, quick: bool = False) -> str:
@@ -206,8 +298,8 @@ def run(out_dir: Path, quick: bool = False) -> str:
     digits_text = _digits(out_dir, quick)
     best = min(runs, key=lambda n: runs[n]["headline_grid_kl"]["median"])
     finite = all(math.isfinite(r["headline_grid_kl"]["median"]) for r in runs.values())
-    summary = (f"Lowest headline KL: {best} ({fmt_spread(runs[best]['headline_grid_kl'])}). "
-               if finite else "")
+    summary = (f"Lowest headline KL on 8 Gaussians: {best} "
+               f"({fmt_spread(runs[best]['headline_grid_kl'])}). " if finite else "")
     return ("## Energy-based models (contrastive divergence)\n\n"
             "The EBM p(x) = exp(f(x))/Z is trained by contrastive divergence; the negatives are "
             "drawn by the sampler core's kernels with the EBM as target (8 Gaussians: persistent "

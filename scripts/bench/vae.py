@@ -7,6 +7,14 @@ records the test ELBO and IWAE-100 (nats per image, Bernoulli likelihood on
 digits binarized at 0.5) and the Fréchet digits distance of 1000 samples
 (decoder means) to the binarized test split. The metric's floor, the distance
 from 1000 train images to the same test split, is reported beside it.
+
+Headline: each trained model is sampled with ``SAMPLE_SEEDS`` generators
+(1000 samples each) and its final FD reported as the median over them with
+the range; the test ELBO likewise over as many evaluation seeds (the
+encoder's draws). One training run per model (``TRAIN_SEEDS``): five
+training seeds of both models cost about five times this section's time,
+more than a shared two-core machine gives it, so the spread covers sampling
+and evaluation, not training.
 Writes ``vae.json``, ``vae_curves.png``, ``vae_samples.png`` and
 ``vae_recon.png`` into ``out_dir`` and returns the Markdown section.
 """
@@ -17,6 +25,8 @@ import json
 import os
 from pathlib import Path
 
+import sys
+
 import torch
 
 from diffusion_course.data import DataConfig, load_dataset
@@ -25,8 +35,14 @@ from diffusion_course.train import load_config, train
 from diffusion_course.atomic import atomic_write_text
 from diffusion_course.train.sample import image_grid
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _headline import fmt_spread, over_seeds  # noqa: E402
+
 ROOT = Path(__file__).resolve().parents[2]
 RUNS = {"VAE": "configs/vae_digits.yaml", "HVAE": "configs/hvae_digits.yaml"}
+SAMPLE_SEEDS = 5  # headline statistics need at least five
+TRAIN_SEEDS = 1  # see the module docstring
 
 
 def _train_all(quick: bool) -> dict:
@@ -40,6 +56,29 @@ def _train_all(quick: bool) -> dict:
         out[label] = {"config": str(path), "records": result.records, "model": result.model,
                       "cfg": cfg}
     return out
+
+
+def _headline(runs: dict, n_fd: int) -> dict:
+    """FD and test ELBO of each final model over ``SAMPLE_SEEDS`` sampling / evaluation seeds."""
+    from diffusion_course.train.loop import evaluate_model
+
+    _, test_x = load_dataset(DataConfig(name="digits", binarize=True))
+    models = {}
+    for label, run in runs.items():
+        model = run["model"].eval()
+        fds, elbos = [], []
+        for seed in range(SAMPLE_SEEDS):
+            with torch.no_grad():
+                x = model.sample(n_fd, torch.Generator().manual_seed(100 + seed))
+            fds.append(frechet_digits_distance(x, test_x))
+            elbos.append(evaluate_model(model, test_x, run["cfg"].train.eval_batch_size,
+                                        1000 + seed)["elbo"])
+            print(f"  vae {label} sampling seed {seed}: FD {fds[-1]:.2f}, ELBO {elbos[-1]:.2f}",
+                  flush=True)
+        models[label] = {"fd": over_seeds(fds), "elbo": over_seeds(elbos)}
+    return {"what": (f"median [min, max] over {SAMPLE_SEEDS} sampling seeds of {n_fd} samples "
+                     f"(FD) and {SAMPLE_SEEDS} evaluation seeds (ELBO) of one trained model each"),
+            "sample_seeds": SAMPLE_SEEDS, "train_seeds": TRAIN_SEEDS, "models": models}
 
 
 def _floor(n: int) -> float:
@@ -109,7 +148,8 @@ def run(out_dir: Path, quick: bool = False) -> str:
     floor = _floor(n_fd)
     _, meta = load_classifier()
     _figures(runs, floor, out_dir)
-    summary = {"likelihood": "Bernoulli on digits binarized at 0.5, nats per image",
+    headline = _headline(runs, n_fd)
+    summary = {"headline": headline, "likelihood": "Bernoulli on digits binarized at 0.5, nats per image",
                "fd_samples": n_fd, "fd_floor": floor,
                "classifier_test_accuracy": meta["test_accuracy"], "quick": quick,
                "runs": {k: {"config": v["config"], "records": v["records"]}
@@ -123,6 +163,7 @@ def report(summary: dict, cfgs: dict) -> str:
     n_fd, floor = summary["fd_samples"], summary["fd_floor"]
     meta = {"test_accuracy": summary["classifier_test_accuracy"]}
     rows, notes = [], []
+    head = summary.get("headline")
     for label, r in summary["runs"].items():
         recs = r["records"][1:]
         last = recs[-1]
@@ -130,7 +171,10 @@ def report(summary: dict, cfgs: dict) -> str:
         peak = max(recs, key=lambda x: x["elbo"])
         kl = ", ".join(f"{last[k]:.2f}" for k in sorted(last) if k.startswith("kl"))
         au = ", ".join(str(int(last[k])) for k in sorted(last) if k.startswith("active"))
-        rows.append(f"| {label} | {last['step']} | {last['wall_time']:.1f} | {last['elbo']:.2f} "
+        h = head["models"][label] if head else None
+        rows.append(f"| {label} | {last['step']} | {last['wall_time']:.1f} | "
+                    f"{fmt_spread(h['elbo'], 2) if h else 'n/a'} | "
+                    f"{fmt_spread(h['fd'], 2) if h else 'n/a'} | {last['elbo']:.2f} "
                     f"| {peak['elbo']:.2f} (step {peak['step']}) | {last['iwae100']:.2f} "
                     f"| {last['iwae100'] - last['elbo']:.2f} | {kl} | {au} | {last['fd']:.2f} "
                     f"| {best:.2f} |")
@@ -155,10 +199,18 @@ def report(summary: dict, cfgs: dict) -> str:
         f"{h.kl_warmup_steps} steps, free bits {h.free_bits} nats per layer. Both: Adam, lr "
         f"{cfgs['VAE'].train.lr}, batch {cfgs['VAE'].train.batch_size}.",
         "",
-        "| model | steps | train time (s) | test ELBO | best test ELBO | test IWAE-100 | "
-        "IWAE-100 - ELBO | KL per layer | active units per layer | FD (final) | FD (best) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| model | steps | train time (s) | test ELBO, final model | FD, final model | "
+        "test ELBO (logged) | best test ELBO | test IWAE-100 | "
+        "IWAE-100 - ELBO | KL per layer | active units per layer | FD (logged, final) | "
+        "FD (logged, best) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
         *rows,
+        "",
+        (f"Headline columns (test ELBO and FD of the final model): {head['what']}; the spread "
+         "therefore says how much a figure moves with the sampling and evaluation noise of one "
+         "model, not how much it moves between training runs (not measured here). The other "
+         "columns are the training loop's last (and best) logged evaluation, one draw each."
+         if head else "The FD and ELBO columns are single evaluations."),
         "",
         *([f"The test ELBO peaks before training ends ({'; '.join(notes)}) while IWAE-100 "
            "keeps rising: the gap "
