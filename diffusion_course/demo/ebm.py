@@ -7,6 +7,10 @@ samples the model with two kernels of the sampler core, ULA and MALA (ULA has
 no accept/reject step, so no acceptance is shown for it). The relative
 importance exp(f(x) - f(x')) of a mode centre against the origin needs no
 partition function.
+
+A short run is not shown as a result: when the learned density misses a mode
+(``missed_modes``) or the sampling chains on the model have not mixed (split
+R-hat above 1.01), the figure is stamped and the page says so.
 """
 
 from __future__ import annotations
@@ -17,15 +21,49 @@ from pathlib import Path
 import torch
 
 from ..data import toy_density
-from ..metrics import density_grid
+from ..metrics import density_grid, grid_mode_mass
 from ..samplers import MALA, ULA
-from .plotting import figure
+from ..samplers.diagnostics import rhat
+from .plotting import figure, not_converged
 from .results import ChapterResult, Measure
 from .trained import trained_model
 
-__all__ = ["chapter"]
+__all__ = ["chapter", "missed_modes", "short_run_problems"]
 
 _CONFIG = Path(__file__).resolve().parents[2] / "configs" / "ebm_toy2d.yaml"
+RHAT_MAX = 1.01  # split R-hat above this: the chains have not mixed (Vehtari et al. 2021)
+HELD = 0.75  # a mode is held when the model keeps this share of its true mass near its centre
+
+
+def missed_modes(grid: torch.Tensor, box) -> tuple[int, float]:
+    """Modes of 8 Gaussians that a learned grid density misses, and its mass near the modes.
+
+    ``grid``: ``(r, r)`` cell probabilities over ``box`` (``density_grid``). Per
+    mode, the mass within two standard deviations of its centre, where the true
+    density holds (1 - e^-2)/8; the mode is missed when the model keeps less
+    than ``HELD`` of that (a ring through the centres keeps 0.63 of it).
+    Returns ``(missed, mass in all 8 disks)``; the truth's disk mass is 1 - e^-2.
+    """
+    truth = toy_density("eight_gaussians")
+    mass = grid_mode_mass(grid, truth.centers(dtype=torch.float64), 2 * truth.std, box)
+    target = (1 - math.exp(-2.0)) / 8
+    return int((mass < HELD * target).sum()), float(mass.sum())
+
+
+def short_run_problems(grid: torch.Tensor, box, rhats: dict[str, float]) -> list[str]:
+    """Why this run is not a converged result: missed modes, unmixed chains (may be empty).
+
+    ``rhats``: kernel name -> the largest split R-hat of its chains on the model.
+    """
+    problems = []
+    missed, disk = missed_modes(grid, box)
+    if missed:
+        problems.append(f"the learned density holds {8 - missed} of 8 modes (mass within 2 sd of "
+                        f"the centres {disk:.2f}, true {1 - math.exp(-2.0):.2f})")
+    for name, value in rhats.items():
+        if not value <= RHAT_MAX:  # NaN counts as unmixed
+            problems.append(f"{name} chains on the model unmixed (R-hat {value:.2f} > {RHAT_MAX})")
+    return problems
 
 
 def chapter(ctx) -> ChapterResult:
@@ -43,19 +81,23 @@ def chapter(ctx) -> ChapterResult:
     box = model.grid_box
     true = density_grid(lambda x: toy_density("eight_gaussians").log_prob(x).double(), box, 100)
     fig, axes = figure(5, width=2.9, height=3.1)
-    for ax, (title, grid) in zip(axes[:2], [("true density", true),
-                                            ("learned exp(f)", model.density_grid(100))]):
+    learned = model.density_grid(100)
+    for ax, (title, grid) in zip(axes[:2], [("true density", true), ("learned exp(f)", learned)]):
         ax.imshow(grid.T.numpy(), origin="lower", extent=box)
         ax.set(title=title, xlabel="x1", ylabel="x2")
     g = torch.Generator().manual_seed(0)
     numbers = t.numbers + [Measure("grid KL(true ‖ model) at the start", first["grid_kl"]),
                            Measure(f"grid KL(true ‖ model) after {last['step']} CD steps",
                                    last["grid_kl"])]
+    rhats = {}
     for ax, kernel in zip(axes[2:4], [ULA(step_size=0.02), MALA(step_size=0.05)]):
         name = type(kernel).__name__
         with ctx.clock() as k:
-            res = model.sample_with(kernel, n=ctx.size(300, 1000), warmup=ctx.size(100, 300),
-                                    adapt=None, generator=g)
+            # the last half of the steps kept as draws, for R-hat
+            res = model.sample_with(kernel, n=ctx.size(300, 1000), warmup=ctx.size(50, 150),
+                                    num_samples=ctx.size(50, 150), adapt=None, generator=g)
+        rhats[name] = float(rhat(res.samples).max())
+        numbers.append(Measure(f"{name} chains on the model: largest split R-hat", rhats[name]))
         x = res.final_state.x.numpy()
         ax.scatter(x[:, 0], x[:, 1], s=1, alpha=0.5)
         ax.set(xlim=box[:2], ylim=box[2:], xlabel="x1", ylabel="x2")
@@ -81,6 +123,10 @@ def chapter(ctx) -> ChapterResult:
     ratio = model.relative_importance(centre, torch.zeros(1, 2)).item()
     numbers.append(Measure("relative importance p(mode centre) / p(origin) = exp(f(x) - f(x'))",
                            ratio))
+    missed, _ = missed_modes(learned, box)
+    numbers.append(Measure("modes of the 8 that the learned density holds", 8 - missed, "of 8"))
+    problems = short_run_problems(learned, box, rhats)
+    warnings = [not_converged(fig, "; ".join(problems))] if problems else []
     return ChapterResult(
         text=["An energy-based model is an unnormalized density exp(f_θ(x)): any network can be "
               "the energy, at the price of a partition function nobody can compute. Its gradient "
@@ -93,4 +139,4 @@ def chapter(ctx) -> ChapterResult:
         figures=[ctx.figure(fig, "ebm_density.png", "True and learned densities on 8 Gaussians, "
                             "samples of the learned model by ULA and MALA, and the grid KL "
                             "against training time.")],
-        numbers=numbers)
+        numbers=numbers, warnings=warnings)

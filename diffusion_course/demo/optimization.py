@@ -1,19 +1,50 @@
 """Report chapters of the course's optimization part: SGD, SGLD, Bayesian inference with
 SGD (course Sections 4.2-4.4), from the worked problems in ``diffusion_course.bayes``.
 
-The problems compute; this file shortens them to the budget and draws.
+The problems compute; this file shortens them to the budget and draws. The SGLD
+chapter does not show a short run as a result: when its chains have not mixed
+(split R-hat above 1.01) or its mode masses are off by more than their noise, the
+figure is stamped and the page says so (``mixture_problems``).
 """
 
 from __future__ import annotations
+
+import math
 
 import torch
 
 from ..bayes import linreg, mixture, wells
 from ..metrics import error_curve, grid_total_variation, histogram_grid
-from .plotting import figure, log_ticks
+from ..samplers.diagnostics import rhat
+from .plotting import figure, log_ticks, not_converged
 from .results import ChapterResult, Measure
 
-__all__ = ["sgd", "sgld", "bayes_sgd"]
+__all__ = ["sgd", "sgld", "bayes_sgd", "mixture_problems"]
+
+RHAT_MAX = 1.01  # split R-hat above this: the chains have not mixed (Vehtari et al. 2021)
+
+
+def mixture_problems(draws: torch.Tensor, exact_a: float) -> list[str]:
+    """Why an SGLD run on the two-mode mixture is not a converged result (may be empty).
+
+    ``draws``: ``(num_samples, chains, 2)`` kept iterates; ``exact_a``: the exact
+    mass of mode A (theta_2 > 0). Flags unmixed chains (largest split R-hat above
+    ``RHAT_MAX``), a mode that holds under 1% of the pooled draws, and a mode-A
+    mass more than three standard errors from the exact one, counting each chain
+    as one draw (chains switch modes rarely, so their draws are not independent).
+    """
+    problems = []
+    r = float(rhat(draws).max())
+    if not r <= RHAT_MAX:  # NaN counts as unmixed
+        problems.append(f"chains unmixed (R-hat {r:.2f} > {RHAT_MAX})")
+    mass_a = float((draws[..., 1] > 0).double().mean())
+    chains = draws.shape[1]
+    if min(mass_a, 1 - mass_a) < 0.01:
+        problems.append(f"a mode missed (mode-A mass {mass_a:.3f}, exact {exact_a:.3f})")
+    elif abs(mass_a - exact_a) > 3 * math.sqrt(exact_a * (1 - exact_a) / chains):
+        problems.append(f"mode-A mass {mass_a:.2f} against exact {exact_a:.2f}, beyond 3 standard "
+                        f"errors of {chains} chains")
+    return problems
 
 
 def sgd(ctx) -> ChapterResult:
@@ -86,21 +117,27 @@ def sgld(ctx) -> ChapterResult:
     log_ticks(axes[2], axis="y")
     axes[2].legend(fontsize=8)
     mass_a = float((pooled[:, 1] > 0).double().mean())
+    exact_a = mixture.mode_a_mass(probs)
     numbers = [Measure("final grid total variation", float(curve.error[-1]), "", c.seconds),
                Measure("mode-A mass, SGLD", mass_a),
-               Measure("mode-A mass, exact", mixture.mode_a_mass(probs))]
+               Measure("mode-A mass, exact", exact_a),
+               Measure(f"largest split R-hat of the {cfg.chains} chains", float(rhat(draws).max()))]
+    problems = mixture_problems(draws, exact_a)
+    warnings = [not_converged(fig, "; ".join(problems))] if problems else []
+    outcome = ("here both modes of Welling and Teh's mixture, in roughly their exact proportions."
+               if not problems else "that is the aim; this short run has not got there yet (see "
+               "the warning).")
     return ChapterResult(
         text=["Stochastic gradient Langevin dynamics adds Gaussian noise of variance η to a "
               "stochastic-gradient step of size η/2 on the negative log posterior. As the step "
               "shrinks, the injected noise dominates the minibatch noise and the iterates "
-              "sample the posterior instead of collapsing onto its mode: here both modes of "
-              "Welling and Teh's mixture, in roughly their exact proportions."],
+              "sample the posterior instead of collapsing onto its mode: " + outcome],
         equation=["θ_{k+1} = θ_k - (η/2) ∇L̃(θ_k) + √η ξ_k,   "
                   "L̃(θ) = -log p(θ) - (N/n) Σ_{i∈batch} log p(x_i | θ)"],
         figures=[ctx.figure(fig, "mixture.png", "The exact posterior of the two-mode mixture, the "
                             "SGLD histogram on the same cells, and its total variation against "
                             "time.")],
-        numbers=numbers)
+        numbers=numbers, warnings=warnings)
 
 
 def bayes_sgd(ctx) -> ChapterResult:
