@@ -39,6 +39,7 @@ def _load(name: str):
         return None
     spec = importlib.util.spec_from_file_location(f"bench_{name}", path)
     module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # importable by name, so worker processes can unpickle its functions
     spec.loader.exec_module(module)
     return module
 

@@ -5,8 +5,8 @@ mixtures (a 2-D ring of 8 modes; 16-D, 5 anisotropic modes with condition
 number 100 and weights 1:2:3:4:5), so the error is the sampler's alone. When
 diffusers is importable, its schedulers run beside ours on the same exact
 model. Part 2 trains DDPM and VDM briefly on digits and reports bits/dim and the
-shared digits Fréchet distance against sampling NFE, over ``DIGIT_SEEDS``
-training seeds.
+shared digits Fréchet distance against sampling NFE, over ``SAMPLE_SEEDS``
+sampling seeds of one training run per model.
 
 Part 1 is deterministic (fixed seeds for data, noise and projections), so a
 run may take it from an earlier run's JSON instead of recomputing it: set
@@ -222,19 +222,20 @@ def stress_cases(theirs, n: int) -> list[dict]:
 # Part 2: digits
 
 
-DIGIT_SEEDS = 5  # training seeds of each digits model; headline statistics need at least five
-# (sampler, NFEs) rows of the digits study; the costliest ones run on seed 0's model only
+SAMPLE_SEEDS = 5  # sampling seeds per row; headline statistics need at least five
+# (sampler, NFEs) rows of the digits study; the costliest ones run with sampling seed 0 only
 DIGIT_ROWS = (("dpmpp_2m", [5, 10, 20, 50]), ("ddim", [10, 50, 200]), ("ddpm", [50, 200, 1000]))
 SEED0_ONLY = {("ddim", 200), ("ddpm", 200), ("ddpm", 1000)}
 
 
 def digits_study(quick: bool) -> dict:
-    """Train DDPM and VDM on digits with ``DIGIT_SEEDS`` seeds; FD of 500 samples per row.
+    """Train DDPM and VDM on digits once each; FD of 500 samples per row and sampling seed.
 
-    Each seed trains its own model (``train.seed``) and samples with its own
-    generator, so a row's spread over seeds covers training and sampling. Rows
-    in ``SEED0_ONLY`` are sampled from seed 0's model alone (each costs more
-    than the rest of a seed's rows together).
+    One training run per model (training five seeds of both costs about half an
+    hour of a shared core), so a row's spread over ``SAMPLE_SEEDS`` sampling
+    seeds covers sampling and the metric's noise, not training. Rows in
+    ``SEED0_ONLY`` are sampled once (each costs more than the rest of a seed's
+    rows together).
     """
     from diffusion_course.data import DataConfig, load_dataset
     from diffusion_course.fid import frechet_digits_distance, frechet_floor
@@ -244,51 +245,38 @@ def digits_study(quick: bool) -> dict:
     steps = 100 if quick else 1000
     _, test = load_dataset(DataConfig(name="digits", pixel_range="signed"))
     unit_test = (test + 1) / 2
-    out = {"steps": steps, "seeds": DIGIT_SEEDS, "floor_fd": frechet_floor(), "models": {}}
+    out = {"steps": steps, "sample_seeds": SAMPLE_SEEDS, "training_runs": 1,
+           "floor_fd": frechet_floor(), "models": {}}
     runs_dir = ROOT / "runs" / ("bench-quick" if quick else "bench")
     for name in ("ddpm_digits", "vdm_digits"):
-        seeds = []
-        for seed in range(DIGIT_SEEDS):
-            cfg = load_config(ROOT / "configs" / f"{name}.yaml",
-                              [f"train.steps={steps}", "train.eval_every=250", "train.fid_samples=0",
-                               f"train.seed={seed}", f"out_dir={runs_dir / f'{name}-seed{seed}'}",
-                               "train.progress=false"])
-            start = time.perf_counter()
-            result = train(cfg, resume=True)
-            model = result.model.eval()
-            rows = []
-            for sampler, nfes in DIGIT_ROWS:
-                for nfe in nfes if not quick else nfes[:1]:
-                    if name.startswith("vdm") and (sampler, nfe) == ("ddpm", 1000):
-                        continue
-                    if seed and (sampler, nfe) in SEED0_ONLY:
-                        continue
+        cfg = load_config(ROOT / "configs" / f"{name}.yaml",
+                          [f"train.steps={steps}", "train.eval_every=250", "train.fid_samples=0",
+                           f"out_dir={runs_dir / name}", "train.progress=false"])
+        start, cpu = time.perf_counter(), time.process_time()
+        result = train(cfg, resume=True)
+        train_cpu = time.process_time() - cpu
+        model = result.model.eval()
+        rows = []
+        for sampler, nfes in DIGIT_ROWS:
+            for nfe in nfes if not quick else nfes[:1]:
+                if name.startswith("vdm") and (sampler, nfe) == ("ddpm", 1000):
+                    continue
+                fds, walls = [], []
+                for seed in range(1 if (sampler, nfe) in SEED0_ONLY else SAMPLE_SEEDS):
                     g = torch.Generator().manual_seed(5 + seed)
                     t0 = time.perf_counter()
                     with torch.no_grad():
                         x = model.sample(500, generator=g, nfe=nfe, sampler=sampler)
-                    wall = time.perf_counter() - t0
-                    fd = frechet_digits_distance(((x + 1) / 2).clamp(0, 1), unit_test)
-                    rows.append({"sampler": sampler, "nfe": nfe, "fd": fd, "wall_s": wall})
-            bpd = [r["bpd"] for r in result.records if r.get("bpd") is not None]
-            seeds.append({"seed": seed, "records": result.records, "sampling": rows,
-                          "final_bpd": bpd[-1] if bpd else None,
-                          "train_wall_s": result.records[-1].get("wall_time") if result.records else None,
-                          "total_s": time.perf_counter() - start})
-            print(f"  {name} seed {seed}: bpd {seeds[-1]['final_bpd']}, "
-                  + ", ".join(f"{r['sampler']}@{r['nfe']} {r['fd']:.2f}" for r in rows)
-                  + f" ({seeds[-1]['total_s']:.0f} s)", flush=True)
-        summary = []
-        for row in seeds[0]["sampling"]:
-            key = (row["sampler"], row["nfe"])
-            hits = [r for s in seeds for r in s["sampling"] if (r["sampler"], r["nfe"]) == key]
-            summary.append({"sampler": key[0], "nfe": key[1],
-                            "fd": over_seeds([r["fd"] for r in hits]),
-                            "wall_s": statistics.median(r["wall_s"] for r in hits)})
-        out["models"][name] = {
-            "seeds": seeds, "summary": summary,
-            "final_bpd": over_seeds([s["final_bpd"] for s in seeds]),
-            "train_wall_s": over_seeds([s["train_wall_s"] for s in seeds])}
+                    walls.append(time.perf_counter() - t0)
+                    fds.append(frechet_digits_distance(((x + 1) / 2).clamp(0, 1), unit_test))
+                rows.append({"sampler": sampler, "nfe": nfe, "fd_per_seed": fds,
+                             "fd": over_seeds(fds), "wall_s": statistics.median(walls)})
+                print(f"  {name} {sampler} nfe={nfe} FD {fmt_spread(rows[-1]['fd'], 2)}", flush=True)
+        bpd = [r["bpd"] for r in result.records if r.get("bpd") is not None]
+        out["models"][name] = {"records": result.records, "summary": rows,
+                               "final_bpd": bpd[-1] if bpd else None, "train_cpu_s": train_cpu,
+                               "train_wall_s": result.records[-1].get("wall_time"),
+                               "total_s": time.perf_counter() - start}
     return out
 
 
@@ -327,15 +315,12 @@ def _plot(exact: dict, digits: dict | None, out_dir: Path) -> list[str]:
     if digits:
         fig, axes = plt.subplots(1, 3, figsize=(15, 4))
         for color, (name, m) in zip(("C0", "C3"), digits["models"].items()):
-            for seed in m["seeds"]:
-                faint = {"alpha": 0.3, "lw": 0.8} if seed["seed"] else {"marker": "o", "ms": 3}
-                label = {"label": f"{name} (seed 0)"} if not seed["seed"] else {}
-                recs = [r for r in seed["records"] if r.get("bpd") is not None]
-                axes[0].plot([r["wall_time"] for r in recs], [r["bpd"] for r in recs],
-                             color=color, **faint, **label)
-                trecs = [r for r in seed["records"] if r.get("train_loss") is not None]
-                axes[1].plot([r["wall_time"] for r in trecs], [r["train_loss"] for r in trecs],
-                             color=color, **faint, **label)
+            recs = [r for r in m["records"] if r.get("bpd") is not None]
+            axes[0].plot([r["wall_time"] for r in recs], [r["bpd"] for r in recs], "-o", ms=3,
+                         color=color, label=name)
+            trecs = [r for r in m["records"] if r.get("train_loss") is not None]
+            axes[1].plot([r["wall_time"] for r in trecs], [r["train_loss"] for r in trecs], "-o",
+                         ms=3, color=color, label=name)
             for sampler, style in (("dpmpp_2m", "-o"), ("ddim", "--s"), ("ddpm", ":^")):
                 rows = [r for r in m["summary"] if r["sampler"] == sampler]
                 if rows:
@@ -351,7 +336,7 @@ def _plot(exact: dict, digits: dict | None, out_dir: Path) -> list[str]:
         axes[0].set(xlabel="wall time (s)", ylabel="test bits/dim", title="held-out bits/dim")
         axes[1].set(xlabel="wall time (s)", ylabel="training loss", title="training loss")
         axes[2].set(xlabel="NFE", ylabel="digits Fréchet distance",
-                    title="FD vs sampling NFE (median, min-max over seeds)")
+                    title="FD vs sampling NFE (median, min-max over sampling seeds)")
         for ax in axes:
             ax.legend(fontsize=7)
         fig.tight_layout()
@@ -432,21 +417,24 @@ def _markdown(exact: dict, digits: dict | None, files: list[str]) -> str:
               "noise-floor band in gray. Where a curve flattens onto the band the sampler is exact "
               "to the metric's resolution.", ""]
     if digits:
-        n = digits["seeds"]
-        lines += [f"**Digits** ({digits['steps']} training steps each on CPU, {n} training seeds "
-                  "per model; the Fréchet floor test-vs-train is "
+        n = digits["sample_seeds"]
+        lines += [f"**Digits** ({digits['steps']} training steps each on CPU, one training run per "
+                  "model; the Fréchet floor test-vs-train is "
                   f"{digits['floor_fd']:.2f}, computed with all 1438 train images while each model "
                   "row uses 500 samples against the gray [0, 1] test split, so values near or below "
-                  "the floor are ties). Every seed trains its own model and samples with its own "
-                  "generator, so the spread covers both; FD, bits/dim and times are the median "
-                  "[min, max] over seeds. Rows marked n = 1 (DDIM at 200 steps, DDPM at 200 and "
-                  "1000) were sampled from seed 0's model only, for time.", "",
+                  f"the floor are ties). FD: the median [min, max] over {n} sampling seeds of the "
+                  "same trained model, so the spread covers sampling and the metric's noise, not "
+                  "training (one training run of both models costs minutes of a shared core; five "
+                  "were more than this section's budget). Rows marked n = 1 (DDIM at 200 steps, "
+                  "DDPM at 200 and 1000) were sampled once, for time. Sampling time: the median "
+                  "over the seeds.", "",
                   "| model | final test bpd | training wall time (s) | sampler | NFE | FD | sampling time (s) |",
                   "|---|---|---|---|---|---|---|"]
         for name, m in digits["models"].items():
+            bpd = m["final_bpd"]
             for r in m["summary"]:
-                lines.append(f"| {name} | {fmt_spread(m['final_bpd'])} | "
-                             f"{m['train_wall_s']['median']:.0f} | {r['sampler']} | {r['nfe']} | "
+                lines.append(f"| {name} | {float('nan') if bpd is None else bpd:.3f} | "
+                             f"{m['train_wall_s']:.0f} | {r['sampler']} | {r['nfe']} | "
                              f"{_fd_cell(r['fd'])} | {r['wall_s']:.2f} |")
         lines += ["", _digits_reading(digits)]
         vae = ROOT / "benchmarks" / "vae.json"
@@ -471,18 +459,18 @@ def _markdown(exact: dict, digits: dict | None, files: list[str]) -> str:
         lines += ["", "`diffusion_digits.png`: left, held-out bits/dim (discretised decoder over "
                   "the 17 levels) against wall time; middle, training loss against wall time; "
                   "right, the digits Fréchet distance against sampling NFE for each sampler "
-                  "(median over seeds, bars min to max), with the test-vs-train floor dotted. "
-                  "The left and middle panels mark seed 0 and draw the other seeds faint.", ""]
+                  "(median over sampling seeds, bars min to max), with the test-vs-train floor "
+                  "dotted.", ""]
     return "\n".join(lines)
 
 
 def _fd_cell(s: dict) -> str:
     """``median [min, max] (n = k)``, or the single value of a seed-0-only row."""
-    return f"{s['median']:.2f} (n = 1, seed 0)" if s["n"] == 1 else fmt_spread(s, 2)
+    return f"{s['median']:.2f} (n = 1)" if s["n"] == 1 else fmt_spread(s, 2)
 
 
 def _digits_reading(digits: dict) -> str:
-    """One sentence per model: its best row by median FD, and how wide the seeds spread."""
+    """One sentence per model: its best row by median FD, and how wide the sampling seeds spread."""
     parts = []
     for name, m in digits["models"].items():
         rows = [r for r in m["summary"] if r["fd"]["n"] > 1]
@@ -492,7 +480,7 @@ def _digits_reading(digits: dict) -> str:
         widest = max(rows, key=lambda r: r["fd"]["max"] - r["fd"]["min"])
         parts.append(f"{name}: lowest median FD {best['fd']['median']:.2f} "
                      f"[{best['fd']['min']:.2f}, {best['fd']['max']:.2f}] with {best['sampler']} at "
-                     f"NFE {best['nfe']}; widest spread over seeds {widest['fd']['min']:.2f} to "
+                     f"NFE {best['nfe']}; widest spread over sampling seeds {widest['fd']['min']:.2f} to "
                      f"{widest['fd']['max']:.2f} ({widest['sampler']}, NFE {widest['nfe']})")
     floor = digits["floor_fd"]
     return ("Reading, over the rows with several seeds: " + "; ".join(parts)

@@ -12,11 +12,14 @@ second half of training), and the table reports the median over seeds with
 its range (``_headline.py``). Figures: the curves; the true density beside the
 learned ones; samples of each model.
 
-Part 2, digits: ``configs/ebm_digits.yaml`` through the same loop with
-``SEEDS`` training seeds; per seed the Fréchet digits distance
-(``diffusion_course.fid``) of 500 samples against the test split, reported as
-the median over seeds with its range, beside the metric's floor (test vs
-train split); a sample grid of seed 0.
+Part 2, digits: ``configs/ebm_digits.yaml`` through the same loop, one
+training run; the Fréchet digits distance (``diffusion_course.fid``) of 500
+samples against the test split for each of ``SEEDS`` sampling seeds, reported
+as the median with its range, beside the metric's floor (test vs train
+split); a sample grid.
+
+``DCOURSE_BENCH_WORKERS=N`` (N > 1) runs the 8-Gaussians trainings in N
+processes and the digits part in one more, beside them.
 
 Writes ``ebm_toy2d.json``, ``ebm_digits.json``, ``ebm_kl_vs_time.png``,
 ``ebm_density.png``, ``ebm_samples_toy2d.png``, ``ebm_samples_digits.png``.
@@ -85,34 +88,54 @@ def _run(config: str, overrides: list[str], tmp: str):
     return result, time.perf_counter() - start, sorted({str(w.message)[:120] for w in caught})
 
 
+def _toy_job(name: str, overrides: list[str], seed: int, steps: int) -> dict:
+    """One 8-Gaussians training run: its per-seed record (and for seed 0 what the figures need)."""
+    torch.set_num_threads(1)
+    with tempfile.TemporaryDirectory() as tmp:
+        result, seconds, notes = _run("ebm_toy2d.yaml", [f"train.steps={steps}",
+                                                         f"train.seed={seed}", *overrides], tmp)
+    records = result.records
+    grid = result.model.density_grid(180)
+    modes = _modes(grid)
+    out = {"seed": seed, "modes_held": modes["held"], "cpu_seconds": result.cpu_seconds,
+           "mode_disk_mass": modes["disk_mass"], "total_seconds": seconds, "warnings": notes,
+           "wall_time": [r["wall_time"] for r in records],
+           "step": [r["step"] for r in records],
+           "grid_kl": [r["grid_kl"] for r in records],
+           "grid_nll": [r["grid_nll"] for r in records],
+           "final_grid_kl": records[-1]["grid_kl"],
+           # the last TAIL evaluations of the second half of training
+           "tail_median_grid_kl": tail_median(
+               [r["grid_kl"] for r in records if r["step"] >= steps / 2], TAIL),
+           "seconds_per_step": records[-1]["wall_time"] / max(records[-1]["step"], 1)}
+    print(f"  ebm {name} seed {seed}: KL median of last {TAIL} evaluations "
+          f"{out['tail_median_grid_kl']:.3f}, final {out['final_grid_kl']:.3f}, "
+          f"modes held {modes['held']}/8, {seconds:.0f} s ({result.cpu_seconds:.0f} CPU s)",
+          flush=True)
+    figures = None
+    if seed == 0:
+        figures = {"grid": grid, "sample_steps": result.model.cfg.sample_steps,
+                   "samples": result.model.sample(1000, generator=torch.Generator().manual_seed(0))}
+    return {"record": out, "figures": figures}
+
+
 def _toy(out_dir: Path, quick: bool) -> tuple[str, dict]:
     steps = 150 if quick else 1500
-    runs, models = {}, {}
+    jobs = [(name, overrides, seed, steps) for name, overrides in SAMPLERS.items()
+            for seed in range(SEEDS)]
+    workers = int(os.environ.get("DCOURSE_BENCH_WORKERS", "1"))
+    if workers > 1:  # independent runs; each worker process uses one thread
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(workers) as pool:
+            done = list(pool.map(_toy_job, *zip(*jobs)))
+    else:
+        done = [_toy_job(*job) for job in jobs]
+    runs, figures = {}, {}
     for name, overrides in SAMPLERS.items():
-        per_seed = []
-        for seed in range(SEEDS):
-            with tempfile.TemporaryDirectory() as tmp:
-                result, seconds, notes = _run("ebm_toy2d.yaml", [f"train.steps={steps}",
-                                                                 f"train.seed={seed}", *overrides], tmp)
-            records = result.records
-            modes = _modes(result.model.density_grid(180))
-            per_seed.append({"seed": seed, "modes_held": modes["held"],
-                             "cpu_seconds": result.cpu_seconds,
-                             "mode_disk_mass": modes["disk_mass"], "total_seconds": seconds, "warnings": notes,
-                             "wall_time": [r["wall_time"] for r in records],
-                             "step": [r["step"] for r in records],
-                             "grid_kl": [r["grid_kl"] for r in records],
-                             "grid_nll": [r["grid_nll"] for r in records],
-                             "final_grid_kl": records[-1]["grid_kl"],
-                             # the last TAIL evaluations of the second half of training
-                             "tail_median_grid_kl": tail_median(
-                                 [r["grid_kl"] for r in records if r["step"] >= steps / 2], TAIL),
-                             "seconds_per_step": records[-1]["wall_time"] / max(records[-1]["step"], 1)})
-            print(f"  ebm {name} seed {seed}: KL median of last {TAIL} evaluations "
-                  f"{per_seed[-1]['tail_median_grid_kl']:.3f}, final {records[-1]['grid_kl']:.3f}, "
-                  f"modes held {modes['held']}/8, {seconds:.0f} s", flush=True)
-            if seed == 0:
-                models[name] = result.model
+        mine = [d for job, d in zip(jobs, done) if job[0] == name]
+        per_seed = [d["record"] for d in mine]
+        figures[name] = mine[0]["figures"]
         first = per_seed[0]
         runs[name] = {"overrides": overrides, "seeds": per_seed,
                       "headline_grid_kl": over_seeds([r["tail_median_grid_kl"] for r in per_seed]),
@@ -148,7 +171,7 @@ def _toy(out_dir: Path, quick: bool) -> tuple[str, dict]:
 
     box = (-4.0, 4.0, -4.0, 4.0)
     true = density_grid(lambda x: toy_density("eight_gaussians").log_prob(x).double(), box, 180)
-    panels = [("true", true)] + [(n, m.density_grid(180)) for n, m in models.items()]
+    panels = [("true", true)] + [(n, f["grid"]) for n, f in figures.items()]
     fig, axes = plt.subplots(1, len(panels), figsize=(3.0 * len(panels), 3.4), layout="constrained")
     for ax, (name, grid) in zip(axes, panels):
         ax.imshow(grid.T.numpy(), origin="lower", extent=box, cmap="viridis")  # [ix, iy] -> rows y
@@ -160,15 +183,15 @@ def _toy(out_dir: Path, quick: bool) -> tuple[str, dict]:
         ax.set_yticks([])
     atomic_save_figure(fig, out_dir / "ebm_density.png", dpi=100)
 
-    fig, axes = plt.subplots(1, len(models), figsize=(3.0 * len(models), 3.4), layout="constrained")
-    for ax, (name, model) in zip(axes, models.items()):
-        x = model.sample(1000, generator=torch.Generator().manual_seed(0)).numpy()
+    fig, axes = plt.subplots(1, len(figures), figsize=(3.0 * len(figures), 3.4), layout="constrained")
+    for ax, (name, fig_data) in zip(axes, figures.items()):
+        x = fig_data["samples"].numpy()
         ax.scatter(x[:, 0], x[:, 1], s=1, alpha=0.5)
         ax.set_xlim(-4, 4)
         ax.set_ylim(-4, 4)
         ax.set_aspect("equal")
         ax.set(xlabel="x1", ylabel="x2")
-        ax.set_title(f"{name}:\n{model.cfg.sample_steps} steps from noise", fontsize=9)
+        ax.set_title(f"{name}:\n{fig_data['sample_steps']} steps from noise", fontsize=9)
     atomic_save_figure(fig, out_dir / "ebm_samples_toy2d.png", dpi=100)
 
     rows = "\n".join(
@@ -240,27 +263,27 @@ def _digits(out_dir: Path, quick: bool) -> str:
 
     steps = 100 if quick else 2000
     _, test = load_dataset(DataConfig(name="digits"))
-    per_seed, model0, samples0 = [], None, None
+    # one training run (2000 steps cost minutes on a shared core); the spread is over sampling
+    with tempfile.TemporaryDirectory() as tmp:
+        result, seconds, notes = _run("ebm_digits.yaml", [f"train.steps={steps}"], tmp)
+    model0 = result.model
+    curve = [(r["wall_time"], r.get("fd")) for r in result.records]
+    per_seed, samples0 = [], None
     for seed in range(SEEDS):
-        with tempfile.TemporaryDirectory() as tmp:
-            result, seconds, notes = _run("ebm_digits.yaml", [f"train.steps={steps}",
-                                                               f"train.seed={seed}"], tmp)
-        samples = result.model.sample(500, generator=torch.Generator().manual_seed(1))
-        fd = frechet_digits_distance(samples, test)
-        curve = [(r["wall_time"], r.get("fd")) for r in result.records]
-        per_seed.append({"seed": seed, "fd": fd, "total_seconds": seconds,
-                         "train_seconds": result.records[-1]["wall_time"],
-                         "tail_median_fd": tail_median([f for _, f in curve], 3),
-                         "fd_vs_wall_time": curve, "warnings": notes})
-        print(f"  ebm digits seed {seed}: FD {fd:.3f}, {seconds:.0f} s", flush=True)
+        samples = model0.sample(500, generator=torch.Generator().manual_seed(1 + seed))
+        per_seed.append({"sampling_seed": seed, "fd": frechet_digits_distance(samples, test)})
+        print(f"  ebm digits sampling seed {seed}: FD {per_seed[-1]['fd']:.3f}", flush=True)
         if seed == 0:
-            model0, samples0 = result.model, samples
+            samples0 = samples
     floor = frechet_floor()
     fd_stats = over_seeds([r["fd"] for r in per_seed])
-    tail_stats = over_seeds([r["tail_median_fd"] for r in per_seed])
+    tail_fd = tail_median([f for _, f in curve], 3)
     atomic_write_text(out_dir / "ebm_digits.json", json.dumps(
-        {"steps": steps, "seeds": SEEDS, "fd": fd_stats, "tail_median_fd": tail_stats,
-         "fd_floor": floor, "runs": per_seed}, indent=1))
+        {"steps": steps, "sampling_seeds": SEEDS, "training_runs": 1, "fd": fd_stats,
+         "tail_median_logged_fd": tail_fd, "fd_floor": floor, "sampling": per_seed,
+         "total_seconds": seconds, "cpu_seconds": result.cpu_seconds,
+         "train_seconds": result.records[-1]["wall_time"], "fd_vs_wall_time": curve,
+         "warnings": notes}, indent=1))
 
     import matplotlib
 
@@ -271,21 +294,22 @@ def _digits(out_dir: Path, quick: bool) -> str:
     fig, ax = plt.subplots(figsize=(4, 4))
     ax.imshow(grid[0].numpy(), cmap="gray", vmin=0, vmax=1, interpolation="nearest")
     ax.axis("off")
-    ax.set_title(f"EBM digits (seed 0), FD {per_seed[0]['fd']:.2f} (floor {floor:.2f})", fontsize=9)
+    ax.set_title(f"EBM digits (sampling seed 0), FD {per_seed[0]['fd']:.2f} (floor {floor:.2f})",
+                 fontsize=9)
     fig.tight_layout()
     atomic_save_figure(fig, out_dir / "ebm_samples_digits.png", dpi=100)
     cfg = model0.cfg
-    train_s = over_seeds([r["train_seconds"] for r in per_seed])
-    return (f"### Digits, {steps} CD steps (configs/ebm_digits.yaml), {SEEDS} seeds\n\n"
-            f"Fréchet digits distance of 500 samples to the test split, one model per training "
-            f"seed (the spread covers training and sampling): **{fmt_spread(fd_stats)}**, median "
-            f"[min, max] over seeds (the metric's floor, test vs train split: {floor:.3f}). The "
-            f"median of each run's last 3 logged evaluations (500 samples each, during "
-            f"training): {fmt_spread(tail_stats)}. Per seed: "
+    return (f"### Digits, {steps} CD steps (configs/ebm_digits.yaml), {SEEDS} sampling seeds\n\n"
+            f"Fréchet digits distance of 500 samples to the test split: "
+            f"**{fmt_spread(fd_stats)}**, median [min, max] over {SEEDS} sampling seeds of one "
+            "trained model (the spread covers sampling and the metric's noise, not training: "
+            f"one training run costs {result.records[-1]['wall_time']:.0f} s here, five more than "
+            "this section's budget on a shared machine). Per sampling seed: "
             + ", ".join(f"{r['fd']:.2f}" for r in per_seed)
-            + f". Training took {train_s['median']:.0f} s per seed (median); negatives by "
-            f"`{cfg.sampler}` (step {cfg.step_size:g}, noise {cfg.noise_scale:g}). "
-            f"`ebm_samples_digits.png`: 64 samples of the seed-0 model ({cfg.sample_steps} steps "
+            + f". The metric's floor, test vs train split: {floor:.3f}. The median of the run's "
+            f"last 3 logged evaluations (500 samples each, during training): {tail_fd:.3f}. "
+            f"Negatives by `{cfg.sampler}` (step {cfg.step_size:g}, noise {cfg.noise_scale:g}). "
+            f"`ebm_samples_digits.png`: 64 samples of sampling seed 0 ({cfg.sample_steps} steps "
             f"from {cfg.sample_from}, clamped to [0, 1]).\n")
 
 
@@ -294,8 +318,16 @@ def run(out_dir: Path, quick: bool = False) -> str:
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "1")))
-    toy_text, runs = _toy(out_dir, quick)
-    digits_text = _digits(out_dir, quick)
+    if int(os.environ.get("DCOURSE_BENCH_WORKERS", "1")) > 1:  # digits beside the toy runs
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(1) as side:
+            digits = side.submit(_digits, out_dir, quick)
+            toy_text, runs = _toy(out_dir, quick)
+            digits_text = digits.result()
+    else:
+        toy_text, runs = _toy(out_dir, quick)
+        digits_text = _digits(out_dir, quick)
     best = min(runs, key=lambda n: runs[n]["headline_grid_kl"]["median"])
     finite = all(math.isfinite(r["headline_grid_kl"]["median"]) for r in runs.values())
     summary = (f"Lowest headline KL on 8 Gaussians: {best} "
