@@ -12,13 +12,15 @@ of the saved sections, so one section can be re-run alone.
 Only full runs write to the committed ``benchmarks/``: a ``--quick`` run goes
 to a scratch folder (``runs/bench-quick/`` unless ``--out`` names another) and
 never overwrites committed results. A section that runs for a while prints a
-line every ``--heartbeat`` seconds, so a long run is never silent.
+line every ``--heartbeat`` seconds, so a long run is never silent, and every
+section ends with the machine's load average at its start and end.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib.util
+import os
 import sys
 import threading
 import time
@@ -56,6 +58,12 @@ def assemble(folder: Path = BENCH) -> Path:
     out = folder / "BENCHMARKS.md"
     out.write_text("\n".join(parts))
     return out
+
+
+def load_line(start: float, end: float) -> str:
+    """The sentence every section ends with: the machine's load while it ran."""
+    return (f"Load average (1 min) on this {os.cpu_count()}-core machine: {start:.1f} when the "
+            f"section started, {end:.1f} when it ended.\n")
 
 
 def _heartbeat(name: str, every: float) -> threading.Event:
@@ -101,13 +109,13 @@ def main(argv: list[str] | None = None) -> int:
             print(f"[bench] {name}: no section in this build, skipped")
             continue
         print(f"[bench] {name} ... (into {out})", flush=True)
-        start = time.perf_counter()
+        start, load = time.perf_counter(), os.getloadavg()[0]
         done = _heartbeat(name, args.heartbeat)
         try:
             text = module.run(out, quick=args.quick)
         finally:
             done.set()
-        (out / f"{name}.md").write_text(text.strip() + "\n")
+        (out / f"{name}.md").write_text(text.strip() + "\n\n" + load_line(load, os.getloadavg()[0]))
         print(f"[bench] {name} done in {time.perf_counter() - start:.0f} s", flush=True)
     print(f"[bench] wrote {assemble(out)}")
     return 0

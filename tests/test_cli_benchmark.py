@@ -40,6 +40,8 @@ def test_quick_run_goes_to_the_scratch_folder(tmp_path, monkeypatch, capsys):
         assert (tmp_path / "bench-quick" / name).is_file(), name
     out = capsys.readouterr().out
     assert "[bench] sgld done in" in out
+    md = (tmp_path / "bench-quick" / "sgld.md").read_text()
+    assert md.startswith("## SGLD (quick)\n") and "Load average (1 min)" in md.splitlines()[-1]
     with pytest.raises(SystemExit):  # and it cannot be pointed at benchmarks/ either
         bench.main(["sgld", "--quick", "--out", str(bench.BENCH)])
 
