@@ -158,6 +158,16 @@ def run(out_dir: Path, quick: bool = False) -> str:
     return report(summary, {k: v["cfg"] for k, v in runs.items()})
 
 
+def _fd_reading(head: dict) -> str:
+    """Whether the sampling spread separates the two models' FD (one sentence)."""
+    v, h = head["models"]["VAE"]["fd"], head["models"]["HVAE"]["fd"]
+    if h["max"] < v["min"] or v["max"] < h["min"]:
+        better = "HVAE" if h["max"] < v["min"] else "VAE"
+        return f"On FD the {better} is lower on every sampling seed."
+    return (f"On FD the ranges overlap (VAE {v['min']:.2f} to {v['max']:.2f}, HVAE {h['min']:.2f} to "
+            f"{h['max']:.2f}), so a single draw of samples from each model cannot rank the two.")
+
+
 def report(summary: dict, cfgs: dict) -> str:
     """The Markdown section from ``vae.json``'s content and the run configs."""
     n_fd, floor = summary["fd_samples"], summary["fd_floor"]
@@ -209,8 +219,8 @@ def report(summary: dict, cfgs: dict) -> str:
         (f"Headline columns (test ELBO and FD of the final model): {head['what']}; the spread "
          "therefore says how much a figure moves with the sampling and evaluation noise of one "
          "model, not how much it moves between training runs (not measured here). The other "
-         "columns are the training loop's last (and best) logged evaluation, one draw each."
-         if head else "The FD and ELBO columns are single evaluations."),
+         "columns are the training loop's last (and best) logged evaluation, one draw each. "
+         + _fd_reading(head) if head else "The FD and ELBO columns are single evaluations."),
         "",
         *([f"The test ELBO peaks before training ends ({'; '.join(notes)}) while IWAE-100 "
            "keeps rising: the gap "
