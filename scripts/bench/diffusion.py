@@ -223,7 +223,8 @@ def stress_cases(theirs, n: int) -> list[dict]:
 
 
 SAMPLE_SEEDS = 5  # sampling seeds per row; headline statistics need at least five
-# (sampler, NFEs) rows of the digits study; the costliest ones run with sampling seed 0 only
+# (sampler, NFEs) rows of the digits study; each costs about NFE x 0.13 CPU s per sampling seed,
+# so the rows in SEED0_ONLY (more than the rest of a seed's rows together) run once
 DIGIT_ROWS = (("dpmpp_2m", [5, 10, 20, 50]), ("ddim", [10, 50, 200]), ("ddpm", [50, 200, 1000]))
 SEED0_ONLY = {("ddim", 200), ("ddpm", 200), ("ddpm", 1000)}
 
@@ -234,8 +235,7 @@ def digits_study(quick: bool) -> dict:
     One training run per model (training five seeds of both costs about half an
     hour of a shared core), so a row's spread over ``SAMPLE_SEEDS`` sampling
     seeds covers sampling and the metric's noise, not training. Rows in
-    ``SEED0_ONLY`` are sampled once (each costs more than the rest of a seed's
-    rows together).
+    ``SEED0_ONLY`` are sampled once.
     """
     from diffusion_course.data import DataConfig, load_dataset
     from diffusion_course.fid import frechet_digits_distance, frechet_floor
