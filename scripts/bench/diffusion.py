@@ -5,7 +5,13 @@ mixtures (a 2-D ring of 8 modes; 16-D, 5 anisotropic modes with condition
 number 100 and weights 1:2:3:4:5), so the error is the sampler's alone. When
 diffusers is importable, its schedulers run beside ours on the same exact
 model. Part 2 trains DDPM and VDM briefly on digits and reports bits/dim and the
-shared digits Fréchet distance against sampling NFE.
+shared digits Fréchet distance against sampling NFE, over ``SAMPLE_SEEDS``
+sampling seeds of one training run per model.
+
+Part 1 is deterministic (fixed seeds for data, noise and projections), so a
+run may take it from an earlier run's JSON instead of recomputing it: set
+``DCOURSE_DIFFUSION_EXACT_FROM=benchmarks/diffusion.json``. The Markdown then
+says so, and its wall-time columns are that earlier run's.
 """
 
 from __future__ import annotations
@@ -13,6 +19,8 @@ from __future__ import annotations
 import json
 import math
 import os
+import statistics
+import sys
 import time
 from pathlib import Path
 
@@ -31,6 +39,10 @@ from diffusion_course.models.diffusion import (
     linear_schedule,
     ring_mixture,
 )
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _headline import fmt_spread, over_seeds  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 NFES = [5, 10, 20, 50, 100, 1000]
@@ -210,7 +222,21 @@ def stress_cases(theirs, n: int) -> list[dict]:
 # Part 2: digits
 
 
+SAMPLE_SEEDS = 5  # sampling seeds per row; headline statistics need at least five
+# (sampler, NFEs) rows of the digits study; each costs about NFE x 0.13 CPU s per sampling seed,
+# so the rows in SEED0_ONLY (more than the rest of a seed's rows together) run once
+DIGIT_ROWS = (("dpmpp_2m", [5, 10, 20, 50]), ("ddim", [10, 50, 200]), ("ddpm", [50, 200, 1000]))
+SEED0_ONLY = {("ddim", 200), ("ddpm", 200), ("ddpm", 1000)}
+
+
 def digits_study(quick: bool) -> dict:
+    """Train DDPM and VDM on digits once each; FD of 500 samples per row and sampling seed.
+
+    One training run per model (training five seeds of both costs about half an
+    hour of a shared core), so a row's spread over ``SAMPLE_SEEDS`` sampling
+    seeds covers sampling and the metric's noise, not training. Rows in
+    ``SEED0_ONLY`` are sampled once.
+    """
     from diffusion_course.data import DataConfig, load_dataset
     from diffusion_course.fid import frechet_digits_distance, frechet_floor
     from diffusion_course.train.config import load_config
@@ -219,28 +245,38 @@ def digits_study(quick: bool) -> dict:
     steps = 100 if quick else 1000
     _, test = load_dataset(DataConfig(name="digits", pixel_range="signed"))
     unit_test = (test + 1) / 2
-    out = {"steps": steps, "floor_fd": frechet_floor(), "models": {}}
+    out = {"steps": steps, "sample_seeds": SAMPLE_SEEDS, "training_runs": 1,
+           "floor_fd": frechet_floor(), "models": {}}
+    runs_dir = ROOT / "runs" / ("bench-quick" if quick else "bench")
     for name in ("ddpm_digits", "vdm_digits"):
         cfg = load_config(ROOT / "configs" / f"{name}.yaml",
                           [f"train.steps={steps}", "train.eval_every=250", "train.fid_samples=0",
-                           f"out_dir={ROOT / 'runs' / 'bench' / name}", "train.progress=false"])
-        start = time.perf_counter()
+                           f"out_dir={runs_dir / name}", "train.progress=false"])
+        start, cpu = time.perf_counter(), time.process_time()
         result = train(cfg, resume=True)
+        train_cpu = time.process_time() - cpu
         model = result.model.eval()
         rows = []
-        for sampler, nfes in (("dpmpp_2m", [5, 10, 20, 50]), ("ddim", [10, 50, 200]),
-                              ("ddpm", [50, 200] + ([1000] if name.startswith("ddpm") else []))):
+        for sampler, nfes in DIGIT_ROWS:
             for nfe in nfes if not quick else nfes[:1]:
-                g = torch.Generator().manual_seed(5)
-                t0 = time.perf_counter()
-                with torch.no_grad():
-                    x = model.sample(500, generator=g, nfe=nfe, sampler=sampler)
-                wall = time.perf_counter() - t0
-                fd = frechet_digits_distance(((x + 1) / 2).clamp(0, 1), unit_test)
-                rows.append({"sampler": sampler, "nfe": nfe, "fd": fd, "wall_s": wall})
-                print(f"  {name} {sampler} nfe={nfe} fd={fd:.2f}", flush=True)
-        out["models"][name] = {"records": result.records, "sampling": rows,
-                               "train_wall_s": time.perf_counter() - start}
+                if name.startswith("vdm") and (sampler, nfe) == ("ddpm", 1000):
+                    continue
+                fds, walls = [], []
+                for seed in range(1 if (sampler, nfe) in SEED0_ONLY else SAMPLE_SEEDS):
+                    g = torch.Generator().manual_seed(5 + seed)
+                    t0 = time.perf_counter()
+                    with torch.no_grad():
+                        x = model.sample(500, generator=g, nfe=nfe, sampler=sampler)
+                    walls.append(time.perf_counter() - t0)
+                    fds.append(frechet_digits_distance(((x + 1) / 2).clamp(0, 1), unit_test))
+                rows.append({"sampler": sampler, "nfe": nfe, "fd_per_seed": fds,
+                             "fd": over_seeds(fds), "wall_s": statistics.median(walls)})
+                print(f"  {name} {sampler} nfe={nfe} FD {fmt_spread(rows[-1]['fd'], 2)}", flush=True)
+        bpd = [r["bpd"] for r in result.records if r.get("bpd") is not None]
+        out["models"][name] = {"records": result.records, "summary": rows,
+                               "final_bpd": bpd[-1] if bpd else None, "train_cpu_s": train_cpu,
+                               "train_wall_s": result.records[-1].get("wall_time"),
+                               "total_s": time.perf_counter() - start}
     return out
 
 
@@ -278,21 +314,29 @@ def _plot(exact: dict, digits: dict | None, out_dir: Path) -> list[str]:
     files.append("diffusion_exact_nfe.png")
     if digits:
         fig, axes = plt.subplots(1, 3, figsize=(15, 4))
-        for name, m in digits["models"].items():
+        for color, (name, m) in zip(("C0", "C3"), digits["models"].items()):
             recs = [r for r in m["records"] if r.get("bpd") is not None]
-            wall = [r.get("wall_time", r.get("wall", r.get("time", 0.0))) for r in recs]
-            axes[0].plot(wall, [r["bpd"] for r in recs], "-o", label=name)
+            axes[0].plot([r["wall_time"] for r in recs], [r["bpd"] for r in recs], "-o", ms=3,
+                         color=color, label=name)
             trecs = [r for r in m["records"] if r.get("train_loss") is not None]
-            axes[1].plot([r.get("wall_time", r.get("wall", r.get("time", 0.0))) for r in trecs],
-                         [r["train_loss"] for r in trecs], "-o", label=name)
-            for sampler in ("dpmpp_2m", "ddim", "ddpm"):
-                pts = [(r["nfe"], r["fd"]) for r in m["sampling"] if r["sampler"] == sampler]
-                if pts:
-                    axes[2].loglog(*zip(*pts), "-o", label=f"{name} {sampler}")
+            axes[1].plot([r["wall_time"] for r in trecs], [r["train_loss"] for r in trecs], "-o",
+                         ms=3, color=color, label=name)
+            for sampler, style in (("dpmpp_2m", "-o"), ("ddim", "--s"), ("ddpm", ":^")):
+                rows = [r for r in m["summary"] if r["sampler"] == sampler]
+                if rows:
+                    nfe = [r["nfe"] for r in rows]
+                    med = [r["fd"]["median"] for r in rows]
+                    err = [[r["fd"]["median"] - r["fd"]["min"] for r in rows],
+                           [r["fd"]["max"] - r["fd"]["median"] for r in rows]]
+                    axes[2].errorbar(nfe, med, yerr=err, fmt=style, color=color, ms=4, capsize=3,
+                                     label=f"{name} {sampler}")
+        axes[2].set_xscale("log")
+        axes[2].set_yscale("log")
         axes[2].axhline(digits["floor_fd"], color="gray", ls=":", label="floor (test vs train)")
         axes[0].set(xlabel="wall time (s)", ylabel="test bits/dim", title="held-out bits/dim")
         axes[1].set(xlabel="wall time (s)", ylabel="training loss", title="training loss")
-        axes[2].set(xlabel="NFE", ylabel="digits Fréchet distance", title="FD vs sampling NFE")
+        axes[2].set(xlabel="NFE", ylabel="digits Fréchet distance",
+                    title="FD vs sampling NFE (median, min-max over sampling seeds)")
         for ax in axes:
             ax.legend(fontsize=7)
         fig.tight_layout()
@@ -311,7 +355,10 @@ def _markdown(exact: dict, digits: dict | None, files: list[str]) -> str:
     lines += ["Exact eps-model of two Gaussian mixtures (samples per set: " +
               ", ".join(f"{k} {v}" for k, v in exact["n"].items()) + "; sliced W2 with "
               "256 fixed projections; mode TV = total variation between assigned and true mode "
-              "weights). diffusers: " + (exact["diffusers"] or "not installed, its rows absent") + ".",
+              "weights). diffusers: " + (exact["diffusers"] or "not installed, its rows absent") + "."
+              + (" This part is deterministic (fixed seeds) and was taken from an earlier run's "
+                 f"`{Path(exact['reused_from']).name}` rather than recomputed; its wall times are "
+                 "that run's." if exact.get("reused_from") else ""),
               "", "Noise floors (two exact sample sets of the same size): " +
               "; ".join(f"{m}: SW2 {f['sw2_mean']:.3f} ± {f['sw2_sd']:.3f}, mode TV "
                         f"{f['mode_tv_mean']:.3f}" for m, f in exact["floors"].items()), ""]
@@ -370,36 +417,76 @@ def _markdown(exact: dict, digits: dict | None, files: list[str]) -> str:
               "noise-floor band in gray. Where a curve flattens onto the band the sampler is exact "
               "to the metric's resolution.", ""]
     if digits:
-        lines += [f"**Digits** ({digits['steps']} training steps each on CPU; the Fréchet floor "
-                  f"test-vs-train is {digits['floor_fd']:.2f}, computed with all 1438 train images while "
-                  "each model row uses 500 samples against the gray [0, 1] test split, so values "
-                  "near or below the floor are ties; one sampling seed per row)", "",
+        n = digits["sample_seeds"]
+        lines += [f"**Digits** ({digits['steps']} training steps each on CPU, one training run per "
+                  "model; the Fréchet floor test-vs-train is "
+                  f"{digits['floor_fd']:.2f}, computed with all 1438 train images while each model "
+                  "row uses 500 samples against the gray [0, 1] test split, so values near or below "
+                  f"the floor are ties). FD: the median [min, max] over {n} sampling seeds of the "
+                  "same trained model, so the spread covers sampling and the metric's noise, not "
+                  "training (one training run of both models costs minutes of a shared core; five "
+                  "were more than this section's budget). Rows marked n = 1 (DDIM at 200 steps, "
+                  "DDPM at 200 and 1000) were sampled once, for time. Sampling time: the median "
+                  "over the seeds.", "",
                   "| model | final test bpd | training wall time (s) | sampler | NFE | FD | sampling time (s) |",
                   "|---|---|---|---|---|---|---|"]
         for name, m in digits["models"].items():
-            bpd = [r["bpd"] for r in m["records"] if r.get("bpd") is not None]
-            wall = m["records"][-1].get("wall_time", float("nan")) if m["records"] else float("nan")
-            for r in m["sampling"]:
-                lines.append(f"| {name} | {bpd[-1] if bpd else float('nan'):.3f} | "
-                             f"{wall:.0f} | {r['sampler']} | {r['nfe']} | "
-                             f"{r['fd']:.2f} | {r['wall_s']:.2f} |")
+            bpd = m["final_bpd"]
+            for r in m["summary"]:
+                lines.append(f"| {name} | {float('nan') if bpd is None else bpd:.3f} | "
+                             f"{m['train_wall_s']:.0f} | {r['sampler']} | {r['nfe']} | "
+                             f"{_fd_cell(r['fd'])} | {r['wall_s']:.2f} |")
+        lines += ["", _digits_reading(digits)]
         vae = ROOT / "benchmarks" / "vae.json"
         if vae.exists():
             info = json.loads(vae.read_text())
+            head = info.get("headline")
             lines += ["", f"VAE section rows on the same Fréchet metric (its own protocol: "
                       f"{info.get('fd_samples')} samples against the *binarized* test split, floor "
                       f"{info.get('fd_floor', float('nan')):.2f}; Bernoulli likelihood, so no bits/dim "
-                      "comparable with the 17-level bound above):", "",
+                      "comparable with the 17-level bound above"
+                      + (f"; {head['what']}" if head else "") + "):", "",
                       "| model | final FD | final test ELBO (nats/image) |", "|---|---|---|"]
             for name, run in info.get("runs", {}).items():
+                if head and name in head["models"]:
+                    h = head["models"][name]
+                    lines.append(f"| {name} | {fmt_spread(h['fd'], 2)} | {fmt_spread(h['elbo'], 2)} |")
+                    continue
                 recs = [r for r in run.get("records", []) if r.get("fd") is not None]
                 if recs:
-                    lines.append(f"| {name} | {recs[-1]['fd']:.2f} | {recs[-1].get('elbo', float('nan')):.2f} |")
+                    lines.append(f"| {name} | {recs[-1]['fd']:.2f} (one run) | "
+                                 f"{recs[-1].get('elbo', float('nan')):.2f} |")
         lines += ["", "`diffusion_digits.png`: left, held-out bits/dim (discretised decoder over "
                   "the 17 levels) against wall time; middle, training loss against wall time; "
-                  "right, the digits Fréchet distance against sampling NFE for each sampler, with "
-                  "the test-vs-train floor dotted.", ""]
+                  "right, the digits Fréchet distance against sampling NFE for each sampler "
+                  "(median over sampling seeds, bars min to max), with the test-vs-train floor "
+                  "dotted.", ""]
     return "\n".join(lines)
+
+
+def _fd_cell(s: dict) -> str:
+    """``median [min, max] (n = k)``, or the single value of a seed-0-only row."""
+    return f"{s['median']:.2f} (n = 1)" if s["n"] == 1 else fmt_spread(s, 2)
+
+
+def _digits_reading(digits: dict) -> str:
+    """One sentence per model: its best row by median FD, and how wide the sampling seeds spread."""
+    parts = []
+    for name, m in digits["models"].items():
+        rows = [r for r in m["summary"] if r["fd"]["n"] > 1]
+        if not rows:
+            continue
+        best = min(rows, key=lambda r: r["fd"]["median"])
+        widest = max(rows, key=lambda r: r["fd"]["max"] - r["fd"]["min"])
+        parts.append(f"{name}: lowest median FD {best['fd']['median']:.2f} "
+                     f"[{best['fd']['min']:.2f}, {best['fd']['max']:.2f}] with {best['sampler']} at "
+                     f"NFE {best['nfe']}; widest spread over sampling seeds {widest['fd']['min']:.2f} to "
+                     f"{widest['fd']['max']:.2f} ({widest['sampler']}, NFE {widest['nfe']})")
+    floor = digits["floor_fd"]
+    return ("Reading, over the rows with several seeds: " + "; ".join(parts)
+            + f". Rows whose range straddles another's are not told apart at this size; the "
+            f"floor ({floor:.2f}) is the distance of real train images, so a median near it is "
+            "as good as the metric can tell.")
 
 
 def crosscheck() -> str:
@@ -425,7 +512,15 @@ def run(out_dir: Path, quick: bool = False) -> str:
     torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "1")))
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    exact = exact_study(quick)
+    reuse = os.environ.get("DCOURSE_DIFFUSION_EXACT_FROM")
+    if reuse:
+        path = Path(reuse)
+        if not path.is_file():
+            raise FileNotFoundError(f"DCOURSE_DIFFUSION_EXACT_FROM: no file {path}")
+        exact = json.loads(path.read_text())["exact"]
+        exact["reused_from"] = exact.get("reused_from") or str(path)
+    else:
+        exact = exact_study(quick)
     digits = digits_study(quick)
     check = crosscheck()
     files = _plot(exact, digits, out_dir)
