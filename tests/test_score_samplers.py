@@ -12,12 +12,12 @@ import pytest
 import torch
 
 from diffusion_course.metrics import sliced_wasserstein2
-from diffusion_course.models.diffusion import (ExactMixtureModel, ddim_sample, ddpm_sample,
-                                               ring_mixture)
+from diffusion_course.models.diffusion import (ExactMixtureModel, anisotropic_mixture,
+                                               ddim_sample, ddpm_sample, ring_mixture)
 from diffusion_course.models.score import (SubVPSDE, VESDE, VPSDE, ancestral_sample,
                                            annealed_langevin_sample, pc_sample, pf_ode_sample,
                                            reverse_diffusion_sample, reverse_sde_sample,
-                                           sigma_max_from_data)
+                                           sigma_max_from_data, ve_prior_kl, ve_sigma_max)
 
 RING = ring_mixture()
 N = 1500
@@ -230,3 +230,58 @@ def test_snr_step_keeps_the_drift_to_noise_ratio():
     assert float(snr_step_size(torch.zeros(3, 2), torch.ones(3, 2), 0.16)) == 0.0
     with pytest.raises(ValueError, match="snr"):
         snr_step_size(s, z, -0.1)
+
+
+# ---------------------------------------------------------------------------
+# The VE prior on data far from the origin (the 16-D anisotropic mixture)
+
+
+ANISO = anisotropic_mixture()
+N16 = 2000
+REF16 = ANISO.sample(N16, torch.Generator().manual_seed(7))
+PROJ16 = lambda a: sliced_wasserstein2(a, REF16, 128, torch.Generator().manual_seed(99))
+FLOOR16 = torch.tensor([PROJ16(ANISO.sample(N16, torch.Generator().manual_seed(1000 + k)))
+                        for k in range(10)])
+
+
+def _mean_chi2(x):
+    # n (xbar - m)^T C^-1 (xbar - m) ~ chi^2_16 for exact draws: mean 16, sd 5.7.
+    d = x.mean(0) - ANISO.mean
+    return float(N16 * d @ torch.linalg.solve(ANISO.cov, d))
+
+
+@pytest.mark.parametrize("sigma_rule,at_floor", [(ve_sigma_max, True), (sigma_max_from_data, False)],
+                         ids=["prior-kl", "pairwise-only"])
+def test_ve_pf_ode_reaches_the_floor_in_16d_when_the_prior_fits(sigma_rule, at_floor):
+    # The mixture's mean lies |m| = 7 from the origin. With sigma_max = the largest
+    # pairwise distance (24.6) the prior N(0, sigma_max^2 I) misses p_1 by 0.046 nats,
+    # which the deterministic flow carries to the samples: their mean is off by ~1 and
+    # SW2 sits far above the floor whatever the NFE. ve_sigma_max (KL <= 1e-4) fixes it.
+    sde = VESDE(0.01, sigma_rule(ANISO.sample(5000, torch.Generator().manual_seed(1))))
+    x_T = sde.prior_sample((N16, 16), torch.Generator().manual_seed(2), dtype=torch.float64)
+    x = pf_ode_sample(ExactMixtureModel(ANISO, sde), sde, x_T, 60, method="euler",
+                      coordinates="ddim")
+    err, chi2 = PROJ16(x), _mean_chi2(x)
+    limit = float(FLOOR16.mean() + 4 * FLOOR16.std())
+    if at_floor:
+        assert err < limit and chi2 < 16 + 5 * 5.7, (err, limit, chi2)
+    else:
+        assert err > limit and chi2 > 16 + 5 * 5.7, (err, limit, chi2)
+
+
+def test_ve_prior_kl_is_the_gaussian_closed_form_and_sets_sigma_max():
+    # Gaussian data N(m, diag(l)): p_1 = N(m, diag(l) + s^2 I), so the KL to N(0, s^2 I)
+    # is exactly the formula; n = 200000 draws give it to ~1 %.
+    g = torch.Generator().manual_seed(0)
+    m, l = torch.tensor([3.0, -4.0, 0.0]), torch.tensor([4.0, 1.0, 0.25])
+    x = (m + l.sqrt() * torch.randn(200000, 3, generator=g, dtype=torch.float64))
+    s = 10.0
+    exact = 0.5 * (25 / s ** 2 + float((l / s ** 2 - torch.log1p(l / s ** 2)).sum()))
+    assert math.isclose(ve_prior_kl(x, s), exact, rel_tol=0.01)
+    sigma = ve_sigma_max(x[:4000], kl=1e-3)
+    assert math.isclose(ve_prior_kl(x[:4000], sigma), 1e-3, rel_tol=1e-4)
+    # Centred data: the pairwise distance already fits, and is returned unchanged.
+    c = x[:4000] - x[:4000].mean(0)
+    assert ve_sigma_max(c, kl=1e-2) == sigma_max_from_data(c)
+    with pytest.raises(ValueError, match="kl"):
+        ve_sigma_max(x, kl=0)

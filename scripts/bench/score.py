@@ -38,7 +38,7 @@ from diffusion_course.models.diffusion import (ExactMixtureModel, anisotropic_mi
                                                linear_schedule, ring_mixture)
 from diffusion_course.models.diffusion.sampling import dpmpp_3m_sample, unipc_sample
 from diffusion_course.models.score import (VESDE, VPSDE, pc_sample, pf_ode_sample,
-                                           reverse_sde_sample, sigma_max_from_data)
+                                           reverse_sde_sample, ve_sigma_max)
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -165,7 +165,8 @@ def exact_study(quick: bool, n_override: int | None = None, seeds: int | None = 
         floor = torch.tensor([_sw2(mix.sample(n, torch.Generator().manual_seed(100 + k)), ref)
                               for k in range(repeats)])
         out["floors"][mname] = {"mean": float(floor.mean()), "sd": float(floor.std())}
-        smax = sigma_max_from_data(mix.sample(5000, torch.Generator().manual_seed(1)))
+        smax = ve_sigma_max(mix.sample(5000, torch.Generator().manual_seed(1)),
+                            generator=torch.Generator().manual_seed(2))
         sdes = [VPSDE(), VESDE(0.01, smax)]
         runs = []   # (name, nfe, sde, run(x_T, seed) -> x, evaluation counter or None)
         for sde in sdes:

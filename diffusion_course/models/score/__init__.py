@@ -15,7 +15,7 @@ from .likelihood import bits_per_dim, divergence, ode_log_likelihood
 from .losses import dsm_loss, sample_times, ssm_loss
 from .model import ScoreConfig, ScoreModel
 from .ncsn import (NoiseConditionalScore, annealed_langevin_sample, geometric_sigmas,
-                   sigma_max_from_data)
+                   sigma_max_from_data, ve_prior_kl, ve_sigma_max)
 from .ode import pf_ode_sample, pf_velocity
 from .sampling import (ScoreFn, ancestral_sample, pc_sample, reverse_diffusion_sample,
                        reverse_sde_sample, tweedie_x0)
@@ -26,7 +26,7 @@ __all__ = [
     "ScoreFn", "tweedie_x0", "reverse_sde_sample", "reverse_diffusion_sample",
     "ancestral_sample", "pc_sample", "pf_ode_sample", "pf_velocity",
     "divergence", "ode_log_likelihood", "bits_per_dim",
-    "sigma_max_from_data", "geometric_sigmas", "NoiseConditionalScore",
+    "sigma_max_from_data", "ve_prior_kl", "ve_sigma_max", "geometric_sigmas", "NoiseConditionalScore",
     "annealed_langevin_sample",
     "sample_times", "dsm_loss", "ssm_loss",
     "ScoreConfig", "ScoreModel",

@@ -9,6 +9,13 @@ level). Song & Ermon (2020, "Improved techniques") fix the ingredients:
 * Technique 1: ``sigma_1`` about the largest pairwise distance of the training
   data (``sigma_max_from_data``), so that the first level reaches every mode;
 * Technique 2: geometric levels (``geometric_sigmas``);
+* beyond Technique 1, which looks only at distances *between* data points, the
+  VE prior ``N(0, sigma_max^2 I)`` also has to match ``p_1``, the data blurred by
+  ``sigma_max``, whose mean is the data's mean: ``ve_prior_kl`` measures the
+  mismatch and ``ve_sigma_max`` raises ``sigma_max`` until it is below a bound.
+  A sampler that follows the probability-flow ODE carries this mismatch to its
+  samples unchanged (the map is a bijection, so the KL is invariant); the
+  reverse SDE shrinks it.
 * the final denoising step ``x + sigma_L^2 s(x, sigma_L)`` (Tweedie's formula),
   which removes the last level's noise (Sec. 3.3 and App. B).
 
@@ -32,7 +39,7 @@ from diffusion_course.samplers import AnnealedLangevin, noise_levels
 
 from .sampling import ScoreFn, check_nfe
 
-__all__ = ["sigma_max_from_data", "geometric_sigmas", "NoiseConditionalScore",
+__all__ = ["sigma_max_from_data", "ve_prior_kl", "ve_sigma_max", "geometric_sigmas", "NoiseConditionalScore",
            "annealed_langevin_sample"]
 
 
@@ -53,6 +60,58 @@ def sigma_max_from_data(x: torch.Tensor, max_points: int = 4096,
     for chunk in flat.split(1024):                       # O(chunk * n) memory
         best = max(best, float(torch.cdist(chunk, flat).max()))
     return best
+
+
+def ve_prior_kl(x: torch.Tensor, sigma_max: float) -> float:
+    """Gaussian part of ``KL(p_1 || N(0, sigma_max^2 I))`` for the VE SDE, in nats.
+
+    ``p_1`` is the data ``x (n, ...)`` convolved with ``N(0, sigma_max^2 I)``; with
+    the data's mean ``m`` and covariance eigenvalues ``l_i``, its moment-matched
+    Gaussian has KL to the prior
+
+        0.5 [ |m|^2 / s^2 + sum_i (l_i / s^2 - log(1 + l_i / s^2)) ],  s = sigma_max.
+
+    ``KL(p_1 || prior)`` is this plus ``KL(p_1 || its Gaussian)`` (the prior is
+    Gaussian), so the value is a lower bound; the mean term falls only as
+    ``1 / s^2`` and dominates for data not centred on the origin.
+    """
+    flat = x.reshape(x.shape[0], -1).double()
+    if flat.shape[0] < 2:
+        raise ValueError(f"x: need at least two points, got {flat.shape[0]}")
+    if not sigma_max > 0:
+        raise ValueError(f"sigma_max: must be > 0, got {sigma_max}")
+    mean = flat.mean(0)
+    centred = flat - mean
+    # Eigenvalues of the covariance from the (n, d) centred data: SVD of whichever is smaller.
+    lam = torch.linalg.svdvals(centred) ** 2 / (flat.shape[0] - 1)
+    r = lam / float(sigma_max) ** 2
+    return 0.5 * (float(mean @ mean) / float(sigma_max) ** 2 + float((r - torch.log1p(r)).sum()))
+
+
+def ve_sigma_max(x: torch.Tensor, kl: float = 1e-4, max_points: int = 4096,
+                 generator: torch.Generator | None = None) -> float:
+    """``sigma_max`` for a VE SDE on data ``x (n, ...)``: Technique 1, raised until the prior fits.
+
+    The larger of ``sigma_max_from_data(x)`` and the smallest ``sigma`` with
+    ``ve_prior_kl(x, sigma) <= kl`` (found by bisection in ``log sigma``; the KL falls
+    monotonically in ``sigma``). For data centred on the origin the pairwise
+    distance usually wins; for data whose mean is far from it (``|m| = 7`` in the
+    16-D benchmark mixture) the mean term ``|m|^2 / 2 sigma^2`` asks for much more.
+    """
+    if not kl > 0:
+        raise ValueError(f"kl: must be > 0, got {kl}")
+    lo = sigma_max_from_data(x, max_points, generator)
+    if ve_prior_kl(x, lo) <= kl:
+        return lo
+    hi = 2 * lo
+    while ve_prior_kl(x, hi) > kl:
+        lo, hi = hi, 2 * hi
+    for _ in range(60):
+        mid = math.sqrt(lo * hi)
+        lo, hi = (mid, hi) if ve_prior_kl(x, mid) > kl else (lo, mid)
+        if hi / lo < 1 + 1e-6:
+            break
+    return hi
 
 
 def geometric_sigmas(sigma_max: float, sigma_min: float, num: int) -> torch.Tensor:

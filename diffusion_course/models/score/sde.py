@@ -309,7 +309,9 @@ class VESDE(SDE):
 
     Args:
         sigma_min, sigma_max: ``0 < sigma_min < sigma_max`` (Song & Ermon 2020 take
-            ``sigma_max`` near the data's largest pairwise distance, ``ncsn.sigma_max_from_data``).
+            ``sigma_max`` near the data's largest pairwise distance, ``ncsn.sigma_max_from_data``;
+            for data far from the origin the prior ``N(0, sigma_max^2 I)`` needs more,
+            ``ncsn.ve_sigma_max``).
         t_min: smallest time visited by the samplers.
     """
 
