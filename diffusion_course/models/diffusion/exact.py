@@ -98,11 +98,35 @@ class GaussianMixture:
         stays finite.
         """
         x, alpha, sigma = _as64(x, alpha, sigma)
+        if x.shape[0] > 1 and bool((alpha == alpha[0]).all() and (sigma == sigma[0]).all()):
+            return self._score_one_time(x, float(alpha[0]), float(sigma[0]))
         log_comp, proj, variances = self._noised_terms(x, alpha, sigma)
         resp = torch.softmax(log_comp, dim=1)                                         # (B, K)
         scaled = proj / variances                                                     # (B, K, D)
         back = torch.einsum("bke,kde->bkd", scaled, self.evecs.to(x.device))          # U (.)
         return -(resp[:, :, None] * back).sum(1)
+
+    def _score_one_time(self, x: torch.Tensor, alpha: float, sigma: float) -> torch.Tensor:
+        """``noised_score`` when every row shares one ``(alpha, sigma)``: what samplers ask.
+
+        The variances are then ``(K, D)`` rather than ``(B, K, D)`` and both rotations
+        become one matrix product each over the stacked eigenvectors (3-4x faster
+        at B = 20,000 in 16-D); same arithmetic, float64 round-off apart.
+        """
+        K, D = self.num_modes, self.dim
+        if getattr(self, "_stacked", None) is None or self._stacked[0].device != x.device:
+            u = self.evecs.to(x.device)
+            u_cat = u.permute(1, 0, 2).reshape(D, K * D).contiguous()        # (D, K*E)
+            um = torch.einsum("kd,kde->ke", self.means.to(x.device), u).reshape(K * D)
+            self._stacked = (u_cat, um, torch.log(self.weights.to(x.device)),
+                             self.evals.to(x.device))
+        u_cat, um, log_w, evals = self._stacked
+        variances = alpha * alpha * evals + sigma * sigma                            # (K, D)
+        proj = torch.addmm(um * -alpha, x, u_cat).view(-1, K, D)                     # U^T (x - a m)
+        scaled = proj / variances
+        log_comp = -0.5 * (proj * scaled).sum(-1) + (log_w - 0.5 * torch.log(variances).sum(-1))
+        resp = torch.softmax(log_comp, dim=1)                                        # (B, K)
+        return -((resp[:, :, None] * scaled).view(-1, K * D) @ u_cat.T)
 
     def log_prob(self, x: torch.Tensor) -> torch.Tensor:
         """Data log-density ``(..., dim) -> (...)``, float64."""
