@@ -8,12 +8,14 @@ So every deterministic solve from any start (|x| = 1e4 included) has an exact an
 """
 
 import math
+import re
 
 import pytest
 import torch
 
-from diffusion_course.models.diffusion import ExactMixtureModel, GaussianMixture
-from diffusion_course.models.parameterisation import NonFiniteModelError
+from diffusion_course.models.diffusion import (ExactMixtureModel, GaussianMixture, cosine_schedule,
+                                               heun_sample)
+from diffusion_course.models.parameterisation import NonFiniteModelError, NonFiniteStateError
 from diffusion_course.models.score import (VESDE, VPSDE, ancestral_sample, bits_per_dim,
                                            ode_log_likelihood, pc_sample, pf_ode_sample,
                                            reverse_diffusion_sample, reverse_sde_sample)
@@ -120,3 +122,68 @@ def test_likelihood_is_finite_at_far_points_and_with_one_probe():
                        divergence_method="rademacher", probes=1,
                        generator=torch.Generator().manual_seed(7))
     assert math.isfinite(out["bpd"]) and math.isfinite(out["bpd_se"])
+
+
+# ---------------------------------------------------------------------------
+# Schedules whose float32 / float16 arithmetic overflows: finite, or a named error
+
+
+def _finite_or_named(run, dtype):
+    """The run's samples (finite, in ``dtype``), or None when it stopped with a named overflow."""
+    try:
+        x = run()
+    except NonFiniteStateError as err:
+        assert re.search(r"^x: .* at step \d+, t = [\d.e+-]+ .*" + str(dtype).split(".")[1], str(err)), err
+        return None
+    assert x.dtype == dtype and torch.all(torch.isfinite(x))
+    return x
+
+
+@pytest.mark.parametrize("prediction", ["eps", "x0", "score"])
+def test_float32_vp_sde_to_beta_0999_is_finite_or_a_named_overflow(prediction):
+    # beta_max / N = 0.999: alpha(1) = 1e-109 does not exist in float32, so the samplers
+    # that work in x / alpha (DDIM coordinates, the VP ancestral step) must stop with a
+    # named error (NonFiniteStateError, naming step, t and dtype); the rest return finite
+    # samples, and the PF-ODE in t lands on N(m, s^2 I).
+    sde = VPSDE(0.1, 999.0)
+    model = ExactMixtureModel(GAUSS, sde, prediction=prediction)
+    x_T = sde.prior_sample((400, 2), torch.Generator().manual_seed(5), dtype=torch.float32)
+    kw = {"prediction": prediction}
+    g = lambda: torch.Generator().manual_seed(6)
+    runs = {
+        "em": lambda: reverse_sde_sample(model, sde, x_T, 50, generator=g(), **kw),
+        "rd": lambda: reverse_diffusion_sample(model, sde, x_T, 50, generator=g(), **kw),
+        "anc": lambda: ancestral_sample(model, sde, x_T, 50, generator=g(), **kw),
+        "pc": lambda: pc_sample(model, sde, x_T, 50, generator=g(), **kw),
+        "euler_t": lambda: pf_ode_sample(model, sde, x_T, 50, method="euler", **kw),
+        "euler_ddim": lambda: pf_ode_sample(model, sde, x_T, 50, method="euler", coordinates="ddim", **kw),
+        "heun_ddim": lambda: pf_ode_sample(model, sde, x_T, 51, method="heun", coordinates="ddim", **kw),
+        "rk45": lambda: pf_ode_sample(model, sde, x_T, 4000, method="rk45", **kw),
+    }
+    out = {name: _finite_or_named(run, torch.float32) for name, run in runs.items()}
+    assert {k for k, v in out.items() if v is None} == {"anc", "euler_ddim", "heun_ddim"}, out.keys()
+    for name in ("euler_t", "rk45"):
+        x = out[name].double()
+        # Mean to 10 standard errors plus 0.1 of Euler's bias; variance within 25 %.
+        assert float((x.mean(0) - M[0]).abs().max()) < 10 * math.sqrt(S2 / 400) + 0.1, name
+        assert abs(float(x.var(0).mean()) / S2 - 1) < 0.25, name
+
+
+@pytest.mark.parametrize("dtype", [torch.float16, torch.bfloat16])
+def test_low_precision_heun_on_the_cosine_schedule_is_finite(dtype):
+    # Cosine schedule: sigma/alpha reaches ~2e4 at t = T - 1, so Heun's x / alpha passes
+    # float16's 65504 (it used to stop at x_T); the state is now float32 and the result
+    # finite at every NFE, on N(m, s^2 I) at an even NFE >= 10 (an odd NFE corrects the
+    # first, huge interval and overshoots, as in float64).
+    sched = cosine_schedule()
+    model = ExactMixtureModel(GAUSS, sched)
+    x_T = torch.randn(400, 2, generator=torch.Generator().manual_seed(7)).to(dtype)
+    for nfe in (5, 10, 50):
+        x = _finite_or_named(lambda: heun_sample(model, sched, x_T, nfe), dtype)
+        assert x is not None
+        if nfe >= 10:
+            assert float((x.double().mean(0) - M[0]).abs().max()) < 0.25, (nfe, x.double().mean(0))
+    # A start far out (|x| = 1e4 in float16, 1e36 in bfloat16) overflows on the way: named.
+    far = torch.full((4, 2), 1e4 if dtype == torch.float16 else 1e36, dtype=dtype)
+    with pytest.raises(FloatingPointError, match=r"^x(_T)?: "):
+        heun_sample(model, sched, far, 5)

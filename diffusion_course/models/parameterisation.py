@@ -25,7 +25,8 @@ from __future__ import annotations
 import torch
 
 __all__ = ["PREDICTIONS", "expand", "check_prediction", "to_x0_eps", "from_x0_eps", "convert",
-           "to_score", "score_to_eps", "eps_to_score", "NonFiniteModelError", "check_output"]
+           "to_score", "score_to_eps", "eps_to_score", "NonFiniteModelError", "check_output",
+           "NonFiniteStateError", "check_state"]
 
 PREDICTIONS = ("eps", "x0", "v", "score")
 
@@ -131,6 +132,29 @@ _HUGE = 1e38
 
 class NonFiniteModelError(FloatingPointError):
     """A model returned NaN, inf or a value of magnitude >= 1e38 inside a sampler."""
+
+
+class NonFiniteStateError(FloatingPointError):
+    """A sampler's own state became NaN or inf (its arithmetic overflowed the dtype)."""
+
+
+def check_state(x: torch.Tensor, step: int, t) -> torch.Tensor:
+    """Return ``x`` unchanged, or raise ``NonFiniteStateError`` naming ``step``, ``t`` and the dtype.
+
+    A sampler calls this on its state before each model evaluation: when the
+    state itself overflowed (``x / alpha`` near ``alpha = 0`` in float32, a float16
+    trajectory past 65504), the error says so rather than blaming the model's
+    output on the garbage it was given.
+    """
+    if not bool(torch.isfinite(x).all()):
+        tval = t.reshape(-1)[0].item() if isinstance(t, torch.Tensor) else float(t)
+        bad = int((~torch.isfinite(x)).sum())
+        raise NonFiniteStateError(
+            f"x: the sampler's state is non-finite before the model call at step {step}, "
+            f"t = {tval:.6g} ({bad} of {x.numel()} entries, {x.dtype}): its arithmetic "
+            f"overflowed this dtype; run in float64 (float32 for float16), or pick a sampler "
+            f"that does not divide by alpha on this schedule")
+    return x
 
 
 def check_output(output: torch.Tensor, step: int, t) -> torch.Tensor:

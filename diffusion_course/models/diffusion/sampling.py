@@ -29,7 +29,9 @@ are computed in float64 from ``log alpha_bar`` and cast to ``x``'s dtype.
   evaluation the next step reuses (one evaluation per step).
 
 A model output that is NaN, inf or of magnitude >= 1e38 raises
-``NonFiniteModelError`` naming the step and ``t`` (``models.parameterisation``).
+``NonFiniteModelError`` naming the step and ``t``; a state that overflowed its
+dtype before a model call raises ``NonFiniteStateError`` (both in
+``models.parameterisation``, both ``FloatingPointError``).
 """
 
 from __future__ import annotations
@@ -39,7 +41,7 @@ from collections.abc import Callable
 
 import torch
 
-from diffusion_course.models.parameterisation import check_output
+from diffusion_course.models.parameterisation import check_output, check_state
 
 from .grids import time_grid
 from .process import posterior_coefficients, to_x0_eps
@@ -83,8 +85,10 @@ def _denoiser(model, grid: _Grid, prediction: str, clip):
     def denoise(x: torch.Tensor, i: int):
         alpha, sigma = grid.alpha[i], grid.sigma[i]
         t = grid.t(i, x)
-        # A model returning NaN, inf or >= 1e38 stops here, naming the step and t.
-        x0, eps = to_x0_eps(check_output(model(x, t), i, t), x, alpha, sigma, prediction)
+        # A state that overflowed, or a model returning NaN, inf or >= 1e38, stops here,
+        # naming the step and t.
+        x0, eps = to_x0_eps(check_output(model(check_state(x, i, t), t), i, t), x, alpha, sigma,
+                            prediction)
         if not bool(torch.isfinite(x0).all()):
             # eps -> x0 divides by alpha: on a schedule that reaches alpha ~ 0 (a linear
             # schedule to beta = 0.999 has alpha(T-1) ~ 1e-216) this overflows.
@@ -258,6 +262,8 @@ def heun_sample(model: Callable, schedule, x_T: torch.Tensor, nfe: int, *,
     Euler alone. The default spacing is ``"trailing"``: Karras et al.'s ``rho = 7``
     (``spacing="karras"``) crowds the grid near ``sigma_min``, where a trapezoidal
     correction across one huge interval overshoots badly below ~20 evaluations.
+    For float16/bfloat16 inputs the state ``x~`` is held in float32 (it exceeds
+    float16's range on the cosine schedule); the model sees ``x`` in the input's dtype.
 
     Args:
         x_T: ``(batch, ...)``.
@@ -268,14 +274,19 @@ def heun_sample(model: Callable, schedule, x_T: torch.Tensor, nfe: int, *,
     num = (nfe + 1) // 2 if nfe % 2 else nfe // 2 + 1
     grid, denoise = _set_up(model, schedule, num, spacing, prediction, clip_x0)
     s = [sig / a for sig, a in zip(grid.sigma, grid.alpha)]
-    xt = x_T / grid.alpha[0]                                      # x~ at point 0
+    # x~ = x / alpha reaches |x| / alpha(T-1) (~2e4 |x| on the cosine schedule): past
+    # float16's 65504. Half-precision inputs therefore keep x~ in float32; the model
+    # still sees x = alpha x~ in the input's dtype, and the result is cast back.
+    work = torch.promote_types(x_T.dtype, torch.float32) if x_T.is_floating_point() else x_T.dtype
+    xt = x_T.to(work) / grid.alpha[0]                             # x~ at point 0
     if not bool(torch.isfinite(xt).all()):
         raise FloatingPointError(
             f"x_T: Heun works in x / alpha, which overflows at t = {grid.times[0].item():g} "
-            f"(alpha = {grid.alpha[0]:.3g}, {x_T.dtype}); use dpmpp_2m or ddim on this schedule")
+            f"(alpha = {grid.alpha[0]:.3g}, {work}); use dpmpp_2m or ddim on this schedule")
     used = 0
     for i in range(grid.n):
-        x0, _ = denoise(grid.alpha[i] * xt, i)
+        x0, _ = denoise((grid.alpha[i] * xt).to(x_T.dtype), i)
+        x0 = x0.to(work)
         used += 1
         if i + 1 == grid.n:                                       # to the data: x~ = D
             xt = x0
@@ -283,13 +294,14 @@ def heun_sample(model: Callable, schedule, x_T: torch.Tensor, nfe: int, *,
             d = (xt - x0) / s[i]
             x_next = xt + (s[i + 1] - s[i]) * d
             if not (nfe % 2 == 0 and i == 0):                      # trapezoidal correction
-                x0_next, _ = denoise(grid.alpha[i + 1] * x_next, i + 1)
+                x0_next, _ = denoise((grid.alpha[i + 1] * x_next).to(x_T.dtype), i + 1)
+                x0_next = x0_next.to(work)
                 used += 1
                 d_next = (x_next - x0_next) / s[i + 1]
                 x_next = xt + (s[i + 1] - s[i]) * 0.5 * (d + d_next)
             xt = x_next
         _report(callback, i, grid, i, xt * grid.alpha[i + 1], x0, used)
-    return xt
+    return xt.to(x_T.dtype)
 
 
 @torch.no_grad()

@@ -33,7 +33,8 @@ from collections.abc import Callable
 
 import torch
 
-from diffusion_course.models.parameterisation import check_output, check_prediction, expand, to_score
+from diffusion_course.models.parameterisation import (check_output, check_prediction, check_state,
+                                                      expand, to_score)
 from diffusion_course.samplers.integrators import euler_maruyama_step
 from diffusion_course.samplers.rules import langevin_update, snr_step_size
 
@@ -67,7 +68,8 @@ class ScoreFn:
         sde: the SDE whose ``alpha(t)``, ``sigma(t)`` convert the output.
         prediction: what ``model`` returns (``models.parameterisation.PREDICTIONS``).
     Every output is checked (``check_output``): NaN, inf or >= 1e38 raises an error
-    naming the step and ``t``.
+    naming the step and ``t``; a non-finite input (the sampler's own overflow) raises
+    ``NonFiniteStateError`` first (``check_state``).
     """
 
     def __init__(self, model: Callable, sde, prediction: str = "eps"):
@@ -78,7 +80,7 @@ class ScoreFn:
     def __call__(self, x: torch.Tensor, t, step: int) -> torch.Tensor:
         t64 = torch.as_tensor(t, dtype=torch.float64)
         tb = torch.full((x.shape[0],), float(t64), dtype=x.dtype, device=x.device)
-        out = check_output(self.model(x, tb), step, t64)
+        out = check_output(self.model(check_state(x, step, t64), tb), step, t64)
         self.calls += 1
         score = to_score(out, x, self.sde.alpha(t64), self.sde.sigma(t64), self.prediction)
         return check_output(score, step, t64)
