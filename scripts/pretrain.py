@@ -69,7 +69,9 @@ def make(name: str, out: str) -> dict:
     value = pretrained.metric(name, model, resolved)
     key, how = pretrained.PRETRAINED[name]
     spread = sorted(pretrained.metric(name, model, resolved, seed) for seed in range(5))
+    value_se = pretrained.metric_se(name, model, resolved)
     meta = {"name": name, "metric": key, "value": value, "how": how,
+            **({} if value_se is None else {"value_se": value_se}),
             "seed_spread": {"seeds": 5, "min": spread[0], "median": spread[2], "max": spread[-1]},
             "steps": ckpt["step"],
             "seed": ckpt["config"]["train"]["seed"], "train_seconds": seconds,

@@ -38,6 +38,10 @@ def test_contract(cls, extra, shape):
                                              rel=1e-5)
     if len(shape) == 3:
         assert metrics["bpd"] == pytest.approx(metrics["nelbo"] / (64 * math.log(2)), rel=1e-6)
+        assert metrics["bpd_se"] == pytest.approx(metrics["nelbo_se"] / (64 * math.log(2)), rel=1e-6)
+    # The one-sample ELBO's standard error: sd over the batch / sqrt(B), from its mean square.
+    sd = math.sqrt((metrics["nelbo_sq"] - metrics["nelbo"] ** 2) * 16 / 15)
+    assert metrics["nelbo_se"] == pytest.approx(sd / 4, rel=1e-4) and metrics["nelbo_se"] > 0
     a = model.sample(5, generator=torch.Generator().manual_seed(1), nfe=4, sampler="ddim")
     b = model.sample(5, generator=torch.Generator().manual_seed(1), nfe=4, sampler="ddim")
     assert a.shape == (5, *shape) and torch.all(torch.isfinite(a)) and torch.equal(a, b)
@@ -94,3 +98,23 @@ def test_train_and_sample_through_the_shared_scripts(tmp_path):
     samples = torch.load(tmp_path / "s.pt")
     samples = samples["samples"] if isinstance(samples, dict) else samples
     assert samples.shape == (8, 2) and torch.all(torch.isfinite(samples))
+
+
+def test_evaluate_model_pools_the_standard_error_over_chunks():
+    # Fixed per-example values v: chunked means and mean squares must give the whole
+    # set's mean and sd / sqrt(n), whatever the chunk sizes.
+    from diffusion_course.train import evaluate_model
+
+    v = torch.linspace(-50.0, 130.0, 37, dtype=torch.float64) ** 1.0
+    v = v + 7 * torch.sin(torch.arange(37, dtype=torch.float64))
+
+    class Stub(torch.nn.Module):
+        def evaluate(self, chunk):
+            x = v[chunk.long()]
+            return {"nelbo": float(x.mean()), "nelbo_sq": float((x * x).mean()),
+                    "nelbo_se": -1.0, "other": 1.0}
+
+    out = evaluate_model(Stub(), torch.arange(37.0), batch_size=10)
+    assert out["nelbo"] == pytest.approx(float(v.mean()), rel=1e-12)
+    assert out["nelbo_se"] == pytest.approx(float(v.std() / math.sqrt(37)), rel=1e-9)
+    assert "nelbo_sq" not in out and out["other"] == 1.0

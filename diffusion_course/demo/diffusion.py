@@ -119,8 +119,10 @@ def _digits(ctx):
     from .plotting import log_ticks
 
     log_ticks(axes[2])
-    numbers = t.numbers + [Measure("test bits/dim at the end of training",
-                                   bpd[-1][1] if bpd else float("nan"), "bits/dim")]
+    last = next((r for r in reversed(t.records) if r.get("bpd") is not None), {})
+    shown = (f"{last['bpd']:.3g} ± {last['bpd_se']:.2g} (s.e.)" if last.get("bpd_se") is not None
+             else bpd[-1][1] if bpd else float("nan"))
+    numbers = t.numbers + [Measure("test bits/dim at the end of training", shown, "bits/dim")]
     return t.source, ctx.figure(fig, "ddpm_digits.png", "Fig. 9: the forward chain noising six test digits, "
                       "the reverse chain from noise to digits, and test bits/dim against "
                       "training time."), numbers

@@ -38,7 +38,8 @@ def trained_model(ctx, name: str, make_config) -> Trained:
                   "scripts/pretrain.py makes it again, dcourse demo --full retrains it here)")
         return Trained(model.eval(), meta["records"], meta["steps"], source,
                        [Measure(f"loading the shipped model {name}", "done", "", c.seconds),
-                        Measure(f"recorded {meta['how']}", meta["value"]),
+                        Measure(f"recorded {meta['how']}", meta["value"] if "value_se" not in meta
+                                else f"{meta['value']:.4g} ± {meta['value_se']:.2g} (s.e.)"),
                         Measure("the same over 5 evaluation seeds (min, median, max)",
                                 ", ".join(f"{meta['seed_spread'][k]:.4g}"
                                           for k in ("min", "median", "max")))])

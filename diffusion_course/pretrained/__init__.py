@@ -16,7 +16,7 @@ from pathlib import Path
 
 import torch
 
-__all__ = ["PRETRAINED", "names", "path", "load", "info", "metric"]
+__all__ = ["PRETRAINED", "names", "path", "load", "info", "metric", "metric_se"]
 
 HERE = Path(__file__).resolve().parent
 
@@ -76,3 +76,15 @@ def metric(name: str, model, cfg: dict, seed: int = 0) -> float:
 
     key = PRETRAINED[name][0]
     return float(evaluate_model(model, _held_out(cfg), seed=seed)[key])
+
+
+@torch.no_grad()
+def metric_se(name: str, model, cfg: dict, seed: int = 0) -> float | None:
+    """The standard error of ``metric(name, ...)`` over the held-out examples, where the
+    model reports one (``evaluate`` giving the metric's mean square, as the diffusion
+    models do for their one-sample ELBO); ``None`` otherwise."""
+    from ..train.loop import evaluate_model
+
+    key = PRETRAINED[name][0]
+    se = evaluate_model(model, _held_out(cfg), seed=seed).get(f"{key}_se")
+    return None if se is None else float(se)

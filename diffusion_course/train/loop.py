@@ -174,7 +174,10 @@ def evaluate_model(model: nn.Module, test: torch.Tensor, batch_size: int = 512,
     """Mean of ``model.evaluate`` over ``test`` in chunks, weighted by chunk size.
 
     The global generator is seeded with ``seed`` first, so the same weights
-    always give the same numbers. Returns ``{metric: float}``.
+    always give the same numbers. Returns ``{metric: float}``. A metric ``m``
+    reported with its per-example mean square ``m_sq`` gets its standard error
+    over the whole set, ``m_se = sqrt((mean(m^2) - mean(m)^2) / (n - 1))``, in
+    place of the chunks' own (``m_sq`` is not returned).
     """
     was_training = model.training
     model.eval()
@@ -184,7 +187,13 @@ def evaluate_model(model: nn.Module, test: torch.Tensor, batch_size: int = 512,
         for k, v in model.evaluate(chunk).items():
             sums[k] = sums.get(k, 0.0) + float(v) * len(chunk)
     model.train(was_training)
-    return {k: v / len(test) for k, v in sums.items()}
+    out = {k: v / len(test) for k, v in sums.items()}
+    n = len(test)
+    for key in [k for k in out if k.endswith("_sq") and k[:-3] in out]:
+        m = key[:-3]
+        var = max(out.pop(key) - out[m] ** 2, 0.0) * n / max(n - 1, 1)
+        out[f"{m}_se"] = math.sqrt(var / n) if n > 1 else float("nan")
+    return out
 
 
 def _evaluate(cfg: RunConfig, model, test, device, step) -> dict[str, float]:

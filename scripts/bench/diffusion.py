@@ -377,10 +377,14 @@ def _markdown(exact: dict, digits: dict | None, files: list[str]) -> str:
                   "| model | final test bpd | training wall time (s) | sampler | NFE | FD | sampling time (s) |",
                   "|---|---|---|---|---|---|---|"]
         for name, m in digits["models"].items():
-            bpd = [r["bpd"] for r in m["records"] if r.get("bpd") is not None]
+            bpd = [(r["bpd"], r.get("bpd_se")) for r in m["records"] if r.get("bpd") is not None]
             wall = m["records"][-1].get("wall_time", float("nan")) if m["records"] else float("nan")
+            # The held-out bpd is a one-sample ELBO per image: its standard error is shown
+            # beside it (runs recorded before it was kept show "(s.e. not recorded)").
+            shown = ("nan" if not bpd else f"{bpd[-1][0]:.3f} ± {bpd[-1][1]:.3f}" if bpd[-1][1] is not None
+                     else f"{bpd[-1][0]:.3f} (s.e. not recorded)")
             for r in m["sampling"]:
-                lines.append(f"| {name} | {bpd[-1] if bpd else float('nan'):.3f} | "
+                lines.append(f"| {name} | {shown} | "
                              f"{wall:.0f} | {r['sampler']} | {r['nfe']} | "
                              f"{r['fd']:.2f} | {r['wall_s']:.2f} |")
         vae = ROOT / "benchmarks" / "vae.json"

@@ -90,10 +90,22 @@ class DiffusionModel(nn.Module, abc.ABC):
 
     @torch.no_grad()
     def evaluate(self, batch: torch.Tensor) -> dict[str, float]:
-        """Held-out ELBO terms (nats per example) and, for discrete data, bits per dimension."""
-        out = {k: float(v.mean()) for k, v in self._terms(batch).items()}
+        """Held-out ELBO terms (nats per example) and, for discrete data, bits per dimension.
+
+        Each is a one-sample estimate per example (one ``t``, one noise draw), so
+        ``nelbo`` (and ``bpd``) come with their standard error over the batch,
+        ``nelbo_se`` (``bpd_se``) = sd / sqrt(B), and the mean square ``nelbo_sq``
+        (``bpd_sq``) from which ``train.evaluate_model`` pools the error over chunks.
+        """
+        terms = self._terms(batch)
+        out = {k: float(v.mean()) for k, v in terms.items()}
+        per = {"nelbo": terms["nelbo"].double()}
         if self.cfg.data_levels:
-            out["bpd"] = float(bits_per_dim(torch.tensor(out["nelbo"]), self.data_dim))
+            per["bpd"] = bits_per_dim(per["nelbo"], self.data_dim)
+            out["bpd"] = float(per["bpd"].mean())
+        for k, v in per.items():
+            out[f"{k}_sq"] = float((v * v).mean())
+            out[f"{k}_se"] = float(v.std() / math.sqrt(v.numel())) if v.numel() > 1 else float("nan")
         return out
 
     def _sampler_steps(self, name: str, nfe: int | None) -> int:
