@@ -431,9 +431,13 @@ def _markdown(exact: dict, digits: dict | None, files: list[str]) -> str:
                   "| model | final test bpd | training wall time (s) | sampler | NFE | FD | sampling time (s) |",
                   "|---|---|---|---|---|---|---|"]
         for name, m in digits["models"].items():
-            bpd = m["final_bpd"]
+            bpd = [(r["bpd"], r.get("bpd_se")) for r in m["records"] if r.get("bpd") is not None]
+            # The held-out bpd is a one-sample ELBO per image: its standard error is shown
+            # beside it (runs recorded before it was kept show "(s.e. not recorded)").
+            shown = ("nan" if not bpd else f"{bpd[-1][0]:.3f} ± {bpd[-1][1]:.3f}" if bpd[-1][1] is not None
+                     else f"{bpd[-1][0]:.3f} (s.e. not recorded)")
             for r in m["summary"]:
-                lines.append(f"| {name} | {float('nan') if bpd is None else bpd:.3f} | "
+                lines.append(f"| {name} | {shown} | "
                              f"{m['train_wall_s']:.0f} | {r['sampler']} | {r['nfe']} | "
                              f"{_fd_cell(r['fd'])} | {r['wall_s']:.2f} |")
         lines += ["", _digits_reading(digits)]
