@@ -157,7 +157,7 @@ def test_image_mean_matches_path_tracing_fast():
     than BDPT's sum (seen: b's error 1.4 % at 65k paths, the chains' own 1 %). Cells at 6 se,
     as for pssmlt: in 8 iterations the cells' errors still carry the bootstrap's, shared
     with b. The spheres scene is in the slow tier (its b needs ~1M paths, below)."""
-    opts = MCMCOptions(chains=2048, bootstrap=1 << 16)
+    opts = MCMCOptions(chains=2048, bootstrap=1 << 16, film_balance=False)
     res = render(scene_of("cornell_box"), "mmlt", spp=64, seed=seed(4), options=opts)
     _check_mean(res, REF["cornell_box"], k_cells=6.0, max_rel_se=0.03)
     assert res.stats.stuck_fraction < 0.05
@@ -199,6 +199,6 @@ def test_image_mean_long_run(name, max_rel_se, k_cells):
     the whole run, so that cell's mean is the bootstrap's estimate of it, whose error the
     chains' spread does not see (seen: z = -8.5 in one cell at 65k paths, the same at 8x
     the iterations, while BDPT's own cells agree with the reference)."""
-    opts = MCMCOptions(chains=8192, bootstrap=1 << 20)
+    opts = MCMCOptions(chains=8192, bootstrap=1 << 20, film_balance=False)
     res = render(scene_of(name, res=64), "mmlt", spp=256, seed=seed(5), options=opts)
     _check_mean(res, REF[name], k_cells=k_cells, max_rel_se=max_rel_se)

@@ -168,7 +168,7 @@ def test_b_against_the_long_reference():
 
 
 def test_pssmlt_image_mean_matches_path_tracing_fast():
-    opts = MCMCOptions(chains=2048, bootstrap=1 << 17)
+    opts = MCMCOptions(chains=2048, bootstrap=1 << 17, film_balance=False)
     res = render(cornell(16), "pssmlt", spp=256, seed=seed(7), options=opts)
     # Cells at 6 se: in 32 iterations chains on the light (c ~ 100 b) rarely leave it, so the
     # cells' errors still carry the bootstrap's, shared with b (seen: max |z| up to 4.6).
@@ -207,7 +207,7 @@ def test_large_step_mis_image_mean_matches_the_reference(name, p_large):
     (4 se overall, 6 se on the cells as in the test above); with gradient steps in the cycle
     the large steps' share is p_large / (gradient_steps + 1)."""
     opts = MCMCOptions(chains=2048, bootstrap=1 << 17, p_large=p_large, large_step_mis=True,
-                       gradient_steps=2)
+                       gradient_steps=2, film_balance=False)
     res = render(cornell(16), name, spp=256 if name == "pssmlt" else 48, seed=seed(18), options=opts)
     m, _ = res.image_mean()
     # The per-chain sums behind image_mean are the splats of the image itself.
@@ -217,9 +217,33 @@ def test_large_step_mis_image_mean_matches_the_reference(name, p_large):
     _check_mean(res, max_rel_se=0.03, k_cells=6.0)
 
 
+def test_film_balance_keeps_b_and_the_image_unbiased():
+    """The film-balanced target (the default): b is the mean of c = lum * weight over the
+    bootstrap's second half, against a fresh estimate with the same weight; the image mean and
+    its 4 x 4 cells against the reference. The image mean's error is larger than with the
+    luminance target (the chains spend little time on the light, 54 % of the image's
+    luminance), hence more iterations than the luminance tests above."""
+    target = PSSTarget(cornell(16))
+    g = torch.Generator().manual_seed(seed(30))
+    boot = bootstrap(target, 1 << 17, 64, g, balance=True)
+    w = target.film_weight
+    assert w is not None and w.shape == (256,) and bool((w > 0).all() and torch.isfinite(w).all())
+    assert boot.paths == (1 << 17) // 2                 # b from the half that did not set w
+    u = torch.rand(1 << 17, target.dim, generator=g)
+    c = target.evaluate(u)[3].double()
+    fresh, fresh_se = float(c.mean()), float(c.std() / math.sqrt(c.numel()))
+    assert abs(boot.b - fresh) < 4 * math.hypot(boot.b_se, fresh_se), (boot.b, fresh)
+    # The light's pixels (luminance ~ 90 b) weigh least, dark ones at most 2.
+    assert float(w.max()) <= 2.0 + 1e-6 and float(w.min()) < 0.1
+    opts = MCMCOptions(chains=2048, bootstrap=1 << 17)
+    res = render(cornell(16), "pssmlt", spp=1024, seed=seed(31), options=opts)
+    _check_mean(res, max_rel_se=0.05, k_cells=6.0)
+    assert res.stats.stuck_fraction < 0.05
+
+
 @pytest.mark.parametrize("name", ["mala_pss", "hmc_pss"])
 def test_gradient_pss_image_mean_and_chains_on_the_torus(name):
-    opts = MCMCOptions(chains=1024, bootstrap=1 << 15, gradient_steps=2)
+    opts = MCMCOptions(chains=1024, bootstrap=1 << 15, gradient_steps=2, film_balance=False)
     res = render(cornell(16, max_depth=4), name, spp=64, seed=seed(8), options=opts)
     m, se = res.image_mean()
     ref = render(cornell(16, max_depth=4), "path_mis", spp=512, seed=seed(9)).image.double().mean((0, 1))
@@ -328,7 +352,8 @@ def test_pssmlt_image_mean_within_half_a_percent():
     splats add the large steps' own path-tracing spread to the mean (measured 0.20 %), while
     lowering the per-pixel error (benchmarks/render_mcmc.md).
     """
-    opts = MCMCOptions(chains=32768, bootstrap=400 * 128 * 128, large_step_mis=False)
+    opts = MCMCOptions(chains=32768, bootstrap=400 * 128 * 128, large_step_mis=False,
+                       film_balance=False)
     res = render(cornell(128), "pssmlt", spp=128, seed=seed(16), options=opts)
     _check_mean(res, k=3.0, max_rel_se=0.005 / 3)
 
@@ -339,6 +364,6 @@ def test_gradient_pss_image_mean_within_one_percent(name):
     """MALA / HMC in PSS: 16384 chains x 32 iterations, 3 se under 1 % (measured with 8192
     chains x 48: 0.4 %; the chains' part falls with their number). 1.5-3 minutes each."""
     opts = MCMCOptions(chains=16384, bootstrap=64 * 128 * 128, gradient_steps=2,
-                       large_step_mis=False)   # the measured error is the expected values' alone
+                       large_step_mis=False, film_balance=False)   # the expected values' error alone
     res = render(cornell(128), name, spp=32, seed=seed(17), options=opts)
     _check_mean(res, k=3.0, max_rel_se=0.01 / 3)

@@ -47,11 +47,11 @@ mutants:
   - {step: pathtrace.3, name: "divided by 1 - q instead of q", find: "beta / q.clamp_min(1e-30)[:, None]", replace: "beta / (1 - q)[:, None]"}
   - {step: pathtrace.3, name: "survives when u > q (test reversed)", find: "u < q", replace: "u > q"}
 
-  - {step: pssmlt.1, name: "not wrapped to [0, 1)", find: "return wrap_unit(u + torch.where(low, offset, -offset))", replace: "return u + torch.where(low, offset, -offset)"}
-  - {step: pssmlt.1, name: "always a positive offset (no random sign)", find: "torch.where(low, offset, -offset)", replace: "offset"}
-  - {step: pssmlt.1, name: "exponent with the wrong sign (offsets from s2 up to s2^2 / s1)", find: "-math.log(self.s2 / self.s1) * xi", replace: "math.log(self.s2 / self.s1) * xi"}
-  - {step: pssmlt.1, name: "xi not reduced mod 1 (xi = 2r)", find: "xi = torch.where(low, r, r - 1.0)", replace: "xi = r"}
-  - {step: pssmlt.1, name: "s1 in place of s2 (offsets from s1 down to s1^2 / s2)", find: "offset = self.s2 * torch.exp", replace: "offset = self.s1 * torch.exp"}
+  - {step: pssmlt.1, name: "not wrapped to [0, 1)", find: "return _wrap_(offset.copysign_(sign).add_(u))", replace: "return offset.copysign_(sign).add_(u)"}
+  - {step: pssmlt.1, name: "always a positive offset (no random sign)", find: "offset.copysign_(sign).add_(u)", replace: "offset.add_(u)"}
+  - {step: pssmlt.1, name: "exponent with the wrong sign (offsets from s2 up to s2^2 / s1)", find: "xi.mul_(-math.log(self.s2 / self.s1))", replace: "xi.mul_(math.log(self.s2 / self.s1))"}
+  - {step: pssmlt.1, name: "xi not reduced mod 1 (xi = 2r)", find: "xi = (r * 2.0).frac_()", replace: "xi = r * 2.0"}
+  - {step: pssmlt.1, name: "s1 in place of s2 (offsets from s1 down to s1^2 / s2)", find: ".exp_().mul_(self.s2)", replace: ".exp_().mul_(self.s1)"}
   - {step: pssmlt.2, name: "weights swapped: a for the current state, 1 - a for the proposal", find: "w_x = (1.0 - a) / c_x.double()\n    w_y = torch.where(c_y > 0, a / c_y", replace: "w_x = a / c_x.double()\n    w_y = torch.where(c_y > 0, (1.0 - a) / c_y"}
   - {step: pssmlt.2, name: "luminance not divided out (weights 1 - a and a)", find: "return w_x, w_y", replace: "return 1.0 - a, torch.where(c_y > 0, a, 0.0)"}
   - {step: pssmlt.2, name: "the proposal's weight over the current state's c", find: "a / c_y.double().clamp_min(1e-300)", replace: "a / c_x.double()"}

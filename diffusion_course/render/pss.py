@@ -59,6 +59,12 @@ def wrap_unit(u: torch.Tensor) -> torch.Tensor:
     return torch.where(w >= 1.0, w - 1.0, w)
 
 
+def _wrap_(y: torch.Tensor) -> torch.Tensor:
+    """:func:`wrap_unit` in place, without gradient: ``y`` (any shape, finite) into ``[0, 1)``."""
+    y.sub_(torch.floor(y))
+    return y.masked_fill_(y >= 1.0, 0.0)
+
+
 class PSSTarget:
     """The primary-sample-space density ``c(u) / b`` of camera paths (up to ``b``).
 
@@ -70,7 +76,14 @@ class PSSTarget:
 
     Attributes after each ``log_prob`` call (detached): ``last_u (chains, D)``
     (wrapped), ``last_film (chains, 2)``, ``last_value (chains, 3)``,
-    ``last_luminance (chains,)``.
+    ``last_luminance (chains,)`` (the target's ``c``).
+
+    ``film_weight``: ``None`` (the target is the luminance) or a positive
+    ``(H * W,)`` tensor; then ``c(u) = lum(value(u)) * film_weight[pixel(u)]``,
+    still a deterministic function of ``u``, so every estimate built on ``c``
+    (``b = integral of c``, splats ``b value / c``) stays unbiased for any
+    positive weight; the weight only moves where the chains spend their time
+    (``pssmlt.bootstrap`` sets it).
     """
 
     def __init__(self, scene, nee: bool = True, max_depth: int | None = None, features=None):
@@ -78,6 +91,7 @@ class PSSTarget:
         self.max_depth = scene.max_depth if max_depth is None else max_depth
         self.dim = path_dimension(self.max_depth, nee)
         self.last_u = self.last_film = self.last_value = self.last_luminance = None
+        self.film_weight = None
 
     def trace(self, u: torch.Tensor):
         """``u (N, D)`` (wrapped first) -> ``u``, ``film (N, 2)``, ``value (N, 3)``, ``c (N,)``.
@@ -87,6 +101,11 @@ class PSSTarget:
         """
         if u.dim() != 2 or u.shape[1] != self.dim:
             raise ValueError(f"u: expected shape (chains, {self.dim}), got {tuple(u.shape)}")
+        lo, hi = torch.aminmax(u.detach())
+        if lo >= 0.0 and hi < 1.0:          # the usual case (NaN fails both): one pass, not five
+            film, value = path_trace(self.scene, u, nee=self.nee, max_depth=self.max_depth,
+                                     features=self.features)
+            return u, film, value, luminance(value)
         finite = torch.isfinite(u).all(-1)
         u = wrap_unit(torch.where(finite[:, None], u, 0.0))
         film, value = path_trace(self.scene, u, nee=self.nee, max_depth=self.max_depth,
@@ -94,13 +113,21 @@ class PSSTarget:
         value = torch.where(finite[:, None], value, 0.0)
         return u, film, value, luminance(value)
 
+    def evaluate(self, u: torch.Tensor):
+        """:meth:`trace`, with ``c`` the chains' target: the luminance times the film weight of
+        the pixel the path lands in, when :attr:`film_weight` ``(H * W,)`` is set."""
+        u, film, value, c = self.trace(u)
+        if self.film_weight is not None:
+            c = c * self.film_weight.index_select(0, self.scene.camera.pixel_index(film.detach()))
+        return u, film, value, c
+
     def log_prob(self, u: torch.Tensor) -> torch.Tensor:
         """``log c(u)``, ``(chains, D) -> (chains,)``; ``-inf`` where ``c = 0``.
 
         Where ``c = 0`` the gradient is 0 (never NaN): the log is taken of a
         clamped value, and the discarded branch carries no ``inf``.
         """
-        u, film, value, c = self.trace(u)
+        u, film, value, c = self.evaluate(u)
         positive = c > 0
         lp = torch.where(positive, torch.log(torch.where(positive, c, 1.0)), -math.inf)
         self.last_u, self.last_film = u.detach(), film.detach()
@@ -158,17 +185,19 @@ class KelemenMutation:
         """Every coordinate perturbed and wrapped: ``(chains, D) -> (chains, D)``."""
         if self.kind == "gaussian":
             xi = torch.randn(u.shape, generator=generator, dtype=torch.float32, device=u.device)
-            return wrap_unit(u + self.sigma * xi.to(u.dtype))
+            return _wrap_(xi.to(u.dtype).mul_(self.sigma).add_(u))
         # Kelemen's Eq. (11): offset s2 * exp(-log(s2/s1) * xi), xi ~ U(0, 1), random sign.
         # One uniform r gives both: the sign from r < 1/2, xi = 2r mod 1 (uniform given the sign).
-        r = torch.rand(u.shape, generator=generator, dtype=u.dtype, device=u.device) * 2.0
+        # Written in place on two temporaries: a row of chains is all D coordinates, and
+        # these few passes over (chains, D) numbers cost as much as a third of a path.
+        r = torch.rand(u.shape, generator=generator, dtype=u.dtype, device=u.device)
         ### BEGIN SOLUTION pssmlt.1
-        low = r < 1.0
-        xi = torch.where(low, r, r - 1.0)
-        offset = self.s2 * torch.exp(-math.log(self.s2 / self.s1) * xi)
-        return wrap_unit(u + torch.where(low, offset, -offset))
+        xi = (r * 2.0).frac_()                       # 2r mod 1
+        offset = xi.mul_(-math.log(self.s2 / self.s1)).exp_().mul_(self.s2)
+        sign = r.neg_().add_(0.5)                    # 1/2 - r > 0: a positive offset
+        return _wrap_(offset.copysign_(sign).add_(u))
         ### END SOLUTION
-        #: # TODO(pssmlt.1): sign from r < 1, xi = r mod 1, offset s2 exp(-log(s2 / s1) xi);
+        #: # TODO(pssmlt.1): sign from r < 1/2, xi = 2r mod 1, offset s2 exp(-log(s2 / s1) xi);
         #: # add the signed offset to u and wrap it back to [0, 1) (wrap_unit).
         #: raise NotImplementedError("pssmlt.1")
 
@@ -184,7 +213,7 @@ class KelemenMutation:
         large = torch.rand(u.shape[0], generator=generator, dtype=u.dtype, device=u.device) < self.p_large
         rows = large.nonzero().squeeze(1)       # fresh numbers only for the large steps
         fresh = torch.rand(rows.numel(), u.shape[1], generator=generator, dtype=u.dtype, device=u.device)
-        return small.index_copy(0, rows, fresh), large
+        return small.index_copy_(0, rows, fresh), large
 
 
 class LargeStepRecord:

@@ -72,7 +72,10 @@ class MCMCOptions:
     stuck; max_iterations: a cap on iterations (0: none; the budget decides);
     large_step_mis: splat every large step's proposal also as an independent
     path-tracing sample, combined with the chains' splats by MIS (Kelemen et
-    al. 2002, Sec. 5; ``pssmlt.large_step_mis_weights``); off: expected values only.
+    al. 2002, Sec. 5; ``pssmlt.large_step_mis_weights``); off: expected values only;
+    film_balance: the chains target the luminance times a per-pixel weight from half
+    the bootstrap (``pssmlt.film_weight``), so they spread over the film by relative
+    brightness rather than absolute; off: the luminance alone.
 
     Many chains by default because a call of the path tracer costs about the same
     for 1,000 rows as for 4,000 (torch's per-operation overhead): measured on the
@@ -94,6 +97,7 @@ class MCMCOptions:
     stuck_iterations: int = 64
     max_iterations: int = 0
     large_step_mis: bool = True
+    film_balance: bool = True
 
     def __post_init__(self):
         w = "render.mcmc"
@@ -115,6 +119,8 @@ class MCMCOptions:
         _positive_int(f"{w}.max_iterations", self.max_iterations, lo=0)
         if not isinstance(self.large_step_mis, bool):
             raise ValueError(f"{w}.large_step_mis: expected true or false, got {self.large_step_mis!r}")
+        if not isinstance(self.film_balance, bool):
+            raise ValueError(f"{w}.film_balance: expected true or false, got {self.film_balance!r}")
 
     @classmethod
     def from_dict(cls, d, where: str = "render.mcmc") -> "MCMCOptions":

@@ -53,7 +53,7 @@ from .pss import KelemenMutation, LargeStepRecord, PSSTarget, wrap_unit
 from .pss_kernels import MCMCOptions, Schedule
 from .render import RenderResult, _cpu_seconds
 
-__all__ = ["Bootstrap", "ChainStats", "MarkovRenderResult", "normalisation", "bootstrap",
+__all__ = ["Bootstrap", "ChainStats", "MarkovRenderResult", "normalisation", "film_weight", "bootstrap",
            "expected_value_weights", "large_step_mis_weights", "run_chains", "render_markov"]
 
 
@@ -94,20 +94,63 @@ def normalisation(c: torch.Tensor, passes: int) -> tuple[float, float]:
     #: raise NotImplementedError("pssmlt.3")
 
 
+def film_weight(film: torch.Tensor, c: torch.Tensor, camera, passes: int) -> torch.Tensor | None:
+    """``(H * W,)`` weights ``L0 / sqrt(L^2 + (L0 / 2)^2)`` from ``passes`` stratified passes of
+    paths landing at ``film (N, 2)`` with luminance ``c (N,)``; ``None`` if all ``c`` are 0.
+
+    ``L`` is each pixel's mean luminance over the passes, blurred over its 3 x 3
+    neighbours (a few paths per pixel are noisy), ``L0`` the film's mean. A chain on
+    ``lum * weight`` spends its time on the film in proportion to ``L / sqrt(L^2 + (L0/2)^2)``:
+    about evenly over pixels brighter than ``L0 / 2``, less on darker ones. The
+    relative error of a pixel falls with the paths it gets whatever its brightness,
+    so an even share is what a relative error wants; a chain on luminance alone spends
+    half its steps on the light source in the Cornell box (0.7 % of its pixels). Dark
+    pixels keep a share (the floor ``L0 / 2``: a pool floor the bootstrap found black
+    gets the largest weight). Dimensionless: scaling the radiance scales ``c`` alone.
+    """
+    cam = camera
+    img = torch.zeros(cam.num_pixels, dtype=torch.float64, device=c.device)
+    img.index_add_(0, cam.pixel_index(film), c.double())
+    img = img / passes
+    l0 = float(img.mean())
+    if not l0 > 0:
+        return None
+    blur = torch.nn.functional.avg_pool2d(img.reshape(1, 1, cam.height, cam.width), 3, stride=1,
+                                          padding=1, count_include_pad=False).reshape(-1)
+    return (l0 / torch.sqrt(blur ** 2 + (0.5 * l0) ** 2)).to(c.device, torch.float32)
+
+
 def bootstrap(target: PSSTarget, num_paths: int, chains: int, generator: torch.Generator,
-              batch_paths: int = 1 << 16) -> Bootstrap:
+              batch_paths: int = 1 << 16, balance: bool = False) -> Bootstrap:
     """Trace whole stratified passes of at least ``num_paths`` paths; estimate b; pick the starts.
 
     Every pass puts one jittered film sample in each pixel (as ``render`` does),
     which removes the variance of where on the film a path lands from ``b``.
+    ``balance``: the first half of the passes (at least one) sets the target's
+    :attr:`~.pss.PSSTarget.film_weight` (:func:`film_weight`), and ``b`` and the
+    starts come from the other half alone (independent of the weight, so ``b``
+    stays unbiased); off, or when the first half finds no light, every pass goes
+    to ``b`` and the target is the luminance.
     """
     scene = target.scene
     cam, dev, dt = scene.camera, scene.device, scene.dtype
-    passes = max(1, math.ceil(num_paths / cam.num_pixels))
+    passes = max(2 if balance else 1, math.ceil(num_paths / cam.num_pixels))
     with torch.no_grad():
         u = torch.rand(passes * cam.num_pixels, target.dim, generator=generator, device=dev, dtype=dt)
         u[:, :2] = stratified_film(cam, passes, generator, dev, dt)   # pass k: rows k*npix ...
-        c = torch.cat([target.trace(chunk)[3] for chunk in u.split(batch_paths)]).double()
+        target.film_weight = None
+        traced = [target.trace(chunk) for chunk in u.split(batch_paths)]
+        c = torch.cat([t[3] for t in traced]).double()
+        if balance:
+            film = torch.cat([t[1] for t in traced])
+            first = passes // 2
+            split = first * cam.num_pixels
+            weight = film_weight(film[:split], c[:split], cam, first)
+            if weight is not None:
+                target.film_weight = weight
+                u, c = u[split:], c[split:] * weight.double()[cam.pixel_index(film[split:])]
+                passes -= first
+        del traced
     n = c.numel()
     b, b_se = normalisation(c, passes)
     zero = float((c == 0).double().mean())
@@ -288,7 +331,10 @@ def run_chains(target: PSSTarget, schedule: Schedule, u0: torch.Tensor, generato
             accepted, a = info.accepted, info.accept_prob.to(torch.float64)
             if schedule.gradient:   # MALA / HMC move on the plane: back onto the torus
                 state = replace(state, x=wrap_unit(state.x))
-            if accepted.any() and not torch.equal(target.last_u[accepted], state.x[accepted]):
+            # A spot check on a few accepted rows (the whole batch would cost a full
+            # gather of (chains, D) every iteration): a wrong last evaluation shows in all.
+            probe = accepted.nonzero()[:8, 0]
+            if probe.numel() and not torch.equal(target.last_u[probe], state.x[probe]):
                 raise RuntimeError("run_chains: the kernel's last target evaluation was not its "
                                    "proposal; the splats would be wrong")
             x = state.x
@@ -361,7 +407,8 @@ class MarkovRenderResult(RenderResult):
 
 def render_markov(scene, integ, spp: int | None = None, seconds: float | None = None, seed: int = 0,
                   reference=None, interval: float = 1.0, batch_paths: int = 1 << 16, features=None,
-                  progress: bool = False, options: MCMCOptions | None = None) -> MarkovRenderResult:
+                  progress: bool = False, options: MCMCOptions | None = None,
+                  snapshot=None) -> MarkovRenderResult:
     """Render with a Markov-chain integrator ``integ`` (its ``markov`` builds the schedule).
 
     ``spp``: chain steps per pixel (``spp * num_pixels`` steps in all, rounded
@@ -370,6 +417,8 @@ def render_markov(scene, integ, spp: int | None = None, seconds: float | None = 
     settings, else :class:`MCMCOptions` defaults; a mapping is read as
     ``MCMCOptions``). Runs in this process (the
     chains are one batch); ``workers`` of ``render`` does not apply.
+    ``snapshot(image (H, W, 3), seconds)``: called every ``interval`` seconds and at
+    the end with the image so far (for measures other than relMSE, e.g. black pixels).
     """
     if options is None:
         options = getattr(scene, "mcmc_options", None) or MCMCOptions()
@@ -384,7 +433,8 @@ def render_markov(scene, integ, spp: int | None = None, seconds: float | None = 
     gen = torch.Generator(device=scene.device).manual_seed(seed & 0xFFFFFFFFFFFF)
     target = (integ.target(scene, features=features) if getattr(integ, "target", None) is not None
               else PSSTarget(scene, nee=True, features=features))
-    boot = bootstrap(target, opts.bootstrap, opts.chains, gen, batch_paths)
+    boot = bootstrap(target, opts.bootstrap, opts.chains, gen, batch_paths,
+                     balance=opts.film_balance)
     if boot.u is None:
         msg = (f"{scene.name}/{integ.name}: no light path found in {boot.paths} bootstrap paths "
                "(b = 0): the image is black")
@@ -412,9 +462,13 @@ def render_markov(scene, integ, spp: int | None = None, seconds: float | None = 
         if bar is not None:
             bar.update(1)
         elapsed = time.perf_counter() - start
-        if reference is not None and elapsed >= next_eval:
-            curve.append({"seconds": elapsed, "spp": it * opts.chains / npix,
-                          "rel_mse": relative_mse(image_of(accum, it), reference)})
+        if (reference is not None or snapshot is not None) and elapsed >= next_eval:
+            img = image_of(accum, it)
+            if reference is not None:
+                curve.append({"seconds": elapsed, "spp": it * opts.chains / npix,
+                              "rel_mse": relative_mse(img, reference)})
+            if snapshot is not None:
+                snapshot(img, elapsed)
             next_eval = elapsed + interval
 
     try:
@@ -429,6 +483,8 @@ def render_markov(scene, integ, spp: int | None = None, seconds: float | None = 
     steps = stats.iterations * opts.chains
     if reference is not None and (not curve or curve[-1]["spp"] != steps / npix):
         curve.append({"seconds": used, "spp": steps / npix, "rel_mse": relative_mse(image, reference)})
+    if snapshot is not None:
+        snapshot(image, used)
     msg = ""
     if stats.stuck_fraction > 0.5:
         msg = (f"{scene.name}/{integ.name}: {100 * stats.stuck_fraction:.0f}% of the chains stayed "
