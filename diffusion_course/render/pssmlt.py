@@ -127,10 +127,10 @@ def bootstrap(target: PSSTarget, num_paths: int, chains: int, generator: torch.G
     Every pass puts one jittered film sample in each pixel (as ``render`` does),
     which removes the variance of where on the film a path lands from ``b``.
     ``balance``: the first half of the passes (at least one) sets the target's
-    :attr:`~.pss.PSSTarget.film_weight` (:func:`film_weight`), and ``b`` and the
-    starts come from the other half alone (independent of the weight, so ``b``
-    stays unbiased); off, or when the first half finds no light, every pass goes
-    to ``b`` and the target is the luminance.
+    :attr:`~.pss.PSSTarget.film_weight` (:func:`film_weight`), and ``b`` comes from
+    the other half alone (independent of the weight, so ``b`` stays unbiased); the
+    starts are resampled from all passes. Off, or when the first half finds no
+    light, every pass goes to ``b`` and the target is the luminance.
     """
     scene = target.scene
     cam, dev, dt = scene.camera, scene.device, scene.dtype
@@ -148,16 +148,20 @@ def bootstrap(target: PSSTarget, num_paths: int, chains: int, generator: torch.G
             weight = film_weight(film[:split], c[:split], cam, first)
             if weight is not None:
                 target.film_weight = weight
-                u, c = u[split:], c[split:] * weight.double()[cam.pixel_index(film[split:])]
-                passes -= first
+                c = c * weight.double()[cam.pixel_index(film)]
         del traced
+    start = c
+    if target.film_weight is not None:     # b from the passes the weight did not see
+        c, passes = c[split:], passes - first
     n = c.numel()
     b, b_se = normalisation(c, passes)
     zero = float((c == 0).double().mean())
     if not b > 0:
         return Bootstrap(0.0, b_se, n, zero, None)
-    # Sampling-importance resampling: starts drawn in proportion to c (Veach 1997, 11.3.1).
-    idx = torch.multinomial(c, chains, replacement=True, generator=generator)
+    # Sampling-importance resampling: starts drawn in proportion to c (Veach 1997, 11.3.1),
+    # from every pass: the more paths behind the starts, the less a rare bright one weighs
+    # (on a caustic, one path can draw hundreds of chains).
+    idx = torch.multinomial(start, chains, replacement=True, generator=generator)
     return Bootstrap(b, b_se, n, zero, u[idx.to(dev)])
 
 
