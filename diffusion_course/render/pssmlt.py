@@ -12,6 +12,9 @@ paths land on the film.
    error). The chains start at bootstrap paths resampled in proportion to
    ``c`` (sampling-importance resampling), so they start close to the
    stationary density ``c / b`` and start-up bias is small (Veach 1997, 11.3.1).
+   With ``MCMCOptions.film_balance`` (the default) the first half of the passes
+   sets a weight per pixel (:func:`film_weight`) and the target becomes
+   ``c = luminance * weight``; b comes from the other half.
 2. *Chains.* All chains step together, a tensor dimension; every iteration
    runs the schedule's next core kernel (``samplers.MetropolisHastings``,
    ``MALA`` or ``HMC``).
@@ -20,8 +23,9 @@ paths land on the film.
    ``a`` (Kelemen et al. 2002, Sec. 4; Veach 1997, Sec. 11.5 "expected values"):
    ``(1 - a) h(x) + a h(y)`` with ``h(u) = value(u) / c(u)`` at its pixel. The
    image is ``b * num_pixels / M`` times the sum over the ``M = chains *
-   iterations`` steps, so its luminance sums to ``b * num_pixels`` exactly and the
-   chains only distribute it over the film. With ``MCMCOptions.large_step_mis``
+   iterations`` steps; on the luminance target its luminance sums to
+   ``b * num_pixels`` exactly and the chains only distribute it over the film
+   (with the film weight, the weighted luminance does). With ``MCMCOptions.large_step_mis``
    (the default) every large step's proposal is also splatted as an independent
    path-tracing sample, and the two estimators are combined by multiple
    importance sampling (Kelemen et al. 2002, Sec. 5; :func:`large_step_mis_weights`).
