@@ -351,12 +351,14 @@ def _scene_reference(name: str, res: int, out_dir: Path, wait: float = 3600.0):
     return _block_mean(read_pfm(pfm), res), meta
 
 
-def run_scenes(out_dir: Path, s: dict, integrators=None) -> dict:
-    """Every integrator (and Mitsuba on the caustic scene) on the three scenes with references."""
+def run_scenes(out_dir: Path, s: dict, integrators=None, scenes=None, part: str = "scenes") -> dict:
+    """Every integrator (and Mitsuba on the caustic scene) on the three scenes with references
+    (``scenes``: a subset of their names; ``part``: the JSON's name, ``render_mcmc_<part>.json``)."""
     torch.set_num_threads(1)
     integrators = integrators or INTEGRATORS
+    chosen = {k: v for k, v in SCENES.items() if scenes is None or k in scenes}
     results = {"settings": s, "threads": 1, "load_average": [_load()], "scenes": {}}
-    for name, path in SCENES.items():
+    for name, path in chosen.items():
         scene = _at_resolution(load_scene(ROOT / path), s["res"])
         ref, meta = _scene_reference(name, s["res"], out_dir)
         names = list(integrators) + (["pssmlt_lum"] if name != "cornell_spheres" else [])
@@ -390,9 +392,9 @@ def run_scenes(out_dir: Path, s: dict, integrators=None) -> dict:
                 entry["runs"][n].append(e)
                 print(f"[render_mcmc] {name}/{n} seed {seed}: relMSE {e['rel_mse']:.4g} "
                       f"({e['cpu_seconds']:.1f} CPU s, load {e['load']:.1f})", flush=True)
-            _write_json(out_dir / "render_mcmc_scenes.json", results)
+            _write_json(out_dir / f"render_mcmc_{part}.json", results)
     results["load_average"].append(_load())
-    _write_json(out_dir / "render_mcmc_scenes.json", results)
+    _write_json(out_dir / f"render_mcmc_{part}.json", results)
     return results
 
 
@@ -469,6 +471,48 @@ def run_pool(out_dir: Path, s: dict, integrators=None) -> dict:
     return res
 
 
+def profile_pssmlt(out_dir: Path, iterations: int = 24) -> dict:
+    """Where a ``pssmlt`` step's CPU time goes on the Cornell box (128 x 128, default settings):
+    cProfile with a process-time timer (so other jobs' load does not count), the cumulative
+    time of the tracer, the proposal, the rest of the Metropolis step and the bookkeeping of
+    ``run_chains`` (splats, diagnostics), and ``path_mis``'s CPU time for as many paths
+    (``--part profile``)."""
+    import cProfile
+    import pstats
+
+    torch.set_num_threads(1)
+    scene = load_scene(ROOT / SCENES["cornell_box"])
+    opts = MCMCOptions(max_iterations=iterations)
+    prof = cProfile.Profile(time.process_time)
+    c0 = _cpu()
+    prof.enable()
+    r = render(scene, "pssmlt", spp=max(1, iterations * opts.chains // scene.camera.num_pixels),
+               seed=0, options=opts)
+    prof.disable()
+    total = _cpu() - c0
+    st = pstats.Stats(prof).stats
+
+    def cum(file, fn):
+        return sum(v[3] for k, v in st.items() if k[2] == fn and k[0].endswith(file))
+
+    chains, trace, step = cum("pssmlt.py", "run_chains"), cum("pathtracer.py", "path_trace"), \
+        cum("mh.py", "_mh_step")
+    boot = cum("pssmlt.py", "bootstrap")
+    c1 = _cpu()
+    pm = render(scene, "path_mis", spp=iterations * opts.chains // scene.camera.num_pixels, seed=0,
+                workers=1)
+    res = {"iterations": r.stats.iterations, "chains": opts.chains, "cpu_total": total,
+           "bootstrap": boot, "run_chains": chains,
+           # the bootstrap is almost all tracing: the tracer's time in the chains is the rest
+           "path_trace_in_chains": trace - boot,
+           "proposal": cum("pss.py", "sample"), "mh_rest": None, "bookkeeping": chains - step,
+           "path_mis_cpu": _cpu() - c1, "path_mis_paths": pm.paths, "load": _load(),
+           "note": "cProfile adds a few per cent to every call; the shares are what matters"}
+    res["mh_rest"] = step - res["proposal"] - res["path_trace_in_chains"]
+    _write_json(out_dir / "render_mcmc_profile.json", res)
+    return res
+
+
 # -- figures ----------------------------------------------------------------------------------
 
 def _pool_strip(path: Path, images: dict, res: dict) -> None:
@@ -537,7 +581,11 @@ def _pool_figure(path: Path, res: dict) -> None:
 
 # -- Markdown ---------------------------------------------------------------------------------
 
+NOTES: dict = {}
+
 def _summary(runs: list, key: str = "rel_mse") -> dict:
+    """Medians and ranges over seeds of ``key`` and of ``key`` x CPU seconds (NaN runs left out)."""
+    runs = [r for r in runs if r[key] == r[key]] or runs
     e = [r[key] for r in runs]
     ec = [r[key] * r["cpu_seconds"] for r in runs]
     return {"median": _median(e), "min": min(e), "max": max(e), "median_x_cpu": _median(ec),
@@ -562,9 +610,19 @@ def markdown(results: dict, out_dir: Path) -> str:
                "about constant, and it does not depend on the share of the CPU a run got. Ratios are "
                "to `path_mis` on that column. `python scripts/bench/render_mcmc.py` (parts "
                "`reference`, `scenes`, `pool`; see its docstring).", ""]
-        for name, entry in sc["scenes"].items():
+        long = results.get("scenes_long")
+        blocks = [(name, entry, s, "") for name, entry in sc["scenes"].items()]
+        if long:
+            blocks += [(name, entry, long["settings"], "_long") for name, entry in long["scenes"].items()]
+        for name, entry, s, tag in blocks:
             ref = entry["reference"]
-            md += [f"### {name}", ""]
+            if tag:
+                md += [f"### {name}, longer runs", "",
+                       f"The same at {s['seconds']:g} s of wall-clock time per run, {s['seeds']} seeds, "
+                       f"for the integrators below only; load average {long['load_average'][0]:.1f} at "
+                       f"the start, {long['load_average'][-1]:.1f} at the end.", ""]
+            else:
+                md += [f"### {name}", ""]
             if name == "caustic_sphere":
                 md += [f"Reference (rendered here, {s['res']} x {s['res']}): {ref['how']} ("
                        + ", ".join(f"{r['integrator']} seed {r['seed']} {r['spp']} spp in {r['cpu_seconds']:.0f} CPU s"
@@ -615,14 +673,21 @@ def markdown(results: dict, out_dir: Path) -> str:
                 md.append(row)
             for n, why in entry.get("refused", {}).items():
                 md.append(f"| `{n}` | refused: {why} |")
-            md += ["", f"![relMSE against CPU time](render_mcmc_{name}.png)", "",
-                   f"Figure `render_mcmc_{name}.png`: relMSE against CPU seconds (each run's wall-clock "
+            nan = [n for n, r in entry["runs"].items() if any(q["rel_mse"] != q["rel_mse"] for q in r)]
+            if nan:
+                md += ["", "NaN: " + ", ".join(
+                    f"`{n}` gave an image with NaN in {sum(q['rel_mse'] != q['rel_mse'] for q in entry['runs'][n])} "
+                    f"of {len(entry['runs'][n])} runs (its medians are over the others)" for n in nan) + "."]
+            md += ["", f"![relMSE against CPU time](render_mcmc_{name}{tag}.png)", "",
+                   f"Figure `render_mcmc_{name}{tag}.png`: relMSE against CPU seconds (each run's wall-clock "
                    "curve scaled by its CPU share), log-log, one colour per integrator, seed 0 thick "
                    "and the other seeds thin.", ""]
+            md += NOTES.get(name + tag, [])
             if name == "cornell_box":
                 worst = max((summ[n]["median_x_cpu"] / base["median_x_cpu"], n) for n in summ
                             if n in MCMC and n != "pssmlt_lum")
-                goals.append(("Cornell box: no MCMC integrator worse than 2x `path_mis` (relMSE x CPU s)",
+                goals.append((f"Cornell box ({s['seconds']:g} s runs): no MCMC integrator worse than 2x "
+                              "`path_mis` (relMSE x CPU s)",
                               worst[0] <= 2.0, f"worst `{worst[1]}` {worst[0]:.2f}x; " + ", ".join(
                                   f"`{n}` {summ[n]['median_x_cpu'] / base['median_x_cpu']:.2f}x"
                                   for n in summ if n in MCMC)))
@@ -683,6 +748,27 @@ def markdown(results: dict, out_dir: Path) -> str:
                                     for n in ch) + (f"; relMSE between the two "
                                                     f"{pool['rel_mse_between_long_runs']:.3g}"
                                                     if "rel_mse_between_long_runs" in pool else "")))
+    prof = results.get("profile")
+    if prof:
+        it = prof["iterations"]
+        per = {k: prof[k] / it for k in ("path_trace_in_chains", "proposal", "mh_rest", "bookkeeping")}
+        step = prof["run_chains"] / it
+        pm = prof["path_mis_cpu"] / prof["path_mis_paths"] * prof["chains"]
+        md += ["### Where a `pssmlt` step's time goes (Cornell box, 128 x 128)", "",
+               f"`--part profile`: {prof['chains']} chains x {it} iterations under cProfile with a "
+               f"process-time timer (load {prof['load']:.1f}; cProfile adds a few per cent per call). "
+               "CPU milliseconds per iteration, i.e. per chain step of every chain:", "",
+               "| part | ms per iteration | share |", "|---|---|---|"]
+        for k, label in (("path_trace_in_chains", "`path_trace(u)` of the proposals"),
+                         ("proposal", "Kelemen proposal (small and large steps)"),
+                         ("mh_rest", "the rest of the core's MH step (accept / reject)"),
+                         ("bookkeeping", "splats, MIS weights, diagnostics (`run_chains`)")):
+            md.append(f"| {label} | {1000 * per[k]:.0f} | {100 * per[k] / step:.0f} % |")
+        md += [f"| all of an iteration | {1000 * step:.0f} | 100 % |",
+               f"| bootstrap, once per run ({prof['cpu_total'] - prof['run_chains']:.2f} s with "
+               "set-up) | — | — |",
+               f"| `path_mis`, as many paths as one iteration has chain steps | {1000 * pm:.0f} | — |",
+               ""]
     if goals:
         md += ["### Goals", "", "| goal | met | measured |", "|---|---|---|"]
         md += [f"| {g} | {'met' if ok else 'not met'} | {why} |" for g, ok, why in goals]
@@ -693,15 +779,15 @@ def markdown(results: dict, out_dir: Path) -> str:
 def write_outputs(out_dir: Path) -> str:
     """Join the parts' JSON in ``out_dir`` into ``render_mcmc.json`` / ``.md`` and the figures."""
     results = {}
-    for part in ("scenes", "pool"):
+    for part in ("scenes", "scenes_long", "pool", "profile"):
         p = out_dir / f"render_mcmc_{part}.json"
         if p.exists():
             results[part] = json.loads(p.read_text())
     if not results:
         raise SystemExit(f"{out_dir}: no render_mcmc_scenes.json or render_mcmc_pool.json")
-    if "scenes" in results:
-        for name, entry in results["scenes"]["scenes"].items():
-            _scene_figure(out_dir / f"render_mcmc_{name}.png", name, entry)
+    for part, tag in (("scenes", ""), ("scenes_long", "_long")):
+        for name, entry in results.get(part, {}).get("scenes", {}).items():
+            _scene_figure(out_dir / f"render_mcmc_{name}{tag}.png", name, entry)
     if "pool" in results:
         _pool_figure(out_dir / "render_mcmc_pool_time.png", results["pool"])
     _write_json(out_dir / "render_mcmc.json", results)
@@ -719,18 +805,22 @@ def run(out_dir: Path, quick: bool = False) -> str:
     caustic_reference(out_dir, s)
     run_scenes(out_dir, s)
     run_pool(out_dir, s)
+    profile_pssmlt(out_dir)
     return write_outputs(out_dir)
 
 
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="small and short, into runs/bench-quick")
-    ap.add_argument("--part", choices=["reference", "scenes", "pool", "all"], default="all")
+    ap.add_argument("--part", choices=["reference", "scenes", "pool", "profile", "all"], default="all")
     ap.add_argument("--res", type=int, default=None, help="resolution of the three reference scenes")
     ap.add_argument("--seconds", type=float, default=None, help="budget per run")
     ap.add_argument("--seeds", type=int, default=None)
     ap.add_argument("--pool-seconds", type=float, default=None, help="the long pool runs' budget")
     ap.add_argument("--integrators", default=None, help="comma-separated subset")
+    ap.add_argument("--scenes", default=None, help="comma-separated subset of the reference scenes")
+    ap.add_argument("--long", action="store_true",
+                    help="write the scenes part as render_mcmc_scenes_long.json (a second, longer run)")
     ap.add_argument("--out", type=Path, default=ROOT / "runs/bench-quick")
     ap.add_argument("--markdown-only", action="store_true",
                     help="join the parts' JSON already in --out into render_mcmc.md / .json")
@@ -745,7 +835,10 @@ if __name__ == "__main__":
         if args.part in ("reference", "all"):
             caustic_reference(args.out, st)
         if args.part in ("scenes", "all"):
-            run_scenes(args.out, st, integ)
+            run_scenes(args.out, st, integ, args.scenes.split(",") if args.scenes else None,
+                       "scenes_long" if args.long else "scenes")
         if args.part in ("pool", "all"):
             run_pool(args.out, st, integ)
+        if args.part in ("profile", "all"):
+            profile_pssmlt(args.out)
     print(write_outputs(args.out))
