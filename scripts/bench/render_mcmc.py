@@ -61,6 +61,7 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from diffusion_course.atomic import atomic_save_figure  # noqa: E402
+from diffusion_course.demo.plotting import log_ticks  # noqa: E402
 from diffusion_course.render.camera import PinholeCamera  # noqa: E402
 from diffusion_course.render.film import get_integrator, relative_mse  # noqa: E402
 from diffusion_course.render.imageio import atomic_write_bytes, read_pfm, tonemap, write_pfm  # noqa: E402
@@ -542,8 +543,9 @@ def _scene_figure(path: Path, name: str, entry: dict) -> None:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6, 4.2), layout="constrained")
+    cmap = plt.get_cmap("tab20")
     for i, (n, runs) in enumerate(entry["runs"].items()):
-        color = f"C{i % 10}"
+        color = cmap(i % 20)
         for r in runs:
             scale = r["cpu_seconds"] / max(r["seconds"], 1e-9)     # wall -> CPU, per run
             pts = [(c["seconds"] * scale, c["rel_mse"]) for c in r["curve"] if c["rel_mse"] > 0]
@@ -551,6 +553,7 @@ def _scene_figure(path: Path, name: str, entry: dict) -> None:
                 t, e = zip(*pts)
                 ax.loglog(t, e, "-", color=color, lw=1.6 if r["seed"] == 0 else 0.5,
                           alpha=1.0 if r["seed"] == 0 else 0.4, label=n if r["seed"] == 0 else None)
+    log_ticks(ax)
     ax.set(xlabel="CPU seconds (wall time x the run's CPU share)", ylabel="relative MSE",
            title=f"{name}: relMSE against CPU time")
     ax.grid(True, which="both", alpha=0.3)
@@ -570,6 +573,8 @@ def _pool_figure(path: Path, res: dict) -> None:
         a.semilogx(t, [100 * p["black_floor"] for p in run["track"]], "o-", ms=3, label=n, color=f"C{i}")
         if "rel_mse" in run["track"][0]:
             b.loglog(t, [p["rel_mse"] for p in run["track"]], "o-", ms=3, label=n, color=f"C{i}")
+    log_ticks(a)
+    log_ticks(b)
     a.axhline(25, color="k", lw=0.8, ls="--")
     a.set(xlabel="wall-clock seconds", ylabel="% of the floor black", title="pool: black floor")
     b.set(xlabel="wall-clock seconds", ylabel="relative MSE", title="pool: relMSE against the long runs")
@@ -581,7 +586,53 @@ def _pool_figure(path: Path, res: dict) -> None:
 
 # -- Markdown ---------------------------------------------------------------------------------
 
-NOTES: dict = {}
+# Readings of the run committed in benchmarks/render_mcmc.json (load average 17-27 on 2 CPUs:
+# each run got about 2.5 CPU seconds of its 18 s). A new run needs new readings.
+NOTES: dict = {
+    "cornell_box": [
+        "Reading. `pssmlt` is 5.1x `path_mis` per CPU-second, `pssmlt_lum` (the same chains on "
+        "the luminance alone) 7.5x: the film-balanced target is worth 1.5x here, because a chain "
+        "on the luminance spends about half its steps on the light (0.7 % of the pixels, 54 % of "
+        "the image's luminance) where relMSE has nothing to gain. What is left: the bootstrap "
+        "(2^17 paths, 0.9 CPU s) is a third of a 2.5-CPU-second run and is not splatted into the "
+        "image; a chain's proposal costs about 1.7x a `path_mis` path in the tracer (the "
+        "profile below: chain states are the bright paths, which live longer, and a batch of "
+        "32768 rows pays more per-operation overhead than `path_mis`'s waves of 65536); and "
+        "successive chain states are correlated. b's error (1.3 %) and start-up drift (z near 0) "
+        "and stuck chains (none) are not the problem. The gradient chains pay for autograd "
+        "through the tracer (MALA one backward pass per step, HMC four). `mmlt` and `mlt` are "
+        "far behind at this budget (their runs had barely begun: `mlt` relMSE above 0.5)."],
+    "cornell_spheres": [
+        "Reading. BDPT matches `path_mis` (1.04x) and `pssmlt` is 3.2x; `mlt` returned NaN "
+        "images in 3 of 5 runs (not investigated here)."],
+    "caustic_sphere": [
+        "Reading. The primary-sample-space chains fail on this scene: b's relative error is "
+        "13 % (a few bootstrap paths reach the small light through the glass, with luminance "
+        "hundreds of times b), and resampling the starts in proportion to c puts hundreds of "
+        "chains on each such path, where they stay for a short run: in a separate check one "
+        "floor pixel came out at 60x its light-traced value. The film-balanced target makes "
+        "this worse (`pssmlt` 3.0 against `pssmlt_lum` 2.2 relMSE x CPU s): dark pixels weigh "
+        "more, so a rare bright path in one draws more chains. Light tracing is the best "
+        "estimator for every pixel that sees a diffuse surface directly (floor caustic "
+        "included) but leaves the sphere black; BDPT has both and is the best here, 0.45x "
+        "Mitsuba's `path` per CPU-second on the image and on the masked pixels (its range is "
+        "wide: 0.0094-0.17). Mitsuba's `path` (C++, `scalar_rgb`) is 1.6x as efficient as our "
+        "`path_mis` (torch) on the whole image."],
+    "pool": [
+        "Reading. These runs got 16-83 CPU seconds each (one thread at load average 23), not "
+        "the 1,200 of ten minutes on two free cores. BDPT is a Monte Carlo integrator that does "
+        "cover the floor (1.9 % black after 188 s): a light subpath from the sun refracts into "
+        "the water onto the floor, a camera subpath refracts onto the floor, and the two join "
+        "there, diffuse to diffuse under the water; but with fireflies (relMSE 7e3 against the "
+        "chains' mean). `path_mis` left 34 % black at 181 s, still falling; `path` and light "
+        "tracing leave the floor black. Of the chains, `mmlt` (BDPT's techniques) covered the "
+        "floor in about 200 s; `pssmlt` (camera paths only: the sun is found by a BSDF sample "
+        "through the water) still had 32 % black after 600 s, and the gradient chains about "
+        "90 % after 300 s. With no converged image to compare with, the relMSE column measures "
+        "disagreement with the two long chains' images, which are themselves unconverged: a "
+        "mostly black floor agrees with `pssmlt`'s (light tracing, the gradient chains), and "
+        "the fireflies of `path`, `path_mis` and BDPT disagree with everything."],
+}
 
 def _summary(runs: list, key: str = "rel_mse") -> dict:
     """Medians and ranges over seeds of ``key`` and of ``key`` x CPU seconds (NaN runs left out)."""
@@ -682,6 +733,13 @@ def markdown(results: dict, out_dir: Path) -> str:
                    f"Figure `render_mcmc_{name}{tag}.png`: relMSE against CPU seconds (each run's wall-clock "
                    "curve scaled by its CPU share), log-log, one colour per integrator, seed 0 thick "
                    "and the other seeds thin.", ""]
+            chain_b = {n: _median([q["b_se"] / q["b"] for q in r]) for n, r in entry["runs"].items()
+                       if r and "b_se" in r[0]}
+            if chain_b:
+                md += ["Error from b: the bootstrap's relative standard error of b (median over seeds) "
+                       "scales the chains' part of the image as a whole, adding about its square to "
+                       "relMSE: " + ", ".join(f"`{n}` {100 * v:.2g} % (~{v * v:.1g})"
+                                              for n, v in chain_b.items()) + ".", ""]
             md += NOTES.get(name + tag, [])
             if name == "cornell_box":
                 worst = max((summ[n]["median_x_cpu"] / base["median_x_cpu"], n) for n in summ
@@ -725,6 +783,7 @@ def markdown(results: dict, out_dir: Path) -> str:
                                   for p in tr[:: max(1, len(tr) // 4)]) + " |")
         for n, why in pool.get("refused", {}).items():
             md.append(f"| `{n}` | refused: {why} | | | | |")
+        md += [""] + NOTES.get("pool", [])
         md += ["", "![pool](render_mcmc_pool.png)", "",
                "Figure `render_mcmc_pool.png`: the pool's final image of every integrator, "
                "tonemapped, titled with its time and black-floor share.", "",
@@ -741,13 +800,15 @@ def markdown(results: dict, out_dir: Path) -> str:
                                     for n, v in black.items())))
         ch = [n for n in ("pssmlt", "mmlt") if n in pool["runs"]]
         if ch:
+            # Converged: the floor covered and two independent long runs agreeing.
             goals.append(("Pool: a converged image from the chains in 10 minutes",
                           all(pool["runs"][n]["track"][-1]["black_floor"] < 0.01 for n in ch)
                           and pool.get("rel_mse_between_long_runs", 1.0) < 0.05,
-                          ", ".join(f"`{n}` floor black {100 * pool['runs'][n]['track'][-1]['black_floor']:.1f} %"
-                                    for n in ch) + (f"; relMSE between the two "
-                                                    f"{pool['rel_mse_between_long_runs']:.3g}"
-                                                    if "rel_mse_between_long_runs" in pool else "")))
+                          ", ".join(f"`{n}` floor black {100 * pool['runs'][n]['track'][-1]['black_floor']:.1f} % "
+                                    f"after {pool['runs'][n]['seconds']:.0f} s ({pool['runs'][n]['cpu_seconds']:.0f} "
+                                    "CPU s on one thread)" for n in ch)
+                          + (f"; relMSE between the two {pool['rel_mse_between_long_runs']:.3g}, so no two "
+                             "independent images agree yet" if "rel_mse_between_long_runs" in pool else "")))
     prof = results.get("profile")
     if prof:
         it = prof["iterations"]
