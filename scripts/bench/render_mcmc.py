@@ -589,6 +589,11 @@ def _pool_figure(path: Path, res: dict) -> None:
 # Readings of the run committed in benchmarks/render_mcmc.json (load average 17-27 on 2 CPUs:
 # each run got about 2.5 CPU seconds of its 18 s). A new run needs new readings.
 NOTES: dict = {
+    "commands": "`--part scenes --seconds 18` beside `--part reference` then `--part pool`, "
+                "then `--part profile`, all with `--out runs/full11`, the results copied here "
+                "and this page made by `--markdown-only --out benchmarks` (about 60 minutes); "
+                "two threads were not measured: at a load average of 17-27 on 2 CPUs a second "
+                "thread measures the contention, not the renderer",
     "cornell_box": [
         "Reading. `pssmlt` is 5.1x `path_mis` per CPU-second, `pssmlt_lum` (the same chains on "
         "the luminance alone) 7.5x: the film-balanced target is worth 1.5x here, because a chain "
@@ -607,17 +612,19 @@ NOTES: dict = {
         "images in 3 of 5 runs (not investigated here)."],
     "caustic_sphere": [
         "Reading. The primary-sample-space chains fail on this scene: b's relative error is "
-        "13 % (a few bootstrap paths reach the small light through the glass, with luminance "
+        "14 % (a few bootstrap paths reach the small light through the glass, with luminance "
         "hundreds of times b), and resampling the starts in proportion to c puts hundreds of "
         "chains on each such path, where they stay for a short run: in a separate check one "
         "floor pixel came out at 60x its light-traced value. The film-balanced target makes "
-        "this worse (`pssmlt` 3.0 against `pssmlt_lum` 2.2 relMSE x CPU s): dark pixels weigh "
-        "more, so a rare bright path in one draws more chains. Light tracing is the best "
-        "estimator for every pixel that sees a diffuse surface directly (floor caustic "
-        "included) but leaves the sphere black; BDPT has both and is the best here, 0.45x "
-        "Mitsuba's `path` per CPU-second on the image and on the masked pixels (its range is "
-        "wide: 0.0094-0.17). Mitsuba's `path` (C++, `scalar_rgb`) is 1.6x as efficient as our "
-        "`path_mis` (torch) on the whole image."],
+        "this worse (`pssmlt` 4.0 against `pssmlt_lum` 2.2 relMSE x CPU s): dark pixels weigh "
+        "more, so a rare bright path in one draws more chains. `mmlt`'s start-up z of -8 says "
+        "its chains were still drifting from their starts. Light tracing is the best estimator "
+        "for every pixel that sees a diffuse surface directly (floor caustic included) but "
+        "leaves the sphere black; BDPT has both and is the best on the whole image, 0.47x "
+        "Mitsuba's `path` per CPU-second (its range is wide: 0.0094-0.17 against Mitsuba's "
+        "0.11-0.23); on the pixels that see the floor through the sphere `path_mis` is the best "
+        "(0.73x Mitsuba, BDPT 1.1x). Mitsuba's `path` (C++, `scalar_rgb`) is 1.7x as efficient "
+        "as our `path_mis` (torch) on the whole image."],
     "pool": [
         "Reading. These runs got 16-83 CPU seconds each (one thread at load average 23), not "
         "the 1,200 of ten minutes on two free cores. BDPT is a Monte Carlo integrator that does "
@@ -660,7 +667,9 @@ def markdown(results: dict, out_dir: Path) -> str:
                "of work: for an unbiased Monte Carlo estimator relMSE falls as 1 / time, so it is "
                "about constant, and it does not depend on the share of the CPU a run got. Ratios are "
                "to `path_mis` on that column. `python scripts/bench/render_mcmc.py` (parts "
-               "`reference`, `scenes`, `pool`; see its docstring).", ""]
+               "`reference`, `scenes`, `pool`, `profile`; see its docstring)"
+               + (f"; this run: {NOTES['commands']}" if "commands" in NOTES and not s.get("quick")
+                  else "") + ".", ""]
         long = results.get("scenes_long")
         blocks = [(name, entry, s, "") for name, entry in sc["scenes"].items()]
         if long:
