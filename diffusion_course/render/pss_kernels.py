@@ -60,7 +60,10 @@ class MCMCOptions(IntegratorOptions):
     stuck; max_iterations: a cap on iterations (0: none; the budget decides);
     large_step_mis: splat every large step's proposal also as an independent
     path-tracing sample, combined with the chains' splats by MIS (Kelemen et
-    al. 2002, Sec. 5; ``pssmlt.large_step_mis_weights``); off: expected values only.
+    al. 2002, Sec. 5; ``pssmlt.large_step_mis_weights``); off: expected values only;
+    film_balance: the chains target the luminance times a per-pixel weight from half
+    the bootstrap (``pssmlt.film_weight``), so they spread over the film by relative
+    brightness rather than absolute; off: the luminance alone.
 
     Many chains by default because a call of the path tracer costs about the same
     for 1,000 rows as for 4,000 (torch's per-operation overhead): measured on the
@@ -82,6 +85,7 @@ class MCMCOptions(IntegratorOptions):
     stuck_iterations: int = 64
     max_iterations: int = 0
     large_step_mis: bool = True
+    film_balance: bool = True
 
     ONLY = {"step_size": ("mala_pss", "hmc_pss"), "gradient_steps": ("mala_pss", "hmc_pss"),
             "num_leapfrog": ("hmc_pss",)}
@@ -103,6 +107,7 @@ class MCMCOptions(IntegratorOptions):
         positive_int("stuck_iterations", self.stuck_iterations)
         positive_int("max_iterations", self.max_iterations, lo=0)
         boolean("large_step_mis", self.large_step_mis)
+        boolean("film_balance", self.film_balance)
 
     def mutation_proposal(self) -> KelemenMutation:
         return KelemenMutation(self.p_large, self.mutation, self.s1, self.s2, self.sigma)
