@@ -20,6 +20,7 @@ from diffusion_course.atomic import atomic_save_figure, atomic_write_text
 __all__ = ["write_metrics", "plot_curves"]
 
 _FIXED = ("step", "wall_time", "train_loss")
+_MIN_LOG_SPAN = math.log10(4.0) + 0.01   # decades; any factor-4 range holds two of 1, 2, 3, 5 x 10^k
 
 
 def _columns(records: list[dict]) -> list[str]:
@@ -69,8 +70,8 @@ def _y_scale(values: list[float]) -> tuple[str, dict]:
 def _limits(ys: list[float], scale: str) -> tuple[float, float] | None:
     """y limits for the panel, or ``None`` for matplotlib's own.
 
-    A log axis covers at least a factor of 10 (so it has labelled ticks and a flat
-    curve looks flat). When the first evaluation lies far outside the later ones (more
+    A log axis covers at least a factor of 4 (so two of ``_log_ticks``' labels are
+    in view and a flat curve looks flat, not magnified noise). When the first evaluation lies far outside the later ones (more
     than three times their spread away, as a loss at initialisation does) the limits
     follow the later ones, and the first is marked at the panel's edge instead of
     squeezing the rest of the curve into a line.
@@ -89,9 +90,9 @@ def _limits(ys: list[float], scale: str) -> tuple[float, float] | None:
             lo, hi = r_lo, r_hi
     pad = 0.08 * (hi - lo)
     lo, hi = lo - pad, hi + pad
-    if scale == "log" and hi - lo < 1.0:
+    if scale == "log" and hi - lo < _MIN_LOG_SPAN:
         mid = 0.5 * (lo + hi)
-        lo, hi = mid - 0.5, mid + 0.5
+        lo, hi = mid - 0.5 * _MIN_LOG_SPAN, mid + 0.5 * _MIN_LOG_SPAN
     if hi <= lo:
         return None
     return inv(lo), inv(hi)
