@@ -19,6 +19,7 @@ from sampler_runs import start_points
 
 from diffusion_course.samplers import sample
 from diffusion_course.samplers.hmc import Metric
+from diffusion_course.samplers.chees import ChEESHMC
 from diffusion_course.samplers.nuts import NUTS, nuts_trajectory
 from diffusion_course.samplers.targets import Gaussian, GaussianMixture, log_prob_and_score
 
@@ -216,3 +217,12 @@ def test_saturated_trees_are_reported():
                      adapt=None, seed=10)
     assert (res.extra["tree_depth"] == 4).all()
     assert "160 at max tree depth" in res.summary_line
+
+
+@pytest.mark.parametrize("kernel", [NUTS(divergence_threshold=7.5),
+                                    ChEESHMC(divergence_threshold=7.5)])
+def test_step_size_search_trial_keeps_the_divergence_threshold(kernel):
+    """The warm-up's one-leapfrog trial counts divergences as the kernel itself does."""
+    trial = kernel.trial_kernel()
+    assert trial.divergence_threshold == 7.5
+    assert trial.metric is kernel.metric  # shared, not factorized again

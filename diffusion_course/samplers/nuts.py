@@ -251,8 +251,9 @@ class NUTS:
         return dataclasses.replace(self, inverse_mass=inverse_mass)
 
     def trial_kernel(self) -> HMC:
-        """One leapfrog of HMC with this step and metric (the step-size search's trial)."""
-        return one_leapfrog_hmc(self.step_size, self.inverse_mass, self.metric)
+        """One leapfrog of HMC with this step, metric and divergence threshold (the step-size search's trial)."""
+        return one_leapfrog_hmc(self.step_size, self.inverse_mass, self.metric,
+                                self.divergence_threshold)
 
     def init(self, x: torch.Tensor, target) -> State:
         """Cache log p and its score at ``x: (chains, dim)``."""
