@@ -108,7 +108,7 @@ def check_initial_score(score: torch.Tensor | None, name: str = "x0") -> None:
 
 
 def outside_support(log_prob_new: torch.Tensor | None, x_new: torch.Tensor,
-                    score_new: torch.Tensor | None = None) -> torch.Tensor:
+                    score_new: torch.Tensor | None = None, branch: bool = True) -> torch.Tensor:
     """Proposals at finite positions whose log-density is ``-inf``: ``(chains,)`` bool.
 
     Their rejection is the ordinary Metropolis answer at a support boundary
@@ -117,12 +117,13 @@ def outside_support(log_prob_new: torch.Tensor | None, x_new: torch.Tensor,
     score is finite and non-zero is *not* counted: a log-density that is
     ``-inf`` while its gradient is an ordinary number is an overflow (a chain
     exploding to |x| ~ 1e153), whereas outside a support the gradient is 0
-    (a masked branch) or NaN.
+    (a masked branch) or NaN. ``branch=False`` skips the shortcut below (a
+    test of a tensor's value, which a compiled step cannot contain): same result.
     """
     if log_prob_new is None:
         return torch.zeros(x_new.shape[0], dtype=torch.bool, device=x_new.device)
     out = log_prob_new == -math.inf
-    if not out.any():  # the common case costs two ops
+    if branch and not out.any():  # the common case costs two ops
         return out
     out = out & torch.isfinite(x_new).all(-1)
     if score_new is not None:

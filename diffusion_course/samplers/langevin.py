@@ -24,6 +24,7 @@ import torch
 from .base import (Info, State, check_initial_log_prob, check_initial_score, check_positions,
                    check_step_size, divergence_mask, outside_support, standard_normal,
                    uniform)
+from .compiled import check_compile, compiled, step_tensor
 from .rules import (
     langevin_log_density,
     langevin_update,
@@ -74,14 +75,20 @@ class ULA(_StepSized):
     ``||s(y) - s(x)|| / ||y - x||`` of the score's Lipschitz constant L
     (``extra["lipschitz"]``): the scheme is stable only for h < 2 / L, and
     ``sample`` warns when the step is beyond it.
+
+    ``compile=True`` runs the step after its noise through ``torch.compile``
+    (``samplers.compiled``): the same draws up to rounding, a cheaper step on
+    cheap targets, seconds of compilation once.
     """
 
     step_size: Any = 0.1
     check_support: bool = True
+    compile: bool = False
     target_accept = None  # no acceptance to tune against
 
     def __post_init__(self):
         check_step_size(self.step_size)
+        check_compile(self.compile, "ULA")
 
     def init(self, x: torch.Tensor, target) -> State:
         """Cache the score at ``x: (chains, dim)`` (and check log p there when it exists)."""
@@ -94,23 +101,36 @@ class ULA(_StepSized):
         check_initial_score(s, "x")
         return State(x=x, score=s)
 
-    def step(self, state: State, target, generator=None):
-        """One ULA step for all chains; one gradient per chain."""
+    @staticmethod
+    def _move(state: State, target, h, noise, check_support: bool, fused: bool):
+        """The step after its noise is drawn: ``(x, score, ok, outside, lipschitz)``, per chain.
+
+        ``fused``: compiled (no tests of a tensor's value inside).
+        """
         x = state.x
-        y = langevin_update(x, state.score, self.step_size, _noise(x, generator))
-        if self.check_support and has_log_prob(target):
+        y = langevin_update(x, state.score, h, noise)
+        if check_support:
             lp_y, s_y = log_prob_and_score(target, y)
-            outside = outside_support(lp_y, y, s_y)
+            outside = outside_support(lp_y, y, s_y, branch=not fused)
             ok = _finite_rows(y) & _finite_rows(s_y) & torch.isfinite(lp_y)
         else:
             s_y = score(target, y)
             outside = torch.zeros_like(y[:, 0], dtype=torch.bool)
             ok = _finite_rows(y) & _finite_rows(s_y)
-        new = State(x=select(ok, y, x), score=select(ok, s_y, state.score), step=state.step + 1)
-        ones = torch.ones_like(y[:, 0])
         step_norm = torch.linalg.vector_norm(y - x, dim=-1)
         lip = torch.linalg.vector_norm(s_y - state.score, dim=-1) / step_norm.clamp_min(1e-300)
-        lip = torch.where(ok, lip, 0.0)
+        return select(ok, y, x), select(ok, s_y, state.score), ok, outside, torch.where(ok, lip, 0.0)
+
+    def step(self, state: State, target, generator=None):
+        """One ULA step for all chains; one gradient per chain."""
+        x = state.x
+        check = self.check_support and has_log_prob(target)
+        move, h = (compiled(ULA._move), step_tensor(self.step_size, x)) if self.compile \
+            else (ULA._move, self.step_size)
+        x_new, s_new, ok, outside, lip = move(state, target, h, _noise(x, generator), check,
+                                              self.compile)
+        new = State(x=x_new, score=s_new, step=state.step + 1)
+        ones = torch.ones_like(x[:, 0])
         extra = {"outside_support": outside, "lipschitz": lip}
         return new, Info(ones, ok, ~ok & ~outside, torch.zeros_like(ones), grad_evals=1, extra=extra)
 
@@ -126,13 +146,16 @@ class MALA(_StepSized):
     The proposal density is not symmetric, so the ratio carries the Hastings
     term q(x | y) / q(y | x) (``rules.langevin_log_density``). The score at
     the accepted point is cached and reused: one gradient per step.
+    ``compile=True``: as for ``ULA``.
     """
 
     step_size: Any = 0.1
+    compile: bool = False
     target_accept = 0.574  # Roberts & Rosenthal (1998)
 
     def __post_init__(self):
         check_step_size(self.step_size)
+        check_compile(self.compile, "MALA")
 
     def init(self, x: torch.Tensor, target) -> State:
         """Cache log p and its score at ``x: (chains, dim)``."""
@@ -143,10 +166,14 @@ class MALA(_StepSized):
         check_initial_score(s, "x")
         return State(x=x, log_prob=lp, score=s)
 
-    def step(self, state: State, target, generator=None):
-        """One MALA step for all chains."""
-        x, h = state.x, self.step_size
-        y = langevin_update(x, state.score, h, _noise(x, generator))
+    @staticmethod
+    def _move(state: State, target, h, noise, log_u, fused: bool):
+        """The step after its noise and coin are drawn: the new point and the test, per chain.
+
+        ``fused``: compiled (no tests of a tensor's value inside).
+        """
+        x = state.x
+        y = langevin_update(x, state.score, h, noise)
         lp_y, s_y = log_prob_and_score(target, y)
         ### BEGIN SOLUTION langevin.3
         log_ratio = metropolis_log_ratio(lp_y, state.log_prob, langevin_log_density(x, y, s_y, h),
@@ -154,13 +181,24 @@ class MALA(_StepSized):
         ### END SOLUTION
         #: # TODO(langevin.3): the MH log ratio with the Langevin proposal's Hastings term.
         #: raise NotImplementedError("langevin.3")
-        log_u = torch.log(uniform(x, generator))
         accepted, accept_prob = metropolis_accept(log_ratio, log_u)
-        new = State(x=select(accepted, y, x), log_prob=torch.where(accepted, lp_y, state.log_prob),
-                    score=select(accepted, s_y, state.score), step=state.step + 1)
         energy_error = -log_ratio  # never NaN: metropolis_log_ratio maps NaN to -inf
-        outside = outside_support(lp_y, y, s_y)  # a support boundary, not a divergence
+        outside = outside_support(lp_y, y, s_y, branch=not fused)  # a support boundary, not a divergence
         divergent = divergence_mask(energy_error) & ~outside
+        return (select(accepted, y, x), torch.where(accepted, lp_y, state.log_prob),
+                select(accepted, s_y, state.score), accepted, accept_prob, energy_error, outside,
+                divergent)
+
+    def step(self, state: State, target, generator=None):
+        """One MALA step for all chains."""
+        x = state.x
+        move, h = (compiled(MALA._move), step_tensor(self.step_size, x)) if self.compile \
+            else (MALA._move, self.step_size)
+        noise = _noise(x, generator)
+        log_u = torch.log(uniform(x, generator))
+        x_new, lp_new, s_new, accepted, accept_prob, energy_error, outside, divergent = move(
+            state, target, h, noise, log_u, self.compile)
+        new = State(x=x_new, log_prob=lp_new, score=s_new, step=state.step + 1)
         return new, Info(accept_prob, accepted, divergent, energy_error, grad_evals=1,
                          extra={"outside_support": outside})
 

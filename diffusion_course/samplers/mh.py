@@ -24,6 +24,7 @@ import torch
 
 from .base import (Info, State, check_initial_log_prob, check_positions, check_step_size,
                    standard_normal, uniform)
+from .compiled import check_compile, compiled
 from .rules import metropolis_accept, metropolis_log_ratio, select
 from .targets import require_log_prob
 
@@ -72,24 +73,36 @@ def proposal_log_density(proposal):
 # The shared step
 
 
-def _mh_step(proposal, log_q, state: State, target, generator):
-    """One MH transition of all chains with ``proposal`` (``log_q``: its density or None)."""
+def _mh_test(state: State, target, y, log_u, log_q):
+    """The step after its proposal ``y`` and coin ``log u`` are drawn: new point and test, per chain."""
     x = state.x
-    y = proposal.sample(x, generator)
-    if not isinstance(y, torch.Tensor) or y.shape != x.shape:
-        raise ValueError(f"proposal.sample: expected a tensor of shape {tuple(x.shape)}, got "
-                         f"{tuple(y.shape) if isinstance(y, torch.Tensor) else type(y).__name__}")
     lp_y = target.log_prob(y)
     if log_q is None:       # symmetric: q(x | y) = q(y | x) cancels
         log_ratio = metropolis_log_ratio(lp_y, state.log_prob)
     else:                   # Hastings: log q(x | y) - log q(y | x)
         log_ratio = metropolis_log_ratio(lp_y, state.log_prob, log_q(x, y), log_q(y, x))
-    log_u = torch.log(uniform(x, generator))
     accepted, accept_prob = metropolis_accept(log_ratio, log_u)
-    new = State(x=select(accepted, y, x), log_prob=torch.where(accepted, lp_y, state.log_prob),
-                step=state.step + 1)
     divergent = torch.isnan(lp_y) | (lp_y == float("inf")) | ~torch.isfinite(y).all(-1)
-    return new, Info(accept_prob, accepted, divergent, -log_ratio, grad_evals=0)
+    return (select(accepted, y, x), torch.where(accepted, lp_y, state.log_prob), accepted,
+            accept_prob, -log_ratio, divergent)
+
+
+def _mh_step(proposal, log_q, state: State, target, generator, fused: bool = False):
+    """One MH transition of all chains with ``proposal`` (``log_q``: its density or None).
+
+    ``fused``: the test runs compiled (``samplers.compiled``); the proposal's
+    own draw stays eager.
+    """
+    x = state.x
+    y = proposal.sample(x, generator)
+    if not isinstance(y, torch.Tensor) or y.shape != x.shape:
+        raise ValueError(f"proposal.sample: expected a tensor of shape {tuple(x.shape)}, got "
+                         f"{tuple(y.shape) if isinstance(y, torch.Tensor) else type(y).__name__}")
+    log_u = torch.log(uniform(x, generator))
+    test = compiled(_mh_test) if fused else _mh_test
+    x_new, lp_new, accepted, accept_prob, energy_error, divergent = test(state, target, y, log_u, log_q)
+    new = State(x=x_new, log_prob=lp_new, step=state.step + 1)
+    return new, Info(accept_prob, accepted, divergent, energy_error, grad_evals=0)
 
 
 def _mh_init(x: torch.Tensor, target, name: str) -> State:
@@ -114,16 +127,20 @@ class MetropolisHastings:
             q(to | from) up to a constant (absent: symmetric, the ratio is
             p(y) / p(x)).
 
+        compile: run the test (target included) through ``torch.compile``
+            (``samplers.compiled``); the proposal draws eagerly.
     ``Info.accept_prob`` is each chain's min(1, ratio): what an expected-value
     estimator weights the proposal by.
     """
 
     proposal: Any
+    compile: bool = False
     target_accept = 0.234  # Roberts, Gelman & Gilks (1997), for random walks
     adaptable = False
 
     def __post_init__(self):
         proposal_log_density(self.proposal)  # validates
+        check_compile(self.compile, "MetropolisHastings")
 
     def init(self, x: torch.Tensor, target) -> State:
         """Cache log p(x) for ``x: (chains, dim)``; no gradient."""
@@ -131,7 +148,8 @@ class MetropolisHastings:
 
     def step(self, state: State, target, generator: torch.Generator | None = None):
         """One MH step for all chains; returns ``(State, Info)``."""
-        return _mh_step(self.proposal, proposal_log_density(self.proposal), state, target, generator)
+        return _mh_step(self.proposal, proposal_log_density(self.proposal), state, target, generator,
+                        self.compile)
 
 
 @dataclass(frozen=True)
@@ -145,13 +163,16 @@ class RandomWalkMH:
             that replaces the random walk; it must give its density
             (``log_density(to, from)``, or ``log_prob(to, from)``), and the
             kernel adds the Hastings term.
+        compile: as for :class:`MetropolisHastings`.
     """
 
     scale: Any = 1.0
     proposal: Any = None
+    compile: bool = False
     target_accept = 0.234  # Roberts, Gelman & Gilks (1997)
 
     def __post_init__(self):
+        check_compile(self.compile, "RandomWalkMH")
         if self.proposal is None:
             check_step_size(self.scale, "scale")
         elif proposal_log_density(self.proposal) is None:
@@ -176,8 +197,9 @@ class RandomWalkMH:
     def step(self, state: State, target, generator: torch.Generator | None = None):
         """One MH step for all chains; returns ``(State, Info)``."""
         if self.proposal is None:
-            return _mh_step(_RandomWalkScale(self.scale), None, state, target, generator)
-        return _mh_step(self.proposal, proposal_log_density(self.proposal), state, target, generator)
+            return _mh_step(_RandomWalkScale(self.scale), None, state, target, generator, self.compile)
+        return _mh_step(self.proposal, proposal_log_density(self.proposal), state, target, generator,
+                        self.compile)
 
 
 class _RandomWalkScale:
