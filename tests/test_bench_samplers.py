@@ -231,16 +231,29 @@ def test_goals_read_the_right_numbers():
                 "rhat_max": rhat, "mean_error": 0.01, "mean_error_tolerance": 0.05,
                 "ess_per_s": ess_per_s}
 
+    nuts = dict(kernel(1.0, ess_per_1000=40.0, ess_per_s=60.0), ess_per_1000_own_grads=80.0,
+                ess_per_1000_grads_whole=10.0, ess_per_1000_own_grads_whole=20.0, ess_per_s_whole=30.0)
+    # NumPyro: 1000 ESS from 20,000 own / 50,000 batched steps sampling (50 / 20 per 1000),
+    # 40,000 / 100,000 whole run (25 / 10 per 1000); 10 ESS/s sampling, 5 whole run.
+    numpyro = {"mass": "diag", "sampling": {"ess_bulk_min": 1000.0, "grad_evals": 20000, "ess_per_s": 10.0},
+               "whole": {"ess_bulk_min": 1000.0, "grad_evals": 40000, "ess_per_s": 5.0},
+               "sampling_batched_grads": 50000, "whole_batched_grads": 100000}
+    tuned = {"diag": {"best": {"num_leapfrog": 7, "ess_per_1000_grads": 100.0, "ess_per_s": 100.0}}}
     payload = {"targets": {
-        report.LOGREG: {"kernels": {"HMC diag": kernel(1.2), "HMC dense": kernel(1.4, 79.0)}},
+        report.LOGREG: {"kernels": {"HMC diag": kernel(1.2), "HMC dense": kernel(1.4, 79.0),
+                                    "NUTS diag": nuts}, "hand_tuned_hmc": tuned},
         report.STIFF: {"kernels": {"HMC diag": kernel(1.0), "HMC dense": kernel(1.0, 60.0, rhat=1.02)}}},
-        "compare": {"runs": {report.LOGREG: {"numpyro": {"ess_per_s": 5.0}, "pyro": {"ess_per_s": 2.0}}}}}
+        "compare": {"runs": {report.LOGREG: {"numpyro NUTS diag": numpyro}}}}
     goals = {g["goal"]: g for g in report.goals(payload)}
     assert goals[f"HMC overhead <= 1.3x bare gradient: {report.LOGREG}"]["met"] == "diag yes / dense no"
     # 79 < 80 on the logistic regression; R-hat 1.02 fails the stiff Gaussian despite 60 > 50.
     ess_goals = [g for name, g in goals.items() if "min-ESS/1000" in name]
     assert [g["met"] for g in ess_goals] == [False, False]
-    numpyro = next(g for name, g in goals.items() if "NumPyro" in name)
-    pyro = next(g for name, g in goals.items() if "Pyro NUTS" in name and "NumPyro" not in name)
-    assert numpyro["met"] and "2.00" in numpyro["measured"]  # 10 / 5
-    assert not pyro["met"]  # 10 / 2 = 5 < 10
+    per_grad = next(g for name, g in goals.items() if "per 1000 gradients: " in name and "NumPyro" in name)
+    # own 80 / 50 = 1.6, batched 40 / 20 = 2.0; whole own 20 / 25 = 0.8, batched 10 / 10 = 1.0
+    assert "own 1.60, batched 2.00" in per_grad["measured"] and "own 0.80, batched 1.00" in per_grad["measured"]
+    assert per_grad["met"] == "sampling own yes / sampling batched yes / whole own no / whole batched yes"
+    per_s = next(g for name, g in goals.items() if "incl. warm-up" in name)
+    assert "whole run 6.0x (sampling phase 6.0x)" == per_s["measured"] and per_s["met"]  # 30/5, 60/10
+    hand = next(g for name, g in goals.items() if "hand-tuned" in name)
+    assert "0.40 per gradient" in hand["measured"] and not hand["met"]  # 40 / 100 < 0.5

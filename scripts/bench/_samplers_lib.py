@@ -216,7 +216,11 @@ def curves(draws, timestamps, mean, cov, num_points: int = 16) -> dict:
 
 @dataclass
 class Run:
-    """One kernel on one target: the sampling result plus what was chosen for it."""
+    """One kernel on one target: the sampling result plus what was chosen for it.
+
+    ``warmup_own_grad_evals``: NUTS only, the chains' own leapfrog steps in
+    warm-up (``warmup_grad_evals`` counts the batched work, masked chains included).
+    """
 
     result: object
     kernel: object
@@ -224,12 +228,33 @@ class Run:
     warmup_grad_evals: int
     warmup_divergences: int
     note: str = ""
+    warmup_own_grad_evals: int | None = None
 
 
 def run_kernel(kernel, target, x0, num_samples: int, warmup: int, adapt, seed: int) -> Run:
-    """``sample`` with warm-up, returning a ``Run``."""
-    res = sample(kernel, target, x0, num_samples, warmup=warmup, adapt=adapt, seed=seed)
-    return Run(res, res.kernel, res.warmup_time, res.warmup_grad_evals, res.warmup_divergences)
+    """``sample`` with warm-up, returning a ``Run``; counts NUTS's own warm-up steps on the way."""
+    own = [None]
+
+    def count(record):  # the loop's callback: NUTS reports each chain's own steps per iteration
+        extra = record["info"].extra
+        if record["phase"] == "warmup" and extra and "num_steps" in extra:
+            own[0] = (own[0] or 0) + int(extra["num_steps"].sum())
+
+    res = sample(kernel, target, x0, num_samples, warmup=warmup, adapt=adapt, seed=seed,
+                 callback=count)
+    return Run(res, res.kernel, res.warmup_time, res.warmup_grad_evals, res.warmup_divergences,
+               warmup_own_grad_evals=own[0])
+
+
+def run_fixed_length(run: Run, target, num_samples: int, num_leapfrog: int, seed: int):
+    """The sampling phase alone of ``run``'s adapted HMC with ``num_leapfrog`` steps instead.
+
+    Step size, metric and jitter as adapted by ``run``'s warm-up; starts where
+    its chains ended; no warm-up (hand tuning with the warm-up paid already).
+    """
+    kernel = run.result.kernel.with_num_leapfrog(num_leapfrog)
+    return sample(kernel, target, run.result.final_state.x, num_samples, warmup=0, adapt=None,
+                  seed=seed, diagnose_run=False)
 
 
 def run_hmc(target, x0, num_samples: int, warmup: int, mass: str, seed: int,
@@ -249,4 +274,4 @@ def run_hmc(target, x0, num_samples: int, warmup: int, mass: str, seed: int,
 
 
 __all__ = ["write_json", "time_per_call", "bare_times", "overhead_ratio", "paired_overhead", "scalar_step", "metric_scale", "choose_num_leapfrog",
-           "moment_errors", "curves", "Run", "run_kernel", "run_hmc"]
+           "moment_errors", "curves", "Run", "run_kernel", "run_fixed_length", "run_hmc"]

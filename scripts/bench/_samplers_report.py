@@ -10,6 +10,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+import _samplers_report_sides as sides
 
 from diffusion_course.atomic import atomic_save_figure
 
@@ -46,16 +47,7 @@ def goals(payload: dict) -> list[dict]:
                     "measured": f"{k['ess_per_1000_grads']:.1f} ESS/1000 grads, mean error "
                                 f"{k['mean_error']:.3g} (tol {k['mean_error_tolerance']:.3g}), "
                                 f"R-hat {k['rhat_max']:.4f}", "met": bool(met)})
-    for name, row in payload["compare"].get("runs", {}).items():
-        ours = targets[name]["kernels"]["HMC dense"]
-        if "numpyro" in row:
-            r = _ratio(ours, row["numpyro"], "ess_per_s")
-            out.append({"goal": f"min-ESS/s >= NumPyro NUTS (64 vectorized chains): {name}",
-                        "measured": f"ours / NumPyro = {r:.2f}", "met": bool(r >= 1.0)})
-        if "pyro" in row:
-            r = _ratio(ours, row["pyro"], "ess_per_s")
-            out.append({"goal": f"min-ESS/s >= 10x Pyro NUTS: {name}",
-                        "measured": f"ours / Pyro = {r:.1f}", "met": bool(r >= 10.0)})
+    out += sides.compare_goals(payload)
     return out
 
 
@@ -155,56 +147,22 @@ def _overhead_table(results: dict) -> list[str]:
 
 
 def _table(results: dict) -> list[str]:
-    lines = ["| target | kernel | min bulk ESS/s | min ESS/1000 grads | grads (sampling / warm-up) "
+    lines = ["| target | kernel | min bulk / tail ESS | min bulk ESS/s, sampling (whole run) "
+             "| min ESS/1000 grads, sampling (whole run) | grads (sampling / warm-up) "
              "| mean err (tol) | cov err | max R-hat | divergences (sampling / warm-up) "
-             "| overhead paired (run) |", "|---|---|---|---|---|---|---|---|---|---|"]
+             "| overhead paired (run) |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for tname, row in results.items():
         for kname, k in row["kernels"].items():
             mark = "" if k["moments_correct"] else " ✗"
             lines.append(
-                f"| {tname} | {kname} | {_f(k['ess_per_s'])} | {_f(k['ess_per_1000_grads'])} | "
+                f"| {tname} | {kname} | {_f(k['ess_bulk_min'], '.0f')} / {_f(k['ess_tail_min'], '.0f')} | "
+                f"{_f(k['ess_per_s'])} ({_f(k.get('ess_per_s_whole'))}) | "
+                f"{_f(k['ess_per_1000_grads'])} ({_f(k.get('ess_per_1000_grads_whole'))}) | "
                 f"{k['grad_evals']:.3g} / {k['warmup_grad_evals']:.3g} | "
                 f"{_f(k['mean_error'])} ({_f(k['mean_error_tolerance'], '.2g')}){mark} | "
                 f"{_f(k['cov_error'])} | {_f(k['rhat_max'], '.4f')} | "
                 f"{k['divergences']} / {k['warmup_divergences']} | {_f(k['overhead'], '.2f')} "
                 f"({_f(k['overhead_run'], '.2f')}) |")
-    return lines
-
-
-def _compare_table(payload: dict) -> list[str]:
-    comp = payload["compare"]
-    if comp.get("skipped"):
-        return [f"Comparison with NumPyro / Pyro skipped ({comp['skipped']})."]
-    if not comp.get("runs") or not any(comp["installed"].values()):
-        return ["NumPyro and Pyro are not installed (`pip install -e '.[compare]'`): comparison skipped."]
-    lines = ["| target | sampler | chains | min bulk ESS/s | min ESS/1000 grads | max R-hat | "
-             "sampling s | warm-up s | compile s | ours / theirs, ESS/s (HMC dense; diag) | "
-             "ours / theirs, ESS/1000 grads (dense; diag) |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
-    for tname, row in comp["runs"].items():
-        ours = payload["targets"][tname]["kernels"]
-        for lib_name, r in row.items():
-            ratio = lambda key, ours=ours, r=r: "; ".join(_f(ours[k][key] / r[key])
-                                                          for k in ("HMC dense", "HMC diag"))
-            lines.append(
-                f"| {tname} | {lib_name} {r['version']} NUTS ({r['mass']}) | {r['chains']} | "
-                f"{_f(r['ess_per_s'])} | {_f(r['ess_per_1000_grads'])} | {_f(r['rhat_max'], '.4f')} | "
-                f"{_f(r['sampling_time_s'])} | {_f(r['warmup_time_s'])} | "
-                f"{_f(r.get('compile_time_s'))} | {ratio('ess_per_s')} | {ratio('ess_per_1000_grads')} |")
-    lines += ["", "NumPyro runs its own potential written in JAX from the same data, 64 vectorized "
-              "chains, float64, one XLA thread; its warm-up time includes compiling its warm-up "
-              "loop, and 'compile s' is a separate probe run (one warm-up iteration, one draw), an "
-              "upper bound on compilation. Its sampling time is a second, identical sampling call, "
-              "free of compilation. On the logistic regression NumPyro uses its default diagonal "
-              "metric, on the stiff Gaussian a dense one (the only one that works there). Pyro "
-              "runs one chain on our torch `log_prob` (its multi-chain mode forks processes that "
-              "2 cores cannot run side by side); on the stiff Gaussian its short warm-up cannot "
-              "learn a 100x100 dense metric (see its R-hat), so there its time per leapfrog step is "
-              "the meaningful comparison, not its ESS."]
-    pyro = [r for row in comp["runs"].values() for k, r in row.items() if k == "pyro"]
-    if pyro:
-        per = ", ".join(f"{1e3 * r['time_per_grad_s']:.2f} ms" for r in pyro)
-        lines.append(f"\nPyro's wall time per leapfrog step (one chain, our torch potential): {per}.")
     return lines
 
 
@@ -232,9 +190,10 @@ def markdown(payload: dict, figures: list[str]) -> str:
         "step sizes are jittered by ±50%. NUTS() builds each trajectory itself (maximum tree "
         f"depth {cfg.get('max_tree_depth', 10)}; its gradient count is the batched steps, "
         "masked chains included); ChEESHMC() learns one jittered length for all chains "
-        "(`samplers/chees.py`). ESS (rank-normalized bulk, Vehtari et al. 2021) is the "
-        "minimum over dimensions, per second and per 1000 gradient evaluations of the sampling "
-        "phase (summed over chains; MH uses none). Mean error is the max over dimensions of "
+        "(`samplers/chees.py`). ESS (rank-normalized bulk and tail, Vehtari et al. 2021) is the "
+        "minimum over dimensions; rates are min bulk ESS per second and per 1000 gradient "
+        "evaluations of the sampling phase (summed over chains; MH uses none), and in brackets "
+        "of the whole run, warm-up's time and gradients counted. Mean error is the max over dimensions of "
         "|mean - true mean| / true sd; a ✗ marks a run whose mean error exceeds 5 Monte Carlo "
         "standard errors (5·sqrt(1/ESS + 1/reference ESS)). Overhead is the sampler's wall time "
         "per batched gradient (log-density for MH) over the bare batched "
@@ -266,7 +225,19 @@ def markdown(payload: dict, figures: list[str]) -> str:
               "cost more than the gradients, so dense HMC there cannot come near 1 whatever the "
               "bookkeeping — the ratio measures the metric's arithmetic, not overhead.", ""]
     lines += _overhead_table(results)
-    lines += ["", "### NumPyro and Pyro NUTS", ""] + _compare_table(payload)
+    lines += ["", "NUTS and ChEES settings reached (step h, ChEES's mean length T):", ""]
+    lines += [f"- {t}: " + "; ".join(f"{k} {row['kernels'][k]['note']}" for k in row["kernels"]
+                                      if k.startswith(("NUTS", "ChEES")))
+              for t, row in results.items()]
+    lines += ["", "### Like for like: NUTS, ChEES and HMC beside NumPyro NUTS and BlackJAX ChEES", ""]
+    lines += sides.compare_table(payload)
+    side = payload.get("sides", {})
+    if "ring" in side:
+        lines += [""] + sides.ring_section(side["ring"])
+    if "distributed" in side:
+        lines += [""] + sides.distributed_section(side["distributed"])
+    if "compile" in side:
+        lines += [""] + sides.compile_section(side["compile"])
     lines += ["", "### Goals", "", "| goal | measured | met |", "|---|---|---|"]
     lines += [f"| {g['goal']} | {_f(g['measured'], '.2f')} | {_met(g['met'])} |"
               for g in payload["goals"]]

@@ -2,16 +2,23 @@
 
 For each target (the stiff 100-d Gaussian, the logistic regression, Neal's
 funnel, the banana, the 8-mode ring, two posteriordb posteriors) and each
-kernel (random-walk MH, MALA, ULA, HMC with a diagonal and with a dense
-metric, NUTS with both, ChEES-HMC with a diagonal metric — each the plain
-``sample(Kernel(), ...)`` call a user makes, with its own warm-up), 64 chains
-warm up and sample; we report min bulk ESS per second and
-per 1000 gradient evaluations (sampling phase; warm-up gradients beside),
-the error of the moments against ground truth, max R-hat, divergences and
-the sampler's overhead over the bare batched gradient. With NumPyro and Pyro
-installed (the ``compare`` extra) their NUTS runs on the logistic regression
-and the stiff Gaussian in the same process. Writes ``samplers.json`` and
-PNGs into ``out_dir`` and returns the Markdown section.
+kernel (random-walk MH, MALA, ULA, HMC, NUTS and ChEES-HMC with a diagonal
+and with a dense metric — each the plain ``sample(Kernel(), ...)`` call a
+user makes, with its own warm-up), 64 chains warm up and sample; we report
+min bulk and tail ESS per second and per 1000 gradient evaluations, of the
+sampling phase and of the whole run (warm-up counted), the error of the
+moments against ground truth, max R-hat, divergences and the sampler's
+overhead over the bare batched gradient. On the four targets compared with
+other libraries, HMC is also run hand-tuned (the adapted step and metric
+with a grid of trajectory lengths), and NumPyro's NUTS (both metrics) and
+BlackJAX's ChEES-HMC run in the same process when installed.
+
+Further parts, each with its own JSON: replica exchange on the 8-mode ring
+(``_samplers_ring.py``), chains across two processes
+(``_samplers_distributed.py``) and compiled kernel steps
+(``_samplers_compile.py``). ``DCOURSE_SAMPLERS_PARTS`` (comma-separated
+``main,ring,distributed,compile``; all by default) picks the parts to run;
+the Markdown is built from every part's JSON found in ``out_dir``.
 """
 
 from __future__ import annotations
@@ -28,8 +35,11 @@ from tqdm.auto import tqdm
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _samplers_compare as compare  # noqa: E402
+import _samplers_compile as compile_study  # noqa: E402
+import _samplers_distributed as distributed_study  # noqa: E402
 import _samplers_lib as lib  # noqa: E402
 import _samplers_report as report  # noqa: E402
+import _samplers_ring as ring_study  # noqa: E402
 
 from diffusion_course.samplers import MALA, NUTS, ULA, Adaptation, ChEESHMC, RandomWalkMH  # noqa: E402
 from diffusion_course.samplers import targets as T  # noqa: E402
@@ -37,20 +47,36 @@ from diffusion_course.samplers.diagnostics import ess, rhat  # noqa: E402
 from diffusion_course.samplers.posteriordb import load_posterior  # noqa: E402
 
 KERNELS = ["RandomWalkMH", "MALA", "ULA", "HMC diag", "HMC dense", "NUTS diag", "NUTS dense",
-           "ChEES diag"]
+           "ChEES diag", "ChEES dense"]
 REFERENCE_FILE = "samplers_logreg_reference.json"
-# max_leapfrog caps HMC's trajectory (NUTS's maximum tree depth plays that part there).
-FULL = dict(chains=64, warmup=1000, samples=1000, reference_samples=4000, max_leapfrog=100,
+STIFF, LOGREG = "stiff Gaussian (100-d, cond 1e6)", "logistic regression (1000 x 25)"
+SCHOOLS, KIDIQ = "eight schools (noncentered)", "kidiq (kidscore ~ mom_iq)"
+# The like-for-like comparison: per target, the metrics compared (NumPyro NUTS with each; ours
+# with the same), and whether BlackJAX's ChEES (diagonal) runs. The stiff Gaussian needs a dense
+# metric: a diagonal one saturates every tree (see the main table).
+COMPARE = {LOGREG: (("diag", "dense"), True), STIFF: (("dense",), False),
+           SCHOOLS: (("diag", "dense"), True), KIDIQ: (("diag", "dense"), True)}
+# max_leapfrog caps HMC's and ChEES's trajectories (NUTS's maximum tree depth plays that part there).
+# 500 + 500 iterations (Stan's defaults are 1000 + 1000): on a shared 2-core machine NumPyro's
+# vectorized trees take about half a second per iteration on the logistic regression.
+FULL = dict(chains=64, warmup=500, samples=500, reference_samples=4000, max_leapfrog=100,
             max_tree_depth=10,
             bare_repeats=(50, 5), overhead_block_s=0.08,
-            # (NumPyro warm-up, draws, Pyro warm-up, draws) per compared target. NumPyro's
-            # vectorized chains adapt a 100x100 dense metric each from its own draws, so the stiff
-            # Gaussian gets Stan's default 1000 warm-up iterations; Pyro runs one slow chain.
-            compare={"logistic regression (1000 x 25)": (500, 500, 200, 200),
-                     "stiff Gaussian (100-d, cond 1e6)": (1000, 300, 200, 100)})
+            # hand-tuned HMC: the adapted L times these factors (and L itself), sampling phase only
+            tuned_factors=(0.25, 0.5, 2.0, 4.0),
+            # other libraries run the same warm-up and draws as ours
+            compare=COMPARE,
+            ring=dict(chains=64, warmup=300, samples=500, seeds=5),
+            distributed=dict(chains=4096, repeats=3,
+                             cases=["HMC L=5, logistic regression", "MALA, logistic regression",
+                                    "HMC L=5, eight schools"]))
 QUICK = dict(chains=64, warmup=60, samples=40, reference_samples=100, max_leapfrog=20,
              max_tree_depth=5,
-             bare_repeats=(10, 3), overhead_block_s=0.01, compare={})
+             bare_repeats=(10, 3), overhead_block_s=0.01, tuned_factors=(0.5, 2.0),
+             compare={LOGREG: (("diag",), True)},
+             ring=dict(chains=64, warmup=100, samples=100, seeds=2),
+             distributed=dict(chains=512, repeats=1, cases=["HMC L=5, eight schools"]))
+PARTS = ("main", "ring", "distributed", "compile")
 
 # ---------------------------------------------------------------------------
 # Targets and their ground truth
@@ -136,15 +162,22 @@ def _run_one(name: str, spec: dict, x0, cfg: dict, seed: int, mala_step: float |
         return run
     family, mass = name.split()
     if family == "NUTS":  # the plain call: NUTS(), Stan's windowed warm-up
-        return lib.run_kernel(NUTS(max_tree_depth=cfg["max_tree_depth"]), target, x0, cfg["samples"],
-                              cfg["warmup"], Adaptation(mass=mass), seed)
+        run = lib.run_kernel(NUTS(max_tree_depth=cfg["max_tree_depth"]), target, x0, cfg["samples"],
+                             cfg["warmup"], Adaptation(mass=mass), seed)
+        run.note = f"h={lib.scalar_step(run.result.kernel.step_size):.3g}"
+        return run
     if family == "ChEES":
         run = lib.run_kernel(ChEESHMC(max_leapfrog=cfg["max_leapfrog"]), target, x0, cfg["samples"],
                              cfg["warmup"], Adaptation(mass=mass), seed)
-        run.note = f"T={run.result.extra['trajectory']['trajectory_length']:.3g}"
+        run.note = (f"T={run.result.extra['trajectory']['trajectory_length']:.3g}, "
+                    f"h={lib.scalar_step(run.result.kernel.step_size):.3g}")
         return run
     return lib.run_hmc(target, x0, cfg["samples"], cfg["warmup"], mass, seed,
                        max_steps=cfg["max_leapfrog"])
+
+
+def _rates(e_bulk: float, grads: int, seconds: float) -> tuple:
+    return (1000.0 * e_bulk / grads if grads > 0 else None), e_bulk / seconds
 
 
 def _measure(run, spec: dict, chains: int, bare: dict, paired: dict) -> dict:
@@ -185,30 +218,70 @@ def _measure(run, spec: dict, chains: int, bare: dict, paired: dict) -> dict:
         "curve": curve,
     }
     out["moments_correct"] = bool(mean_err <= out["mean_error_tolerance"])
+    # The whole run, warm-up counted: what a user waits for and pays.
+    if uses_grad:
+        out["ess_per_1000_grads_whole"], out["ess_per_s_whole"] = _rates(
+            e_min, res.grad_evals + run.warmup_grad_evals, wall + run.warmup_time)
+    else:
+        out["ess_per_1000_grads_whole"], out["ess_per_s_whole"] = None, e_min / (wall + run.warmup_time)
+    if "num_steps" in res.extra:  # NUTS: each chain's own steps beside the batched work
+        own = int(res.extra["num_steps"].sum())
+        out["own_grad_evals"], out["warmup_own_grad_evals"] = own, run.warmup_own_grad_evals
+        out["ess_per_1000_own_grads"] = 1000.0 * e_min / own
+        out["ess_per_1000_own_grads_whole"] = 1000.0 * e_min / (own + run.warmup_own_grad_evals)
+        out["max_tree_depth_share"] = float((res.extra["tree_depth"] >= res.kernel.max_tree_depth)
+                                            .double().mean())
     return out
+
+
+def _tuned(run, spec: dict, cfg: dict, seed: int) -> dict:
+    """Hand-tuned HMC: the adapted kernel with L times ``tuned_factors`` (and L), sampling only."""
+    base = run.result.num_leapfrog
+    lengths = sorted({base} | {min(max(round(base * f), 1), cfg["max_leapfrog"])
+                               for f in cfg["tuned_factors"]})
+    rows = []
+    for steps in lengths:
+        res = run.result if steps == base else lib.run_fixed_length(run, spec["target"],
+                                                                    cfg["samples"], steps, seed)
+        draws = res.samples
+        finite = bool(torch.isfinite(draws).all())
+        e = float(torch.nan_to_num(ess(draws, "bulk"), nan=0.0).min()) if finite else 0.0
+        per_grad, per_s = _rates(e, res.grad_evals, float(res.timestamps[-1]))
+        rows.append({"num_leapfrog": steps, "ess_bulk_min": e,
+                     "ess_tail_min": float(torch.nan_to_num(ess(draws, "tail"), nan=0.0).min())
+                     if finite else 0.0,
+                     "ess_per_1000_grads": per_grad, "ess_per_s": per_s,
+                     "rhat_max": float(rhat(draws).max()) if finite else math.inf,
+                     "mean_error": lib.moment_errors(spec["space"].constrain(draws), spec["mean"],
+                                                     spec["cov"])[0]})
+    best = max(rows, key=lambda r: r["ess_per_1000_grads"] or 0.0)
+    return {"rows": rows, "best": best, "adapted_num_leapfrog": base}
 
 
 # ---------------------------------------------------------------------------
 # Comparisons
 
 
-def _compare(specs: dict, cfg: dict, results: dict) -> dict:
+def _compare(specs: dict, cfg: dict) -> dict:
+    """NumPyro NUTS (each compared metric) and BlackJAX ChEES on the compared targets."""
     have = compare.available()
     out = {"installed": have, "runs": {}}
-    if not cfg["compare"]:
-        out["skipped"] = "quick mode"
-        return out
-    for name, (warm, draws, pyro_warm, pyro_draws) in cfg["compare"].items():
+    for name, (masses, with_blackjax) in cfg["compare"].items():
         spec = specs[name]
-        dense = name.startswith("stiff")  # NumPyro's reference point there needs a dense metric
         x0 = _x0(spec["target"].dim, cfg["chains"], list(specs).index(name))
         row = out["runs"].setdefault(name, {})
         if have["numpyro"]:
-            print(f"[bench] samplers: NumPyro NUTS on {name}", flush=True)
-            row["numpyro"] = compare.run_numpyro(spec["target"], x0, draws, warm, dense)
-        if have["pyro"]:
-            print(f"[bench] samplers: Pyro NUTS on {name}", flush=True)
-            row["pyro"] = compare.run_pyro(spec["target"], x0, pyro_draws, pyro_warm, dense)
+            for mass in masses:
+                print(f"[bench] samplers: NumPyro NUTS ({mass}) on {name}", flush=True)
+                row[f"numpyro NUTS {mass}"] = compare.run_numpyro(
+                    spec["target"], x0, cfg["samples"], cfg["warmup"], mass == "dense")
+        if have["blackjax"] and with_blackjax:
+            print(f"[bench] samplers: BlackJAX ChEES on {name}", flush=True)
+            try:
+                row["blackjax ChEES diag"] = compare.run_blackjax_chees(
+                    spec["target"], x0, cfg["samples"], cfg["warmup"])
+            except Exception as err:  # an optional peer: its failure is reported, not fatal
+                row["blackjax ChEES diag"] = {"error": f"{type(err).__name__}: {err}"}
     return out
 
 
@@ -221,65 +294,105 @@ def _x0(dim: int, chains: int, seed: int) -> torch.Tensor:
     return torch.randn(chains, dim, generator=g, dtype=torch.float64)
 
 
+def _load_average() -> float:
+    return os.getloadavg()[0] if hasattr(os, "getloadavg") else math.nan
+
+
+def _main_part(out_dir: Path, cfg: dict, quick: bool) -> dict:
+    start, load_start = time.perf_counter(), _load_average()
+    specs = build_targets(out_dir, cfg, quick)
+    results: dict = {}
+    bar = tqdm(total=len(specs) * len(KERNELS), desc="samplers bench")
+    for t_index, (tname, spec) in enumerate(specs.items()):
+        target, dim = spec["target"], spec["target"].dim
+        x0 = _x0(dim, cfg["chains"], t_index)
+        bare = lib.bare_times(target, x0, *cfg["bare_repeats"])
+        mala_step, measured, tuned = None, {}, {}
+        for kname in KERNELS:
+            bar.set_postfix_str(f"{tname[:18]} / {kname}")
+            run = _run_one(kname, spec, x0, cfg, seed=t_index, mala_step=mala_step)
+            if kname == "MALA":
+                mala_step = lib.scalar_step(run.result.kernel.step_size)
+            paired = lib.paired_overhead(run.result.kernel, run.result.final_state, target,
+                                         min_seconds=cfg["overhead_block_s"])
+            measured[kname] = _measure(run, spec, cfg["chains"], bare, paired)
+            if kname == "HMC dense":
+                # The one product with the dense M^-1 that each gradient brings: algorithm, not
+                # bookkeeping, and as costly as a cheap target's whole gradient.
+                velocity, p = run.result.kernel.metric.velocity, run.result.final_state.score
+                measured[kname]["metric_product_s"] = lib.time_per_call(
+                    lambda f=velocity, p=p: f(p), *cfg["bare_repeats"])
+            if kname.startswith("HMC") and tname in cfg["compare"] \
+                    and kname.split()[1] in cfg["compare"][tname][0]:
+                tuned[kname.split()[1]] = _tuned(run, spec, cfg, seed=100 + t_index)
+            del run
+            bar.update(1)
+        results[tname] = {"dim": dim, "ground_truth": spec["how"], "bare_time_s": bare,
+                          "kernels": measured, "hand_tuned_hmc": tuned}
+    bar.close()
+    payload = {"config": dict(cfg, quick=quick, torch=torch.__version__,
+                              threads=torch.get_num_threads()),
+               "targets": results, "compare": {"pending": True}}
+    # Saved before the (long) comparison, so an interrupted run keeps our own numbers.
+    lib.write_json(out_dir / "samplers.json", payload)
+    payload["compare"] = _compare(specs, cfg)
+    payload["total_time_s"] = time.perf_counter() - start
+    payload["load_average"] = [load_start, _load_average()]
+    lib.write_json(out_dir / "samplers.json", payload)
+    return payload
+
+
+def _side_part(name: str, out_dir: Path, cfg: dict, quick: bool) -> None:
+    start, load_start = time.perf_counter(), _load_average()
+    if name == "ring":
+        payload = ring_study.run(cfg["ring"])
+        ring_study.plot(payload, out_dir / "samplers_ring_mode_error.png")
+    elif name == "distributed":
+        payload = distributed_study.run(cfg["distributed"])
+    else:
+        payload = compile_study.run(quick)
+    payload.update(total_time_s=time.perf_counter() - start, load_average=[load_start, _load_average()],
+                   quick=quick, torch=torch.__version__)
+    lib.write_json(out_dir / f"samplers_{name}.json", payload)
+
+
 def run(out_dir: Path, quick: bool = False) -> str:
-    """Run the study, write ``samplers.json`` and PNGs into ``out_dir``; return Markdown."""
+    """Run the study's parts, write their JSON and PNGs into ``out_dir``; return Markdown."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     cfg = QUICK if quick else FULL
+    parts = [p.strip() for p in os.environ.get("DCOURSE_SAMPLERS_PARTS", ",".join(PARTS)).split(",")
+             if p.strip()]
+    unknown = set(parts) - set(PARTS)
+    if unknown:
+        raise ValueError(f"DCOURSE_SAMPLERS_PARTS: unknown parts {sorted(unknown)}; known {PARTS}")
     threads = torch.get_num_threads()
     # One thread unless told otherwise: on a shared 2-core machine timings are steadier, and
     # every library in the comparison gets the same.
-    used = int(os.environ.get("OMP_NUM_THREADS", "1"))
-    torch.set_num_threads(used)
-    start = time.perf_counter()
-    load_start = os.getloadavg()[0] if hasattr(os, "getloadavg") else math.nan
+    torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "1")))
     try:
-        specs = build_targets(out_dir, cfg, quick)
-        results: dict = {}
-        bar = tqdm(total=len(specs) * len(KERNELS), desc="samplers bench")
-        for t_index, (tname, spec) in enumerate(specs.items()):
-            target, dim = spec["target"], spec["target"].dim
-            x0 = _x0(dim, cfg["chains"], t_index)
-            bare = lib.bare_times(target, x0, *cfg["bare_repeats"])
-            mala_step, measured = None, {}
-            for kname in KERNELS:
-                bar.set_postfix_str(f"{tname[:18]} / {kname}")
-                run = _run_one(kname, spec, x0, cfg, seed=t_index, mala_step=mala_step)
-                if kname == "MALA":
-                    mala_step = lib.scalar_step(run.result.kernel.step_size)
-                paired = lib.paired_overhead(run.result.kernel, run.result.final_state, target,
-                                             min_seconds=cfg["overhead_block_s"])
-                measured[kname] = _measure(run, spec, cfg["chains"], bare, paired)
-                if kname == "HMC dense":
-                    # The one product with the dense M^-1 that each gradient brings: algorithm, not
-                    # bookkeeping, and as costly as a cheap target's whole gradient.
-                    velocity, p = run.result.kernel.metric.velocity, run.result.final_state.score
-                    measured[kname]["metric_product_s"] = lib.time_per_call(
-                        lambda f=velocity, p=p: f(p), *cfg["bare_repeats"])
-                bar.update(1)
-            results[tname] = {"dim": dim, "ground_truth": spec["how"], "bare_time_s": bare,
-                              "kernels": measured}
-        bar.close()
-        # Saved before the (long) comparison, so an interrupted run keeps our own numbers.
-        lib.write_json(out_dir / "samplers.json", {"config": cfg, "targets": results,
-                                                   "compare": {"pending": True}})
-        comparison = _compare(specs, cfg, results)
+        if "main" in parts:
+            _main_part(out_dir, cfg, quick)
+        for name in PARTS[1:]:
+            if name in parts:
+                print(f"[bench] samplers: part {name}", flush=True)
+                _side_part(name, out_dir, cfg, quick)
     finally:
         torch.set_num_threads(threads)
-    payload = {"config": dict(cfg, quick=quick, torch=torch.__version__, threads=used),
-               "total_time_s": time.perf_counter() - start, "targets": results, "compare": comparison,
-               "load_average": [load_start, os.getloadavg()[0] if hasattr(os, "getloadavg") else math.nan]}
-    payload["goals"] = report.goals(payload)
-    lib.write_json(out_dir / "samplers.json", payload)
-    figures = report.plot_errors(results, out_dir)
-    return report.markdown(payload, figures)
+    return rebuild(out_dir)
 
 
 def rebuild(out_dir: Path) -> str:
-    """Redraw the figures and the Markdown from ``out_dir/samplers.json`` without sampling."""
-    payload = json.loads((Path(out_dir) / "samplers.json").read_text())
+    """Redraw the figures and the Markdown from the parts' JSON in ``out_dir`` without sampling."""
+    out_dir = Path(out_dir)
+    payload = json.loads((out_dir / "samplers.json").read_text())
+    payload["sides"] = {name: json.loads((out_dir / f"samplers_{name}.json").read_text())
+                        for name in PARTS[1:] if (out_dir / f"samplers_{name}.json").exists()}
     payload["goals"] = report.goals(payload)
-    return report.markdown(payload, report.plot_errors(payload["targets"], Path(out_dir)))
+    figures = report.plot_errors(payload["targets"], out_dir)
+    if "ring" in payload["sides"]:
+        ring_study.plot(payload["sides"]["ring"], out_dir / "samplers_ring_mode_error.png")
+    return report.markdown(payload, figures)
 
 
-__all__ = ["run", "rebuild", "build_targets", "KERNELS", "FULL", "QUICK"]
+__all__ = ["run", "rebuild", "build_targets", "KERNELS", "FULL", "QUICK", "PARTS"]
