@@ -20,6 +20,7 @@ import torch
 from diffusion_course.atomic import atomic_write_text
 from diffusion_course.metrics import cov_error, error_curve, mean_error
 from diffusion_course.samplers import HMC, Adaptation, sample, trajectory
+from diffusion_course.samplers.diagnostics import ess, rhat
 from diffusion_course.samplers.targets import log_prob_and_score
 
 # ---------------------------------------------------------------------------
@@ -257,6 +258,34 @@ def run_fixed_length(run: Run, target, num_samples: int, num_leapfrog: int, seed
                   seed=seed, diagnose_run=False)
 
 
+def hand_tuned(run: Run, spec: dict, cfg: dict, seed: int) -> dict:
+    """Hand-tuned HMC: ``run``'s adapted kernel with L times ``cfg["tuned_factors"]`` (and L).
+
+    Sampling phase only (``run_fixed_length``); ``spec``: the benchmark's target record
+    (target, mean, cov, space). Returns every length's rates and the best by ESS per gradient.
+    """
+    base = run.result.num_leapfrog
+    lengths = sorted({base} | {min(max(round(base * f), 1), cfg["max_leapfrog"])
+                               for f in cfg["tuned_factors"]})
+    rows = []
+    for steps in lengths:
+        res = run.result if steps == base else run_fixed_length(run, spec["target"],
+                                                                    cfg["samples"], steps, seed)
+        draws = res.samples
+        finite = bool(torch.isfinite(draws).all())
+        e = float(torch.nan_to_num(ess(draws, "bulk"), nan=0.0).min()) if finite else 0.0
+        per_grad, per_s = (1000.0 * e / res.grad_evals, e / float(res.timestamps[-1]))
+        rows.append({"num_leapfrog": steps, "ess_bulk_min": e,
+                     "ess_tail_min": float(torch.nan_to_num(ess(draws, "tail"), nan=0.0).min())
+                     if finite else 0.0,
+                     "ess_per_1000_grads": per_grad, "ess_per_s": per_s,
+                     "rhat_max": float(rhat(draws).max()) if finite else math.inf,
+                     "mean_error": moment_errors(spec["space"].constrain(draws), spec["mean"],
+                                                     spec["cov"])[0]})
+    best = max(rows, key=lambda r: r["ess_per_1000_grads"] or 0.0)
+    return {"rows": rows, "best": best, "adapted_num_leapfrog": base}
+
+
 def run_hmc(target, x0, num_samples: int, warmup: int, mass: str, seed: int,
             max_steps: int = 100) -> Run:
     """The plain ``sample(HMC(), ...)`` call a user makes, with ``mass`` adapted.
@@ -274,4 +303,4 @@ def run_hmc(target, x0, num_samples: int, warmup: int, mass: str, seed: int,
 
 
 __all__ = ["write_json", "time_per_call", "bare_times", "overhead_ratio", "paired_overhead", "scalar_step", "metric_scale", "choose_num_leapfrog",
-           "moment_errors", "curves", "Run", "run_kernel", "run_fixed_length", "run_hmc"]
+           "moment_errors", "curves", "Run", "run_kernel", "run_fixed_length", "hand_tuned", "run_hmc"]

@@ -68,7 +68,7 @@ def plot_errors(results: dict, out_dir: Path) -> list[str]:
 
     from matplotlib.ticker import NullFormatter
 
-    kernels = list(next(iter(results.values()))["kernels"])
+    kernels = _kernels(results)
     colours = {k: f"C{i}" for i, k in enumerate(kernels)}  # fixed, even when a line is skipped
     names = []
     for key, label in (("mean_error", "max standardized mean error"),
@@ -130,14 +130,19 @@ def _met(met) -> str:
     return "yes" if met else "**no**"
 
 
+def _kernels(results: dict) -> list[str]:
+    """Every kernel that ran on some target, in the order of the first target that ran it."""
+    return list(dict.fromkeys(k for row in results.values() for k in row["kernels"]))
+
+
 def _overhead_table(results: dict) -> list[str]:
-    kernels = list(next(iter(results.values()))["kernels"])
+    kernels = _kernels(results)
     lines = ["| target | bare log p + grad / grad alone, µs | " + " | ".join(kernels)
              + " | dense M^-1 product, µs |", "|---|---|" + "---|" * (len(kernels) + 1)]
     for tname, row in results.items():
         ks = row["kernels"]
         cells = [f"{_f(ks[k]['overhead'], '.2f')} / {_f(ks[k]['overhead_detail'].get('ratio_score'), '.2f')}"
-                 for k in kernels]
+                 if k in ks else "-" for k in kernels]
         bare = row["bare_time_s"]
         product = ks.get("HMC dense", {}).get("metric_product_s")
         lines.append(f"| {tname} | {1e6 * bare['log_prob_and_grad']:.0f} / "
@@ -204,6 +209,11 @@ def markdown(payload: dict, figures: list[str]) -> str:
         "bare time measured once before the runs.", "",
     ]
     lines += _table(results)
+    skipped = [f"{k} on the {t}" for t, ks in cfg.get("skip", {}).items() for k in ks]
+    if skipped:
+        lines += ["", f"Not run: {', '.join(skipped)} — every tree would reach the maximum depth "
+                  "(2^10 - 1 gradients per iteration): the diagonal metric's failure there is the "
+                  "HMC diag row's, at a hundredth of the cost."]
     lines += ["", "Ground truth:", ""]
     lines += [f"- {t}: {row['ground_truth']}" for t, row in results.items()]
     lines += ["", "HMC trajectories chosen:", ""]

@@ -13,12 +13,14 @@ other libraries, HMC is also run hand-tuned (the adapted step and metric
 with a grid of trajectory lengths), and NumPyro's NUTS (both metrics) and
 BlackJAX's ChEES-HMC run in the same process when installed.
 
-Further parts, each with its own JSON: replica exchange on the 8-mode ring
-(``_samplers_ring.py``), chains across two processes
-(``_samplers_distributed.py``) and compiled kernel steps
+Further parts, each with its own JSON: the other libraries (``compare``),
+replica exchange on the 8-mode ring (``_samplers_ring.py``), chains across
+two processes (``_samplers_distributed.py``) and compiled kernel steps
 (``_samplers_compile.py``). ``DCOURSE_SAMPLERS_PARTS`` (comma-separated
-``main,ring,distributed,compile``; all by default) picks the parts to run;
-the Markdown is built from every part's JSON found in ``out_dir``.
+``main,compare,ring,distributed,compile``; all by default, in that order)
+picks the parts to run, so that ``main`` and ``compare`` can run side by side
+in two processes under the same load; the Markdown is built from every
+part's JSON found in ``out_dir``.
 """
 
 from __future__ import annotations
@@ -66,6 +68,9 @@ FULL = dict(chains=64, warmup=500, samples=500, reference_samples=4000, max_leap
             tuned_factors=(0.25, 0.5, 2.0, 4.0),
             # other libraries run the same warm-up and draws as ours
             compare=COMPARE,
+            # NUTS with a diagonal metric saturates every tree there (2^10 - 1 gradients per
+            # iteration for 1000 iterations): its failure is HMC diag's row, at a hundredth the cost
+            skip={STIFF: ["NUTS diag"]},
             ring=dict(chains=64, warmup=300, samples=500, seeds=5),
             distributed=dict(chains=4096, repeats=3,
                              cases=["HMC L=5, logistic regression", "MALA, logistic regression",
@@ -73,10 +78,10 @@ FULL = dict(chains=64, warmup=500, samples=500, reference_samples=4000, max_leap
 QUICK = dict(chains=64, warmup=60, samples=40, reference_samples=100, max_leapfrog=20,
              max_tree_depth=5,
              bare_repeats=(10, 3), overhead_block_s=0.01, tuned_factors=(0.5, 2.0),
-             compare={LOGREG: (("diag",), True)},
+             compare={LOGREG: (("diag",), True)}, skip={},
              ring=dict(chains=64, warmup=100, samples=100, seeds=2),
              distributed=dict(chains=512, repeats=1, cases=["HMC L=5, eight schools"]))
-PARTS = ("main", "ring", "distributed", "compile")
+PARTS = ("main", "compare", "ring", "distributed", "compile")
 
 # ---------------------------------------------------------------------------
 # Targets and their ground truth
@@ -234,38 +239,19 @@ def _measure(run, spec: dict, chains: int, bare: dict, paired: dict) -> dict:
     return out
 
 
-def _tuned(run, spec: dict, cfg: dict, seed: int) -> dict:
-    """Hand-tuned HMC: the adapted kernel with L times ``tuned_factors`` (and L), sampling only."""
-    base = run.result.num_leapfrog
-    lengths = sorted({base} | {min(max(round(base * f), 1), cfg["max_leapfrog"])
-                               for f in cfg["tuned_factors"]})
-    rows = []
-    for steps in lengths:
-        res = run.result if steps == base else lib.run_fixed_length(run, spec["target"],
-                                                                    cfg["samples"], steps, seed)
-        draws = res.samples
-        finite = bool(torch.isfinite(draws).all())
-        e = float(torch.nan_to_num(ess(draws, "bulk"), nan=0.0).min()) if finite else 0.0
-        per_grad, per_s = _rates(e, res.grad_evals, float(res.timestamps[-1]))
-        rows.append({"num_leapfrog": steps, "ess_bulk_min": e,
-                     "ess_tail_min": float(torch.nan_to_num(ess(draws, "tail"), nan=0.0).min())
-                     if finite else 0.0,
-                     "ess_per_1000_grads": per_grad, "ess_per_s": per_s,
-                     "rhat_max": float(rhat(draws).max()) if finite else math.inf,
-                     "mean_error": lib.moment_errors(spec["space"].constrain(draws), spec["mean"],
-                                                     spec["cov"])[0]})
-    best = max(rows, key=lambda r: r["ess_per_1000_grads"] or 0.0)
-    return {"rows": rows, "best": best, "adapted_num_leapfrog": base}
-
-
 # ---------------------------------------------------------------------------
 # Comparisons
 
 
-def _compare(specs: dict, cfg: dict) -> dict:
-    """NumPyro NUTS (each compared metric) and BlackJAX ChEES on the compared targets."""
+def _compare(specs: dict, cfg: dict, out_dir: Path) -> dict:
+    """NumPyro NUTS (each compared metric) and BlackJAX ChEES on the compared targets.
+
+    Saved to ``samplers_compare.json`` after every run, so an interrupted comparison keeps
+    what it measured.
+    """
     have = compare.available()
     out = {"installed": have, "runs": {}}
+    save = lambda: lib.write_json(out_dir / "samplers_compare.json", out)
     for name, (masses, with_blackjax) in cfg["compare"].items():
         spec = specs[name]
         x0 = _x0(spec["target"].dim, cfg["chains"], list(specs).index(name))
@@ -275,6 +261,7 @@ def _compare(specs: dict, cfg: dict) -> dict:
                 print(f"[bench] samplers: NumPyro NUTS ({mass}) on {name}", flush=True)
                 row[f"numpyro NUTS {mass}"] = compare.run_numpyro(
                     spec["target"], x0, cfg["samples"], cfg["warmup"], mass == "dense")
+                save()
         if have["blackjax"] and with_blackjax:
             print(f"[bench] samplers: BlackJAX ChEES on {name}", flush=True)
             try:
@@ -282,6 +269,7 @@ def _compare(specs: dict, cfg: dict) -> dict:
                     spec["target"], x0, cfg["samples"], cfg["warmup"])
             except Exception as err:  # an optional peer: its failure is reported, not fatal
                 row["blackjax ChEES diag"] = {"error": f"{type(err).__name__}: {err}"}
+            save()
     return out
 
 
@@ -309,6 +297,9 @@ def _main_part(out_dir: Path, cfg: dict, quick: bool) -> dict:
         bare = lib.bare_times(target, x0, *cfg["bare_repeats"])
         mala_step, measured, tuned = None, {}, {}
         for kname in KERNELS:
+            if kname in cfg["skip"].get(tname, ()):
+                bar.update(1)
+                continue
             bar.set_postfix_str(f"{tname[:18]} / {kname}")
             run = _run_one(kname, spec, x0, cfg, seed=t_index, mala_step=mala_step)
             if kname == "MALA":
@@ -324,18 +315,14 @@ def _main_part(out_dir: Path, cfg: dict, quick: bool) -> dict:
                     lambda f=velocity, p=p: f(p), *cfg["bare_repeats"])
             if kname.startswith("HMC") and tname in cfg["compare"] \
                     and kname.split()[1] in cfg["compare"][tname][0]:
-                tuned[kname.split()[1]] = _tuned(run, spec, cfg, seed=100 + t_index)
+                tuned[kname.split()[1]] = lib.hand_tuned(run, spec, cfg, seed=100 + t_index)
             del run
             bar.update(1)
         results[tname] = {"dim": dim, "ground_truth": spec["how"], "bare_time_s": bare,
                           "kernels": measured, "hand_tuned_hmc": tuned}
     bar.close()
     payload = {"config": dict(cfg, quick=quick, torch=torch.__version__,
-                              threads=torch.get_num_threads()),
-               "targets": results, "compare": {"pending": True}}
-    # Saved before the (long) comparison, so an interrupted run keeps our own numbers.
-    lib.write_json(out_dir / "samplers.json", payload)
-    payload["compare"] = _compare(specs, cfg)
+                              threads=torch.get_num_threads()), "targets": results}
     payload["total_time_s"] = time.perf_counter() - start
     payload["load_average"] = [load_start, _load_average()]
     lib.write_json(out_dir / "samplers.json", payload)
@@ -344,7 +331,9 @@ def _main_part(out_dir: Path, cfg: dict, quick: bool) -> dict:
 
 def _side_part(name: str, out_dir: Path, cfg: dict, quick: bool) -> None:
     start, load_start = time.perf_counter(), _load_average()
-    if name == "ring":
+    if name == "compare":  # run beside the main part, under the same load, in its own process
+        payload = _compare(build_targets(out_dir, cfg, quick), cfg, out_dir)
+    elif name == "ring":
         payload = ring_study.run(cfg["ring"])
         ring_study.plot(payload, out_dir / "samplers_ring_mode_error.png")
     elif name == "distributed":
@@ -388,6 +377,7 @@ def rebuild(out_dir: Path) -> str:
     payload = json.loads((out_dir / "samplers.json").read_text())
     payload["sides"] = {name: json.loads((out_dir / f"samplers_{name}.json").read_text())
                         for name in PARTS[1:] if (out_dir / f"samplers_{name}.json").exists()}
+    payload["compare"] = payload["sides"].get("compare", {"runs": {}})
     payload["goals"] = report.goals(payload)
     figures = report.plot_errors(payload["targets"], out_dir)
     if "ring" in payload["sides"]:
