@@ -190,7 +190,7 @@ def uniform(x: torch.Tensor, generator) -> torch.Tensor:
     return own_chains(u)
 
 
-def standard_normal(x: torch.Tensor, generator) -> torch.Tensor:
+def standard_normal(x: torch.Tensor, generator, widen: bool = True) -> torch.Tensor:
     """N(0, I) noise shaped, typed and placed like ``x``: ``(chains, dim)``.
 
     Every kernel and integrator draws its Gaussian noise here. It is drawn in
@@ -198,10 +198,12 @@ def standard_normal(x: torch.Tensor, generator) -> torch.Tensor:
     (64 x 100 draws: ~110 us against ~25 us), which made the noise cost more
     than a cheap target's gradient, and 24-bit noise lies far below any chain's
     Monte Carlo error. Ground-truth ``sample`` methods of targets stay float64.
+    ``widen=False`` returns the float32 draw (a compiled step widens it inside
+    its fused code: the same numbers, one eager op fewer).
     """
     shape = (all_chains(x.shape[0]),) + tuple(x.shape[1:])
     z = torch.randn(shape, generator=generator, dtype=torch.float32, device=x.device)
-    return own_chains(z).to(x.dtype)
+    return own_chains(z).to(x.dtype) if widen else own_chains(z)
 
 
 __all__ = ["State", "Info", "UnsupportedDtypeError", "NonFiniteStartError", "check_positions",

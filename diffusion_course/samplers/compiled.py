@@ -58,7 +58,9 @@ def step_tensor(step_size, x: torch.Tensor) -> torch.Tensor:
     every warm-up iteration); one shape for the warm-up's per-chain steps and
     the sampling phase's single one keeps it to one compilation.
     """
-    h = torch.as_tensor(step_size, dtype=x.dtype, device=x.device)
+    if not isinstance(step_size, torch.Tensor):
+        return torch.full((x.shape[0], 1), float(step_size), dtype=x.dtype, device=x.device)
+    h = step_size.to(dtype=x.dtype, device=x.device)
     return h.expand(x.shape[0], 1).contiguous() if h.dim() == 0 else h
 
 

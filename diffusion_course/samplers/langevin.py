@@ -105,10 +105,11 @@ class ULA(_StepSized):
     def _move(state: State, target, h, noise, check_support: bool, fused: bool):
         """The step after its noise is drawn: ``(x, score, ok, outside, lipschitz)``, per chain.
 
-        ``fused``: compiled (no tests of a tensor's value inside).
+        ``fused``: compiled (no tests of a tensor's value inside). ``noise`` may be
+        float32 (widened here, exactly).
         """
         x = state.x
-        y = langevin_update(x, state.score, h, noise)
+        y = langevin_update(x, state.score, h, noise.to(x.dtype))
         if check_support:
             lp_y, s_y = log_prob_and_score(target, y)
             outside = outside_support(lp_y, y, s_y, branch=not fused)
@@ -127,8 +128,8 @@ class ULA(_StepSized):
         check = self.check_support and has_log_prob(target)
         move, h = (compiled(ULA._move), step_tensor(self.step_size, x)) if self.compile \
             else (ULA._move, self.step_size)
-        x_new, s_new, ok, outside, lip = move(state, target, h, _noise(x, generator), check,
-                                              self.compile)
+        noise = standard_normal(x, generator, widen=not self.compile)
+        x_new, s_new, ok, outside, lip = move(state, target, h, noise, check, self.compile)
         new = State(x=x_new, score=s_new, step=state.step + 1)
         ones = torch.ones_like(x[:, 0])
         extra = {"outside_support": outside, "lipschitz": lip}
@@ -167,13 +168,14 @@ class MALA(_StepSized):
         return State(x=x, log_prob=lp, score=s)
 
     @staticmethod
-    def _move(state: State, target, h, noise, log_u, fused: bool):
-        """The step after its noise and coin are drawn: the new point and the test, per chain.
+    def _move(state: State, target, h, noise, u, fused: bool):
+        """The step after its noise and coin ``u`` are drawn: the new point and the test, per chain.
 
-        ``fused``: compiled (no tests of a tensor's value inside).
+        ``fused``: compiled (no tests of a tensor's value inside). ``noise`` may be
+        float32 (widened here, exactly).
         """
         x = state.x
-        y = langevin_update(x, state.score, h, noise)
+        y = langevin_update(x, state.score, h, noise.to(x.dtype))
         lp_y, s_y = log_prob_and_score(target, y)
         ### BEGIN SOLUTION langevin.3
         log_ratio = metropolis_log_ratio(lp_y, state.log_prob, langevin_log_density(x, y, s_y, h),
@@ -181,7 +183,7 @@ class MALA(_StepSized):
         ### END SOLUTION
         #: # TODO(langevin.3): the MH log ratio with the Langevin proposal's Hastings term.
         #: raise NotImplementedError("langevin.3")
-        accepted, accept_prob = metropolis_accept(log_ratio, log_u)
+        accepted, accept_prob = metropolis_accept(log_ratio, torch.log(u))
         energy_error = -log_ratio  # never NaN: metropolis_log_ratio maps NaN to -inf
         outside = outside_support(lp_y, y, s_y, branch=not fused)  # a support boundary, not a divergence
         divergent = divergence_mask(energy_error) & ~outside
@@ -194,10 +196,10 @@ class MALA(_StepSized):
         x = state.x
         move, h = (compiled(MALA._move), step_tensor(self.step_size, x)) if self.compile \
             else (MALA._move, self.step_size)
-        noise = _noise(x, generator)
-        log_u = torch.log(uniform(x, generator))
+        noise = standard_normal(x, generator, widen=not self.compile)
+        u = uniform(x, generator)
         x_new, lp_new, s_new, accepted, accept_prob, energy_error, outside, divergent = move(
-            state, target, h, noise, log_u, self.compile)
+            state, target, h, noise, u, self.compile)
         new = State(x=x_new, log_prob=lp_new, score=s_new, step=state.step + 1)
         return new, Info(accept_prob, accepted, divergent, energy_error, grad_evals=1,
                          extra={"outside_support": outside})

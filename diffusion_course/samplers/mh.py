@@ -24,7 +24,7 @@ import torch
 
 from .base import (Info, State, check_initial_log_prob, check_positions, check_step_size,
                    standard_normal, uniform)
-from .compiled import check_compile, compiled
+from .compiled import check_compile, compiled, step_tensor
 from .rules import metropolis_accept, metropolis_log_ratio, select
 from .targets import require_log_prob
 
@@ -87,13 +87,27 @@ def _mh_test(state: State, target, y, log_u, log_q):
             accept_prob, -log_ratio, divergent)
 
 
+def _random_walk_test(state: State, target, scale, z, u):
+    """The random walk's move and test after its float32 noise ``z`` and coin ``u`` are drawn."""
+    x = state.x
+    y = x + scale * z.to(x.dtype)
+    return _mh_test(state, target, y, torch.log(u), None)
+
+
 def _mh_step(proposal, log_q, state: State, target, generator, fused: bool = False):
     """One MH transition of all chains with ``proposal`` (``log_q``: its density or None).
 
-    ``fused``: the test runs compiled (``samplers.compiled``); the proposal's
-    own draw stays eager.
+    ``fused``: the test runs compiled (``samplers.compiled``); a given
+    proposal's own draw stays eager, the random walk's move is fused too.
     """
     x = state.x
+    if fused and isinstance(proposal, _RandomWalkScale):  # the same draws as its sample()
+        z, u = standard_normal(x, generator, widen=False), uniform(x, generator)
+        scale = step_tensor(proposal.scale, x)
+        x_new, lp_new, accepted, accept_prob, energy_error, divergent = compiled(_random_walk_test)(
+            state, target, scale, z, u)
+        return (State(x=x_new, log_prob=lp_new, step=state.step + 1),
+                Info(accept_prob, accepted, divergent, energy_error, grad_evals=0))
     y = proposal.sample(x, generator)
     if not isinstance(y, torch.Tensor) or y.shape != x.shape:
         raise ValueError(f"proposal.sample: expected a tensor of shape {tuple(x.shape)}, got "

@@ -31,8 +31,8 @@ KERNELS = {"MALA": lambda c: MALA(0.01, compile=c), "ULA": lambda c: ULA(0.005, 
 
 
 def _targets():
-    return {"stiff Gaussian (100-d, cond 1e6)": T.IllConditionedGaussian(100, 1e6, seed=0),
-            "banana (Rosenbrock)": T.Rosenbrock(),
+    # the two ends of the 20-100 us range (32 and 104 us on an idle machine)
+    return {"banana (Rosenbrock)": T.Rosenbrock(),
             "eight schools (noncentered)": load_posterior("eight_schools-eight_schools_noncentered")}
 
 
@@ -50,11 +50,11 @@ def run(quick: bool = False) -> dict:
     """Returns the JSON-ready record; ``available: False`` (with the reason) without torch.compile."""
     if not compile_supported():
         return {"available": False, "reason": "torch.compile is not supported by this Python / torch"}
-    chains, warmup, samples = 64, (50 if quick else 1000), (50 if quick else 1000)
+    chains, warmup, samples = 64, (50 if quick else 500), (50 if quick else 500)
     block = 0.01 if quick else 0.05
     targets = _targets()
     if quick:
-        targets = dict(list(targets.items())[1:2])
+        targets = dict(list(targets.items())[:1])
     out = {"available": True, "chains": chains, "warmup": warmup, "samples": samples, "targets": {}}
     for tname, target in targets.items():
         g = torch.Generator().manual_seed(7)

@@ -26,9 +26,9 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[2]
 CASES = {  # name -> (target, kernel, warm-up, draws)
-    "HMC L=5, logistic regression": ("logreg", "HMC", 10, 20),
-    "MALA, logistic regression": ("logreg", "MALA", 50, 100),
-    "HMC L=5, eight schools": ("eight_schools", "HMC", 100, 200),
+    "HMC L=5, logistic regression": ("logreg", "HMC", 5, 10),
+    "MALA, logistic regression": ("logreg", "MALA", 25, 50),
+    "HMC L=5, eight schools": ("eight_schools", "HMC", 50, 100),
 }
 
 

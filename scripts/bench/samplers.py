@@ -59,26 +59,31 @@ SCHOOLS, KIDIQ = "eight schools (noncentered)", "kidiq (kidscore ~ mom_iq)"
 COMPARE = {LOGREG: (("diag", "dense"), True), STIFF: (("dense",), False),
            SCHOOLS: (("diag", "dense"), True), KIDIQ: (("diag", "dense"), True)}
 # max_leapfrog caps HMC's and ChEES's trajectories (NUTS's maximum tree depth plays that part there).
-# 500 + 500 iterations (Stan's defaults are 1000 + 1000): on a shared 2-core machine NumPyro's
-# vectorized trees take about half a second per iteration on the logistic regression.
-FULL = dict(chains=64, warmup=500, samples=500, reference_samples=4000, max_leapfrog=100,
+# The full run: the four targets compared with other libraries, 200 + 200 iterations (Stan's
+# defaults are 1000 + 1000). On the shared 2-core machine, at load averages of 10-20, NumPyro's
+# vectorized trees took about a second per iteration on the logistic regression; the other
+# three targets (funnel, banana, ring) and longer runs are left to FULL_ALL, for a quiet machine.
+FULL = dict(chains=64, warmup=200, samples=200, reference_samples=4000, max_leapfrog=100,
             max_tree_depth=10,
             bare_repeats=(50, 5), overhead_block_s=0.08,
             # hand-tuned HMC: the adapted L times these factors (and L itself), sampling phase only
             tuned_factors=(0.25, 0.5, 2.0, 4.0),
             # other libraries run the same warm-up and draws as ours
             compare=COMPARE,
-            # NUTS with a diagonal metric saturates every tree there (2^10 - 1 gradients per
-            # iteration for 1000 iterations): its failure is HMC diag's row, at a hundredth the cost
-            skip={STIFF: ["NUTS diag"]},
-            ring=dict(chains=64, warmup=300, samples=500, seeds=5),
+            targets=[STIFF, LOGREG, SCHOOLS, KIDIQ],
+            # Every tree saturates there with a diagonal metric (2^10 - 1 gradients per iteration),
+            # and HMC / ChEES run into max_leapfrog: the diagonal metric's failure on the stiff
+            # Gaussian is shown by HMC diag in FULL_ALL and the committed earlier runs.
+            skip={STIFF: ["NUTS diag", "ChEES diag"]},
+            ring=dict(chains=64, warmup=200, samples=300, seeds=5),
             distributed=dict(chains=4096, repeats=3,
-                             cases=["HMC L=5, logistic regression", "MALA, logistic regression",
-                                    "HMC L=5, eight schools"]))
+                             cases=["HMC L=5, logistic regression", "HMC L=5, eight schools"]))
+# DCOURSE_SAMPLERS_ALL=1: every target, Stan's 1000 + 1000
+FULL_ALL = dict(FULL, warmup=1000, samples=1000, targets=None, skip={STIFF: ["NUTS diag"]})
 QUICK = dict(chains=64, warmup=60, samples=40, reference_samples=100, max_leapfrog=20,
              max_tree_depth=5,
              bare_repeats=(10, 3), overhead_block_s=0.01, tuned_factors=(0.5, 2.0),
-             compare={LOGREG: (("diag",), True)}, skip={},
+             compare={LOGREG: (("diag",), True)}, skip={}, targets=None,
              ring=dict(chains=64, warmup=100, samples=100, seeds=2),
              distributed=dict(chains=512, repeats=1, cases=["HMC L=5, eight schools"]))
 PARTS = ("main", "compare", "ring", "distributed", "compile")
@@ -289,9 +294,13 @@ def _load_average() -> float:
 def _main_part(out_dir: Path, cfg: dict, quick: bool) -> dict:
     start, load_start = time.perf_counter(), _load_average()
     specs = build_targets(out_dir, cfg, quick)
+    seeds = {name: i for i, name in enumerate(specs)}  # as in _compare: the same x0 for all
+    if cfg["targets"] is not None:
+        specs = {name: specs[name] for name in cfg["targets"]}
     results: dict = {}
     bar = tqdm(total=len(specs) * len(KERNELS), desc="samplers bench")
-    for t_index, (tname, spec) in enumerate(specs.items()):
+    for tname, spec in specs.items():
+        t_index = seeds[tname]
         target, dim = spec["target"], spec["target"].dim
         x0 = _x0(dim, cfg["chains"], t_index)
         bare = lib.bare_times(target, x0, *cfg["bare_repeats"])
@@ -349,7 +358,7 @@ def run(out_dir: Path, quick: bool = False) -> str:
     """Run the study's parts, write their JSON and PNGs into ``out_dir``; return Markdown."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    cfg = QUICK if quick else FULL
+    cfg = QUICK if quick else (FULL_ALL if os.environ.get("DCOURSE_SAMPLERS_ALL") else FULL)
     parts = [p.strip() for p in os.environ.get("DCOURSE_SAMPLERS_PARTS", ",".join(PARTS)).split(",")
              if p.strip()]
     unknown = set(parts) - set(PARTS)
