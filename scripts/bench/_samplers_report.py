@@ -241,6 +241,7 @@ def markdown(payload: dict, figures: list[str]) -> str:
               for t, row in results.items()]
     lines += ["", "### Like for like: NUTS, ChEES and HMC beside NumPyro NUTS and BlackJAX ChEES", ""]
     lines += sides.compare_table(payload)
+    lines += ["", "### Where NUTS spends its gradients and time", ""] + sides.nuts_breakdown(payload)
     side = payload.get("sides", {})
     if "ring" in side:
         lines += [""] + sides.ring_section(side["ring"])

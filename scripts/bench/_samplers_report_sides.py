@@ -167,6 +167,35 @@ def compare_table(payload: dict) -> list[str]:
     return lines
 
 
+def nuts_breakdown(payload: dict) -> list[str]:
+    """Where NUTS's gradients and time go: masks, warm-up, cost per batched step."""
+    lines = ["| target | metric | mean tree depth | at max depth | own steps per draw | batched steps "
+             "per draw | masked share | warm-up share of gradients (batched) | warm-up share of time "
+             "| time per batched step / bare log p + grad |", "|---|---|---|---|---|---|---|---|---|---|"]
+    chains = payload["config"]["chains"]
+    for name, row in payload["targets"].items():
+        for mass in ("diag", "dense"):
+            k = row["kernels"].get(f"NUTS {mass}")
+            if not k or "own_grad_evals" not in k:
+                continue
+            draws = payload["config"]["samples"] * chains
+            per_step = k["sampling_time_s"] / (k["grad_evals"] / chains)
+            lines.append(
+                f"| {name} | {mass} | {_f(k['mean_tree_depth'], '.2f')} | "
+                f"{100 * k['max_tree_depth_share']:.1f}% | {k['own_grad_evals'] / draws:.1f} | "
+                f"{k['grad_evals'] / draws:.1f} | {100 * (1 - k['own_grad_evals'] / k['grad_evals']):.0f}% | "
+                f"{100 * k['warmup_grad_evals'] / (k['warmup_grad_evals'] + k['grad_evals']):.0f}% | "
+                f"{100 * k['warmup_time_s'] / (k['warmup_time_s'] + k['sampling_time_s']):.0f}% | "
+                f"{per_step / row['bare_time_s']['log_prob_and_grad']:.2f} |")
+    lines += ["", "'Masked share': the batched steps in which a chain's tree had already stopped and it "
+              "rode along (1 - own / batched). The last column is the sampling phase's wall time per "
+              "batched leapfrog step over the bare batched log p + gradient: every leaf needs log p "
+              "(for its multinomial weight and the divergence check) and the U-turn checks and "
+              "selection add the rest; HMC's interior steps need the score alone, which on the "
+              "logistic regression costs about half of log p + gradient."]
+    return lines
+
+
 # ---------------------------------------------------------------------------
 # Side parts
 
@@ -239,4 +268,4 @@ def compile_section(side: dict) -> list[str]:
     return lines
 
 
-__all__ = ["compare_goals", "compare_table", "ring_section", "distributed_section", "compile_section"]
+__all__ = ["compare_goals", "compare_table", "nuts_breakdown", "ring_section", "distributed_section", "compile_section"]
