@@ -26,7 +26,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[2]
 CASES = {  # name -> (target, kernel, warm-up, draws)
-    "HMC L=5, logistic regression": ("logreg", "HMC", 5, 10),
+    "HMC L=5, logistic regression": ("logreg", "HMC", 3, 6),
     "MALA, logistic regression": ("logreg", "MALA", 25, 50),
     "HMC L=5, eight schools": ("eight_schools", "HMC", 50, 100),
 }

@@ -46,6 +46,8 @@ def compare_goals(payload: dict) -> list[dict]:
             if not key.startswith("numpyro") or "error" in theirs:
                 continue
             mass = theirs["mass"]
+            if f"NUTS {mass}" not in ks:
+                continue
             ours = ks[f"NUTS {mass}"]
             r = {(phase, batched): (ours["ess_per_1000_grads" + suffix] if batched
                                     else ours["ess_per_1000_own_grads" + suffix])
@@ -67,6 +69,8 @@ def compare_goals(payload: dict) -> list[dict]:
                 "measured": f"whole run {whole:.1f}x (sampling phase {sampling:.1f}x)",
                 "met": bool(whole >= PER_SECOND_GOAL)})
         for mass, tuned in payload["targets"][name].get("hand_tuned_hmc", {}).items():
+            if f"NUTS {mass}" not in ks:
+                continue
             best, ours = tuned["best"], ks[f"NUTS {mass}"]
             per_grad = ours["ess_per_1000_grads"] / best["ess_per_1000_grads"]
             per_s = ours["ess_per_s"] / best["ess_per_s"]
@@ -251,19 +255,34 @@ def distributed_section(side: dict) -> list[str]:
               "machine takes from that (see the load), and each warm-up iteration pools the "
               "step-size statistics across ranks (one all-gather), which a cheap gradient does not "
               "hide."]
+    loads = side.get("load_average") or [0.0]
+    if max(loads) > 4.0:
+        lines += ["", f"Caution: this run met a load average of {min(loads):.0f}-{max(loads):.0f} on "
+                  "2 cores, that is many runnable processes per core. The scheduler then shares the "
+                  "CPU per process, so two processes receive up to twice the share of one whatever "
+                  "the hardware: speed-ups above 2 (and the wide min-max ranges) are that contention, "
+                  "not parallel efficiency. Only a run on a quiet machine measures the speed-up "
+                  "itself."]
     return lines
 
 
 def compile_section(side: dict) -> list[str]:
     if not side.get("available"):
         return ["### Compiled steps", "", f"Not measured: {side.get('reason', 'torch.compile unavailable')}."]
-    lines = ["### Compiled steps (`compile=True`)", "", side["description"], "",
-             "| target | bare log p + grad, µs | kernel | eager step / bare | compiled step / bare | "
-             "compile s | steps to repay the compile |", "|---|---|---|---|---|---|---|"]
+    lines = ["### Compiled steps (`compile=True`)", "", side["description"] + f" Total "
+             f"{side['total_time_s']:.0f} s, load {_load(side)}.", "",
+             "| target | kernel | bare call in the paired blocks, µs | eager step, µs | compiled step, µs "
+             "| eager / bare | compiled / bare | compile s | steps to repay the compile "
+             "| run of warm-up + draws, eager / compiled incl. compile, s |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for name, row in side["targets"].items():
         for kname, k in row["kernels"].items():
-            lines.append(f"| {name} | {1e6 * row['bare_s']:.0f} | {kname} | {k['eager_ratio']:.2f} | "
-                         f"{k['compiled_ratio']:.2f} | {k['compile_s']:.1f} | {_f(k['break_even_steps'], '.0f')} |")
+            bare = k["eager_step_s"] / k["eager_ratio"]
+            lines.append(f"| {name} | {kname} | {1e6 * bare:.0f} | {1e6 * k['eager_step_s']:.0f} | "
+                         f"{1e6 * k['compiled_step_s']:.0f} | {k['eager_ratio']:.2f} | "
+                         f"{k['compiled_ratio']:.2f} | {k['compile_s']:.1f} | "
+                         f"{_f(k['break_even_steps'], '.0f')} | {k['run_eager_s']:.1f} / "
+                         f"{k['run_compiled_s']:.1f} |")
     lines += ["", side["conclusion"]]
     return lines
 

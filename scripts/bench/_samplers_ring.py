@@ -97,6 +97,9 @@ def plot(payload: dict, path) -> None:
         ax.fill_between(t, k["min_error"], k["max_error"], color=f"C{i}", alpha=0.2)
     ax.axhline(payload["exact_draws_error"], color="k", ls=":", lw=1,
                label="sd of exact draws (RE's sample size)")
+    from matplotlib.ticker import NullFormatter
+
+    ax.xaxis.set_minor_formatter(NullFormatter())  # log-axis minor labels collide
     ax.set_xlabel("wall time incl. warm-up [s]")
     ax.set_ylabel("max |mode weight - 1/8|")
     ax.set_title(f"8-mode ring, {payload['config']['chains']} chains: median over "
