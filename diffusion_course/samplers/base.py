@@ -108,7 +108,7 @@ def check_initial_score(score: torch.Tensor | None, name: str = "x0") -> None:
 
 
 def outside_support(log_prob_new: torch.Tensor | None, x_new: torch.Tensor,
-                    score_new: torch.Tensor | None = None) -> torch.Tensor:
+                    score_new: torch.Tensor | None = None, branch: bool = True) -> torch.Tensor:
     """Proposals at finite positions whose log-density is ``-inf``: ``(chains,)`` bool.
 
     Their rejection is the ordinary Metropolis answer at a support boundary
@@ -117,12 +117,13 @@ def outside_support(log_prob_new: torch.Tensor | None, x_new: torch.Tensor,
     score is finite and non-zero is *not* counted: a log-density that is
     ``-inf`` while its gradient is an ordinary number is an overflow (a chain
     exploding to |x| ~ 1e153), whereas outside a support the gradient is 0
-    (a masked branch) or NaN.
+    (a masked branch) or NaN. ``branch=False`` skips the shortcut below (a
+    test of a tensor's value, which a compiled step cannot contain): same result.
     """
     if log_prob_new is None:
         return torch.zeros(x_new.shape[0], dtype=torch.bool, device=x_new.device)
     out = log_prob_new == -math.inf
-    if not out.any():  # the common case costs two ops
+    if branch and not out.any():  # the common case costs two ops
         return out
     out = out & torch.isfinite(x_new).all(-1)
     if score_new is not None:
@@ -189,7 +190,7 @@ def uniform(x: torch.Tensor, generator) -> torch.Tensor:
     return own_chains(u)
 
 
-def standard_normal(x: torch.Tensor, generator) -> torch.Tensor:
+def standard_normal(x: torch.Tensor, generator, widen: bool = True) -> torch.Tensor:
     """N(0, I) noise shaped, typed and placed like ``x``: ``(chains, dim)``.
 
     Every kernel and integrator draws its Gaussian noise here. It is drawn in
@@ -197,10 +198,12 @@ def standard_normal(x: torch.Tensor, generator) -> torch.Tensor:
     (64 x 100 draws: ~110 us against ~25 us), which made the noise cost more
     than a cheap target's gradient, and 24-bit noise lies far below any chain's
     Monte Carlo error. Ground-truth ``sample`` methods of targets stay float64.
+    ``widen=False`` returns the float32 draw (a compiled step widens it inside
+    its fused code: the same numbers, one eager op fewer).
     """
     shape = (all_chains(x.shape[0]),) + tuple(x.shape[1:])
     z = torch.randn(shape, generator=generator, dtype=torch.float32, device=x.device)
-    return own_chains(z).to(x.dtype)
+    return own_chains(z).to(x.dtype) if widen else own_chains(z)
 
 
 __all__ = ["State", "Info", "UnsupportedDtypeError", "NonFiniteStartError", "check_positions",
