@@ -450,6 +450,19 @@ def _finite(r) -> bool:
     return r.get("error") is None and math.isfinite(r["sw2_median"])
 
 
+def _complete(rows: list[dict], nfe: int, exact: dict) -> bool:
+    """Whether every method run at the smallest NFE (spacing alternatives up to their
+    limit) also has its row at ``nfe``: a run stopped early leaves a partial column."""
+    if not rows:
+        return False
+    vmax = exact.get("variant_max_nfe", VARIANT_MAX_NFE)
+    variants = {name for name, (_, v) in SOLVERS.items() if v}
+    first = min(r["nfe"] for r in rows)
+    want = {r["method"] for r in rows if r["nfe"] == first
+            and not (r["method"] in variants and nfe > vmax)}
+    return want <= {r["method"] for r in rows if r["nfe"] == nfe}
+
+
 def _solver_goal(exact: dict, k: float = 1.0) -> list[dict]:
     """Per mixture, schedule and NFE: the diffusion package's best solver against diffusers' best.
 
@@ -459,8 +472,11 @@ def _solver_goal(exact: dict, k: float = 1.0) -> list[dict]:
     for mname, fl in exact["floors"].items():
         for sname in SCHEDULES:
             for nfe in exact["nfes"]:
-                at = [r for r in exact.get("solvers", []) if r["mixture"] == mname
-                      and r["schedule"] == sname and r["nfe"] == nfe and _finite(r)]
+                cell = [r for r in exact.get("solvers", []) if r["mixture"] == mname
+                        and r["schedule"] == sname]
+                if not _complete(cell, nfe, exact):
+                    continue
+                at = [r for r in cell if r["nfe"] == nfe and _finite(r)]
                 ours = [r for r in at if not r["method"].startswith("diffusers")]
                 theirs = [r for r in at if r["method"].startswith("diffusers")]
                 if not ours or not theirs:
@@ -485,8 +501,10 @@ def _goal(exact: dict, k: float = 1.0) -> list[dict]:
     rows = []
     for mname, fl in exact["floors"].items():
         for nfe in exact["nfes"]:
-            at = [r for r in exact["results"] if r["mixture"] == mname and r["nfe"] == nfe
-                  and "dopri5" not in r["method"] and _finite(r)]
+            mine = [r for r in exact["results"] if r["mixture"] == mname and "dopri5" not in r["method"]]
+            if not _complete(mine, nfe, exact):
+                continue
+            at = [r for r in mine if r["nfe"] == nfe and _finite(r)]
             ours = [r for r in at if r["method"].startswith(("vp ", "ve "))]
             theirs = [r for r in at if r["method"].startswith("diffusers")]
             package = [r for r in exact.get("solvers", []) if r["mixture"] == mname and r["nfe"] == nfe
@@ -688,8 +706,16 @@ def _markdown(exact: dict, digits: dict | None, files: list[str], load: tuple) -
              + (f"diffusers {exact['diffusers']}." if exact["diffusers"] else
                 "diffusers not installed: its schedulers are left out.")
              + f" Exact-score study: {exact['seconds']:.0f} s"
-             + (f" ({exact['parallel_parts']} processes side by side, one per mixture)."
+             + (f" ({exact['parallel_parts']} processes side by side)."
                 if exact.get("parallel_parts") else "."), ""]
+    if exact.get("stopped_early"):
+        lines += [f"**Stopped before the end of its grid** (mixtures {sorted(set(exact['stopped_early']))}): "
+                  "the rows run NFE by NFE, all methods at the smallest NFE first, so every column "
+                  "but the last one reached is complete; a '-' cell was not reached. Rows left out by `--lean`: "
+                  + ", ".join(f"`{d}`" for d in LEAN_DROP) + "." if exact.get("lean") else
+                  f"**Stopped before the end of its grid** (mixtures {sorted(set(exact['stopped_early']))}).", ""]
+    elif exact.get("lean"):
+        lines += ["Rows left out by `--lean`: " + ", ".join(f"`{d}`" for d in LEAN_DROP) + ".", ""]
     for mname, fl in exact["floors"].items():
         rows = [r for r in exact["results"] if r["mixture"] == mname]
         top = max(exact["nfes"])
