@@ -534,7 +534,8 @@ def _goals_markdown(exact: dict, digits: dict | None) -> list[str]:
         lines += [f"- Best score-SDE sampler of this project at or below diffusers' best score-SDE "
                   f"scheduler at every NFE, within one floor sd: "
                   f"**{'met' if met else 'not met'}** "
-                  f"({sum(r['met'] for r in goal)} of {len(goal)} mixture/NFE pairs).", "",
+                  f"({sum(r['met'] for r in goal)} of {len(goal)} mixture/NFE pairs; NFE measured: "
+                  f"{', '.join(str(k) for k in sorted({r['nfe'] for r in goal}))}).", "",
                   "| mixture | NFE | best here (SW2) | best diffusers (SW2) | best DDPM-family, linear (SW2) | "
                   "gap / floor sd | met |", "|---|---|---|---|---|---|---|"]
         for r in goal:
@@ -548,7 +549,8 @@ def _goals_markdown(exact: dict, digits: dict | None) -> list[str]:
         met = all(r["met"] for r in sgoal)
         lines += [f"- Diffusion solvers: our best at or below diffusers' best at every NFE, both "
                   f"mixtures and both schedules, within one floor sd: **{'met' if met else 'not met'}** "
-                  f"({sum(r['met'] for r in sgoal)} of {len(sgoal)} mixture/schedule/NFE cells).", "",
+                  f"({sum(r['met'] for r in sgoal)} of {len(sgoal)} mixture/schedule/NFE cells; NFE "
+                  f"measured: {', '.join(str(k) for k in sorted({r['nfe'] for r in sgoal}))}).", "",
                   "| mixture | schedule | NFE | best of ours (SW2) | best of diffusers (SW2) | "
                   "gap / floor sd | met |", "|---|---|---|---|---|---|---|"]
         for r in sgoal:
