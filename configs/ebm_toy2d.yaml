@@ -1,6 +1,8 @@
 # Energy-based model on a 2-D toy density, trained by contrastive divergence with
 # persistent ULA chains (replay buffer). Tuned for 8 Gaussians: grid KL(true || model)
-# 0.058 after 1500 steps (seed 0; MALA 0.053, MH 0.066, see benchmarks/ebm.md).
+# after 1500 steps, median of the last 5 evaluations, median [min, max] over 5 seeds:
+# ULA 0.101 [0.071, 0.126], MALA 0.071 [0.036, 0.092], MH 0.067 [0.062, 0.081]; plain CD-10 from the data
+# (model.init=data) 0.330 [0.217, 0.474] (benchmarks/ebm.md).
 #   python scripts/train.py --config configs/ebm_toy2d.yaml
 #   python scripts/train.py --config configs/ebm_toy2d.yaml --set model.sampler=mala --set model.step_size=0.05
 #   python scripts/train.py --config configs/ebm_toy2d.yaml --set model.sampler=mh --set model.step_size=0.3

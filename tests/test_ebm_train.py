@@ -112,7 +112,8 @@ def test_config_errors_name_the_dotted_key(tmp_path):
 def test_eight_gaussians_reach_grid_kl_below_0_15(tmp_path):
     # The committed config as is: 1500 CD steps with persistent ULA negatives, EMA weights
     # evaluated on the 180 x 180 grid over [-4, 4]^2 (about 2 min on one idle core). Final KL
-    # for train.seed 0, 1, 2: 0.058, 0.076, 0.079.
+    # for train.seed 0..4: 0.066, 0.080, 0.114, 0.052, 0.079 (benchmarks/ebm.md; the
+    # median of the last 5 evaluations: 0.101, 0.126, 0.114, 0.071, 0.084).
     result = train(_cfg(tmp_path, "ebm_toy2d.yaml"))
     kl = [r["grid_kl"] for r in result.records]
     assert kl[-1] < 0.15, kl
