@@ -179,7 +179,7 @@ def test_low_precision_heun_on_the_cosine_schedule_is_finite(dtype):
     model = ExactMixtureModel(GAUSS, sched)
     x_T = torch.randn(400, 2, generator=torch.Generator().manual_seed(7)).to(dtype)
     for nfe in (5, 10, 50):
-        x = _finite_or_named(lambda: heun_sample(model, sched, x_T, nfe), dtype)
+        x = _finite_or_named(lambda n=nfe: heun_sample(model, sched, x_T, n), dtype)
         assert x is not None
         if nfe >= 10:
             assert float((x.double().mean(0) - M[0]).abs().max()) < 0.25, (nfe, x.double().mean(0))

@@ -333,11 +333,11 @@ def exact_study(quick: bool, n_override: int | None = None, seeds: int | None = 
                 model = ExactMixtureModel(mix, sched)
                 runs = []
                 for name, (fn, variant) in SOLVERS.items():
-                    runs += [(name, nfe, None, lambda x, seed, nfe=nfe, fn=fn: fn(model, sched, x, nfe), None)
-                             for nfe in nfes if not (variant and nfe > vmax)]
+                    runs += [(name, nfe, None, lambda x, seed, nfe=nfe, fn=fn, m=model, sc=sched: fn(m, sc, x, nfe),
+                              None) for nfe in nfes if not (variant and nfe > vmax)]
                 for name, (cls, kw) in theirs.items():
                     runs += [(name, nfe, None, lambda x, seed, nfe=nfe, cls=cls, kw=kw, bs=beta_schedule,
-                              sc=sched: _run_diffusers(cls, kw, bs, mix, sc, x, nfe), None)
+                              sc=sched, mx=mix: _run_diffusers(cls, kw, bs, mx, sc, x, nfe), None)
                              for nfe in nfes]
                 runs = sorted((r for r in runs if keep(r[0])), key=lambda r: r[1])
                 _measure(runs, mname, mix, ref, n, seeds, randn, schedule=sname, into=out["solvers"],
