@@ -199,6 +199,19 @@ def run_only_mitsuba(out_dir: Path = ROOT / "benchmarks", reps: int = 5) -> None
     atomic_write_bytes(out_dir / "render.md", (md + "\n" + tail + "\n").encode())
 
 
+def run_only_threads(out_dir: Path = ROOT / "benchmarks", reps: int = 3) -> None:
+    """Re-measure only the thread-scaling rows of the Mitsuba comparison (``reps`` rounds) and
+    merge them into the saved ``render.json`` / ``render.md``."""
+    results = json.loads((out_dir / "render.json").read_text())
+    m = results["mitsuba"]
+    m["threads"] = mitsuba_cmp._threads(reps, m["spp"])
+    atomic_write_bytes(out_dir / "render.json", json.dumps(results, indent=1).encode())
+    md = (out_dir / "render.md").read_text()
+    md = md[:md.index("#### Against Mitsuba 3")].rstrip() + "\n"
+    tail = "\n".join(mitsuba_cmp.markdown(m) + _goals(m) + _scaling_md(out_dir)).strip()
+    atomic_write_bytes(out_dir / "render.md", (md + "\n" + tail + "\n").encode())
+
+
 def _labelled_strip(path: Path, images: dict, title: str) -> None:
     """Renders side by side, each panel named (integrator, spp, seconds), tonemapped."""
     import matplotlib
@@ -408,8 +421,13 @@ def _scaling_md(out_dir: Path) -> list[str]:
 
 
 if __name__ == "__main__":
-    # ``python scripts/bench/render.py --only-mitsuba [REPS]``: just the Mitsuba comparison, merged in.
-    if sys.argv[1:2] != ["--only-mitsuba"] or len(sys.argv) > 3:
-        raise SystemExit("usage: python scripts/bench/render.py --only-mitsuba [REPS] "
-                         "(the full section: python scripts/benchmark.py render)")
-    run_only_mitsuba(reps=int(sys.argv[2]) if len(sys.argv) == 3 else 5)
+    # ``python scripts/bench/render.py --only-mitsuba [REPS]``: just the Mitsuba comparison,
+    # merged in; ``--only-threads [REPS]``: just its thread-scaling rows (for a quiet moment).
+    if sys.argv[1:2] not in (["--only-mitsuba"], ["--only-threads"]) or len(sys.argv) > 3:
+        raise SystemExit("usage: python scripts/bench/render.py --only-mitsuba|--only-threads "
+                         "[REPS] (the full section: python scripts/benchmark.py render)")
+    reps = int(sys.argv[2]) if len(sys.argv) == 3 else None
+    if sys.argv[1] == "--only-mitsuba":
+        run_only_mitsuba(reps=reps or 5)
+    else:
+        run_only_threads(reps=reps or 3)
