@@ -226,7 +226,8 @@ def mlt_bootstrap(scene, config: MLTOptions, gen: torch.Generator):
 def mlt_step(scene, state: ChainState, config: MLTOptions, gen: torch.Generator):
     """One Metropolis–Hastings step of every chain. Returns ``(state, proposal, info)``:
     ``proposal`` the proposed :class:`ChainState` (for the expected-value splat), ``info``
-    per chain ``accept_prob``, ``accepted`` and ``kind`` (index into ``config.mutations()``)."""
+    per chain ``accept_prob``, ``accepted`` and ``kind`` (index into ``config.mutations()``).
+    A proposal whose ``f`` or transition ratio is not finite is rejected and has ``f = 0``."""
     c = state.length.shape[0]
     dev = state.points.device
     specular = has_specular(scene)
@@ -268,7 +269,6 @@ def mlt_step(scene, state: ChainState, config: MLTOptions, gen: torch.Generator)
             l, d, n, tc = choice
             allowed = split_allowed(conn[rows], l, n, length[rows], config.max_delete + 2)
             valid[rows] &= allowed.gather(1, tc[:, None]).squeeze(1)
-    log_lum = torch.where(valid, _log_lum(f), -math.inf)
     log_t = torch.zeros(c, dtype=torch.float64, device=dev)         # log T(y -> x) - log T(x -> y)
     for name, rows, choice in moves:
         if name == "bidirectional":
@@ -285,6 +285,12 @@ def mlt_step(scene, state: ChainState, config: MLTOptions, gen: torch.Generator)
             log_t[rows] = torch.log(state.pc[rows, 1]) - torch.log(pc[rows, 1])
             if choice is not None:
                 log_t[rows] += choice
+    # A proposal with an undefined f or transition ratio (0 / 0, inf; -inf is a rejection
+    # anyway) is rejected, and its f zeroed so that its expected-value splat (weight a = 0)
+    # adds nothing rather than 0 * NaN.
+    valid &= torch.isfinite(f).all(-1) & torch.isfinite(log_t)
+    f = torch.where(valid[:, None], f, 0.0)
+    log_lum = torch.where(valid, _log_lum(f), -math.inf)
     proposal = ChainState(pts, prm, length, f, log_lum, pc, pl, conn)
     # The core's Metropolis test: a non-finite ratio (an invalid proposal) is a rejection.
     log_ratio = metropolis_log_ratio(log_lum, state.log_lum, log_t, torch.zeros_like(log_t))
@@ -299,14 +305,21 @@ def mlt_step(scene, state: ChainState, config: MLTOptions, gen: torch.Generator)
 
 def _splat(accum, scene, state, weight):
     """Add ``weight * f / lum(f)`` at each path's film point (``weight (C,)``); a path that is
-    the sun seen directly stores the direction to it as ``x_1``."""
+    the sun seen directly stores the direction to it as ``x_1``. A non-finite value raises
+    ``FloatingPointError`` naming the chains instead of reaching the film."""
     x1 = state.points[:, 0]
     if "sun" in scene.features.emitters:
         x1 = torch.where((state.prims[:, 0] < 0)[:, None], scene.camera.position + x1, x1)
     film, vis, _, _, _ = scene.camera.project(x1)
     lum = luminance(state.f.double())
     w = torch.where((lum > 0) & vis, weight / lum.clamp_min(1e-300), 0.0)
-    accum.index_add_(0, scene.camera.pixel_index(film), state.f.double() * w[:, None])
+    value = state.f.double() * w[:, None]
+    bad = ~torch.isfinite(value).all(-1)
+    if bool(bad.any()):
+        rows = bad.nonzero().squeeze(1)[:4].tolist()
+        raise FloatingPointError(f"mlt: a non-finite value would reach the film from chains {rows} "
+                                 f"(f = {state.f[rows].tolist()}, weight = {weight[rows].tolist()})")
+    accum.index_add_(0, scene.camera.pixel_index(film), value)
 
 
 def mlt_render(scene, spp: int | None = None, seconds: float | None = None, seed: int = 0,

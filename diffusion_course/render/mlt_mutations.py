@@ -357,6 +357,12 @@ def bidirectional_mutation(scene, points, prims, length, gen, max_delete: int, m
     live = i <= k_new[:, None]
     out_p = torch.where(live[..., None], out_p, 0.0)
     out_prim = torch.where(live, out_prim, 0)
+    # A zero-length edge: a camera-side step from a specular vertex re-traces the kept edge
+    # and lands exactly on the vertex after it (a mirror direction hits the same point).
+    # Such a y has a vertex determined by its neighbour, outside the measure (its f and
+    # densities are 0 / 0): not a proposal.
+    same = (out_p[:, 1:] == out_p[:, :-1]).all(-1) & live[:, 1:]
+    valid = valid & ~same.any(1)
     return out_p, out_prim, k_new, valid, (l, d, n, tc), log_gen
 
 
