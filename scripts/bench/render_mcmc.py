@@ -609,7 +609,12 @@ NOTES: dict = {
         "far behind at this budget (their runs had barely begun: `mlt` relMSE above 0.5)."],
     "cornell_spheres": [
         "Reading. BDPT matches `path_mis` (1.04x) and `pssmlt` is 3.2x; `mlt` returned NaN "
-        "images in 3 of 5 runs (not investigated here)."],
+        "images in 3 of 5 runs in this run. The cause, since fixed: its bidirectional mutation "
+        "could propose a path with two equal vertices in a row (a new vertex after a mirror lands"
+        " on the light vertex that follows), whose f is 0/0, and a rejected proposal's NaN still "
+        "reached the film through a zero weight. Such proposals are now invalid, non-finite "
+        "proposals are rejected with f = 0, and a non-finite splat is an error "
+        "(`tests/test_render_mlt_finite.py`); five 18-s runs at 64x64 after the fix are finite."],
     "caustic_sphere": [
         "Reading. The primary-sample-space chains fail on this scene: b's relative error is "
         "14 % (a few bootstrap paths reach the small light through the glass, with luminance "
