@@ -4,6 +4,7 @@ the combination matches path tracing, the furnace, depth and stiff extremes."""
 import math
 import os
 import pathlib
+from statistics import NormalDist
 
 import pytest
 import torch
@@ -90,8 +91,12 @@ def test_weights_and_values_are_those_of_path_space(heuristic, light):
         scene = light_variant_scene("area", res=12, max_depth=5, waves=True)
     else:
         scene = light_variant_scene(light, res=12, max_depth=5)
+    # Every technique must make some of the paths. The rarest are camera paths that hit
+    # the light: 1 in 410 rows for (0, 6) on the box, 1 in 580 with the waves, 1 in 620 for
+    # (0, 2) with the two-sided light (measured on 30000 rows). 1500 rows expect 2.4 to 3.7
+    # of each and miss one in 3 to 9 % of the seeds; 12000 expect 19 or more (a miss: 6e-9).
     rec = []
-    bdpt_trace(scene, _u(1500, bdpt_dimension(5), 1), heuristic=heuristic, max_depth=5, record=rec)
+    bdpt_trace(scene, _u(12000, bdpt_dimension(5), 1), heuristic=heuristic, max_depth=5, record=rec)
     if light in ("area", "two_sided", "waves"):
         assert {(r["s"], r["t"]) for r in rec} == {(s, k + 1 - s) for k in range(1, 6) for s in range(k + 1)}
     else:      # a point light and the sun are never seen by the pinhole (t = 1, s = 1)
@@ -159,9 +164,14 @@ def test_weights_sum_to_one_on_random_paths_with_delta_vertices():
 @pytest.mark.parametrize("name", ["cornell_box", "two_sided"])
 def test_each_technique_alone_is_unbiased(name):
     """Cornell box (diffuse: every technique makes every path), depth 3, no roulette: each
-    (s, t) alone, unweighted, against path tracing's paths of the same length, within 3
+    (s, t) alone, unweighted, against path tracing's paths of the same length, within 3.26
     joint standard errors of the luminance image mean; also with the light lowered to mid-height
-    and emitting from both faces (a light subpath picks a face by a coin flip)."""
+    and emitting from both faces (a light subpath picks a face by a coin flip).
+
+    Nine techniques are checked per scene, so each gets the bound that keeps the chance of
+    any false failure at 1 % (Bonferroni: 3.26 s.e.; 3 s.e. each would fail 2.4 % of the
+    seeds with Gaussian errors, more here: the s = 0 techniques are sums of ~100 light
+    hits, and a seed with few hits has both a low mean and a low sample s.e.)."""
     depth = 3
     scene = _scene("cornell_box", rr_depth=100) if name == "cornell_box" else \
         light_variant_scene(name, res=12, max_depth=depth)
@@ -169,28 +179,41 @@ def test_each_technique_alone_is_unbiased(name):
     rec = []
     bdpt_trace(scene, _u(n, bdpt_dimension(depth), 11), max_depth=depth, record=rec)
     ref = _pt_by_length(scene, 60000, depth, seed=12)
+    bound = NormalDist().inv_cdf(1 - 0.01 / (2 * len(rec)))
+    assert len(rec) == 9
     for r in rec:
         k = r["s"] + r["t"] - 1
         est = torch.zeros(n, dtype=torch.float64)
         est[r["rows"]] = _luminance(r["value"].double())
         se = math.sqrt(_se(est) ** 2 + _se(ref[k - 1]) ** 2)
-        assert abs(est.mean().item() - ref[k - 1].mean().item()) < 3 * se, (r["s"], r["t"])
+        assert abs(est.mean().item() - ref[k - 1].mean().item()) < bound * se, (r["s"], r["t"])
 
 
 @pytest.mark.parametrize("name", SCENES + ["two_sided", "point", "sun"])
 def test_weighted_techniques_add_up_to_path_tracing_per_length(name):
     """The MIS-weighted techniques of each length k <= 3 sum to path tracing's length-k image
     mean (3 joint standard errors; on the spheres scene glass and mirrors leave some paths
-    to one technique); also with a two-sided light, a point light and the sun."""
+    to one technique); also with a two-sided light, a point light and the sun.
+
+    The spheres' values are heavy-tailed, and a sample standard error is only as good as the
+    number of tail values it saw. Path tracing finds the light behind a mirror or the glass
+    only by BSDF sampling: of length 3, 1 path in ~3000, worth 2.5 to 14 (the rest average
+    0.013), so 60000 paths saw ~20 of them (11 in one seed: mean and s.e. both low, z = 4.4).
+    BDPT sees the light in the mirror sphere only by the camera ray (s = 0): of length 2,
+    1 path in ~3400, worth 14, ~3.5 in 12000. Ten times the paths on that scene put ~200
+    and ~35 of them in the two estimates (counted below: no other value exceeds 1), where
+    the sample s.e. is within ~5 % and ~12 % of the true one."""
     depth = 3
     scene = _scene(name, rr_depth=100) if name in SCENES else light_variant_scene(name, res=12, max_depth=depth)
-    n = 12000
+    n, n_ref = (120000, 600000) if name == "cornell_spheres" else (12000, 60000)
     rec = []
     bdpt_trace(scene, _u(n, bdpt_dimension(depth), 21), max_depth=depth, record=rec)
-    ref = _pt_by_length(scene, 60000, depth, seed=22)
+    ref = _pt_by_length(scene, n_ref, depth, seed=22)
     est = torch.zeros(depth, n, dtype=torch.float64)
     for r in rec:
         est[r["s"] + r["t"] - 2].index_add_(0, r["rows"], _luminance((r["value"] * r["weight"][:, None]).double()))
+    if name == "cornell_spheres":
+        assert int((ref[2] > 1).sum()) >= 100 and int((est[1] > 1).sum()) >= 12
     for k in range(depth):
         se = math.sqrt(_se(est[k]) ** 2 + _se(ref[k]) ** 2)
         assert abs(est[k].mean().item() - ref[k].mean().item()) <= 3 * se, k + 1
