@@ -134,3 +134,47 @@ def light_variant_scene(kind, res=8, max_depth=4, glass=False, waves=False, bare
         d["materials"]["glass"] = {"type": "dielectric", "ior": 1.5}
         next(s for s in d["shapes"] if s.get("name") == "small_box")["material"] = "glass"
     return scene_from_dict(d, name=f"cornell_{kind}")
+
+
+def film_block_shares(scene, state, weight):
+    """Each chain's ``weight`` put in the 2 x 2 block of the film its path's camera-side
+    vertex lands in, ``(C, 4)`` (a vertex stored as a direction, prims < 0, is taken from
+    the camera)."""
+    x1 = state.points[:, 0]
+    x1 = torch.where((state.prims[:, 0] < 0)[:, None], scene.camera.position + x1, x1)
+    film, vis, _, _, _ = scene.camera.project(x1)
+    block = (film[:, 0] * 2).long().clamp(0, 1) + 2 * (film[:, 1] * 2).long().clamp(0, 1)
+    out = torch.zeros(len(block), 4, dtype=torch.float64)
+    out[torch.arange(len(block)), block] = weight.double() * vis
+    return out
+
+
+def mlt_block_shares(scene, state, cfg, gen, steps=60, extra=None):
+    """Run ``steps`` MLT steps from ``state``; per chain, the time-averaged expected share of
+    each 2 x 2 film block (current and proposed paths weighted by acceptance), ``(C, 4)``.
+    ``extra(path) -> (C,)``: a second per-chain statistic averaged the same way (returned
+    second, else ``None``)."""
+    from diffusion_course.render.mlt import mlt_step
+
+    share = torch.zeros(cfg.chains, 4, dtype=torch.float64)
+    more = torch.zeros(cfg.chains, dtype=torch.float64) if extra is not None else None
+    for _ in range(steps):
+        old = state
+        state, prop, info = mlt_step(scene, state, cfg, gen)
+        a = info["accept_prob"]
+        share += film_block_shares(scene, old, 1 - a) + film_block_shares(scene, prop, a)
+        if extra is not None:
+            more += (1 - a) * extra(old) + a * extra(prop)
+    return share / steps, (None if more is None else more / steps)
+
+
+def bdpt_block_shares(scene, spp, seed):
+    """The share of the image's luminance in each 2 x 2 film block from one BDPT render
+    (the resolution a multiple of 2 on each side), ``(4,)``."""
+    from diffusion_course.render import render
+
+    img = render(scene, "bdpt", spp=spp, seed=seed, workers=1).image.double()
+    lum = img @ torch.tensor([0.2126, 0.7152, 0.0722], dtype=img.dtype)
+    h, w = lum.shape
+    r = lum.reshape(2, h // 2, 2, w // 2).sum((1, 3)).reshape(4)
+    return r / r.sum()

@@ -7,7 +7,7 @@ import os
 import pytest
 import torch
 from test_render_bdpt import _luminance, _scene
-from test_render_helpers import form_factor_scene, path_totals
+from test_render_helpers import bdpt_block_shares, form_factor_scene, mlt_block_shares, path_totals
 
 from diffusion_course.render import render
 from diffusion_course.render.mlt import MLTOptions, _contribution, mlt_bootstrap, mlt_step
@@ -184,15 +184,6 @@ def test_render_mlt_reports_its_statistics():
     assert 0 <= res.stats["never_moved"] <= 1 and res.stats["b_se"] > 0
 
 
-def _block_fractions(scene, state, weight):
-    """Per chain: ``weight * [x_1 lands in each 2 x 2 film block]`` (``(C, 4)``)."""
-    film, vis, _, _, _ = scene.camera.project(state.points[:, 0])
-    block = (film[:, 0] >= 0.5).long() + 2 * (film[:, 1] >= 0.5).long()
-    out = torch.zeros(len(block), 4, dtype=torch.float64)
-    out[torch.arange(len(block)), block] = weight * vis
-    return out
-
-
 @pytest.mark.slow
 def test_image_matches_path_tracing_within_half_a_percent():
     """Cornell box: b (MLT's image mean) within 0.5 % of light tracing's (an independent
@@ -206,19 +197,9 @@ def test_image_matches_path_tracing_within_half_a_percent():
     lum = _luminance(path_totals(scene, "light", 400_000, seed=14 + SEED_OFFSET)[0])
     se = math.sqrt(b_se ** 2 + lum.var().item() / len(lum))
     assert se < 0.002 * b and abs(b / lum.mean().item() - 1) < 0.005
-    g = _gen(15)
-    share = torch.zeros(cfg.chains, 4, dtype=torch.float64)
-    steps = 60
-    for _ in range(steps):
-        old = state
-        state, prop, info = mlt_step(scene, state, cfg, g)
-        a = info["accept_prob"]
-        share += _block_fractions(scene, old, 1 - a) + _block_fractions(scene, prop, a)
-    share /= steps
+    share, _ = mlt_block_shares(scene, state, cfg, _gen(15))
     mean, se = share.mean(0), share.std(0) / math.sqrt(cfg.chains)
-    ref_img = render(scene, "bdpt", spp=3000, seed=16 + SEED_OFFSET, workers=1).image.double()
-    ref = _luminance(ref_img).reshape(2, 4, 2, 4).sum((1, 3)).reshape(4)
-    ref = ref / ref.sum()
+    ref = bdpt_block_shares(scene, 3000, 16 + SEED_OFFSET)
     assert ((mean - ref).abs() < 3 * se + 0.003).all(), (mean, ref, se)
 
 

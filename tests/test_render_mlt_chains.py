@@ -200,35 +200,19 @@ def test_image_with_specular_paths_matches_bdpt(name):
     image's luminance carried by paths with a specular vertex (BDPT's from 2^18 independent
     samples), and in each 2 x 2 block of the film (BDPT's from 4 independent renders). A
     target that keeps the geometry term after specular vertices fails the first."""
-    from test_render_mlt import _block_fractions
+    from test_render_helpers import bdpt_block_shares, mlt_block_shares
     scene = _scene(name, res=8)
     cfg = MLTOptions(chains=4096, bootstrap=1 << 17, lens_sigma=0.5)
     state, b, _ = mlt_bootstrap(scene, cfg, _gen(13))
-    g = _gen(15)
-    share = torch.zeros(cfg.chains, 4, dtype=torch.float64)
-    spec = torch.zeros(cfg.chains, dtype=torch.float64)
 
     def has_spec(s):
         return path_structure(scene, s.points, s.prims, s.length)[0].any(1).double()
-    steps = 60
-    for _ in range(steps):
-        old = state
-        state, prop, info = mlt_step(scene, state, cfg, g)
-        a = info["accept_prob"]
-        share += _block_fractions(scene, old, 1 - a) + _block_fractions(scene, prop, a)
-        spec += (1 - a) * has_spec(old) + a * has_spec(prop)
-    share /= steps
-    spec /= steps
+    share, spec = mlt_block_shares(scene, state, cfg, _gen(15), extra=has_spec)
     ref_spec, ref_spec_se = _specular_share_bdpt(scene, 1 << 18, 20 + SEED_OFFSET)
     z = (spec.mean() - ref_spec) / math.sqrt(spec.var() / cfg.chains + ref_spec_se ** 2)
     assert abs(z) < 4, (float(spec.mean()), ref_spec, float(z))
     mean, se = share.mean(0), share.std(0) / math.sqrt(cfg.chains)
-    refs = []
-    for k in range(4):
-        img = render(scene, "bdpt", spp=1500, seed=16 + k + SEED_OFFSET, workers=1).image.double()
-        r = _luminance(img).reshape(2, 4, 2, 4).sum((1, 3)).reshape(4)
-        refs.append(r / r.sum())
-    refs = torch.stack(refs)
+    refs = torch.stack([bdpt_block_shares(scene, 1500, 16 + k + SEED_OFFSET) for k in range(4)])
     ref, ref_se = refs.mean(0), refs.std(0) / 2.0
     assert ((mean - ref).abs() < 4 * torch.sqrt(se ** 2 + ref_se ** 2)).all(), (mean, ref, se, ref_se)
 

@@ -13,7 +13,7 @@ import os
 import pytest
 import torch
 from test_render_bdpt import _luminance, _scene
-from test_render_helpers import light_variant_scene, path_totals
+from test_render_helpers import bdpt_block_shares, light_variant_scene, mlt_block_shares, path_totals
 
 from diffusion_course.render import render
 from diffusion_course.render.mlt import MLTOptions, _contribution, mlt_bootstrap, mlt_step
@@ -162,17 +162,6 @@ def test_point_light_after_a_specular_vertex_is_outside_the_chains_space():
     assert abs(b - lum.mean().item()) < 3 * se, (b, lum.mean().item(), se)
 
 
-def _block_shares(scene, state, weight):
-    """Each chain's ``weight`` put in the 2 x 2 block of the film its path lands in, ``(C, 4)``."""
-    x1 = state.points[:, 0]
-    x1 = torch.where((state.prims[:, 0] < 0)[:, None], scene.camera.position + x1, x1)
-    film, vis, _, _, _ = scene.camera.project(x1)
-    block = (film[:, 0] * 2).long().clamp(0, 1) + 2 * (film[:, 1] * 2).long().clamp(0, 1)
-    out = torch.zeros(len(block), 4, dtype=torch.float64)
-    out[torch.arange(len(block)), block] = weight.double() * vis
-    return out
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("kind", LIGHTS)
 def test_image_matches_path_tracing(kind):
@@ -185,19 +174,9 @@ def test_image_matches_path_tracing(kind):
     lum = _luminance(path_totals(scene, "path_mis", 400_000, seed=14 + SEED_OFFSET)[0])
     se = math.sqrt(b_se ** 2 + lum.var().item() / len(lum))
     assert se < 0.006 * b and abs(b / lum.mean().item() - 1) < max(0.01, 3 * se / b)
-    g = _gen(15)
-    share = torch.zeros(cfg.chains, 4, dtype=torch.float64)
-    steps = 60
-    for _ in range(steps):
-        old = state
-        state, prop, info = mlt_step(scene, state, cfg, g)
-        a = info["accept_prob"]
-        share += _block_shares(scene, old, 1 - a) + _block_shares(scene, prop, a)
-    share /= steps
+    share, _ = mlt_block_shares(scene, state, cfg, _gen(15))
     mean, se = share.mean(0), share.std(0) / math.sqrt(cfg.chains)
-    ref_img = render(scene, "bdpt", spp=3000, seed=16 + SEED_OFFSET, workers=1).image.double()
-    ref = _luminance(ref_img).reshape(2, 4, 2, 4).sum((1, 3)).reshape(4)
-    ref = ref / ref.sum()
+    ref = bdpt_block_shares(scene, 3000, 16 + SEED_OFFSET)
     assert ((mean - ref).abs() < 3 * se + 0.003).all(), (mean, ref, se)
 
 

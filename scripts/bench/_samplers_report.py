@@ -107,14 +107,7 @@ def plot_errors(results: dict, out_dir: Path) -> list[str]:
 # Markdown
 
 
-def _f(value, fmt: str = ".3g") -> str:
-    if value is None:
-        return "-"
-    if isinstance(value, str):
-        return value
-    if not math.isfinite(value):
-        return str(value)
-    return format(value, fmt)
+_f = sides._f   # one number formatter for both halves of the report
 
 
 def _load(payload: dict) -> str:
