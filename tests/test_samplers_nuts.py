@@ -226,3 +226,46 @@ def test_step_size_search_trial_keeps_the_divergence_threshold(kernel):
     trial = kernel.trial_kernel()
     assert trial.divergence_threshold == 7.5
     assert trial.metric is kernel.metric  # shared, not factorized again
+
+
+# ---------------------------------------------------------------------------
+# Warm-up from far-off starts
+
+
+class _NormalMeanAndLogScale:
+    """The posterior of (mu, s = log sigma) for 20 unit-variance draws with mean 0, flat priors.
+
+    Exact: mu ~ Student-type with Var(mu) = S / (n (n - 3)), and sigma^2 ~
+    Inv-Gamma((n - 1) / 2, S / 2), so E[s] = (log(S / 2) - digamma(a)) / 2 and
+    Var(s) = trigamma(a) / 4. Far from the bulk in mu the curvature in s grows
+    as mu^2 / sigma^2: a chain there needs a step ~100x below the bulk's.
+    """
+
+    dim, n, ss = 2, 20, 20.0
+
+    def log_prob(self, x):
+        mu, s = x[..., 0], x[..., 1]
+        return -self.n * s - (self.ss + self.n * mu ** 2) * torch.exp(-2 * s) / 2
+
+    def moments(self):
+        a = torch.tensor((self.n - 1) / 2, dtype=torch.float64)
+        mean = torch.stack([torch.zeros((), dtype=torch.float64),
+                            0.5 * (math.log(self.ss / 2) - torch.special.digamma(a))])
+        var = torch.stack([torch.tensor(self.ss / (self.n * (self.n - 3)), dtype=torch.float64),
+                           0.25 * torch.special.polygamma(1, a)])
+        return mean, var
+
+
+def test_nuts_warmup_brings_far_off_chains_in():
+    """Three of 16 chains start 100 posterior scales off in mu. At one warm-up step for all
+    chains from the start (the bulk's) they diverged on every iteration and never arrived
+    (100 divergences in the draws here); with each chain's own step through the initial fast
+    interval they walk in, and the draws match the exact moments."""
+    target = _NormalMeanAndLogScale()
+    x0 = start_points(16, 2, seed=20)
+    x0[:3, 0] = 100.0 * torch.tensor([1.0, -0.7, 0.4], dtype=x0.dtype)
+    res = sample(NUTS(), target, x0, 100, warmup=100, seed=30)
+    assert res.divergences == 0
+    mean, var = target.moments()
+    zm, zv = z_scores(res.samples, mean, var)
+    assert zm.abs().max() < Z and zv.abs().max() < Z, (zm, zv)

@@ -5,7 +5,9 @@
   near the right step instead of spending the warm-up getting there.
 - ``DualAveraging``: Nesterov dual averaging of log h toward a target
   acceptance rate (Hoffman & Gelman 2014, Alg. 5), one per chain during
-  warm-up, pooled into one step size at its end.
+  warm-up, pooled into one step size at its end. Kernels with
+  ``pooled_warmup_step`` (NUTS) pool it earlier, at the end of the initial
+  fast interval (``initial_buffer``), and adapt one step for all chains after.
 - ``MassMatrixEstimator`` and ``stan_windows``: Stan's warm-up windows
   (fast 75 / doubling slow windows from 25 / fast 50). At the end of each slow
   window the inverse mass matrix (diagonal or dense) is set from the draws of
@@ -138,6 +140,18 @@ class DualAveraging:
 # Mass matrix
 
 
+def initial_buffer(num_warmup: int, init_buffer: int = 75, term_buffer: int = 50,
+                   base_window: int = 25) -> int:
+    """The length of Stan's initial fast interval within ``num_warmup`` iterations.
+
+    75 iterations, or 15% of a warm-up too short for 75 + 25 + 50; the first
+    slow window of ``stan_windows`` starts there (when there is one).
+    """
+    if init_buffer + term_buffer + base_window > num_warmup:
+        return int(0.15 * num_warmup)
+    return init_buffer
+
+
 def stan_windows(num_warmup: int, init_buffer: int = 75, term_buffer: int = 50,
                  base_window: int = 25) -> list[tuple[int, int]]:
     """Stan's slow adaptation windows ``[(start, end), ...]`` within ``num_warmup`` iterations.
@@ -148,7 +162,7 @@ def stan_windows(num_warmup: int, init_buffer: int = 75, term_buffer: int = 50,
     if num_warmup < 20:
         return []
     if init_buffer + term_buffer + base_window > num_warmup:
-        init_buffer, term_buffer = int(0.15 * num_warmup), int(0.1 * num_warmup)
+        init_buffer, term_buffer = initial_buffer(num_warmup), int(0.1 * num_warmup)
         base_window = num_warmup - init_buffer - term_buffer
     windows, start, size = [], init_buffer, base_window
     last = num_warmup - term_buffer
@@ -215,4 +229,5 @@ class MassMatrixEstimator:
         return 0.5 * (est + est.T)
 
 
-__all__ = ["DualAveraging", "find_reasonable_step_size", "compose_step", "stan_windows", "MassMatrixEstimator"]
+__all__ = ["DualAveraging", "find_reasonable_step_size", "compose_step", "initial_buffer", "stan_windows",
+           "MassMatrixEstimator"]

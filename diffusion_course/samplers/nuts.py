@@ -213,9 +213,12 @@ class NUTS:
     Same contract as ``HMC``: ``init``/``step``, and under ``sample`` the
     step size is dual-averaged toward ``target_accept`` and the metric adapted
     in Stan's windows. ``NUTS()`` needs no tuning. Unlike HMC's warm-up, one
-    step is adapted for all chains (from their mean acceptance statistic): in
-    a batched tree every chain pays for the deepest one, and a chain tuned to
-    a small step alone would set that depth.
+    step is adapted for all chains (from their mean acceptance statistic) once
+    Stan's initial fast interval is over: in a batched tree every chain pays
+    for the deepest one, and a chain tuned to a small step alone would set
+    that depth. Through that first interval each chain has its own step, so
+    that one started far from the bulk, where it needs a much smaller step,
+    can walk in rather than diverge at the bulk's step on every iteration.
 
     Args:
         step_size: leapfrog step (a start; adapted by warm-up).

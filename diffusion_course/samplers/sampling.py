@@ -33,6 +33,7 @@ from .adaptation import (
     MassMatrixEstimator,
     compose_step,
     find_reasonable_step_size,
+    initial_buffer,
     stan_windows,
 )
 from .base import State, chain_slice, check_positions
@@ -171,12 +172,19 @@ def _warmup(kernel, target, state, num_warmup, adapt, generator, bar, callback, 
     da, base = None, getattr(kernel, "step_size", None)
     # Kernels whose batched cost is set by the slowest chain (NUTS: the deepest tree)
     # adapt one step for all chains: a chain tuned to a small step alone would make
-    # every chain pay for its long trees.
+    # every chain pay for its long trees. Not from the start, though: in the initial
+    # fast interval (Stan's first buffer) the chains are still in their transients, and
+    # one far from the bulk may need a step orders of magnitude smaller than the others
+    # to move at all; at the pooled step it would diverge on every iteration and never
+    # arrive. So every chain dual-averages its own step until that interval ends, and
+    # only then are the steps pooled (the median of the averages, in log).
     pooled = getattr(kernel, "pooled_warmup_step", False)
-    pool = (lambda f: f.log().median().exp().reshape(1)) if pooled else (lambda f: f)
+    per_chain_until = max(1, initial_buffer(num_warmup)) if pooled else num_warmup
+    pooling = False  # whether the step is one for all chains yet
+    pool = lambda f: f.log().median().exp().reshape(1)
     if adapt is not None and adapt.step_size and num_warmup > 0:
-        h = pool(find_reasonable_step_size(kernel, state, target, generator, adapt.target_accept,
-                                           any_active=any_active))
+        h = find_reasonable_step_size(kernel, state, target, generator, adapt.target_accept,
+                                      any_active=any_active)
         kernel = kernel.with_step_size(compose_step(base, h))
         da = DualAveraging(adapt.target_accept, h)
     windows = stan_windows(num_warmup) if adapt is not None and adapt.mass else []
@@ -201,7 +209,12 @@ def _warmup(kernel, target, state, num_warmup, adapt, generator, bar, callback, 
             kernel = adapter.observe(i, kernel, previous, state, info)
         if da is not None:
             accept = torch.nan_to_num(info.accept_prob, nan=0.0)
-            h = da.update(accept.mean().reshape(1) if pooled else accept).to(state.x)
+            h = da.update(accept.mean().reshape(1) if pooling else accept).to(state.x)
+            if pooled and i + 1 == per_chain_until:  # the transients are over: one step for all
+                final = da.final if split is None else split.all_gather(da.final)
+                h = pool(final).to(state.x)
+                da.restart(h)
+                pooling = True
             kernel = kernel.with_step_size(compose_step(base, h))
         if estimator is not None and in_window(i):
             estimator.add(state.x if split is None else split.all_gather(state.x))
@@ -210,9 +223,10 @@ def _warmup(kernel, target, state, num_warmup, adapt, generator, bar, callback, 
             state = kernel.init(state.x, target)  # re-validate against the new metric
             estimator.reset()
             if da is not None:
-                h = pool(find_reasonable_step_size(kernel, state, target, generator,
-                                                   adapt.target_accept, base=base, initial=h,
-                                                   any_active=any_active))
+                h = find_reasonable_step_size(kernel, state, target, generator,
+                                              adapt.target_accept, base=base, initial=h,
+                                              any_active=any_active)
+                h = pool(h) if pooling else h
                 kernel = kernel.with_step_size(compose_step(base, h))
                 da.restart(h)
         if callback is not None:
