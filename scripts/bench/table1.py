@@ -27,10 +27,8 @@ import torch
 
 from diffusion_course.atomic import atomic_save_figure, atomic_write_text
 from diffusion_course.demo.figcheck import check_figure
-from diffusion_course.demo.table1 import (KERNELS, THEORY_EXPONENT, Table1Config, _efficiency,
-                                          autocorrelation, measure)
+from diffusion_course.demo.table1 import KERNELS, THEORY_EXPONENT, Table1Config, measure
 from diffusion_course.demo.table1_report import HEADER, config_for, figures, table_rows
-from diffusion_course.samplers.targets import Gaussian
 
 FULL = Table1Config(dims=[2, 10, 100, 1000], chains=8, warmup=1000, draws=2000,
                     ring_steps=10000, separations=[2.0, 4.0, 6.0, 8.0], mix_steps=10000)
@@ -52,27 +50,10 @@ def run(out_dir: Path, quick: bool = False) -> str:
     load0 = os.getloadavg()[0]
     start = time.perf_counter()
     payload = measure(cfg)
-    fill_acf(payload, cfg)
     payload.update(size=size, wall_seconds=time.perf_counter() - start,
                    load_average=[load0, os.getloadavg()[0]], threads=torch.get_num_threads(),
                    torch=torch.__version__)
     return write(Path(out_dir), payload)
-
-
-def fill_acf(payload: dict, cfg: Table1Config) -> dict:
-    """Add the ACF and cost rows when ``cfg.acf_dim`` is not one of the swept ``cfg.dims``
-    (``measure`` takes them from the sweep's run at that d): the same isotropic run, with
-    the same seeds, at d = ``acf_dim``."""
-    if all(k in payload["acf"] for k in KERNELS):
-        return payload
-    dim = cfg.acf_dim
-    target = Gaussian(torch.zeros(dim, dtype=torch.float64), torch.eye(dim, dtype=torch.float64))
-    for k, name in enumerate(KERNELS):
-        row, res, _ = _efficiency(name, target, dim, cfg, 1.0, cfg.seed + 10 * k)
-        payload["acf"][name] = autocorrelation(res.samples, cfg.acf_lags)
-        payload["cost"][name] = {kk: row[kk] for kk in ("s_per_iter", "evals_per_iter",
-                                                        "step_size", "num_leapfrog")}
-    return payload
 
 
 def _slope(rows: list[dict], a: int, b: int) -> float:
